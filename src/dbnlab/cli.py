@@ -1,0 +1,118 @@
+"""The ``dbnlab`` command.
+
+Every subcommand parses its arguments here and calls a function of the package, the same function
+the notebooks call. Errors about the user's input (:class:`dbnlab.errors.InputError`) print one
+line and exit with code 2; ``--debug`` shows the traceback instead.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import sys
+from collections.abc import Callable, Sequence
+
+from dbnlab.errors import InputError, ParameterError
+
+# subcommand -> "module:function"; the function takes the parsed argparse.Namespace and returns
+# an exit code (or None for 0).
+HANDLERS: dict[str, str] = {
+    "simulate": "dbnlab.navigation.cli:simulate_command",
+    "dataset": "dbnlab.features.cli:dataset_command",
+    "learn": "dbnlab.experiments.cli:learn_command",
+    "behaviors": "dbnlab.decision.cli:behaviors_command",
+    "report": "dbnlab.report:report_command",
+}
+
+
+def _positive_int(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a positive integer, got {text!r}") from None
+    if value <= 0:
+        raise argparse.ArgumentTypeError(f"expected a positive integer, got {value}")
+    return value
+
+
+def _seed(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a non-negative integer seed, got {text!r}") from None
+    if value < 0:
+        raise argparse.ArgumentTypeError(f"expected a non-negative integer seed, got {value}")
+    return value
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="dbnlab",
+        description="Learn a robot's behaviour model as a DBN and use it to tune its controller.",
+    )
+    parser.add_argument("--debug", action="store_true", help="show tracebacks on errors")
+    sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
+
+    p = sub.add_parser("simulate", help="simulate navigations and write raw 2.5 Hz logs")
+    p.add_argument("--maps", required=True, help="a folder of dbnlab-map/1 JSON files (or one file)")
+    p.add_argument("--runs", type=_positive_int, default=1, help="runs on each map")
+    p.add_argument("--schedule", default="random", help="random | hand-tuned | static:<v1,..,v5>")
+    p.add_argument("--seed", type=_seed, default=0)
+    p.add_argument("--out", required=True, help="output folder (raw logs and runs.csv)")
+    p.add_argument("--n-jobs", type=int, default=-1, help="parallel processes (-1: all cores)")
+    p.add_argument("--record", action="store_true", help="also write a rerun recording per run")
+
+    p = sub.add_parser("dataset", help="raw logs -> features -> discrete navigation dataset")
+    p.add_argument("--raw", required=True, help="folder written by `dbnlab simulate`")
+    p.add_argument("--out", required=True, help="output folder (parquet dataset, discretisers, data card)")
+    p.add_argument("--seed", type=_seed, default=0)
+
+    p = sub.add_parser("learn", help="learn the navigation DBN by EM and save it")
+    p.add_argument("--data", required=True, help="folder written by `dbnlab dataset`")
+    p.add_argument("--out", required=True, help="model file to write (e.g. data/models/navigation.dbn)")
+    p.add_argument("--method", choices=["exact", "particle"], default="exact")
+    p.add_argument("--variant", default=None, help="structure variant (default: the package's)")
+    p.add_argument("--max-iter", type=_positive_int, default=30)
+    p.add_argument("--seed", type=_seed, default=0)
+
+    p = sub.add_parser("behaviors", help="run the behaviours of Table 2 with a learned model")
+    p.add_argument("--model", required=True, help="a saved model (dbnlab learn)")
+    p.add_argument("--maps", required=True, help="a folder of dbnlab-map/1 JSON files")
+    p.add_argument("--runs", type=_positive_int, default=1, help="runs on each map and behaviour")
+    p.add_argument("--behaviors", default=None, help="comma-separated subset (default: all)")
+    p.add_argument("--seed", type=_seed, default=0)
+    p.add_argument("--out", required=True, help="output folder (table2.csv, runs.csv, recordings)")
+    p.add_argument("--n-jobs", type=int, default=-1)
+
+    p = sub.add_parser("report", help="run every notebook through papermill into reports/")
+    p.add_argument("--profile", default="paper", help="smoke | paper")
+    p.add_argument("--notebooks", default="notebooks", help="folder of notebooks (jupytext .py)")
+    p.add_argument("--out", default="reports", help="report folder")
+    p.add_argument("--seed", type=_seed, default=None, help="override the profile's seed")
+    return parser
+
+
+def _handler(command: str) -> Callable[[argparse.Namespace], int | None]:
+    module_name, _, func_name = HANDLERS[command].partition(":")
+    module = importlib.import_module(module_name)
+    return getattr(module, func_name)
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        code = _handler(args.command)(args)
+    except (InputError, ParameterError) as err:
+        if args.debug:
+            raise
+        print(f"dbnlab {args.command}: error: {err}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print(f"dbnlab {args.command}: interrupted", file=sys.stderr)
+        return 130
+    return int(code or 0)
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())
