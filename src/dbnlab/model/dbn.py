@@ -346,6 +346,122 @@ class DBN:
                 table[n] = draws / draws.sum(axis=-1, keepdims=True)
         return self
 
+    # ------------------------------------------------------------------ inference (delegations)
+    def log_likelihood(self, data: Any, *, hidden_evidence: bool = False) -> float:
+        """Natural log of P(all observed columns | model), summed over runs (exact).
+
+        The CPDs of observed root variables are included. ``data``: a DataFrame as described
+        in :mod:`dbnlab.model.data` (or an :class:`~dbnlab.model.data.Encoded`).
+        """
+        from dbnlab.inference import exact
+
+        return exact.log_likelihood(self, data, hidden_evidence=hidden_evidence)
+
+    def filter(self, data: Any, *, hidden_evidence: bool = False) -> dict[str, np.ndarray]:
+        """``{hidden name: (T, cardinality)}``: row t the marginal given the rows up to t of its run."""
+        from dbnlab.inference import exact
+
+        return exact.filter_marginals(self, data, hidden_evidence=hidden_evidence)
+
+    def smooth(self, data: Any, *, hidden_evidence: bool = False) -> dict[str, np.ndarray]:
+        """``{hidden name: (T, cardinality)}``: row t the marginal given the whole of its run."""
+        from dbnlab.inference import exact
+
+        return exact.smooth_marginals(self, data, hidden_evidence=hidden_evidence)
+
+    def viterbi(self, data: Any, *, hidden_evidence: bool = False) -> Any:
+        """DataFrame (data's index), one column per hidden variable: the most probable joint
+        hidden trajectory of each run, as state names."""
+        from dbnlab.inference import exact
+
+        return exact.viterbi(self, data, hidden_evidence=hidden_evidence)
+
+    def predict_next(self, data: Any, *, hidden_evidence: bool = False) -> dict[str, np.ndarray]:
+        """``{observed name: (T, cardinality)}``: row t the distribution of the variable at t given
+        the rows before t of its run and the root variables at t (first row: initial slice)."""
+        from dbnlab.inference import exact
+
+        return exact.predict_next(self, data, hidden_evidence=hidden_evidence)
+
+    # ------------------------------------------------------------------ learning (delegations)
+    def fit(
+        self,
+        data: Any,
+        method: str = "exact",
+        *,
+        max_iter: int = 100,
+        tol: float = 1e-4,
+        n_init: int = 1,
+        init: str = "random",
+        pseudo_count: float = 1.0,
+        rng: np.random.Generator | None = None,
+        n_particles: int = 1000,
+        progress: bool = False,
+    ) -> DBN:
+        """Learn the CPDs from ``data`` in place and return ``self``.
+
+        ``method="exact"``: EM over the joint hidden state (:mod:`dbnlab.learning.em`), or
+        counting MLE when the model has no hidden variable. ``method="particle"``: the paper's
+        particle EM (:mod:`dbnlab.learning.particle_em`). ``init="random"`` draws the starting
+        CPDs from ``rng``; ``init="model"`` starts the first restart from the current CPDs.
+        Sets ``log_likelihood_history_``, ``n_iter_``, ``converged_``, ``confidence_counts_``.
+        """
+        from dbnlab.errors import ParameterError
+
+        if method == "exact":
+            from dbnlab.learning import em
+
+            return em.fit_em(
+                self, data, max_iter=max_iter, tol=tol, n_init=n_init, init=init,
+                pseudo_count=pseudo_count, rng=rng, progress=progress,
+            )
+        if method == "particle":
+            from dbnlab.learning import particle_em
+
+            return particle_em.fit_particle_em(
+                self, data, n_particles=n_particles, max_iter=max_iter, tol=tol,
+                pseudo_count=pseudo_count, rng=rng, progress=progress,
+            )
+        raise ParameterError(f"method must be 'exact' or 'particle', got {method!r}")
+
+    # ------------------------------------------------------------------ files and sampling
+    def save(self, path: Any) -> None:
+        """Write the model to one file (a zip of ``model.json`` and ``.npy`` arrays), atomically."""
+        from dbnlab.model import io
+
+        io.save(self, path)
+
+    @classmethod
+    def load(cls, path: Any) -> DBN:
+        """Read a model written by :meth:`save` (``ModelError`` if truncated, foreign or edited
+        into an invalid model)."""
+        from dbnlab.model import io
+
+        return io.load(path)
+
+    def sample(
+        self, lengths: Any, *, rng: np.random.Generator, roots: Any = None,
+        include_hidden: bool = False,
+    ) -> Any:
+        """Sample runs as a DataFrame of state names with a ``run`` column (see
+        :func:`dbnlab.model.sampling.sample`)."""
+        from dbnlab.model import sampling
+
+        return sampling.sample(self, lengths, rng=rng, roots=roots, include_hidden=include_hidden)
+
+    @classmethod
+    def from_pgmpy(cls, dbn: Any, hidden: Iterable[str] = ()) -> DBN:
+        """A model from a pgmpy ``DynamicBayesianNetwork`` with its ``TabularCPD``s."""
+        from dbnlab.model import pgmpy_io
+
+        return pgmpy_io.from_pgmpy(dbn, hidden=hidden)
+
+    def to_pgmpy(self) -> Any:
+        """The model as a pgmpy ``DynamicBayesianNetwork`` (hidden set: ``self.hidden``)."""
+        from dbnlab.model import pgmpy_io
+
+        return pgmpy_io.to_pgmpy(self)
+
     # ------------------------------------------------------------------ description
     def summary(self) -> str:
         lines = [f"DBN with {len(self.variables)} variables ({len(self.hidden)} hidden), "

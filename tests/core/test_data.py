@@ -1,0 +1,98 @@
+"""Validation and encoding of data frames (dbnlab.model.data.encode)."""
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from dbnlab import DBN, Variable
+from dbnlab.errors import DataError, InputError
+from dbnlab.model.data import encode
+
+
+@pytest.fixture
+def model():
+    return DBN(
+        [Variable("H", ("a", "b"), True), Variable("X", ("x", "y", "z")), Variable("U", ("0", "1"))],
+        {"H": [("H", 1), "U"], "X": ["H", ("X", 1)]},
+    )
+
+
+@pytest.fixture
+def frame():
+    return pd.DataFrame(
+        {"X": ["x", "y", None, "z", "x"], "U": [0, 1, np.nan, 1, 0], "run": ["r1", "r1", "r2", "r2", "r2"]}
+    )
+
+
+def test_encode_values_runs_and_missing(model, frame):
+    enc = encode(model, frame)
+    assert enc.values.dtype == np.int64
+    assert enc.values.shape == (5, 3)
+    np.testing.assert_array_equal(enc.values[:, 0], -1)  # hidden
+    np.testing.assert_array_equal(enc.values[:, 1], [0, 1, -1, 2, 0])
+    np.testing.assert_array_equal(enc.values[:, 2], [0, 1, -1, 1, 0])
+    np.testing.assert_array_equal(enc.starts, [0, 2])
+    np.testing.assert_array_equal(enc.lengths, [2, 3])
+    assert list(enc.runs) == ["r1", "r2"]
+    assert enc.index.equals(frame.index)
+    np.testing.assert_array_equal(enc.time_in_run(), [0, 1, 0, 1, 2])
+
+
+def test_no_run_column_is_one_run(model, frame):
+    enc = encode(model, frame.drop(columns="run"))
+    np.testing.assert_array_equal(enc.lengths, [5])
+
+
+def test_string_categorical_and_integer_columns_agree(model, frame):
+    a = encode(model, frame)
+    b = encode(model, frame.assign(X=pd.Categorical(frame["X"]), U=frame["U"].astype("Int64")))
+    c = encode(model, frame.assign(X=frame["X"].astype("string"), U=frame["U"].map(
+        lambda v: None if pd.isna(v) else str(int(v)), na_action=None).astype(object)))
+    np.testing.assert_array_equal(a.values, b.values)
+    np.testing.assert_array_equal(a.values, c.values)
+
+
+@pytest.mark.parametrize(
+    "edit, words",
+    [
+        (lambda f: f.drop(columns="X"), ["missing", "'X'"]),
+        (lambda f: f.assign(extra=1), ["extra", "'extra'"]),
+        (lambda f: f.assign(X=["x", "w", "x", "x", "x"]), ["'X'", "'w'", "row 1"]),
+        (lambda f: f.assign(U=[0, 1, 2, 1, 0]), ["'U'", "index 2"]),
+        (lambda f: f.assign(U=[0.5, 1, 1, 1, 0]), ["'U'", "non-integer", "0.5"]),
+        (lambda f: f.assign(U=[True] * 5), ["'U'", "boolean"]),
+        (lambda f: f.assign(U=pd.to_datetime(["2020-01-01"] * 5)), ["'U'", "dtype"]),
+        (lambda f: f.assign(H="a"), ["'H'", "hidden"]),
+        (lambda f: f.iloc[:0], ["no rows"]),
+        (lambda f: f.assign(run=["a", "b", "a", "b", "b"]), ["run 'a'", "contiguous"]),
+        (lambda f: f.assign(run=["a", None, "b", "b", "b"]), ["'run'", "missing"]),
+    ],
+)
+def test_bad_input_names_the_culprit(model, frame, edit, words):
+    with pytest.raises(DataError) as info:
+        encode(model, edit(frame))
+    for w in words:
+        assert w in str(info.value)
+    assert isinstance(info.value, InputError)
+
+
+def test_short_run_is_named(model, frame):
+    with pytest.raises(DataError, match="run 'r1' has 2 row"):
+        encode(model, frame, min_length=3)
+
+
+def test_not_a_frame(model):
+    with pytest.raises(DataError, match="DataFrame"):
+        encode(model, {"X": ["x"]})
+
+
+def test_hidden_column_as_evidence(model, frame):
+    enc = encode(model, frame.assign(H=["a", None, "b", "b", None]), hidden_evidence=True)
+    np.testing.assert_array_equal(enc.values[:, 0], [0, -1, 1, 1, -1])
+
+
+def test_subset_keeps_runs(model, frame):
+    enc = encode(model, frame).subset([1])
+    np.testing.assert_array_equal(enc.starts, [0])
+    np.testing.assert_array_equal(enc.lengths, [3])
+    assert list(enc.index) == [2, 3, 4]
