@@ -1,0 +1,34 @@
+"""Report profiles: the parameters every notebook of ``notebooks/`` runs with.
+
+``PROFILES[profile]["common"]`` goes to every notebook; ``PROFILES[profile][stem]`` only to the
+notebook ``notebooks/<stem>.py``. The runner (:mod:`dbnlab.report`) adds ``profile``, ``seed``,
+``reports_dir`` and ``data_dir`` itself. ``smoke`` is small enough for the test suite; ``paper`` is
+the study (``make report``).
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+PROFILES: dict[str, dict[str, dict[str, Any]]] = {
+    "smoke": {
+        "common": {"seed": 7, "data_subdir": "smoke", "n_jobs": 2},
+        "01-simulate": {},
+        "02-features": {},
+        "03-structure": {},
+        "04-learning": {},
+        "05-table1": {},
+        "06-table2": {},
+        "07-replay": {},
+    },
+    "paper": {
+        "common": {"seed": 2024, "data_subdir": "", "n_jobs": -1},
+        "01-simulate": {},
+        "02-features": {},
+        "03-structure": {},
+        "04-learning": {},
+        "05-table1": {},
+        "06-table2": {},
+        "07-replay": {},
+    },
+}
