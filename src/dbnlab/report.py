@@ -15,6 +15,7 @@ output where the runner collects it (``reports_dir`` is one of the injected para
 
 from __future__ import annotations
 
+import contextlib
 import html
 import json
 import math
@@ -372,10 +373,9 @@ def run_report(
 def _keep_failed(build: Path, out: Path, target: Path) -> None:
     """Render the partial notebook and move the failed build to ``.<out>-failed`` for inspection."""
     if target.exists():
-        try:
+        # The HTML of a broken notebook is a courtesy: never mask the notebook's own error.
+        with contextlib.suppress(Exception):
             _render_html(target)
-        except Exception:  # noqa: BLE001 - the HTML of a broken notebook is a courtesy
-            pass
     failed = out.with_name(f".{out.name}-failed")
     shutil.rmtree(failed, ignore_errors=True)
     os.replace(build, failed)
