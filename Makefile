@@ -26,12 +26,12 @@ report: $(STAMP)
 
 ## make test — lint and the default (fast) test suite
 test: $(STAMP)
-	$(BIN)/ruff check src tests benchmarks
+	$(BIN)/ruff check $(wildcard src tests benchmarks)
 	$(BIN)/python -m pytest
 
 ## make test-all — the default suite plus the slow tests
 test-all: $(STAMP)
-	$(BIN)/ruff check src tests benchmarks
+	$(BIN)/ruff check $(wildcard src tests benchmarks)
 	$(BIN)/python -m pytest -m ""
 
 ## make lab — JupyterLab on 127.0.0.1 with the project's environment (token printed at start)
