@@ -1,0 +1,89 @@
+"""Reusable pipeline stages: build a folder atomically, and reuse it while its inputs are unchanged.
+
+A stage is a function that writes its outputs into a folder. :func:`run_stage` gives it a fresh
+temporary folder beside the target, and renames it into place only when the function returned, so
+an interrupted or failing stage never leaves a half-written output. The target keeps a
+``.stage.json`` stamp with a key made of the stage's parameters and the content of its input
+files; the next call with the same key reuses the folder instead of recomputing it.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import shutil
+from collections.abc import Callable, Iterable, Mapping
+from pathlib import Path
+from typing import Any
+
+STAMP = ".stage.json"
+
+
+def _file_digest(path: Path, h: Any) -> None:
+    with path.open("rb") as fh:
+        for block in iter(lambda: fh.read(1 << 20), b""):
+            h.update(block)
+
+
+def stage_key(params: Mapping[str, Any], inputs: Iterable[str | os.PathLike] = ()) -> str:
+    """SHA-256 over the JSON of ``params`` and the bytes of every input file (folders recursed)."""
+    h = hashlib.sha256()
+    h.update(json.dumps(params, sort_keys=True, default=str).encode())
+    for item in inputs:
+        root = Path(item)
+        if not root.exists():
+            h.update(f"missing:{root}".encode())
+            continue
+        files = [root] if root.is_file() else sorted(p for p in root.rglob("*") if p.is_file() and p.name != STAMP)
+        for f in files:
+            h.update(str(f.relative_to(root) if root.is_dir() else f.name).encode())
+            _file_digest(f, h)
+    return h.hexdigest()
+
+
+def is_fresh(out_dir: str | os.PathLike, key: str) -> bool:
+    stamp = Path(out_dir) / STAMP
+    if not stamp.is_file():
+        return False
+    try:
+        return json.loads(stamp.read_text()).get("key") == key
+    except (OSError, ValueError):
+        return False
+
+
+def run_stage(
+    out_dir: str | os.PathLike,
+    build: Callable[[Path], Any],
+    *,
+    params: Mapping[str, Any],
+    inputs: Iterable[str | os.PathLike] = (),
+    force: bool = False,
+) -> tuple[Path, bool]:
+    """Build ``out_dir`` with ``build(tmp_dir)`` unless an identical build exists.
+
+    Returns ``(out_dir, reused)``. On an exception in ``build`` the temporary folder is removed
+    and ``out_dir`` is left as it was.
+    """
+    out = Path(out_dir).resolve()
+    inputs = list(inputs)
+    key = stage_key(params, inputs)
+    if not force and is_fresh(out, key):
+        return out, True
+    out.parent.mkdir(parents=True, exist_ok=True)
+    for stale in out.parent.glob(f".{out.name}.tmp-*"):
+        shutil.rmtree(stale, ignore_errors=True)
+    tmp = out.with_name(f".{out.name}.tmp-{os.getpid()}")
+    tmp.mkdir()
+    try:
+        build(tmp)
+        (tmp / STAMP).write_text(json.dumps({"key": key, "params": params}, sort_keys=True, default=str, indent=1))
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
+    old = out.with_name(f".{out.name}.old-{os.getpid()}")
+    if out.exists():
+        os.replace(out, old)
+    os.replace(tmp, out)
+    shutil.rmtree(old, ignore_errors=True)
+    return out, False
