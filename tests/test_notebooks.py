@@ -1,0 +1,44 @@
+"""Every notebook of the study runs end to end in the smoke profile (one shared build).
+
+The report is built once per test session into a temporary folder with a temporary data folder,
+so the test never touches ``data/`` or ``reports/``. A notebook that is added to ``notebooks/`` is
+run here automatically, and must write its metrics under its own name.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import pytest
+
+from dbnlab.report import find_notebooks, run_report
+
+ROOT = Path(__file__).resolve().parents[1]
+NOTEBOOKS = find_notebooks(ROOT / "notebooks")
+
+
+@pytest.fixture(scope="session")
+def smoke_report(tmp_path_factory):
+    if not NOTEBOOKS:
+        pytest.fail("notebooks/ holds no study notebook")
+    tmp = tmp_path_factory.mktemp("smoke-report")
+    out = run_report("smoke", notebooks_dir=ROOT / "notebooks", out_dir=tmp / "reports",
+                     data_dir=tmp / "data", progress=False)
+    return out, json.loads((out / "metrics.json").read_text())
+
+
+@pytest.mark.parametrize("notebook", [p.stem for p in NOTEBOOKS])
+def test_notebook_ran_and_reported(smoke_report, notebook):
+    out, metrics = smoke_report
+    assert (out / f"{notebook}.html").exists()
+    assert notebook in metrics, f"{notebook} wrote no metrics (write_metrics({notebook!r}, ...))"
+    assert metrics[notebook], f"{notebook} wrote empty metrics"
+
+
+def test_index_links_every_notebook(smoke_report):
+    out, metrics = smoke_report
+    index = (out / "index.html").read_text()
+    for p in NOTEBOOKS:
+        assert f"{p.stem}.html" in index
+    assert metrics["report"]["profile"] == "smoke"
