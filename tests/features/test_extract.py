@@ -1,0 +1,169 @@
+"""Features on constructed scenes and raw logs (dbnlab.features.extract)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pandas as pd
+import pytest
+from rawfactory import ANGLES, N_BEAMS, RANGE_MAX, make_raw, ray_box
+
+from dbnlab.errors import DataError
+from dbnlab.features import variables as V
+from dbnlab.features.extract import (
+    WINDOW,
+    compute_features,
+    count_segments,
+    extract_segments,
+    scan_tick_features,
+    window_mode,
+)
+
+
+def _ray_circle(cx: float, cy: float, radius: float) -> np.ndarray:
+    """Ranges from the origin to a circle (RANGE_MAX where a beam misses)."""
+    d = np.stack([np.cos(ANGLES), np.sin(ANGLES)], axis=1)
+    b = d @ np.array([cx, cy])
+    disc = b**2 - (cx**2 + cy**2 - radius**2)
+    hit = (disc >= 0) & (b > 0)
+    return np.where(hit, b - np.sqrt(np.maximum(disc, 0)), RANGE_MAX)
+
+
+def test_nearest_obstacle_at_known_bearing_and_distance():
+    bearing, dist, radius = np.deg2rad(30.0), 1.5, 0.2
+    centre = (dist + radius) * np.array([np.cos(bearing), np.sin(bearing)])
+    ranges = _ray_circle(*centre, radius)[None, :]
+    f = scan_tick_features(ranges, ANGLES, np.array([RANGE_MAX]))
+    assert f["obstacle_distance"][0] == pytest.approx(dist, abs=0.01)
+    assert f["obstacle_angle"][0] == pytest.approx(bearing, abs=np.deg2rad(1.0))
+    # on the right side the bearing is negative
+    right = _ray_circle(centre[0], -centre[1], radius)[None, :]
+    g = scan_tick_features(right, ANGLES, np.array([RANGE_MAX]))
+    assert g["obstacle_angle"][0] == pytest.approx(-bearing, abs=np.deg2rad(1.0))
+
+
+def test_no_return_gives_range_max_and_missing_angle():
+    f = scan_tick_features(np.full((1, N_BEAMS), RANGE_MAX), ANGLES, np.array([RANGE_MAX]))
+    assert f["obstacle_distance"][0] == RANGE_MAX
+    assert np.isnan(f["obstacle_angle"][0])
+    assert f["cluttering"][0] == 0.0
+    assert f["segments"][0] == 0
+
+
+def test_cluttering_is_heavier_in_front():
+    front = _ray_circle(1.0, 0.0, 0.3)[None, :]
+    side = _ray_circle(0.0, 1.0, 0.3)[None, :]
+    cf = scan_tick_features(front, ANGLES, np.array([RANGE_MAX]))["cluttering"][0]
+    cs = scan_tick_features(side, ANGLES, np.array([RANGE_MAX]))["cluttering"][0]
+    assert cf > cs > 0
+    narrow = ray_box(-1.0, 1.5, -0.6, 0.6)[None, :]
+    open_ = ray_box(-1.0, 7.0, -3.0, 3.0)[None, :]
+    assert (scan_tick_features(narrow, ANGLES, np.array([RANGE_MAX]))["cluttering"][0]
+            > scan_tick_features(open_, ANGLES, np.array([RANGE_MAX]))["cluttering"][0])
+
+
+@pytest.mark.parametrize("noise", [0.0, 0.015])
+def test_three_walls_have_three_segments(noise):
+    rng = np.random.default_rng(3)
+    base = ray_box(-1e-3, 3.0, -1.0, 1.0)  # dead end: right wall, front wall, left wall
+    for _ in range(20):
+        r = base + rng.normal(0, noise, N_BEAMS)
+        r[rng.random(N_BEAMS) < 0.01] = RANGE_MAX  # dropouts
+        segs = extract_segments(r, ANGLES, RANGE_MAX)
+        assert len(segs) == 3, segs
+        assert segs[0][0] <= 2 and segs[-1][1] >= N_BEAMS - 3
+
+
+def test_segments_open_wall_and_gap():
+    # a single wall ahead, the rest no return: one segment
+    r = np.full(N_BEAMS, RANGE_MAX)
+    r[60:121] = 2.0 / np.cos(ANGLES[60:121])
+    assert count_segments(r, ANGLES, RANGE_MAX) == 1
+    # cut in two by an opening
+    r[88:93] = RANGE_MAX
+    assert count_segments(r, ANGLES, RANGE_MAX) == 2
+
+
+def test_v_is_window_mean_and_dv_window_max():
+    n = 12
+    v = np.array([0.0, 0.1, 0.3, 0.3, 0.2, 0.6, 0.6, 0.6, 0.6, 0.6, 0.1, 0.1])
+    raw = make_raw(n, v=v, w=np.zeros(n))
+    f = compute_features(raw)
+    for i in range(n):
+        lo = max(0, i - WINDOW + 1)
+        assert f["v"].iloc[i] == pytest.approx(v[lo:i + 1].mean())
+        prev = np.r_[0.0, v][lo:i + 1]  # the run starts from rest
+        assert f["dv"].iloc[i] == pytest.approx(np.max(np.abs(v[lo:i + 1] - prev)) / 0.4)
+    assert f["dw"].eq(0).all()
+
+
+def test_windows_are_causal_and_do_not_cross_runs():
+    a = make_raw(15, run_id="a", rng=np.random.default_rng(1))
+    b = make_raw(8, run_id="b", rng=np.random.default_rng(2))
+    both = compute_features(pd.concat([a, b], ignore_index=True))
+    fa, fb = compute_features(a), compute_features(b)
+    cols = [c for c in V.OBSERVED]
+    pd.testing.assert_frame_equal(both.iloc[:15][cols].reset_index(drop=True), fa[cols])
+    pd.testing.assert_frame_equal(both.iloc[15:][cols].reset_index(drop=True), fb[cols])
+    # a prefix gives the same rows as the whole run
+    pd.testing.assert_frame_equal(compute_features(a.iloc[:6])[cols], fa.iloc[:6][cols])
+    assert list(both.columns) == list(V.FEATURE_COLUMNS)
+
+
+def test_mission_achieved_is_monotone_fraction():
+    path = np.array([10, 9, 8, 9.5, 6, 4, 2, 3, 0.5, 0.0])
+    f = compute_features(make_raw(len(path), path=path))
+    m = f["mission_achieved"].to_numpy()
+    assert m[0] == 0 and m[-1] == 1.0
+    assert (np.diff(m) >= 0).all()
+    assert m[3] == pytest.approx(0.2)  # the running maximum holds over the replanning bump
+    gd = f["goal_delta"].to_numpy()
+    assert gd[0] == 0 and gd[2] == pytest.approx((0 - 1 - 1) / 3 / 0.4)
+
+
+def test_window_mode_ties_to_most_recent():
+    codes = np.array([0, 1, 1, 0, 2, -1])
+    idx = np.array([[1, 0, -1], [2, 1, 0], [3, 2, 1], [4, 3, 2], [5, 4, 3], [5, -1, -1]])
+    assert window_mode(codes, idx).tolist() == [1, 1, 1, 2, 2, -1]
+
+
+def test_nan_bursts_become_missing_not_filled():
+    raw = make_raw(20)
+    raw.loc[5:12, "v"] = np.nan  # 8 ticks > window
+    raw.loc[3, "range_090"] = np.nan
+    raw.loc[15, "max_v"] = np.nan
+    raw.loc[16, "adequacy"] = None
+    f = compute_features(raw)
+    assert f["v"].iloc[5:5 + WINDOW - 1].notna().all()  # older ticks of the window remain
+    assert f["v"].iloc[5 + WINDOW - 1:13].isna().all()
+    assert f["v"].iloc[13:].notna().all()
+    assert np.isnan(f["max_v"].iloc[15]) and f["max_v"].drop(index=15).notna().all()
+    assert pd.isna(f["adequacy"].iloc[16])
+    assert f["segments"].notna().all()
+
+
+@pytest.mark.parametrize(
+    "mutate, match",
+    [
+        (lambda d: d.drop(columns=["nd_valleys"]), r"missing column\(s\) \['nd_valleys'\]"),
+        (lambda d: d.drop(columns=[c for c in d.columns if c.startswith("range_")]), "no scan columns"),
+        (lambda d: d.drop(columns=["range_010"]), "not contiguous"),
+        (lambda d: d.assign(status=["bogus"] * len(d)), "unknown value 'bogus'"),
+        (lambda d: d.assign(t=d["t"].where(d.index < 5, d["t"] + 0.4)), "expected 0.4 s ticks"),
+        (lambda d: d.assign(v=np.nan), "column 'v' of run 'train-00-000' has no finite value"),
+        (lambda d: d.assign(range_005=-1.0), "negative range"),
+        (lambda d: pd.concat([d.iloc[:3], d.iloc[3:].assign(run_id="b"), d.iloc[:3]]), "not contiguous"),
+        (lambda d: d.iloc[:0], "empty raw log"),
+    ],
+)
+def test_bad_raw_logs_raise_clear_errors(mutate, match):
+    raw = mutate(make_raw(10))
+    with pytest.raises(DataError, match=match):
+        compute_features(raw, where="run.parquet")
+
+
+def test_run_shorter_than_window_gets_expanding_windows():
+    raw = make_raw(2, v=[0.2, 0.4])
+    f = compute_features(raw)
+    assert len(f) == 2
+    assert f["v"].tolist() == pytest.approx([0.2, 0.3])
+    assert f["dv"].tolist() == pytest.approx([0.5, 0.5])
