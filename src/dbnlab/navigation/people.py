@@ -1,0 +1,139 @@
+"""People: social-force walkers (Helbing & Molnár 1995, simplified), vectorised over people.
+
+Each person walks its waypoints at its preferred speed (relaxation time :data:`TAU_S`), pauses
+``pause_s`` at each waypoint, and is pushed away from other people, walls, obstacles and (when
+attentive) the robot by exponential repulsions. A person with one waypoint stands near it.
+Small random forces give the jitter of real walkers.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from dbnlab.navigation.world import PersonSpec, World, point_segment_distance
+
+TAU_S = 0.5
+A_PEOPLE, B_PEOPLE = 2.0, 0.3
+A_WALL, B_WALL = 3.0, 0.15
+A_ROBOT, B_ROBOT = 3.0, 0.4
+ROBOT_LOOKAHEAD_S = 1.0
+JITTER = 0.3
+WAYPOINT_REACHED_M = 0.35
+MAX_SPEED_FACTOR = 1.3
+
+
+@dataclass
+class Crowd:
+    """State of all people: ``pos (P, 2)``, ``vel (P, 2)``, ``radius (P,)``, target waypoint
+    index ``(P,)``, direction along the waypoint list ``(P,)``, remaining pause ``(P,)``."""
+
+    specs: tuple[PersonSpec, ...]
+    pos: np.ndarray
+    vel: np.ndarray
+    radius: np.ndarray
+    speed: np.ndarray
+    target: np.ndarray
+    step: np.ndarray
+    pause: np.ndarray
+    attentive: np.ndarray
+
+    @classmethod
+    def from_world(cls, world: World, *, rng: np.random.Generator) -> Crowd:
+        specs = world.people
+        P = len(specs)
+        pos = np.array([s.waypoints[0] for s in specs], dtype=float).reshape(P, 2)
+        pos = pos + 0.05 * rng.standard_normal((P, 2))
+        speed = np.array([s.speed for s in specs], dtype=float) * rng.uniform(0.85, 1.15, P)
+        target = np.array([1 if len(s.waypoints) > 1 else 0 for s in specs], dtype=int)
+        return cls(
+            specs=specs, pos=pos, vel=np.zeros((P, 2)),
+            radius=np.array([s.radius for s in specs], dtype=float), speed=speed, target=target,
+            step=np.ones(P, dtype=int), pause=np.zeros(P),
+            attentive=np.array([s.attentive for s in specs], dtype=bool),
+        )
+
+    def __len__(self) -> int:
+        return len(self.specs)
+
+    def goals(self) -> np.ndarray:
+        """Current target waypoint of each person, ``(P, 2)``."""
+        return np.array([s.waypoints[i] for s, i in zip(self.specs, self.target)]).reshape(-1, 2)
+
+    def update(
+        self,
+        dt: float,
+        segments: np.ndarray,
+        circles: np.ndarray,
+        robot_pos: np.ndarray,
+        robot_vel: np.ndarray,
+        robot_radius: float,
+        *,
+        rng: np.random.Generator,
+    ) -> None:
+        """Advance all people by ``dt`` seconds."""
+        P = len(self)
+        if P == 0:
+            return
+        goals = self.goals()
+        to_goal = goals - self.pos
+        dist = np.linalg.norm(to_goal, axis=1)
+        # waypoint reached: pause, then the next one
+        reached = dist < WAYPOINT_REACHED_M
+        for i in np.flatnonzero(reached & (self.pause <= 0)):
+            wps = self.specs[i].waypoints
+            if len(wps) == 1:
+                continue
+            self.pause[i] = self.specs[i].pause_s
+            nxt = self.target[i] + self.step[i]
+            if self.specs[i].loop:
+                nxt %= len(wps)
+            elif nxt < 0 or nxt >= len(wps):
+                self.step[i] = -self.step[i]
+                nxt = self.target[i] + self.step[i]
+            self.target[i] = nxt
+        goals = self.goals()
+        to_goal = goals - self.pos
+        dist = np.linalg.norm(to_goal, axis=1)
+        standing = np.array([len(s.waypoints) == 1 for s in self.specs])
+        desired_speed = np.where(standing, np.minimum(self.speed, dist), self.speed)
+        desired_speed = np.where(self.pause > 0, 0.0, desired_speed)
+        e = to_goal / np.maximum(dist, 1e-6)[:, None]
+        force = (desired_speed[:, None] * e - self.vel) / TAU_S
+        # people-people
+        if P > 1:
+            diff = self.pos[:, None, :] - self.pos[None, :, :]
+            dd = np.linalg.norm(diff, axis=-1)
+            np.fill_diagonal(dd, np.inf)
+            rr = self.radius[:, None] + self.radius[None, :]
+            mag = A_PEOPLE * np.exp((rr - dd) / B_PEOPLE)
+            force += (mag[..., None] * diff / np.maximum(dd, 1e-6)[..., None]).sum(axis=1)
+        # walls and box edges
+        if len(segments):
+            d, cp = point_segment_distance(self.pos, segments)
+            diff = self.pos[:, None, :] - cp
+            mag = A_WALL * np.exp((self.radius[:, None] - d) / B_WALL)
+            mag = np.where(d < 2.0, mag, 0.0)
+            force += (mag[..., None] * diff / np.maximum(d, 1e-6)[..., None]).sum(axis=1)
+        if len(circles):
+            diff = self.pos[:, None, :] - circles[None, :, :2]
+            dc = np.linalg.norm(diff, axis=-1)
+            d = dc - circles[None, :, 2]
+            mag = A_WALL * np.exp((self.radius[:, None] - d) / B_WALL)
+            force += (mag[..., None] * diff / np.maximum(dc, 1e-6)[..., None]).sum(axis=1)
+        # the robot, anticipated a little ahead
+        ahead = robot_pos + ROBOT_LOOKAHEAD_S * robot_vel
+        diff = self.pos - ahead
+        dr = np.linalg.norm(diff, axis=1)
+        mag = A_ROBOT * np.exp((self.radius + robot_radius - dr) / B_ROBOT)
+        force += np.where(self.attentive[:, None], mag[:, None] * diff / np.maximum(dr, 1e-6)[:, None], 0.0)
+        force += JITTER * rng.standard_normal((P, 2))
+        vel = self.vel + dt * force
+        sp = np.linalg.norm(vel, axis=1)
+        cap = np.maximum(self.speed * MAX_SPEED_FACTOR, 0.3)
+        vel *= np.minimum(1.0, cap / np.maximum(sp, 1e-9))[:, None]
+        vel = np.where(((self.pause > 0) | (standing & (dist < 0.3)))[:, None], vel * 0.5, vel)
+        self.vel = vel
+        self.pos = self.pos + dt * vel
+        self.pause = np.maximum(self.pause - dt, 0.0)
