@@ -1,0 +1,163 @@
+"""The particle filter against brute-force enumeration on tiny models."""
+
+from __future__ import annotations
+
+import numpy as np
+import pandas as pd
+import pytest
+from test_particle_oracle import brute_force, sample_runs, tiny_model, two_hidden_model
+
+from dbnlab.errors import DataError, ParameterError
+from dbnlab.inference.particle import ParticleFilter, particle_filter, run_filter
+
+
+def _hide(model, values, cols):
+    out = values.copy()
+    for c in cols:
+        out[:, model.index(c)] = -1
+    return out
+
+
+def _batch(model, values, starts, lengths, n, seed, **kw):
+    """Marginals of H and per-run log-likelihoods by the batch engine on encoded arrays."""
+    from dbnlab.model.data import Encoded
+
+    enc = Encoded(values, starts, lengths, np.arange(len(lengths), dtype=object),
+                  pd.RangeIndex(values.shape[0]))
+    return particle_filter(model, enc, n, rng=np.random.default_rng(seed), **kw)
+
+
+@pytest.mark.parametrize("make", [tiny_model, two_hidden_model])
+def test_marginals_converge_like_one_over_sqrt_n(make):
+    model = make(3)
+    full, _, _ = sample_runs(model, [6], rng=np.random.default_rng(1))
+    run = _hide(model, full, model.hidden)
+    _, exact, _ = brute_force(model, run)
+    # the same run 40 times: 40 independent filters in one batch call
+    reps = 40
+    values = np.tile(run, (reps, 1))
+    lengths = np.full(reps, 6)
+    starts = np.arange(reps) * 6
+    errs = {}
+    for n in (64, 1024):
+        res = _batch(model, values, starts, lengths, n, seed=n)
+        err = 0.0
+        for h in model.hidden:
+            est = res.marginals[h].reshape(reps, 6, -1)
+            err += np.mean((est - exact[h][None]) ** 2)
+        errs[n] = np.sqrt(err)
+    # 16 times more particles: RMS error about 4 times smaller
+    ratio = errs[64] / errs[1024]
+    assert 2.5 < ratio < 6.5, errs
+    assert errs[1024] < 0.03
+
+
+def test_log_likelihood_estimate_is_unbiased():
+    model = tiny_model(5)
+    full, _, _ = sample_runs(model, [5], rng=np.random.default_rng(2))
+    run = _hide(model, full, ["H"])
+    exact_ll, _, _ = brute_force(model, run)
+    reps = 2000
+    values = np.tile(run, (reps, 1))
+    res = _batch(model, values, np.arange(reps) * 5, np.full(reps, 5), 8, seed=0,
+                 resampling="multinomial")
+    ratio = np.exp(res.run_log_likelihood - exact_ll)
+    se = ratio.std() / np.sqrt(reps)
+    assert abs(ratio.mean() - 1.0) < 4 * se + 1e-3, (ratio.mean(), se)
+    assert np.isclose(res.log_likelihood, res.run_log_likelihood.sum())
+
+
+@pytest.mark.parametrize("scheme", ["multinomial", "stratified", "systematic", "residual"])
+def test_missing_observations_and_all_schemes(scheme):
+    model = tiny_model(7)
+    full, _, _ = sample_runs(model, [5], rng=np.random.default_rng(3))
+    run = _hide(model, full, ["H"])
+    run[1, model.index("Y2")] = -1  # a missing observed value: sampled like a hidden one
+    run[3, model.index("U")] = -1
+    exact_ll, exact, _ = brute_force(model, run)
+    res = _batch(model, run, np.array([0]), np.array([5]), 40000, seed=1, resampling=scheme)
+    np.testing.assert_allclose(res.marginals["H"], exact["H"], atol=0.02)
+    assert abs(res.log_likelihood - exact_ll) < 0.05
+
+
+def test_runs_of_different_lengths_and_row_order():
+    model = tiny_model(2)
+    full, starts, lengths = sample_runs(model, [3, 6, 4], rng=np.random.default_rng(4))
+    values = _hide(model, full, ["H"])
+    res = _batch(model, values, starts, lengths, 30000, seed=2)
+    total = 0.0
+    for s, n in zip(starts, lengths):
+        ll, marg, _ = brute_force(model, values[s:s + n])
+        total += ll
+        np.testing.assert_allclose(res.marginals["H"][s:s + n], marg["H"], atol=0.02)
+    assert abs(res.log_likelihood - total) < 0.05
+    assert res.ess.shape == (values.shape[0],) and np.all(res.ess > 0)
+
+
+def test_online_filter_matches_batch_and_brute_force():
+    model = two_hidden_model(4)
+    full, _, _ = sample_runs(model, [5], rng=np.random.default_rng(5))
+    run = _hide(model, full, model.hidden)
+    batch = _batch(model, run, np.array([0]), np.array([5]), 500, seed=9)
+    pf = ParticleFilter(model, 500, rng=np.random.default_rng(9))
+    names = model.names
+    first = {n: int(v) for n, v in zip(names, run[0]) if v >= 0}
+    pf.start(first)
+    online = {h: [pf.marginals[h]] for h in model.hidden}
+    for t in range(1, 5):
+        pf.step(run[t])
+        for h in model.hidden:
+            online[h].append(pf.marginals[h])
+    for h in model.hidden:
+        np.testing.assert_allclose(np.array(online[h]), batch.marginals[h], atol=1e-12)
+    assert np.isclose(pf.log_likelihood, batch.log_likelihood)
+    assert pf.particles.shape == (500, len(names))
+    assert pf.log_weights.shape == (500,) and np.isclose(pf.weights.sum(), 1.0)
+    obs_cols = [model.index(n) for n in model.observed]
+    assert np.all(pf.particles[:, obs_cols] == run[4, obs_cols])  # observed values clamped
+    draws = pf.sample(200, rng=np.random.default_rng(0))
+    assert draws.shape == (200, len(names))
+    clone = pf.copy()
+    clone.step(run[4])
+    assert pf.t == 5 and clone.t == 6
+
+
+def test_online_state_names_missing_values_and_evidence():
+    model = tiny_model(1)
+    pf = ParticleFilter(model, 200, rng=np.random.default_rng(0), resampling="residual")
+    pf.start({"U": "1", "Y1": 0, "Y2": None, "Y3": float("nan")})
+    pf.step({"U": 0, "H": "2", "Y1": "1", "Y2": "0", "Y3": "1"})  # H given: clamped evidence
+    np.testing.assert_allclose(pf.marginals["H"], [0.0, 0.0, 1.0])
+    assert np.all(pf.particles[:, model.index("H")] == 2)
+    with pytest.raises(DataError, match="'Y9'"):
+        pf.step({"Y9": 1})
+    with pytest.raises(DataError, match="not one of its states"):
+        pf.step({"Y1": "7"})
+    with pytest.raises(ParameterError, match="n_particles"):
+        ParticleFilter(model, 0, rng=np.random.default_rng(0))
+    with pytest.raises(ParameterError, match="start"):
+        ParticleFilter(model, 5, rng=np.random.default_rng(0)).step({"U": 0})
+
+
+def test_deterministic_for_a_fixed_generator():
+    model = two_hidden_model(1)
+    full, starts, lengths = sample_runs(model, [4, 7], rng=np.random.default_rng(6))
+    values = _hide(model, full, model.hidden)
+    a = _batch(model, values, starts, lengths, 300, seed=11)
+    b = _batch(model, values, starts, lengths, 300, seed=11)
+    c = _batch(model, values, starts, lengths, 300, seed=12)
+    for h in model.hidden:
+        assert a.marginals[h].tobytes() == b.marginals[h].tobytes()
+    assert a.log_likelihood == b.log_likelihood != c.log_likelihood
+
+
+def test_impossible_observation_gives_minus_infinity():
+    model = tiny_model(0)
+    tr = model.transition["Y3"].copy()
+    tr[:, :] = [1.0, 0.0]
+    model.set_cpds(transition={"Y3": tr})
+    full, starts, lengths = sample_runs(model, [4], rng=np.random.default_rng(0))
+    values = _hide(model, full, ["H"])
+    values[2, model.index("Y3")] = 1
+    res = run_filter(model, values, starts, lengths, 50, rng=np.random.default_rng(0))
+    assert res.run_log_likelihood[0] == -np.inf
