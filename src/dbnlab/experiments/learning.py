@@ -1,0 +1,412 @@
+"""Learning the navigation DBN (paper §3): EM traces, model selection, the saved model.
+
+- :func:`trace_fit` learns a copy of a template by exact or particle EM and records the
+  log-likelihood per iteration, the number of iterations, whether it converged and the time per
+  iteration.
+- :func:`compare_em` runs both EMs on the same training runs and scores both learned models with
+  the exact log-likelihood on the training and the held-out runs.
+- :func:`compare_structures` learns every candidate structure (variant x hidden cardinalities)
+  on the training runs and scores it on the held-out runs (log-likelihood per step and one-step
+  accuracy); :func:`choose_structure` picks the best held-out log-likelihood.
+- :func:`learn_navigation` learns the chosen structure on all runs and
+  :func:`save_navigation_model` writes it, with its discretisers in
+  ``model.metadata["discretisers"]`` and its confidence counts, atomically to
+  ``<data_dir>/models/navigation.dbn`` -- the file the decision layer loads. ``dbnlab learn``
+  (:func:`dbnlab.experiments.cli.learn_command`) calls the same functions.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import time
+from collections.abc import Mapping, Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pandas as pd
+
+from dbnlab.errors import DataError, ParameterError
+from dbnlab.experiments.crossval import (
+    observed_frame,
+    run_labels,
+    score_predictions,
+    select_runs,
+    target_variables,
+)
+from dbnlab.model.data import RUN_COLUMN, encode
+from dbnlab.model.dbn import DBN
+
+DATASET_FILE = "navigation.parquet"
+"""Name of the discrete navigation dataset in ``<data_dir>/processed/``."""
+
+MODEL_FILE = Path("models") / "navigation.dbn"
+"""Where the learned model goes, relative to the data folder."""
+
+DEFAULT_VARIANT: str | None = None
+"""Structure variant learned by default (``None``: the default of
+:func:`dbnlab.features.structure.navigation_model`)."""
+
+DEFAULT_N_ENV: int | None = None
+"""Cardinality of the hidden environment variable by default (``None``: the structure's)."""
+
+DEFAULT_N_STATE: int | None = None
+"""Cardinality of the hidden state variable by default (``None``: the structure's)."""
+
+
+# ------------------------------------------------------------------------------------ data
+def dataset_paths(data_dir: str | os.PathLike) -> tuple[Path, Path | None]:
+    """The dataset parquet and the discretisers JSON of a data folder.
+
+    Accepts the data folder (``<dir>/processed/navigation.parquet``) or the folder written by
+    ``dbnlab dataset`` itself (``<dir>/navigation.parquet``). The discretisers file is the
+    ``*discretisers*.json`` beside the parquet (``None`` when there is none).
+    """
+    root = Path(data_dir)
+    for folder in (root / "processed", root):
+        parquet = folder / DATASET_FILE
+        if parquet.is_file():
+            found = sorted(folder.glob("*discretiser*.json"))
+            return parquet, (found[0] if found else None)
+    raise DataError(
+        f"no {DATASET_FILE} in {str(root)!r} or {str(root / 'processed')!r}; build it with "
+        "`dbnlab dataset` (or notebooks 01-02)"
+    )
+
+
+def load_dataset(data_dir: str | os.PathLike) -> tuple[pd.DataFrame, dict[str, Any] | None]:
+    """The discrete navigation dataset and its discretisers (JSON object, or ``None``)."""
+    parquet, disc = dataset_paths(data_dir)
+    data = pd.read_parquet(parquet)
+    if RUN_COLUMN not in data.columns:
+        raise DataError(f"{str(parquet)!r} has no {RUN_COLUMN!r} column")
+    discretisers = json.loads(disc.read_text(encoding="utf-8")) if disc is not None else None
+    return data, discretisers
+
+
+def split_runs(runs: Sequence[Any], holdout_fraction: float, *, seed: int) -> tuple[np.ndarray, np.ndarray]:
+    """``(train_runs, heldout_runs)``: a random ``holdout_fraction`` of the runs (at least one)
+    held out, deterministic from ``seed``; both keep the given order."""
+    runs = np.asarray(list(runs), dtype=object)
+    if not 0 < holdout_fraction < 1:
+        raise ParameterError(f"holdout_fraction must be in (0, 1), got {holdout_fraction}")
+    if len(runs) < 2:
+        raise ParameterError(f"holding out runs needs at least 2 runs, the data has {len(runs)}")
+    n_test = min(len(runs) - 1, max(1, int(round(holdout_fraction * len(runs)))))
+    rng = np.random.default_rng(seed)
+    test = np.zeros(len(runs), dtype=bool)
+    test[rng.choice(len(runs), size=n_test, replace=False)] = True
+    return runs[~test], runs[test]
+
+
+# ------------------------------------------------------------------------------------ EM
+def trace_fit(
+    template: DBN,
+    data: pd.DataFrame,
+    method: str = "exact",
+    *,
+    rng: np.random.Generator,
+    max_iter: int = 30,
+    tol: float = 1e-4,
+    n_init: int = 1,
+    n_particles: int = 500,
+    pseudo_count: float = 1.0,
+    progress: bool = False,
+) -> tuple[DBN, dict[str, Any]]:
+    """Learn a copy of ``template`` (random initial CPDs from ``rng``) and time it.
+
+    Returns the learned model and ``{"method", "n_iter", "converged", "seconds",
+    "seconds_per_iter", "history"}`` where ``history`` is the model's
+    ``log_likelihood_history_`` (one value per iteration; exact for exact EM, the particle
+    estimate for particle EM).
+    """
+    model = template.copy()
+    kwargs: dict[str, Any] = dict(method=method, max_iter=max_iter, tol=tol, rng=rng,
+                                  pseudo_count=pseudo_count, progress=progress)
+    if method == "particle":
+        kwargs["n_particles"] = n_particles
+    elif method == "exact":
+        kwargs.update(n_init=n_init, init="random")
+    else:
+        raise ParameterError(f"method must be 'exact' or 'particle', got {method!r}")
+    t0 = time.perf_counter()
+    model.fit(observed_frame(model, data), **kwargs)
+    seconds = time.perf_counter() - t0
+    n_iter = int(model.n_iter_) or len(model.log_likelihood_history_)
+    info = {
+        "method": method,
+        "n_iter": n_iter,
+        "converged": None if model.converged_ is None else bool(model.converged_),
+        "seconds": seconds,
+        "seconds_per_iter": seconds / max(n_iter, 1),
+        "history": [float(x) for x in model.log_likelihood_history_],
+    }
+    return model, info
+
+
+def per_step_log_likelihood(model: DBN, data: pd.DataFrame) -> float:
+    """Exact log-likelihood of ``data`` divided by its number of rows (nats per step)."""
+    return float(model.log_likelihood(observed_frame(model, data))) / max(len(data), 1)
+
+
+def one_step_accuracy(model: DBN, data: pd.DataFrame) -> float:
+    """Mean over the target variables of the one-step accuracy (%) of ``predict_next``'s argmax,
+    steps t >= 1 of every run (as Table 1 scores)."""
+    frame = observed_frame(model, data)
+    enc = encode(model, frame)
+    targets = target_variables(model)
+    dist = model.predict_next(frame)
+    predicted = np.stack([np.asarray(dist[v]).argmax(axis=1) for v in targets], axis=1)
+    actual = enc.values[:, [model.index(v) for v in targets]]
+    correct, counted = score_predictions(actual, predicted, enc.starts, enc.lengths)
+    return float(np.mean(100.0 * correct.sum(0) / np.maximum(counted.sum(0), 1)))
+
+
+def compare_em(
+    template: DBN,
+    train: pd.DataFrame,
+    heldout: pd.DataFrame,
+    *,
+    seed: int,
+    methods: Sequence[str] = ("exact", "particle"),
+    max_iter: int = 30,
+    tol: float = 1e-4,
+    n_particles: int = 500,
+    progress: bool = False,
+) -> tuple[pd.DataFrame, pd.DataFrame, dict[str, DBN]]:
+    """Exact and particle EM from the same seed on the same runs.
+
+    Returns ``history`` (one row per method and iteration: ``method, iteration,
+    log_likelihood, log_likelihood_per_step``), ``summary`` (one row per method: ``n_iter,
+    converged, seconds, seconds_per_iter, train_ll_per_step, heldout_ll_per_step,
+    heldout_accuracy_pct``, the log-likelihoods exact for both methods) and the learned models.
+    """
+    rows, summary, models = [], [], {}
+    seqs = np.random.SeedSequence(seed).spawn(len(methods))
+    for method, seq in zip(methods, seqs):
+        model, info = trace_fit(template, train, method, rng=np.random.default_rng(seq),
+                                max_iter=max_iter, tol=tol, n_particles=n_particles,
+                                progress=progress)
+        models[method] = model
+        for k, ll in enumerate(info["history"], 1):
+            rows.append({"method": method, "iteration": k, "log_likelihood": ll,
+                         "log_likelihood_per_step": ll / len(train)})
+        summary.append({
+            "method": method,
+            "n_iter": info["n_iter"],
+            "converged": info["converged"],
+            "seconds": info["seconds"],
+            "seconds_per_iter": info["seconds_per_iter"],
+            "train_ll_per_step": per_step_log_likelihood(model, train),
+            "heldout_ll_per_step": per_step_log_likelihood(model, heldout),
+            "heldout_accuracy_pct": one_step_accuracy(model, heldout),
+        })
+    return pd.DataFrame(rows), pd.DataFrame(summary), models
+
+
+def navigation_candidates(
+    variants: Sequence[str],
+    n_env: Sequence[int],
+    n_state: Sequence[int],
+    *,
+    rng: np.random.Generator,
+) -> dict[str, DBN]:
+    """Navigation structures (:func:`dbnlab.features.structure.navigation_model`) for every
+    variant and pair of hidden cardinalities, labelled ``"<variant>/env<k>/state<m>"``; the
+    structure's metadata records ``variant``, ``n_env``, ``n_state``."""
+    from dbnlab.features.structure import navigation_model
+
+    out = {}
+    for variant in variants:
+        for ke in n_env:
+            for ks in n_state:
+                model = navigation_model(variant=variant, n_env=int(ke), n_state=int(ks), rng=rng)
+                model.metadata.update(variant=variant, n_env=int(ke), n_state=int(ks))
+                out[f"{variant}/env{int(ke)}/state{int(ks)}"] = model
+    return out
+
+
+def _task_structure(task: tuple[Any, ...]) -> dict[str, Any]:
+    label, template, train, heldout, seq, max_iter, tol, n_init = task
+    model, info = trace_fit(template, train, "exact", rng=np.random.default_rng(seq),
+                            max_iter=max_iter, tol=tol, n_init=n_init)
+    meta = template.metadata
+    return {
+        "candidate": label,
+        "variant": meta.get("variant"),
+        "n_env": meta.get("n_env"),
+        "n_state": meta.get("n_state"),
+        "n_parameters": int(template.n_parameters),
+        "train_ll_per_step": per_step_log_likelihood(model, train),
+        "heldout_ll_per_step": per_step_log_likelihood(model, heldout),
+        "heldout_accuracy_pct": one_step_accuracy(model, heldout),
+        "n_iter": info["n_iter"],
+        "converged": info["converged"],
+        "seconds": info["seconds"],
+    }
+
+
+def compare_structures(
+    candidates: Mapping[str, DBN],
+    train: pd.DataFrame,
+    heldout: pd.DataFrame,
+    *,
+    seed: int,
+    max_iter: int = 30,
+    tol: float = 1e-4,
+    n_init: int = 1,
+    n_jobs: int = 1,
+    progress: bool = False,
+) -> pd.DataFrame:
+    """Learn every candidate by exact EM on ``train``; score it on ``heldout``.
+
+    One row per candidate: ``candidate, variant, n_env, n_state, n_parameters,
+    train_ll_per_step, heldout_ll_per_step, heldout_accuracy_pct, n_iter, converged, seconds``.
+    Every candidate gets its own seed from ``SeedSequence(seed).spawn``; parallel over
+    candidates (``n_jobs``).
+    """
+    from dbnlab.parallel import parallel_map
+
+    seqs = np.random.SeedSequence(seed).spawn(len(candidates))
+    tasks = [(label, model, train, heldout, seq, max_iter, tol, n_init)
+             for (label, model), seq in zip(candidates.items(), seqs)]
+    rows = parallel_map(_task_structure, tasks, n_jobs=n_jobs, desc="structures", progress=progress)
+    return pd.DataFrame(rows)
+
+
+def choose_structure(comparison: pd.DataFrame) -> pd.Series:
+    """The row of :func:`compare_structures` with the highest held-out log-likelihood per step
+    (ties: fewer parameters)."""
+    if comparison.empty:
+        raise ParameterError("no candidate structure to choose from")
+    ranked = comparison.sort_values(["heldout_ll_per_step", "n_parameters"],
+                                    ascending=[False, True], kind="stable")
+    return ranked.iloc[0]
+
+
+# ------------------------------------------------------------------------------------ final model
+def learn_navigation(
+    template: DBN,
+    data: pd.DataFrame,
+    *,
+    method: str = "exact",
+    seed: int,
+    max_iter: int = 30,
+    tol: float = 1e-4,
+    n_init: int = 1,
+    n_particles: int = 500,
+    discretisers: Mapping[str, Any] | None = None,
+    progress: bool = False,
+) -> tuple[DBN, dict[str, Any]]:
+    """Learn ``template`` on all of ``data`` and attach what the decision layer needs.
+
+    The model's metadata gets ``discretisers`` (the JSON object saved with the dataset),
+    ``learning`` (method, seed, iterations, convergence, final log-likelihood per step, runs and
+    rows) and keeps the structure's ``variant`` / ``n_env`` / ``n_state``. The confidence counts
+    (``model.confidence_counts_``) come from the fit.
+    """
+    model, info = trace_fit(template, data, method, rng=np.random.default_rng(seed),
+                            max_iter=max_iter, tol=tol, n_init=n_init, n_particles=n_particles,
+                            progress=progress)
+    if discretisers is not None:
+        model.metadata["discretisers"] = json.loads(json.dumps(discretisers))
+    model.metadata["learning"] = {
+        "method": method,
+        "seed": int(seed),
+        "max_iter": int(max_iter),
+        "n_iter": info["n_iter"],
+        "converged": info["converged"],
+        "seconds": round(info["seconds"], 3),
+        "n_runs": int(len(run_labels(data))),
+        "n_rows": int(len(data)),
+        "log_likelihood_per_step": per_step_log_likelihood(model, data),
+    }
+    return model, info
+
+
+def save_navigation_model(model: DBN, path: str | os.PathLike) -> Path:
+    """Write ``model`` to ``path`` atomically (a temporary file beside it, then a rename)."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{path.stem}.tmp-{os.getpid()}{path.suffix}")
+    try:
+        model.save(tmp)
+        os.replace(tmp, path)
+    finally:
+        if tmp.exists():
+            tmp.unlink()
+    return path
+
+
+def default_template(
+    variant: str | None = None,
+    n_env: int | None = None,
+    n_state: int | None = None,
+    *,
+    rng: np.random.Generator,
+) -> DBN:
+    """The navigation structure learned by default (:data:`DEFAULT_VARIANT` etc. unless
+    given)."""
+    from dbnlab.features.structure import navigation_model
+
+    kwargs: dict[str, Any] = {}
+    variant = variant if variant is not None else DEFAULT_VARIANT
+    n_env = n_env if n_env is not None else DEFAULT_N_ENV
+    n_state = n_state if n_state is not None else DEFAULT_N_STATE
+    if variant is not None:
+        kwargs["variant"] = variant
+    if n_env is not None:
+        kwargs["n_env"] = int(n_env)
+    if n_state is not None:
+        kwargs["n_state"] = int(n_state)
+    model = navigation_model(rng=rng, **kwargs)
+    model.metadata.setdefault("variant", variant)
+    if n_env is not None:
+        model.metadata.setdefault("n_env", int(n_env))
+    if n_state is not None:
+        model.metadata.setdefault("n_state", int(n_state))
+    return model
+
+
+def heldout_split(data: pd.DataFrame, holdout_fraction: float, *, seed: int) -> tuple[pd.DataFrame, pd.DataFrame]:
+    """``(train, heldout)`` rows of ``data`` by :func:`split_runs`."""
+    train_runs, test_runs = split_runs(run_labels(data), holdout_fraction, seed=seed)
+    return select_runs(data, train_runs), select_runs(data, test_runs)
+
+
+def plot_em_history(history: pd.DataFrame, summary: pd.DataFrame | None = None) -> Any:
+    """Log-likelihood per step against the EM iteration, one line per method."""
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(6.5, 4))
+    for method, part in history.groupby("method", sort=False):
+        label = method
+        if summary is not None:
+            row = summary.loc[summary["method"] == method]
+            if not row.empty:
+                label = f"{method} ({row['seconds_per_iter'].iloc[0]:.2f} s/iter)"
+        ax.plot(part["iteration"], part["log_likelihood_per_step"], marker="o", ms=3, label=label)
+    ax.set_xlabel("EM iteration")
+    ax.set_ylabel("training log-likelihood per step (nats)")
+    ax.set_title("EM on the navigation data")
+    ax.legend()
+    fig.tight_layout()
+    return fig
+
+
+def plot_structures(comparison: pd.DataFrame) -> Any:
+    """Held-out log-likelihood per step of every candidate structure (bar per candidate)."""
+    import matplotlib.pyplot as plt
+
+    frame = comparison.sort_values("heldout_ll_per_step", ascending=False)
+    fig, ax = plt.subplots(figsize=(max(6.0, 0.5 * len(frame) + 2), 4))
+    ax.bar(np.arange(len(frame)), frame["heldout_ll_per_step"], color="tab:blue")
+    ax.set_xticks(np.arange(len(frame)), frame["candidate"], rotation=45, ha="right", fontsize=8)
+    ax.set_ylabel("held-out log-likelihood per step (nats)")
+    lo, hi = frame["heldout_ll_per_step"].min(), frame["heldout_ll_per_step"].max()
+    pad = max(0.05 * (hi - lo), 0.05)
+    ax.set_ylim(lo - pad, hi + pad)
+    ax.set_title("structure variants and hidden cardinalities")
+    fig.tight_layout()
+    return fig

@@ -1,0 +1,156 @@
+"""Cross-validation over runs: folds, scoring, same-as-before, baselines, intervals."""
+
+from __future__ import annotations
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from dbnlab.errors import ParameterError
+from dbnlab.experiments import crossval as cvm
+from dbnlab.experiments.crossval import (
+    ClassifierPredictor,
+    SameAsBefore,
+    bootstrap_accuracy,
+    cross_validate,
+    make_folds,
+    same_as_before_accuracy,
+    score_predictions,
+    target_variables,
+)
+
+
+@pytest.mark.parametrize("n_runs,n_folds", [(10, 10), (23, 10), (7, 2), (5, 3)])
+def test_every_run_in_exactly_one_test_fold(n_runs, n_folds):
+    runs = [f"r{i}" for i in range(n_runs)]
+    folds = make_folds(runs, n_folds, seed=11)
+    assert len(folds) == n_folds
+    flat = [r for f in folds for r in f]
+    assert sorted(flat) == sorted(runs)
+    assert len(flat) == len(set(flat))
+    sizes = [len(f) for f in folds]
+    assert max(sizes) - min(sizes) <= 1 and min(sizes) >= 1
+    again = make_folds(runs, n_folds, seed=11)
+    assert all(np.array_equal(a, b) for a, b in zip(folds, again))
+    other = make_folds(runs, n_folds, seed=12)
+    if n_runs > n_folds:
+        assert any(not np.array_equal(a, b) for a, b in zip(folds, other))
+
+
+def test_fold_arguments_checked():
+    with pytest.raises(ParameterError, match="n_folds"):
+        make_folds(["a", "b"], 1, seed=0)
+    with pytest.raises(ParameterError, match="3 runs"):
+        make_folds(["a", "b", "c"], 4, seed=0)
+    with pytest.raises(ParameterError, match="distinct"):
+        make_folds(["a", "a"], 2, seed=0)
+
+
+class _Recorder:
+    """Remembers the runs it was trained on and tested on; predicts state 0."""
+
+    seen: list[tuple[set, set]] = []
+
+    def __init__(self, template):
+        self.template = template
+
+    def fit(self, train, *, rng):
+        self.train_runs = set(train["run"])
+        return self
+
+    def predict(self, test):
+        _Recorder.seen.append((self.train_runs, set(test["run"])))
+        return {v: np.zeros(len(test), dtype=np.int64) for v in target_variables(self.template)}
+
+
+def test_no_run_crosses_folds(template, sticky_data):
+    _Recorder.seen = []
+    res = cross_validate(sticky_data, template, n_folds=4, seed=5,
+                         predictors={"rec": lambda: _Recorder(template)})
+    assert len(_Recorder.seen) == 4
+    all_runs = set(sticky_data["run"])
+    tested = set()
+    for train_runs, test_runs in _Recorder.seen:
+        assert not train_runs & test_runs
+        assert train_runs | test_runs == all_runs
+        assert not tested & test_runs
+        tested |= test_runs
+    assert tested == all_runs
+    assert sorted(np.bincount(res.fold).tolist()) == [3, 3, 3, 3]
+
+
+def test_same_as_before_two_ways_agree(template, sticky_data):
+    data = sticky_data.copy()
+    data.loc[[4, 40, 41], "x"] = pd.NA  # missing values: skipped at t, wrong at t+1
+    res = cross_validate(data, template, n_folds=3, seed=1,
+                         predictors={"same_as_before": lambda: SameAsBefore(template)})
+    from_cv = res.accuracy()["same_as_before"]
+    direct = same_as_before_accuracy(data, target_variables(template))
+    np.testing.assert_allclose(from_cv.to_numpy(), direct.loc[from_cv.index].to_numpy(), atol=1e-12)
+    # the sticky generator keeps a value with probability 0.8 (+ redraws of the same value)
+    assert np.all((direct > 70) & (direct < 100))
+
+
+def test_scoring_skips_run_starts_and_missing():
+    actual = np.array([[0, 1], [0, 1], [1, -1], [2, 0], [2, 0]])
+    predicted = np.array([[0, 1], [0, 0], [1, 0], [-1, 0], [2, 0]])
+    starts, lengths = np.array([0, 3]), np.array([3, 2])
+    correct, counted = score_predictions(actual, predicted, starts, lengths)
+    np.testing.assert_array_equal(counted, [[2, 1], [1, 1]])
+    np.testing.assert_array_equal(correct, [[2, 0], [1, 1]])
+
+
+def test_results_do_not_depend_on_n_jobs(template, sticky_data):
+    preds = {"same_as_before": lambda: SameAsBefore(template),
+             "classifier": lambda: ClassifierPredictor(template)}
+    one = cross_validate(sticky_data, template, n_folds=3, seed=9, predictors=preds, n_jobs=1)
+    two = cross_validate(sticky_data, template, n_folds=3, seed=9, predictors=preds, n_jobs=2)
+    for p in preds:
+        np.testing.assert_array_equal(one.correct[p], two.correct[p])
+    np.testing.assert_array_equal(one.fold, two.fold)
+
+
+def test_classifier_learns_a_deterministic_rule(template, make_sticky):
+    rng = np.random.default_rng(0)
+    data = make_sticky(template, 10, (30, 40), rng=rng, stay=0.3)
+    # y at t is a function of p2 at t: a classifier on the next parameters must find it
+    data["y"] = np.where(data["p2"] == "a", "q0", "q1")
+    res = cross_validate(data, template, n_folds=2, seed=0, predictors={
+        "classifier": lambda: ClassifierPredictor(template),
+        "same_as_before": lambda: SameAsBefore(template)})
+    acc = res.accuracy()
+    assert acc.loc["y", "classifier"] == 100.0
+    assert acc.loc["y", "same_as_before"] < 90.0
+
+
+def test_bootstrap_interval_contains_point():
+    rng = np.random.default_rng(4)
+    counted = rng.integers(20, 60, size=(15, 3))
+    correct = rng.binomial(counted, [0.6, 0.8, 0.95])
+    ref = rng.binomial(counted, 0.5)
+    out = bootstrap_accuracy(correct, counted, rng=np.random.default_rng(1), n_boot=500,
+                             reference=ref)
+    assert out["point"].shape == (4,)
+    assert np.all(out["low"] <= out["point"]) and np.all(out["point"] <= out["high"])
+    assert np.all(out["diff_low"] <= out["diff_point"]) and np.all(out["diff_point"] <= out["diff_high"])
+    np.testing.assert_allclose(out["point"][:3], 100 * correct.sum(0) / counted.sum(0))
+    np.testing.assert_allclose(out["point"][3], out["point"][:3].mean())
+    again = bootstrap_accuracy(correct, counted, rng=np.random.default_rng(1), n_boot=500,
+                               reference=ref)
+    np.testing.assert_array_equal(out["low"], again["low"])
+
+
+def test_no_hidden_and_hmm_structures(template):
+    nh = cvm.no_hidden_model(template)
+    assert nh.hidden == ()
+    assert set(nh.observed) == set(template.observed)
+    assert nh.parents["x"] == (("x", 1),)
+    assert nh.parents["y"] == (("y", 1), ("p2", 0))
+    assert nh.parents["z"] == (("z", 1), ("x", 1))  # observed parent moved to t-1
+    assert nh.roots == template.roots
+    hmm = cvm.flat_hmm_model(template, 5)
+    assert hmm.hidden == (cvm.HMM_STATE,)
+    assert hmm.cardinality(cvm.HMM_STATE) == 5
+    for v in target_variables(template):
+        assert hmm.parents[v] == ((cvm.HMM_STATE, 0),)
+    assert hmm.roots == template.roots

@@ -1,0 +1,89 @@
+"""Table 1 from cross-validated counts: columns, the mean row, intervals, the paper beside."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from dbnlab.experiments.crossval import CVResult
+from dbnlab.experiments.table1 import (
+    MEAN_ROW,
+    PAPER_MEAN_IMPROVEMENT,
+    PAPER_TABLE1,
+    build_table1,
+    metrics,
+    plot_table1,
+    verdict,
+)
+
+REQUIRED = ["variable", "same_as_before_pct", "dbn_pct", "improvement"]
+
+
+def _cv(rates: dict[str, list[float]], n_runs: int = 20, seed: int = 0) -> CVResult:
+    rng = np.random.default_rng(seed)
+    variables = tuple(PAPER_TABLE1)
+    counted = rng.integers(30, 80, size=(n_runs, len(variables)))
+    correct = {p: rng.binomial(counted, np.asarray(r)) for p, r in rates.items()}
+    fold = np.arange(n_runs) % 5
+    return CVResult(variables, np.array([f"r{i}" for i in range(n_runs)], dtype=object), fold,
+                    correct, counted, {p: np.ones(5) for p in rates}, {p: [] for p in rates})
+
+
+@pytest.fixture
+def cv():
+    v = len(PAPER_TABLE1)
+    return _cv({
+        "same_as_before": [0.6] * v,
+        "dbn": [0.75] * (v - 1) + [0.55],
+        "no_hidden": [0.7] * v,
+        "classifier": [0.7] * (v - 2) + [0.95, 0.7],
+    })
+
+
+def test_table_has_required_columns_and_mean_row(cv):
+    table = build_table1(cv, rng=np.random.default_rng(2), n_boot=300)
+    for col in REQUIRED:
+        assert col in table.columns
+    for p in ("no_hidden", "classifier"):
+        assert f"{p}_pct" in table.columns and f"{p}_low" in table.columns
+    for col in ("paper_same_as_before_pct", "paper_dbn_pct", "paper_improvement"):
+        assert col in table.columns
+    assert table["variable"].tolist() == [*PAPER_TABLE1, MEAN_ROW]
+    body = table.iloc[:-1]
+    mean = table.iloc[-1]
+    assert mean["dbn_pct"] == pytest.approx(body["dbn_pct"].mean())
+    assert mean["improvement"] == pytest.approx(body["improvement"].mean())
+    np.testing.assert_allclose(table["improvement"], table["dbn_pct"] - table["same_as_before_pct"])
+    assert mean["paper_improvement"] == PAPER_MEAN_IMPROVEMENT
+    assert body["paper_dbn_pct"].tolist() == [r[2] for r in PAPER_TABLE1.values()]
+
+
+def test_intervals_contain_point_estimates(cv):
+    table = build_table1(cv, rng=np.random.default_rng(2), n_boot=300)
+    for p in ("same_as_before", "dbn", "no_hidden", "classifier"):
+        assert np.all(table[f"{p}_low"] <= table[f"{p}_pct"] + 1e-9)
+        assert np.all(table[f"{p}_pct"] <= table[f"{p}_high"] + 1e-9)
+    assert np.all(table["improvement_low"] <= table["improvement"] + 1e-9)
+    assert np.all(table["improvement"] <= table["improvement_high"] + 1e-9)
+
+
+def test_verdict_names_where_baselines_win(cv):
+    table = build_table1(cv, rng=np.random.default_rng(2), n_boot=200)
+    lines = verdict(table)
+    text = "\n".join(lines)
+    assert "adequacy" in text and "does not beat same-as-before" in text
+    assert "On strategy, classifier per variable beats the DBN" in text
+    assert f"{PAPER_MEAN_IMPROVEMENT:+.1f}" in lines[0]
+    m = metrics(table, cv)
+    assert m["baselines_beating_dbn"]["strategy"] == "classifier"
+    assert m["dbn_beats_same_as_before_on"] == len(PAPER_TABLE1) - 1
+    assert set(m["dbn_pct"]) == {*PAPER_TABLE1, MEAN_ROW}
+
+
+def test_plot(cv):
+    import matplotlib
+
+    matplotlib.use("Agg")
+    table = build_table1(cv, rng=np.random.default_rng(2), n_boot=100)
+    fig = plot_table1(table)
+    assert len(fig.axes) == 1
