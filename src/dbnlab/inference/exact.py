@@ -1,12 +1,647 @@
-"""Exact inference over the joint hidden state of a DBN conditioned on its observed variables."""
+"""Exact inference over the joint hidden state of a DBN, conditioned on its observed variables.
+
+Given the observed columns, a DBN is an input-driven HMM over the joint hidden state ``h`` (all
+hidden variables together, ``K = prod(hidden cardinalities)`` states, joint index in
+``model.hidden`` order, C-order). Every CPD becomes a *factor* of the rows:
+
+- factors of ``h_t`` only (hidden CPDs without lag-1 hidden parents, observed CPDs with hidden
+  parents at t): ``log_cur (T, K)``;
+- factors of ``h_{t-1}`` only (observed CPDs with hidden parents at t-1 only): ``log_prev``;
+- factors of the pair ``(h_{t-1}, h_t)`` (hidden transitions, observed CPDs with hidden parents
+  at both t and t-1): gathered per row on the few hidden variables they involve and expanded to
+  ``(K, K)`` only by blocks of rows, so that memory stays ``O(T K)`` plus one block;
+- factors without hidden parents (root CPDs, ...): a constant per row.
+
+All factors are *gathered* from the CPD tensors with index arrays precomputed once per data set
+(:class:`Layout`), so an EM iteration costs a few vectorised gathers plus the time loop. The time
+loop runs over steps of all runs at once: runs are sorted by length and step ``s`` of every run
+still going is processed together ("time-major" layout).
+
+Forward messages are scaled (each row's potentials are shifted by their maximum in log space,
+each filtered vector is normalised), so nothing underflows at T = 10^6.
+
+Missing values (``-1`` in the encoded data) are marginalised exactly when they are *barren*: no
+present value depends on them (e.g. trailing rows, or a variable without children). A missing
+value that a present value depends on (a parent at t or t-1) raises :class:`DataError` naming
+column, row and run, and points to the particle filter, which handles any pattern.
+
+Hidden-variable columns given as evidence (``hidden_evidence=True`` in
+:func:`dbnlab.model.data.encode`) clamp the joint state at their rows.
+"""
 
 from __future__ import annotations
 
-from typing import Any
+import dataclasses
+from typing import TYPE_CHECKING, Any, NamedTuple
+
+import numpy as np
+import pandas as pd
+
+from dbnlab.errors import DataError, ModelError
+from dbnlab.model.data import Encoded, encode
+
+if TYPE_CHECKING:
+    from dbnlab.model.dbn import DBN
+
+#: Largest number of float64 entries of one block of (rows, K, K) pair potentials.
+BLOCK_ENTRIES = 1 << 23
 
 
-def _pending(*_: Any, **__: Any) -> Any:
-    raise NotImplementedError("exact inference is being written; see issue 3")
+# ---------------------------------------------------------------------------- layout
+@dataclasses.dataclass
+class _Factor:
+    """One CPD evaluated on the rows of one slice (initial: step 0, transition: steps >= 1)."""
+
+    var: str
+    slice: str  # "initial" | "transition"
+    prev_sig: tuple[int, ...]  # hidden positions at lag 1 (sorted)
+    cur_sig: tuple[int, ...]  # hidden positions at lag 0 (sorted), the child included if hidden
+    base: np.ndarray  # (n,) flat CPD index with every hidden axis at state 0
+    off: np.ndarray  # (n_prev_sub * n_cur_sub,) offsets of the hidden sub-states, C order
+    present: np.ndarray | None  # (n,) bool: child value present (None: always)
+    child_stride: int  # 1: the child is the CPD's last axis
+    child_hidden: bool
 
 
-log_likelihood = filter_marginals = smooth_marginals = viterbi = predict_next = _pending
+class Layout:
+    """Index arrays of a data set for a model's structure (independent of the CPD values).
+
+    Rows are kept in *time-major* order: ``tm_rows[i]`` is the data row of time-major position
+    ``i``; step ``s`` occupies positions ``off[s]:off[s+1]`` and holds the runs whose length
+    exceeds ``s``, longest first, so the runs of step ``s`` are a prefix of those of step
+    ``s - 1``. Positions ``0:R`` are the initial slice, ``R:T`` the transitions.
+    """
+
+    def __init__(self, model: DBN, enc: Encoded, *, check_missing: bool = True) -> None:
+        self.model = model
+        self.enc = enc
+        self.hidden = model.hidden
+        self.hidden_pos = {h: i for i, h in enumerate(self.hidden)}
+        self.cards = tuple(model.cardinality(h) for h in self.hidden)
+        self.K = int(np.prod(self.cards)) if self.cards else 1
+        T, R = enc.n_rows, enc.n_runs
+        self.T, self.R = T, R
+        lengths = enc.lengths
+        self.order = np.argsort(-lengths, kind="stable")
+        self.L = int(lengths.max())
+        counts = np.bincount(lengths, minlength=self.L + 1)
+        self.n_step = (R - np.cumsum(counts)[: self.L]).astype(np.int64)  # runs with length > s
+        self.off = np.concatenate([[0], np.cumsum(self.n_step)]).astype(np.int64)
+        step = np.repeat(np.arange(self.L), self.n_step)
+        within = np.arange(T) - self.off[step]
+        self.step = step
+        self.run_pos = self.order[within]  # run position (0..R-1) of each time-major row
+        self.tm_rows = enc.starts[self.run_pos] + step
+        self.tm_prev = (self.off[step[R:] - 1] + within[R:]).astype(np.int64)  # (T-R,)
+        vals = enc.values[self.tm_rows]
+        prev_vals = enc.values[self.tm_rows[R:] - 1]
+        self.factors: list[_Factor] = []
+        for name in model.names:
+            self.factors.append(self._factor(name, "initial", vals[:R], None, check_missing))
+            if T > R:
+                self.factors.append(
+                    self._factor(name, "transition", vals[R:], prev_vals, check_missing)
+                )
+        # Hidden evidence: (slice rows, hidden position, value) for clamped rows.
+        self.evidence: list[tuple[np.ndarray, int, np.ndarray]] = []
+        for h in self.hidden:
+            j = model.index(h)
+            col = vals[:, j]
+            rows = np.flatnonzero(col >= 0)
+            if rows.size:
+                self.evidence.append((rows, self.hidden_pos[h], col[rows]))
+        # Joint-state component table (K, m).
+        if self.cards:
+            self.hstates = np.stack(np.unravel_index(np.arange(self.K), self.cards), axis=1)
+        else:
+            self.hstates = np.zeros((1, 0), dtype=np.int64)
+
+    def rows(self, slice_: str) -> slice:
+        return slice(0, self.R) if slice_ == "initial" else slice(self.R, self.T)
+
+    def _where(self, tm_pos: int, slice_: str) -> str:
+        i = tm_pos + (0 if slice_ == "initial" else self.R)
+        row = int(self.tm_rows[i])
+        return f"row {self.enc.index[row]!r} of run {self.enc.runs[self.run_pos[i]]!r}"
+
+    def _factor(
+        self, name: str, slice_: str, vals: np.ndarray, prev_vals: np.ndarray | None,
+        check_missing: bool,
+    ) -> _Factor:
+        model = self.model
+        if slice_ == "initial":
+            axes = [(p, 0) for p in model.initial_parents[name]] + [(name, 0)]
+            shape = model.initial_shape(name)
+        else:
+            axes = list(model.parents[name]) + [(name, 0)]
+            shape = model.transition_shape(name)
+        strides = np.ones(len(shape), dtype=np.int64)
+        for a in range(len(shape) - 2, -1, -1):
+            strides[a] = strides[a + 1] * shape[a + 1]
+        n = vals.shape[0]
+        base = np.zeros(n, dtype=np.int64)
+        child_hidden = model.variable(name).hidden
+        present = None
+        if not child_hidden:
+            cv = vals[:, model.index(name)]
+            if np.any(cv < 0):
+                present = cv >= 0
+        prev_sig: list[tuple[int, int]] = []
+        cur_sig: list[tuple[int, int]] = []
+        for a, (p, lag) in enumerate(axes):
+            if model.variable(p).hidden:
+                (prev_sig if lag else cur_sig).append((self.hidden_pos[p], int(strides[a])))
+                continue
+            src = prev_vals if lag else vals
+            v = src[:, model.index(p)]
+            miss = v < 0
+            if a < len(axes) - 1 and miss.any():
+                bad = np.flatnonzero(miss if present is None else miss & present)
+                if bad.size and check_missing:
+                    lab = f"{p}[t-1]" if lag else p
+                    raise DataError(
+                        f"column {p!r} is missing at {'the row before ' if lag else ''}"
+                        f"{self._where(int(bad[0]), slice_)}, but {name!r} there depends on it "
+                        f"(parent {lab}); exact inference marginalises only missing values "
+                        "nothing present depends on — use the particle filter "
+                        "(dbnlab.inference.particle / fit(method='particle')) or impute"
+                    )
+            base += np.where(miss, 0, v) * strides[a]
+        prev_sig.sort()
+        cur_sig.sort()
+        psub = [self.cards[i] for i, _ in prev_sig]
+        csub = [self.cards[i] for i, _ in cur_sig]
+        off = np.zeros(int(np.prod(psub + csub)), dtype=np.int64)
+        if psub or csub:
+            grids = np.indices(psub + csub).reshape(len(psub) + len(csub), -1)
+            for g, (_, st) in zip(grids, prev_sig + cur_sig):
+                off += g * st
+        return _Factor(
+            name, slice_, tuple(i for i, _ in prev_sig), tuple(i for i, _ in cur_sig), base, off,
+            present, int(strides[-1]), child_hidden,
+        )
+
+    # -------------------------------------------------------------- helpers on sub-states
+    def bshape(self, sig: tuple[int, ...]) -> list[int]:
+        """Broadcast shape of a sub-state array over the full joint-state axes."""
+        return [c if i in sig else 1 for i, c in enumerate(self.cards)]
+
+    def reduce_to(self, arr: np.ndarray, sig: tuple[int, ...]) -> np.ndarray:
+        """``(n, K)`` joint-state array summed down to ``(n, n_sub)`` over ``sig``'s variables."""
+        n = arr.shape[0]
+        if len(sig) == len(self.cards):
+            return arr.reshape(n, -1)
+        full = arr.reshape((n,) + self.cards)
+        drop = tuple(1 + i for i in range(len(self.cards)) if i not in sig)
+        return full.sum(axis=drop).reshape(n, -1)
+
+    def reduce_pair_to(
+        self, arr: np.ndarray, prev_sig: tuple[int, ...], cur_sig: tuple[int, ...]
+    ) -> np.ndarray:
+        """``(n, K, K)`` pair array summed down to ``(n, n_prev_sub * n_cur_sub)``."""
+        n = arr.shape[0]
+        m = len(self.cards)
+        full = arr.reshape((n,) + self.cards + self.cards)
+        drop = tuple(1 + i for i in range(m) if i not in prev_sig) + tuple(
+            1 + m + i for i in range(m) if i not in cur_sig
+        )
+        return (full.sum(axis=drop) if drop else full).reshape(n, -1)
+
+
+def layout(model: DBN, data: Any, *, hidden_evidence: bool = False, min_length: int = 1) -> Layout:
+    """Validate and encode ``data`` (DataFrame or :class:`Encoded`) and build its :class:`Layout`."""
+    if isinstance(data, Layout):
+        return data
+    enc = encode(model, data, hidden_evidence=hidden_evidence, min_length=min_length)
+    return Layout(model, enc)
+
+
+# ---------------------------------------------------------------------------- potentials
+def _log_tables(model: DBN) -> dict[tuple[str, str], np.ndarray]:
+    with np.errstate(divide="ignore"):
+        out = {}
+        for n in model.names:
+            out[(n, "transition")] = np.log(model.transition[n]).ravel()
+            out[(n, "initial")] = np.log(model.initial[n]).ravel()
+    return out
+
+
+class Potentials(NamedTuple):
+    """Scaled potentials of a data set under a model (time-major rows).
+
+    ``B (T, K)`` = exp(log_cur - shift); ``Bp (T-R, K)`` = exp(log_prev - shift) (or None);
+    ``pair`` the pair groups ``[(prev_sig, cur_sig, log values (T-R, n_sub))]``;
+    ``shift (T,)`` the log constants taken out of each row (constants of hidden-free factors
+    included); the pair blocks' own shifts are added while running.
+    """
+
+    B: np.ndarray
+    Bp: np.ndarray | None
+    pair: list[tuple[tuple[int, ...], tuple[int, ...], np.ndarray]]
+    shift: np.ndarray
+
+
+def _gather(table: np.ndarray, f: _Factor) -> np.ndarray:
+    g = table[f.base[:, None] + f.off[None, :]]
+    if f.present is not None:
+        g = np.where(f.present[:, None], g, 0.0)
+    return g
+
+
+def potentials(lay: Layout, model: DBN, *, only_hidden: bool = False) -> Potentials:
+    """Gather every factor of ``model`` on ``lay``'s rows (see :class:`Potentials`).
+
+    ``only_hidden``: keep the hidden CPDs only (the prior dynamics used by ``predict_next``).
+    """
+    tables = _log_tables(model)
+    T, R, K = lay.T, lay.R, lay.K
+    log_cur = np.zeros((T, K))
+    log_prev = np.zeros((T - R, K)) if T > R else None
+    const = np.zeros(T)
+    groups: dict[tuple[str, tuple[int, ...], tuple[int, ...]], np.ndarray] = {}
+    for f in lay.factors:
+        if only_hidden and not f.child_hidden:
+            continue
+        g = _gather(tables[(f.var, f.slice)], f)
+        key = (f.slice, f.prev_sig, f.cur_sig)
+        if key in groups:
+            groups[key] = groups[key] + g
+        else:
+            groups[key] = g
+    pair = []
+    for (slice_, prev_sig, cur_sig), g in groups.items():
+        rows = lay.rows(slice_)
+        n = g.shape[0]
+        if not prev_sig and not cur_sig:
+            const[rows] += g[:, 0]
+        elif not prev_sig:
+            view = log_cur[rows].reshape((n,) + lay.cards)
+            view += g.reshape([n] + lay.bshape(cur_sig))
+        elif not cur_sig:
+            assert log_prev is not None
+            view = log_prev.reshape((n,) + lay.cards)
+            view += g.reshape([n] + lay.bshape(prev_sig))
+        else:
+            pair.append((prev_sig, cur_sig, g))
+    if not only_hidden:
+        for rows, hpos, val in lay.evidence:
+            bad = lay.hstates[None, :, hpos] != val[:, None]
+            log_cur[rows] = np.where(bad, -np.inf, log_cur[rows])
+    shift = const
+    B = _shift_exp(log_cur, shift)
+    Bp = None
+    if log_prev is not None and np.any(log_prev != 0):
+        Bp = _shift_exp(log_prev, shift[R:])
+    return Potentials(B, Bp, pair, shift)
+
+
+def _shift_exp(logs: np.ndarray, shift: np.ndarray) -> np.ndarray:
+    """exp(logs - row max) in place; adds the row max to ``shift``."""
+    m = logs.max(axis=1)
+    m = np.where(np.isfinite(m), m, 0.0)
+    shift += m
+    logs -= m[:, None]
+    np.exp(logs, out=logs)
+    return logs
+
+
+def _pair_log_block(lay: Layout, pot: Potentials, lo: int, hi: int) -> np.ndarray | None:
+    """Log pair potentials ``(hi-lo, K, K)`` of transition rows ``lo:hi`` (None if no pair)."""
+    if not pot.pair:
+        return None
+    n = hi - lo
+    out = np.zeros((n,) + lay.cards + lay.cards)
+    for prev_sig, cur_sig, g in pot.pair:
+        out += g[lo:hi].reshape([n] + lay.bshape(prev_sig) + lay.bshape(cur_sig))
+    return out.reshape(n, lay.K, lay.K)
+
+
+def _pair_block(lay: Layout, pot: Potentials, lo: int, hi: int) -> tuple[np.ndarray | None, np.ndarray]:
+    """Scaled pair potentials ``P (hi-lo, K, K)`` and their log shifts ``(hi-lo,)``."""
+    L = _pair_log_block(lay, pot, lo, hi)
+    if L is None:
+        return None, np.zeros(hi - lo)
+    m = L.max(axis=(1, 2))
+    m = np.where(np.isfinite(m), m, 0.0)
+    L -= m[:, None, None]
+    np.exp(L, out=L)
+    return L, m
+
+
+def _step_blocks(lay: Layout) -> list[tuple[int, int]]:
+    """Consecutive transition steps ``[s0, s1)`` whose rows fit one pair block."""
+    budget = max(1, BLOCK_ENTRIES // (lay.K * lay.K))
+    blocks = []
+    s = 1
+    while s < lay.L:
+        s1 = s + 1
+        rows = lay.n_step[s]
+        while s1 < lay.L and rows + lay.n_step[s1] <= budget:
+            rows += lay.n_step[s1]
+            s1 += 1
+        blocks.append((s, s1))
+        s = s1
+    return blocks
+
+
+# ---------------------------------------------------------------------------- forward / backward
+class Forward(NamedTuple):
+    alpha: np.ndarray  # (T, K) filtered marginals, time-major
+    log_norm: np.ndarray  # (T,) log of each row's normaliser, shifts included
+    norm: np.ndarray  # (T,) each row's normaliser of the scaled potentials (no shift)
+    ll_runs: np.ndarray  # (R,) log-likelihood of every run (run positions)
+
+
+def forward(lay: Layout, pot: Potentials) -> Forward:
+    """Scaled forward pass: filtered joint-state marginals and log-likelihoods."""
+    T, R = lay.T, lay.R
+    alpha = np.empty((T, lay.K))
+    log_norm = pot.shift.copy()
+    norm = np.empty(T)
+    a0 = pot.B[:R]
+    s0 = a0.sum(axis=1)
+    norm[:R] = s0
+    with np.errstate(divide="ignore", invalid="ignore"):
+        alpha[:R] = a0 / s0[:, None]
+        log_norm[:R] += np.log(s0)
+    for s0_, s1_ in _step_blocks(lay):
+        lo, hi = lay.off[s0_] - R, lay.off[s1_] - R
+        P, pm = _pair_block(lay, pot, lo, hi)
+        log_norm[R + lo : R + hi] += pm
+        for s in range(s0_, s1_):
+            n = lay.n_step[s]
+            a, b = lay.off[s] - R, lay.off[s] - R + n
+            prev = alpha[lay.off[s - 1] : lay.off[s - 1] + n]
+            if pot.Bp is not None:
+                prev = prev * pot.Bp[a:b]
+            if P is None:
+                pred = np.broadcast_to(prev.sum(axis=1, keepdims=True), (n, lay.K))
+            else:
+                pred = np.matmul(prev[:, None, :], P[a - lo : b - lo])[:, 0, :]
+            new = pred * pot.B[R + a : R + b]
+            z = new.sum(axis=1)
+            norm[R + a : R + b] = z
+            with np.errstate(divide="ignore", invalid="ignore"):
+                alpha[R + a : R + b] = new / z[:, None]
+                log_norm[R + a : R + b] += np.log(z)
+    ll_runs = np.bincount(lay.run_pos, weights=log_norm, minlength=R)
+    return Forward(alpha, log_norm, norm, ll_runs)
+
+
+def backward(lay: Layout, pot: Potentials, fw: Forward) -> np.ndarray:
+    """Scaled backward messages ``beta (T, K)`` (time-major), so that alpha * beta = smoothed."""
+    T, R, K = lay.T, lay.R, lay.K
+    beta = np.ones((T, K))
+    blocks = _step_blocks(lay)
+    for s0_, s1_ in reversed(blocks):
+        lo, hi = lay.off[s0_] - R, lay.off[s1_] - R
+        P, _ = _pair_block(lay, pot, lo, hi)
+        for s in range(s1_ - 1, s0_ - 1, -1):
+            n = lay.n_step[s]
+            a, b = lay.off[s] - R, lay.off[s] - R + n
+            rows = slice(R + a, R + b)
+            z = fw.norm[rows]
+            v = beta[rows] * pot.B[rows]
+            if P is None:
+                back = np.broadcast_to(v.sum(axis=1, keepdims=True), (n, K))
+            else:
+                back = np.matmul(P[a - lo : b - lo], v[:, :, None])[:, :, 0]
+            if pot.Bp is not None:
+                back = back * pot.Bp[a:b]
+            beta[lay.off[s - 1] : lay.off[s - 1] + n] = back / z[:, None]
+    return beta
+
+
+def _impossible(lay: Layout, fw: Forward) -> None:
+    bad = np.flatnonzero(~np.isfinite(fw.log_norm))
+    if bad.size:
+        i = int(bad[0])
+        raise DataError(
+            f"the data has probability zero under the model at row "
+            f"{lay.enc.index[int(lay.tm_rows[i])]!r} of run {lay.enc.runs[lay.run_pos[i]]!r}"
+        )
+
+
+def _untime(lay: Layout, arr: np.ndarray) -> np.ndarray:
+    out = np.empty_like(arr)
+    out[lay.tm_rows] = arr
+    return out
+
+
+def _marginals(lay: Layout, joint: np.ndarray) -> dict[str, np.ndarray]:
+    rows = _untime(lay, joint)
+    return {h: lay.reduce_to(rows, (i,)) for i, h in enumerate(lay.hidden)}
+
+
+# ---------------------------------------------------------------------------- public API
+def log_likelihood(model: DBN, data: Any, *, hidden_evidence: bool = False, per_run: bool = False) -> Any:
+    """Natural log of P(all observed columns | model), summed over runs (or ``(R,)`` per run,
+    in the data's run order, with ``per_run=True``). ``-inf`` for impossible data."""
+    lay = layout(model, data, hidden_evidence=hidden_evidence)
+    fw = forward(lay, potentials(lay, model))
+    ll = np.where(np.isnan(fw.ll_runs), -np.inf, fw.ll_runs)
+    return ll if per_run else float(ll.sum())
+
+
+def filter_marginals(model: DBN, data: Any, *, hidden_evidence: bool = False) -> dict[str, np.ndarray]:
+    """``{hidden name: (T, card)}``, row t = P(H_t | rows <= t of its run), data row order."""
+    lay = layout(model, data, hidden_evidence=hidden_evidence)
+    fw = forward(lay, potentials(lay, model))
+    _impossible(lay, fw)
+    return _marginals(lay, fw.alpha)
+
+
+class Posterior(NamedTuple):
+    gamma: np.ndarray  # (T, K) smoothed joint marginals, time-major
+    fw: Forward
+    beta: np.ndarray
+
+
+def posterior(lay: Layout, model: DBN, pot: Potentials | None = None) -> Posterior:
+    pot = potentials(lay, model) if pot is None else pot
+    fw = forward(lay, pot)
+    _impossible(lay, fw)
+    beta = backward(lay, pot, fw)
+    return Posterior(fw.alpha * beta, fw, beta)
+
+
+def smooth_marginals(model: DBN, data: Any, *, hidden_evidence: bool = False) -> dict[str, np.ndarray]:
+    """``{hidden name: (T, card)}``, row t = P(H_t | all rows of its run), data row order."""
+    lay = layout(model, data, hidden_evidence=hidden_evidence)
+    return _marginals(lay, posterior(lay, model).gamma)
+
+
+def smooth_joint(model: DBN, data: Any, *, hidden_evidence: bool = False) -> np.ndarray:
+    """``(T, K)`` smoothed marginals of the joint hidden state (``model.hidden`` order, C order)."""
+    lay = layout(model, data, hidden_evidence=hidden_evidence)
+    return _untime(lay, posterior(lay, model).gamma)
+
+
+def viterbi_codes(model: DBN, data: Any, *, hidden_evidence: bool = False) -> tuple[np.ndarray, float]:
+    """Most probable joint hidden trajectory: joint-state codes ``(T,)`` (data row order) and
+    its log joint probability with the observed data (summed over runs)."""
+    lay = layout(model, data, hidden_evidence=hidden_evidence)
+    pot = potentials(lay, model)
+    T, R, K = lay.T, lay.R, lay.K
+    with np.errstate(divide="ignore"):
+        logB = np.log(pot.B)
+        logBp = None if pot.Bp is None else np.log(pot.Bp)
+    delta = np.empty((T, K))
+    delta[:R] = logB[:R]
+    back = np.zeros((T, K), dtype=np.int64)
+    total_shift = pot.shift.copy()
+    for s0_, s1_ in _step_blocks(lay):
+        lo, hi = lay.off[s0_] - R, lay.off[s1_] - R
+        LP = _pair_log_block(lay, pot, lo, hi)
+        for s in range(s0_, s1_):
+            n = lay.n_step[s]
+            a, b = lay.off[s] - R, lay.off[s] - R + n
+            prev = delta[lay.off[s - 1] : lay.off[s - 1] + n]
+            if logBp is not None:
+                prev = prev + logBp[a:b]
+            if LP is None:
+                cand = np.broadcast_to(prev[:, :, None], (n, K, K))
+            else:
+                cand = prev[:, :, None] + LP[a - lo : b - lo]
+            arg = cand.argmax(axis=1)
+            best = np.take_along_axis(cand, arg[:, None, :], axis=1)[:, 0, :]
+            back[R + a : R + b] = arg
+            delta[R + a : R + b] = best + logB[R + a : R + b]
+    path = np.zeros(T, dtype=np.int64)
+    # Backtrack from the last step; the runs whose last step is s start there.
+    score = 0.0
+    for s in range(lay.L - 1, -1, -1):
+        n = lay.n_step[s]
+        n_next = lay.n_step[s + 1] if s + 1 < lay.L else 0
+        if n > n_next:  # runs whose last step is s
+            last = slice(lay.off[s] + n_next, lay.off[s] + n)
+            path[last] = delta[last].argmax(axis=1)
+            score += float(delta[last].max(axis=1).sum())
+        if n_next:
+            nxt = slice(lay.off[s + 1], lay.off[s + 1] + n_next)
+            path[lay.off[s] : lay.off[s] + n_next] = back[nxt][np.arange(n_next), path[nxt]]
+    score += float(total_shift.sum())
+    return _untime(lay, path), score
+
+
+def viterbi(model: DBN, data: Any, *, hidden_evidence: bool = False) -> pd.DataFrame:
+    """DataFrame aligned with the data (same index), one column per hidden variable, the state
+    names of the most probable joint hidden trajectory of each run."""
+    lay = layout(model, data, hidden_evidence=hidden_evidence)
+    codes, score = viterbi_codes(model, lay)
+    if not np.isfinite(score):
+        fw = forward(lay, potentials(lay, model))
+        _impossible(lay, fw)
+    comps = np.unravel_index(codes, lay.cards) if lay.cards else ()
+    out = {
+        h: pd.Categorical.from_codes(comps[i], categories=list(model.states(h)))
+        for i, h in enumerate(lay.hidden)
+    }
+    return pd.DataFrame(out, index=lay.enc.index)
+
+
+def predict_next(model: DBN, data: Any, *, hidden_evidence: bool = False) -> dict[str, np.ndarray]:
+    """One-step-ahead distributions of every observed variable (see ``DBN.predict_next``).
+
+    Row t of ``out[X]`` is ``P(X_t | rows < t of its run, root variables at t)``; the first row
+    of a run uses the initial slice. Root variables are given at t, so their rows are one-hot on
+    the given value (their CPD where the value is missing). Exact computation needs the hidden
+    variables and every non-root observed variable to have no non-root observed parent in the
+    same slice (otherwise :class:`ModelError`), and the parents it conditions on (roots at t,
+    observed variables at t-1) to be present (otherwise :class:`DataError`).
+    """
+    lay = layout(model, data, hidden_evidence=hidden_evidence)
+    roots = set(model.roots)
+    for n in model.names:
+        if n in roots:
+            continue
+        for slice_, refs in (("transition", model.parents[n]), ("initial",
+                             [(p, 0) for p in model.initial_parents[n]])):
+            for p, lag in refs:
+                if lag == 0 and not model.variable(p).hidden and p not in roots:
+                    raise ModelError(
+                        f"exact predict_next needs every non-root variable's same-slice observed "
+                        f"parents to be roots; {n!r} has {p!r} in the {slice_} slice (the "
+                        "particle filter handles this structure)"
+                    )
+    T, R = lay.T, lay.R
+    pot = potentials(lay, model)
+    fw = forward(lay, pot)
+    _impossible(lay, fw)
+    prior = potentials(lay, model, only_hidden=True)
+    tables = {n: (model.initial[n].ravel(), model.transition[n].ravel()) for n in model.names}
+    out: dict[str, np.ndarray] = {}
+    # Weights over h_0 (initial rows) and over (h_{t-1}, h_t) pairs (transition rows).
+    w0 = prior.B[:R] / prior.B[:R].sum(axis=1, keepdims=True)
+    obs_factors = [f for f in lay.factors if not f.child_hidden and f.var not in roots]
+    res = {f.var: np.zeros((T, model.cardinality(f.var))) for f in obs_factors}
+    for f in obs_factors:
+        if f.slice == "initial":
+            _check_parents_present(lay, f, model)
+            wsub = lay.reduce_to(w0, f.cur_sig)  # (R, n_sub)
+            cpd = _gather_child(tables[f.var][0], f, model.cardinality(f.var))
+            res[f.var][:R] = np.einsum("ns,nsc->nc", wsub, cpd)
+    for s0_, s1_ in _step_blocks(lay):
+        lo, hi = lay.off[s0_] - R, lay.off[s1_] - R
+        P, _ = _pair_block(lay, prior, lo, hi)
+        prev = fw.alpha[lay.tm_prev[lo:hi]]
+        if prior.Bp is not None:
+            prev = prev * prior.Bp[lo:hi]
+        cur = prior.B[R + lo : R + hi]
+        if P is None:
+            W = prev[:, :, None] * cur[:, None, :]
+        else:
+            W = prev[:, :, None] * P * cur[:, None, :]
+        W /= W.sum(axis=(1, 2), keepdims=True)
+        for f in obs_factors:
+            if f.slice != "transition":
+                continue
+            wsub = lay.reduce_pair_to(W, f.prev_sig, f.cur_sig)
+            cpd = _gather_child(tables[f.var][1], f, model.cardinality(f.var), lo, hi)
+            res[f.var][R + lo : R + hi] = np.einsum("ns,nsc->nc", wsub, cpd)
+    for f in obs_factors:
+        if f.slice == "transition":
+            _check_parents_present(lay, f, model)
+    for n in model.observed:
+        if n in roots:
+            card = model.cardinality(n)
+            v = lay.enc.values[lay.tm_rows, model.index(n)]
+            r = np.empty((T, card))
+            r[:R] = model.initial[n]
+            r[R:] = model.transition[n]
+            have = v >= 0
+            r[have] = 0.0
+            r[np.flatnonzero(have), v[have]] = 1.0
+            out[n] = _untime(lay, r)
+        else:
+            out[n] = _untime(lay, res[n])
+    return {n: out[n] for n in model.observed}
+
+
+def _gather_child(
+    table: np.ndarray, f: _Factor, card: int, lo: int = 0, hi: int | None = None
+) -> np.ndarray:
+    """CPD rows ``(n, n_sub, card)`` of factor ``f`` for all values of its (observed) child."""
+    base = f.base[lo:hi]
+    # base includes the child's value: remove it (child stride 1, the last axis).
+    return table[(base - base % card)[:, None, None] + f.off[None, :, None]
+                 + np.arange(card)[None, None, :]]
+
+
+def _check_parents_present(lay: Layout, f: _Factor, model: DBN) -> None:
+    enc = lay.enc
+    rows = lay.tm_rows[lay.rows(f.slice)]
+    refs = ([(p, 0) for p in model.initial_parents[f.var]] if f.slice == "initial"
+            else list(model.parents[f.var]))
+    for p, lag in refs:
+        if model.variable(p).hidden:
+            continue
+        v = enc.values[rows - lag, model.index(p)]
+        bad = np.flatnonzero(v < 0)
+        if bad.size:
+            row = int(rows[bad[0]])
+            raise DataError(
+                f"predict_next for {f.var!r} at row {enc.index[row]!r} needs {p!r} at "
+                f"{'the previous row' if lag else 'that row'}, which is missing (exact "
+                "prediction does not marginalise conditioning values)"
+            )

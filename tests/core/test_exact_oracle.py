@@ -1,0 +1,147 @@
+"""Exact inference equals brute-force enumeration over every hidden sequence (tiny models)."""
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from dbnlab.errors import DataError, ModelError
+from dbnlab.model.data import encode
+
+from . import oracle
+
+TOL = 1e-9
+
+
+def _sample_values(model, T, rng):
+    """One run of observed values (T, n_vars), hidden columns -1, by ancestral sampling."""
+    vals = np.zeros((T, len(model.names)), dtype=np.int64)
+    for t in range(T):
+        order = model.initial_order if t == 0 else model.order
+        for n in order:
+            j = model.index(n)
+            if t == 0:
+                idx = tuple(vals[0, model.index(p)] for p in model.initial_parents[n])
+                p = model.initial[n][idx]
+            else:
+                idx = tuple(vals[t - lag, model.index(q)] for q, lag in model.parents[n])
+                p = model.transition[n][idx]
+            vals[t, j] = rng.choice(len(p), p=p)
+    for h in model.hidden:
+        vals[:, model.index(h)] = -1
+    return vals
+
+
+def _frame(model, runs):
+    cols = {n: [] for n in model.observed}
+    run = []
+    for r, v in enumerate(runs):
+        for n in model.observed:
+            cols[n].extend(pd.array(np.where(v[:, model.index(n)] >= 0, v[:, model.index(n)], -1)
+                                    ).tolist())
+        run.extend([f"r{r}"] * len(v))
+    df = pd.DataFrame({n: pd.array([None if x < 0 else int(x) for x in c], dtype="Int64")
+                       for n, c in cols.items()})
+    df["run"] = run
+    return df
+
+
+def _barren_na(model, v, rng):
+    """Blank some trailing entries of leaf-like patterns: the last row's observed values."""
+    v = v.copy()
+    obs = [model.index(n) for n in model.observed if n not in model.roots]
+    k = int(rng.integers(1, len(obs) + 1))
+    for j in rng.choice(obs, size=k, replace=False):
+        v[-1, j] = -1
+    return v
+
+
+@pytest.mark.parametrize("seed", range(8))
+def test_all_queries_match_enumeration(seed):
+    rng = np.random.default_rng(seed)
+    model = oracle.random_tiny_model(rng)
+    runs = [_sample_values(model, int(rng.integers(2, 6)), rng) for _ in range(3)]
+    runs.append(_sample_values(model, 1, rng))
+    if seed % 2:
+        runs[0] = _barren_na(model, runs[0], rng)
+    df = _frame(model, runs)
+    ll = model.log_likelihood(df)
+    assert ll == pytest.approx(sum(oracle.log_likelihood(model, v) for v in runs), abs=TOL)
+    filt = model.filter(df)
+    smooth = model.smooth(df)
+    pred = model.predict_next(df)
+    path = model.viterbi(df)
+    assert path.index.equals(df.index)
+    row = 0
+    for v in runs:
+        T = len(v)
+        sl = slice(row, row + T)
+        f_ref = oracle.filter_marginals(model, v)
+        s_ref = oracle.smooth_marginals(model, v)
+        for h in model.hidden:
+            np.testing.assert_allclose(filt[h][sl], f_ref[h], atol=TOL, rtol=0)
+            np.testing.assert_allclose(smooth[h][sl], s_ref[h], atol=TOL, rtol=0)
+        p_ref = oracle.predict_next(model, v)
+        for x, ref in p_ref.items():
+            np.testing.assert_allclose(pred[x][sl], ref, atol=TOL, rtol=0)
+        best, _ = oracle.viterbi_score(model, v)
+        ours = np.stack([path[h].cat.codes.to_numpy()[sl] for h in model.hidden], axis=1)
+        mine, _ = oracle.viterbi_score(model, v, hidden_path=ours)
+        assert mine == pytest.approx(best, abs=TOL)
+        row += T
+    # roots: one-hot on the given value
+    u = encode(model, df).values[:, model.index("U")]
+    np.testing.assert_array_equal(pred["U"].argmax(axis=1), u)
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_intra_slice_observed_parents(seed):
+    rng = np.random.default_rng(100 + seed)
+    model = oracle.random_tiny_model(rng, intra_observed=True)
+    runs = [_sample_values(model, 4, rng), _sample_values(model, 3, rng)]
+    df = _frame(model, runs)
+    assert model.log_likelihood(df) == pytest.approx(
+        sum(oracle.log_likelihood(model, v) for v in runs), abs=TOL)
+    smooth = model.smooth(df)
+    ref = oracle.smooth_marginals(model, runs[1])
+    for h in model.hidden:
+        np.testing.assert_allclose(smooth[h][4:], ref[h], atol=TOL, rtol=0)
+
+
+def test_hidden_evidence_clamps_the_state():
+    rng = np.random.default_rng(7)
+    model = oracle.random_tiny_model(rng)
+    v = _sample_values(model, 4, rng)
+    df = _frame(model, [v])
+    h = np.zeros(4, dtype=object)
+    h[:] = None
+    h[2] = "1"
+    df_e = df.assign(H2=h)
+    vv = v.copy()
+    vv[2, model.index("H2")] = 1
+    assert model.log_likelihood(df_e, hidden_evidence=True) == pytest.approx(
+        oracle.log_likelihood(model, vv), abs=TOL)
+    sm = model.smooth(df_e, hidden_evidence=True)
+    np.testing.assert_allclose(sm["H2"][2], [0.0, 1.0], atol=TOL)
+    np.testing.assert_allclose(sm["H1"], oracle.smooth_marginals(model, vv)["H1"], atol=TOL)
+
+
+def test_missing_parent_of_a_present_value_points_to_particles():
+    rng = np.random.default_rng(3)
+    model = oracle.random_tiny_model(rng)
+    v = _sample_values(model, 4, rng)
+    v[1, model.index("U")] = -1  # U is a parent of H1 at t: never barren
+    df = _frame(model, [v])
+    with pytest.raises(DataError, match=r"'U'.*particle"):
+        model.log_likelihood(df)
+
+
+def test_predict_next_refuses_intra_slice_observed_parent():
+    rng = np.random.default_rng(5)
+    for _ in range(20):
+        model = oracle.random_tiny_model(rng, intra_observed=True)
+        if any(lag == 0 and p.startswith("X") for refs in model.parents.values()
+               for p, lag in refs):
+            break
+    df = _frame(model, [_sample_values(model, 3, rng)])
+    with pytest.raises(ModelError, match="predict_next"):
+        model.predict_next(df)
