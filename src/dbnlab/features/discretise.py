@@ -1,0 +1,366 @@
+"""Discretisers: continuous features -> a few ordered states (paper §2.2).
+
+One :class:`Discretiser` per observed variable, of one of four kinds (see
+:mod:`dbnlab.features.variables`):
+
+- ``kmeans``: 1-D k-means (scikit-learn, ``random_state`` derived from the seed and the variable
+  name, 10 initialisations) on the training values, winsorised at their 1st and 99th percentiles
+  so that a handful of outliers cannot claim clusters of their own. The number of clusters K is
+  chosen in 3..6 by an explained-variance elbow: the smallest K whose between-cluster share of the
+  variance ``1 - inertia / total`` reaches :data:`EXPLAINED_VARIANCE` (0.9), else 6. The fit uses
+  a deterministic subsample of at most :data:`SUBSAMPLE` values. States ``q0`` (lowest centre) ..
+  ``q{K-1}`` (highest). A value goes to its nearest centre: the boundaries are the midpoints of
+  neighbouring centres, so values beyond the training range fall in the extreme clusters.
+  A variable whose training data has at most :data:`~dbnlab.features.variables.MAX_LEVELS`
+  distinct values is kept as ``levels`` instead.
+- ``levels``: the distinct training values are the states (named by their shortest repr, e.g.
+  ``"0.06"``), a new value goes to the nearest level. The control parameters.
+- ``steps``: fixed bins (``mission_achieved``: quarters of the path).
+- ``categorical``: a fixed state set; an unknown value is an error.
+
+Every discretiser has ``states`` (ordered low -> high for the numeric kinds) and, for the
+numeric kinds, ``centers`` (one physical value per state: the decision layer maps a chosen
+parameter state back to the value to set) and ``boundaries``. Missing values (NaN) stay missing
+(code -1, NA in frames).
+
+:class:`Discretisers` holds the 19 of a dataset with the feature window they were built with;
+``to_dict()`` is what the learning stage stores in ``model.metadata["discretisers"]`` and
+``Discretisers.from_json`` reads back (a dict or a JSON string).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import tempfile
+import zlib
+from collections.abc import Iterator, Mapping
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pandas as pd
+
+from dbnlab.errors import DataError
+from dbnlab.features import variables as V
+
+FORMAT = "dbnlab-discretisers/1"
+K_RANGE: tuple[int, int] = (3, 6)
+"""Smallest and largest number of k-means clusters."""
+
+EXPLAINED_VARIANCE: float = 0.9
+"""Elbow criterion: the smallest K whose clusters explain this share of the variance."""
+
+SUBSAMPLE: int = 5000
+"""At most this many training values are clustered (a seeded subsample)."""
+
+WINSOR: tuple[float, float] = (1.0, 99.0)
+"""Percentiles at which training values are clipped before clustering."""
+
+KINDS = ("kmeans", "levels", "steps", "categorical")
+
+
+def _level_name(x: float) -> str:
+    if float(x).is_integer():
+        return str(int(x))
+    return repr(float(x))
+
+
+def _seed_for(seed: int, name: str) -> int:
+    return int(np.random.SeedSequence([int(seed), zlib.crc32(name.encode())]).generate_state(1)[0])
+
+
+class Discretiser:
+    """States of one variable (see the module docstring).
+
+    Attributes
+    ----------
+    name, kind
+    states
+        Ordered state names.
+    centers
+        ``(K,)`` representative value of each state (numeric kinds), else ``None``.
+    boundaries
+        ``(K-1,)`` increasing cut points: state k holds ``boundaries[k-1] <= x < boundaries[k]``
+        (numeric kinds), else ``None``.
+    criterion
+        How K was chosen: ``{"k": [...], "explained_variance": [...], "rule": ...}`` for k-means.
+    """
+
+    def __init__(
+        self,
+        name: str,
+        kind: str,
+        states: tuple[str, ...] | list[str],
+        centers: Any = None,
+        boundaries: Any = None,
+        criterion: Mapping[str, Any] | None = None,
+    ) -> None:
+        if kind not in KINDS:
+            raise DataError(f"discretiser of {name!r}: unknown kind {kind!r}; known {list(KINDS)}")
+        self.name = str(name)
+        self.kind = kind
+        self.states = tuple(str(s) for s in states)
+        if not self.states:
+            raise DataError(f"discretiser of {name!r} has no states")
+        self.centers = None if centers is None else np.asarray(centers, dtype=float)
+        self.boundaries = None if boundaries is None else np.asarray(boundaries, dtype=float)
+        if kind != "categorical":
+            if self.centers is None or self.boundaries is None:
+                raise DataError(f"discretiser of {name!r} ({kind}) needs centers and boundaries")
+            if len(self.centers) != len(self.states) or len(self.boundaries) != len(self.states) - 1:
+                raise DataError(
+                    f"discretiser of {name!r}: {len(self.states)} states, {len(self.centers)} "
+                    f"centers, {len(self.boundaries)} boundaries"
+                )
+            if np.any(np.diff(self.boundaries) <= 0):
+                raise DataError(f"discretiser of {name!r}: boundaries not increasing")
+        self.criterion = dict(criterion or {})
+
+    # ------------------------------------------------------------------ fitting
+    @classmethod
+    def fit(cls, name: str, values: Any, *, seed: int, kind: str | None = None) -> Discretiser:
+        """Fit the discretiser of navigation variable ``name`` (kind from
+        :mod:`dbnlab.features.variables` unless given) on training ``values``."""
+        from sklearn.cluster import KMeans
+
+        spec = V.BY_NAME.get(name)
+        kind = kind or (spec.kind if spec is not None else "kmeans")
+        if kind == "categorical":
+            if spec is None or not spec.states:
+                raise DataError(f"categorical variable {name!r} needs a fixed state set")
+            return cls(name, "categorical", spec.states)
+        if kind == "steps":
+            edges = np.asarray(V.MISSION_STEPS, dtype=float)
+            full = np.r_[0.0, edges, 1.0]
+            return cls(name, "steps", V.MISSION_STATES, (full[:-1] + full[1:]) / 2, edges)
+        x = np.asarray(pd.to_numeric(pd.Series(values), errors="coerce"), dtype=float)
+        x = x[np.isfinite(x)]
+        if x.size == 0:
+            raise DataError(f"variable {name!r}: no finite training value to fit a discretiser on")
+        distinct = np.unique(x)
+        if kind == "levels" or distinct.size <= V.MAX_LEVELS:
+            if distinct.size > V.MAX_LEVELS:
+                raise DataError(
+                    f"variable {name!r} has {distinct.size} distinct values; levels keep at most "
+                    f"{V.MAX_LEVELS} (values {distinct[:8].tolist()} ...)"
+                )
+            names = [_level_name(d) for d in distinct]
+            return cls(name, "levels", names, distinct, (distinct[:-1] + distinct[1:]) / 2,
+                       {"rule": f"at most {V.MAX_LEVELS} distinct values: kept as states"})
+        rng = np.random.default_rng(_seed_for(seed, name))
+        sample = x if x.size <= SUBSAMPLE else np.sort(rng.choice(x, size=SUBSAMPLE, replace=False))
+        lo, hi = np.percentile(sample, WINSOR)
+        sample = np.clip(sample, lo, hi)[:, None]
+        total = float(((sample - sample.mean()) ** 2).sum())
+        ks, explained, fits = [], [], []
+        for k in range(K_RANGE[0], K_RANGE[1] + 1):
+            if np.unique(sample).size < k:
+                break
+            km = KMeans(n_clusters=k, n_init=10, random_state=_seed_for(seed, name) % (2**31)).fit(sample)
+            ks.append(k)
+            explained.append(1.0 - float(km.inertia_) / total if total > 0 else 1.0)
+            fits.append(np.sort(km.cluster_centers_[:, 0]))
+        if not ks:  # winsorising left fewer distinct values than K_RANGE[0]
+            centers = np.unique(sample)
+        else:
+            pick = next((i for i, e in enumerate(explained) if e >= EXPLAINED_VARIANCE), len(ks) - 1)
+            centers = fits[pick]
+        centers = np.unique(centers)
+        states = [f"q{i}" for i in range(len(centers))]
+        crit = {
+            "rule": f"smallest K in {K_RANGE[0]}..{K_RANGE[1]} explaining >= {EXPLAINED_VARIANCE} "
+                    "of the variance (else the largest)",
+            "k": ks,
+            "explained_variance": [round(e, 6) for e in explained],
+            "n_train": int(x.size),
+            "winsor": [float(lo), float(hi)],
+        }
+        return cls(name, "kmeans", states, centers, (centers[:-1] + centers[1:]) / 2, crit)
+
+    # ------------------------------------------------------------------ applying
+    @property
+    def cardinality(self) -> int:
+        return len(self.states)
+
+    def codes(self, values: Any) -> np.ndarray:
+        """State indices ``(N,)`` int64 of ``values``, -1 where missing."""
+        if self.kind == "categorical":
+            s = pd.Series(values)
+            obj = s.astype(object).where(s.notna(), None).to_numpy()
+            lookup = {st: i for i, st in enumerate(self.states)}
+            out = np.full(len(obj), -1, dtype=np.int64)
+            for i, val in enumerate(obj):
+                if val is None:
+                    continue
+                code = lookup.get(str(val))
+                if code is None:
+                    raise DataError(
+                        f"variable {self.name!r}: value {val!r} at position {i} is not a state "
+                        f"(states {list(self.states)})"
+                    )
+                out[i] = code
+            return out
+        x = np.asarray(pd.to_numeric(pd.Series(values), errors="coerce"), dtype=float)
+        out = np.searchsorted(self.boundaries, x, side="right").astype(np.int64)
+        return np.where(np.isfinite(x), out, -1)
+
+    def transform(self, values: Any) -> pd.Categorical:
+        """Values as an ordered categorical over :attr:`states` (NA where missing)."""
+        return pd.Categorical.from_codes(self.codes(values), categories=list(self.states), ordered=True)
+
+    def value_of(self, state: str | int) -> float:
+        """The center of a state (by name or index): the physical value it stands for."""
+        if self.centers is None:
+            raise DataError(f"variable {self.name!r} is categorical: its states have no value")
+        if isinstance(state, (int, np.integer)):
+            return float(self.centers[int(state)])
+        try:
+            return float(self.centers[self.states.index(str(state))])
+        except ValueError:
+            raise DataError(f"variable {self.name!r} has no state {state!r} (states {list(self.states)})") from None
+
+    def describe(self) -> list[dict[str, Any]]:
+        """One row per state: name, center, interval ``[low, high)``."""
+        rows = []
+        for i, s in enumerate(self.states):
+            row: dict[str, Any] = {"variable": self.name, "kind": self.kind, "state": s}
+            if self.centers is not None:
+                row["center"] = float(self.centers[i])
+                row["low"] = float(self.boundaries[i - 1]) if i > 0 else -np.inf
+                row["high"] = float(self.boundaries[i]) if i < len(self.boundaries) else np.inf
+            rows.append(row)
+        return rows
+
+    # ------------------------------------------------------------------ JSON
+    def to_dict(self) -> dict[str, Any]:
+        d: dict[str, Any] = {"name": self.name, "kind": self.kind, "states": list(self.states)}
+        if self.centers is not None:
+            d["centers"] = [float(c) for c in self.centers]
+            d["boundaries"] = [float(b) for b in self.boundaries]
+        if self.criterion:
+            d["criterion"] = self.criterion
+        return d
+
+    @classmethod
+    def from_dict(cls, d: Mapping[str, Any]) -> Discretiser:
+        try:
+            return cls(d["name"], d["kind"], d["states"], d.get("centers"), d.get("boundaries"),
+                       d.get("criterion"))
+        except KeyError as err:
+            raise DataError(f"discretiser JSON lacks the field {err.args[0]!r}") from None
+
+    def __eq__(self, other: object) -> bool:
+        return isinstance(other, Discretiser) and self.to_dict() == other.to_dict()
+
+    def __repr__(self) -> str:
+        return f"Discretiser({self.name!r}, {self.kind}, states={list(self.states)})"
+
+
+class Discretisers(Mapping[str, Discretiser]):
+    """The discretisers of the navigation variables and the feature window they go with."""
+
+    def __init__(self, discretisers: Mapping[str, Discretiser], *, window: int, seed: int | None = None) -> None:
+        self._d = dict(discretisers)
+        self.window = int(window)
+        self.seed = seed
+
+    @classmethod
+    def fit(cls, features: pd.DataFrame, *, seed: int, window: int,
+            variables: tuple[str, ...] = V.OBSERVED) -> Discretisers:
+        """Fit one discretiser per variable on training ``features``
+        (:func:`dbnlab.features.extract.compute_features` output)."""
+        missing = [v for v in variables if v not in features.columns]
+        if missing:
+            raise DataError(f"features lack column(s) {missing}")
+        return cls({v: Discretiser.fit(v, features[v], seed=seed) for v in variables},
+                   window=window, seed=seed)
+
+    def __getitem__(self, name: str) -> Discretiser:
+        try:
+            return self._d[name]
+        except KeyError:
+            raise DataError(f"no discretiser for variable {name!r}; have {list(self._d)}") from None
+
+    def __iter__(self) -> Iterator[str]:
+        return iter(self._d)
+
+    def __len__(self) -> int:
+        return len(self._d)
+
+    @property
+    def states(self) -> dict[str, tuple[str, ...]]:
+        return {n: d.states for n, d in self._d.items()}
+
+    @property
+    def cardinalities(self) -> dict[str, int]:
+        return {n: d.cardinality for n, d in self._d.items()}
+
+    def transform(self, features: pd.DataFrame) -> pd.DataFrame:
+        """Discrete rows: ``run`` then one ordered categorical column per variable."""
+        missing = [v for v in self._d if v not in features.columns]
+        if missing:
+            raise DataError(f"features lack column(s) {missing}")
+        out = pd.DataFrame(index=features.index)
+        if "run" in features.columns:
+            out["run"] = features["run"].astype(str).to_numpy()
+        for name, d in self._d.items():
+            out[name] = d.transform(features[name].to_numpy() if d.kind != "categorical" else features[name])
+        return out
+
+    def to_dict(self) -> dict[str, Any]:
+        return {
+            "format": FORMAT,
+            "window": self.window,
+            "seed": self.seed,
+            "variables": [d.to_dict() for d in self._d.values()],
+        }
+
+    def to_json(self) -> str:
+        return json.dumps(self.to_dict(), indent=1, sort_keys=True)
+
+    @classmethod
+    def from_json(cls, data: str | Mapping[str, Any]) -> Discretisers:
+        """From :meth:`to_dict` output or its JSON text (e.g. ``model.metadata["discretisers"]``)."""
+        if isinstance(data, str):
+            try:
+                data = json.loads(data)
+            except json.JSONDecodeError as err:
+                raise DataError(f"discretisers: not JSON ({err})") from None
+        if not isinstance(data, Mapping) or data.get("format") != FORMAT:
+            got = data.get("format") if isinstance(data, Mapping) else type(data).__name__
+            raise DataError(f"discretisers: expected format {FORMAT!r}, got {got!r}")
+        items = [Discretiser.from_dict(d) for d in data["variables"]]
+        return cls({d.name: d for d in items}, window=int(data["window"]), seed=data.get("seed"))
+
+    from_dict = from_json
+
+    def save(self, path: str | os.PathLike) -> Path:
+        """Write :meth:`to_json` atomically."""
+        path = Path(path)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", dir=path.parent)
+        with os.fdopen(fd, "w", encoding="utf-8") as fh:
+            fh.write(self.to_json() + "\n")
+        os.replace(tmp, path)
+        return path
+
+    @classmethod
+    def load(cls, path: str | os.PathLike) -> Discretisers:
+        path = Path(path)
+        if not path.exists():
+            raise DataError(f"{path}: no discretisers file")
+        try:
+            return cls.from_json(path.read_text(encoding="utf-8"))
+        except DataError as err:
+            raise DataError(f"{path}: {err}") from None
+
+    def describe(self) -> pd.DataFrame:
+        """One row per (variable, state): kind, center, interval."""
+        return pd.DataFrame([row for d in self._d.values() for row in d.describe()])
+
+    def __eq__(self, other: object) -> bool:
+        return isinstance(other, Discretisers) and self.to_dict() == other.to_dict()
+
+    def __repr__(self) -> str:
+        return f"Discretisers(window={self.window}, {self.cardinalities})"

@@ -1,0 +1,93 @@
+"""Discretiser properties (dbnlab.features.discretise)."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pandas as pd
+import pytest
+from rawfactory import make_raw
+
+from dbnlab.errors import DataError
+from dbnlab.features import variables as V
+from dbnlab.features.discretise import Discretiser, Discretisers
+from dbnlab.features.extract import compute_features
+
+
+def _bimodal(n=3000, seed=0):
+    rng = np.random.default_rng(seed)
+    return np.r_[rng.normal(0.1, 0.03, n), rng.normal(0.5, 0.05, n), rng.normal(0.9, 0.02, n // 3)]
+
+
+def test_kmeans_states_ordered_low_to_high_and_extremes_clipped():
+    x = _bimodal()
+    d = Discretiser.fit("v", x, seed=1)
+    assert d.kind == "kmeans"
+    assert 3 <= d.cardinality <= 6
+    assert d.states == tuple(f"q{i}" for i in range(d.cardinality))
+    assert np.all(np.diff(d.centers) > 0)
+    codes = d.codes(np.sort(x))
+    assert np.all(np.diff(codes) >= 0)  # monotone in the value
+    assert d.codes([-100.0, 100.0]).tolist() == [0, d.cardinality - 1]
+    assert d.codes([np.nan]).tolist() == [-1]
+    assert d.criterion["k"][0] == 3 and len(d.criterion["explained_variance"]) == len(d.criterion["k"])
+    # nearest centre
+    assert d.codes(d.centers).tolist() == list(range(d.cardinality))
+
+
+def test_fit_is_deterministic_given_seed():
+    x = np.random.default_rng(5).gamma(2.0, 1.0, 20000)
+    a = Discretiser.fit("dv", x, seed=3)
+    b = Discretiser.fit("dv", x, seed=3)
+    assert a == b
+
+
+def test_few_distinct_values_are_kept_as_levels():
+    d = Discretiser.fit("max_v", [0.25, 0.45, 0.45, 0.9, 0.65], seed=0)
+    assert d.kind == "levels"
+    assert d.states == ("0.25", "0.45", "0.65", "0.9")
+    assert d.value_of("0.65") == 0.65
+    assert d.codes([0.3, 0.5, 2.0, 0.0]).tolist() == [0, 1, 3, 0]  # nearest level
+    v = Discretiser.fit("valleys", [1, 2, 2, 3, 5], seed=0)
+    assert v.kind == "levels" and v.states == ("1", "2", "3", "5")
+
+
+def test_categorical_and_steps():
+    d = Discretiser.fit("adequacy", ["good", "shy"], seed=0)
+    assert d.states == ("good", "aggressive", "shy")
+    assert d.codes(["shy", None, "good"]).tolist() == [2, -1, 0]
+    with pytest.raises(DataError, match="'bogus' at position 1 is not a state"):
+        d.codes(["good", "bogus"])
+    m = Discretiser.fit("mission_achieved", [0.0, 1.0], seed=0)
+    assert m.states == V.MISSION_STATES
+    assert m.codes([0.0, 0.2499, 0.25, 0.6, 1.0]).tolist() == [0, 0, 1, 2, 3]
+
+
+def test_json_round_trip_of_all_variables():
+    rng = np.random.default_rng(2)
+    raw = pd.concat([make_raw(60, run_id=f"r{i}", rng=rng, params={
+        "size_growing": [0.0, 0.06, 0.12][i % 3], "security_distance": 0.35, "max_v": [0.25, 0.9][i % 2],
+        "max_w": 0.9, "linearity": 1.0}) for i in range(4)], ignore_index=True)
+    f = compute_features(raw)
+    ds = Discretisers.fit(f, seed=11, window=5)
+    assert list(ds) == list(V.OBSERVED)
+    text = ds.to_json()
+    back = Discretisers.from_json(text)
+    assert back == ds
+    assert Discretisers.from_json(json.loads(text)) == ds
+    pd.testing.assert_frame_equal(back.transform(f), ds.transform(f))
+    out = ds.transform(f)
+    assert list(out.columns) == ["run", *V.OBSERVED]
+    for name in V.OBSERVED:
+        assert list(out[name].cat.categories) == list(ds[name].states)
+    assert ds["size_growing"].states == ("0", "0.06", "0.12")
+
+
+def test_bad_json_is_a_data_error():
+    with pytest.raises(DataError, match="expected format"):
+        Discretisers.from_json({"format": "other"})
+    with pytest.raises(DataError, match="not JSON"):
+        Discretisers.from_json("{nope")
+    with pytest.raises(DataError, match="no finite training value"):
+        Discretiser.fit("v", [np.nan, np.nan], seed=0)
