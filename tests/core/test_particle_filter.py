@@ -5,10 +5,11 @@ from __future__ import annotations
 import numpy as np
 import pandas as pd
 import pytest
-from test_particle_oracle import brute_force, sample_runs, tiny_model, two_hidden_model
 
 from dbnlab.errors import DataError, ParameterError
 from dbnlab.inference.particle import ParticleFilter, particle_filter, run_filter
+
+from .test_particle_oracle import brute_force, sample_runs, tiny_model, two_hidden_model
 
 
 def _hide(model, values, cols):

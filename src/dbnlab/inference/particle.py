@@ -64,7 +64,9 @@ class CompiledCPD:
 
     ``table`` is ``(n_configs, card)``: the CPD with its parent axes flattened in C order, so that
     the row of a parent configuration ``v`` is ``sum(v[k] * strides[k])``. ``parents`` are
-    ``(column, lag)`` pairs in the CPD's parent order.
+    ``(column, lag)`` pairs in the CPD's parent order. ``cum_cols`` ``(card - 1, n_configs)``:
+    the cumulative probabilities of the first ``card - 1`` values, one contiguous row per value
+    (sampling by ``card - 1`` one-dimensional gathers is faster than gathering rows).
     """
 
     col: int
@@ -74,6 +76,7 @@ class CompiledCPD:
     strides: tuple[int, ...]
     table: np.ndarray
     log_table: np.ndarray
+    cum_cols: np.ndarray
 
     @property
     def flat_log(self) -> np.ndarray:
@@ -113,8 +116,9 @@ def compile_model(model: DBN) -> tuple[CompiledSlice, CompiledSlice]:
             table = np.ascontiguousarray(cpd, dtype=float).reshape(-1, card)
             with np.errstate(divide="ignore"):
                 log_table = np.log(table)
+            cum_cols = np.ascontiguousarray(np.cumsum(table, axis=1)[:, :-1].T)
             cpds.append(CompiledCPD(idx[name], card, parents, pcards, _c_strides(pcards),
-                                    table, log_table))
+                                    table, log_table, cum_cols))
         slices.append(CompiledSlice(tuple(cpds)))
     return slices[0], slices[1]
 
@@ -216,6 +220,22 @@ def signature_codes(
     return code
 
 
+_RUN_CACHE: dict[tuple[int, int], np.ndarray] = {}
+
+
+def _run_index(r: int, n: int) -> np.ndarray:
+    """``(r * n,)`` the run of every particle (cached: read only)."""
+    key = (r, n)
+    out = _RUN_CACHE.get(key)
+    if out is None:
+        if len(_RUN_CACHE) > 64:
+            _RUN_CACHE.clear()
+        out = np.repeat(np.arange(r), n)
+        out.flags.writeable = False
+        _RUN_CACHE[key] = out
+    return out
+
+
 def propagate(
     plan: Plan,
     prev: np.ndarray | None,
@@ -254,7 +274,7 @@ def propagate(
     """
     r = obs.shape[0]
     p = r * n
-    run = np.repeat(np.arange(r), n)
+    run = _run_index(r, n)
     new = np.empty((p, n_state), dtype=dtype)
     log_g = np.zeros(p)
     log_c = np.zeros(r)
@@ -283,16 +303,15 @@ def propagate(
             for col, lag, stride in st.lat_parents:
                 src = new if lag == 0 else prev
                 cfg = cfg + src[:, pos[col]].astype(np.int64) * stride  # type: ignore[index]
-            rows = cpd.table[cfg]
-            cs = np.cumsum(rows, axis=1)
-            u = rng.random(p) * cs[:, -1]
-            draw = (cs <= u[:, None]).sum(axis=1)
-            np.minimum(draw, cpd.card - 1, out=draw)
+            u = rng.random(p)
+            draw = np.zeros(p, dtype=np.int64)
+            for cum in cpd.cum_cols:
+                draw += cum[cfg] <= u
             y = obs[:, cpd.col][run]
             clamped = y >= 0
             if clamped.any():
                 val = np.where(clamped, y, draw)
-                lp = np.log(rows[np.arange(p), np.maximum(y, 0)])
+                lp = cpd.flat_log[cfg * cpd.card + np.maximum(y, 0)]
                 log_g += np.where(clamped, lp, 0.0)
             else:
                 val = draw

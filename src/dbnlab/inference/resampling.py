@@ -153,11 +153,21 @@ def stratified(weights: np.ndarray, m: int, *, rng: np.random.Generator) -> np.n
 
 
 def systematic(weights: np.ndarray, m: int, *, rng: np.random.Generator) -> np.ndarray:
-    """One uniform shared by all strata: ``u_k = (k + U) / m``."""
+    """One uniform shared by all strata: ``u_k = (k + U) / m`` (computed as offspring counts)."""
     w, flat = _rows(weights)
     m = _check_m(m)
-    u = (np.arange(m)[None, :] + rng.random(size=(w.shape[0], 1))) / m
-    a = inverse_cdf(u, w)
+    r, n = w.shape
+    shift = rng.random(size=(r, 1))
+    # offspring counts without a search: #{k : (k + U) / m < c} = clip(ceil(c m - U), 0, m)
+    cs = np.cumsum(w, axis=1)
+    total = cs[:, -1:]
+    if np.any(total <= 0):
+        raise ParameterError("resampling weights must be finite, non-negative and not all zero")
+    cs = cs / total
+    cs[:, -1] = 1.0
+    f = np.clip(np.ceil(cs * m - shift), 0, m).astype(np.int64)
+    counts = np.diff(f, axis=1, prepend=0)
+    a = np.repeat(np.tile(np.arange(n), r), counts.ravel()).reshape(r, m)
     return a[0] if flat else a
 
 
