@@ -1,0 +1,45 @@
+"""``dbnlab learn``: learn the navigation DBN from a discrete dataset and save it."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+import numpy as np
+
+
+def learn_command(args: argparse.Namespace) -> int:
+    """``dbnlab learn --data DIR --out MODEL [--method exact|particle] [--variant V]
+    [--max-iter N] --seed S``.
+
+    Reads ``navigation.parquet`` (and its discretisers) from ``DIR`` or ``DIR/processed``, learns
+    the default structure (or ``--variant``) on every run with the chosen EM, and writes the model
+    with its discretisers and confidence counts to ``MODEL`` atomically. The same functions as
+    notebook 04 (:mod:`dbnlab.experiments.learning`).
+    """
+    from dbnlab.experiments.learning import (
+        default_template,
+        learn_navigation,
+        load_dataset,
+        save_navigation_model,
+    )
+
+    data, discretisers = load_dataset(args.data)
+    seeds = np.random.SeedSequence(args.seed).spawn(2)
+    template = default_template(args.variant, rng=np.random.default_rng(seeds[0]))
+    fit_seed = int(seeds[1].generate_state(1)[0])
+    model, info = learn_navigation(
+        template, data, method=args.method, seed=fit_seed, max_iter=args.max_iter,
+        discretisers=discretisers, progress=sys.stderr.isatty(),
+    )
+    model.metadata["learning"]["cli_seed"] = int(args.seed)
+    path = save_navigation_model(model, Path(args.out))
+    status = "converged" if info["converged"] else "stopped"
+    print(
+        f"learned {model!r} by {args.method} EM on {len(data)} rows: {status} after "
+        f"{info['n_iter']} iterations ({info['seconds_per_iter']:.2f} s/iteration), "
+        f"log-likelihood {model.metadata['learning']['log_likelihood_per_step']:.4f} per step; "
+        f"wrote {path}"
+    )
+    return 0

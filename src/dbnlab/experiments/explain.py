@@ -1,0 +1,190 @@
+"""What the hidden variables discovered: Viterbi trajectories and profiles of hidden states.
+
+The learned model *explains* a run by its most probable hidden trajectory (``model.viterbi``,
+paper §2.1). This module turns that into things a reader can name:
+
+- :func:`hidden_state_profiles` -- for every state of every hidden variable, how often the
+  Viterbi path is in it, the observed values it makes likely (the values whose frequency at the
+  steps in that state most exceeds their overall frequency: ``P(value | state)`` and the lift
+  ``P(value | state) / P(value)``), and the zones of the map where it occurs;
+- :func:`plot_viterbi_timeline` -- one run's hidden trajectory over its timeline, with the zones
+  and a few observed variables beneath;
+- :func:`zones_for` -- the ground-truth zone under the robot at every row of the dataset, read
+  from the raw logs' ``truth_zone`` column. It serves this analysis only; no model reads it.
+"""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pandas as pd
+
+from dbnlab.errors import DataError
+from dbnlab.experiments.crossval import observed_frame
+from dbnlab.model.data import RUN_COLUMN
+from dbnlab.model.dbn import DBN
+
+ZONE_COLUMN = "truth_zone"
+
+
+def zones_for(data: pd.DataFrame, raw_dir: str | os.PathLike) -> pd.Series:
+    """The raw logs' ``truth_zone`` at every row of ``data`` (aligned on ``run`` and ``t``).
+
+    ``raw_dir`` holds ``<run>.parquet`` files (or a ``raw/`` folder of them). Rows whose tick is
+    not in the raw log get NA. Needs the dataset's ``t`` column.
+    """
+    if "t" not in data.columns:
+        raise DataError("aligning zones with the dataset needs its 't' column")
+    root = Path(raw_dir)
+    folder = root / "raw" if (root / "raw").is_dir() else root
+    out = pd.Series(pd.NA, index=data.index, dtype=object, name=ZONE_COLUMN)
+    for run, rows in data.groupby(RUN_COLUMN, sort=False).groups.items():
+        path = folder / f"{run}.parquet"
+        if not path.is_file():
+            continue
+        raw = pd.read_parquet(path, columns=["t", ZONE_COLUMN])
+        ticks = dict(zip(np.round(raw["t"].to_numpy(float) * 1000).astype(np.int64),
+                         raw[ZONE_COLUMN].astype(object)))
+        keys = np.round(data.loc[rows, "t"].to_numpy(float) * 1000).astype(np.int64)
+        out.loc[rows] = [ticks.get(int(k), pd.NA) for k in keys]
+    return out
+
+
+def viterbi_codes(model: DBN, path: pd.DataFrame) -> dict[str, np.ndarray]:
+    """``{hidden name: int (T,)}`` state indices of a ``model.viterbi`` frame (-1 if missing)."""
+    out = {}
+    for h in model.hidden:
+        cat = pd.Categorical(path[h].astype(object), categories=list(model.states(h)))
+        out[h] = np.asarray(cat.codes, dtype=np.int64)
+    return out
+
+
+def hidden_state_profiles(
+    model: DBN,
+    data: pd.DataFrame,
+    path: pd.DataFrame,
+    *,
+    zones: pd.Series | None = None,
+    variables: Sequence[str] | None = None,
+    top: int = 4,
+    min_lift: float = 1.25,
+) -> pd.DataFrame:
+    """One row per (hidden variable, state) of the Viterbi path ``path`` over ``data``.
+
+    Columns: ``hidden, state, steps, share_pct``, ``likely`` (up to ``top`` observed values with
+    the largest lift >= ``min_lift``, as ``"var=value p% xlift"``), ``zones`` (the zone shares at
+    the steps in that state, largest first) and ``zone_<name>_pct`` per zone when ``zones`` is
+    given. ``variables``: the observed variables to profile (default: the non-root ones).
+    """
+    frame = observed_frame(model, data)
+    if len(path) != len(frame):
+        raise DataError(f"the Viterbi path has {len(path)} rows, the data {len(frame)}")
+    codes = viterbi_codes(model, path)
+    roots = set(model.roots)
+    variables = list(variables or [v for v in model.observed if v not in roots])
+    obs = {v: frame[v].astype(object).to_numpy() for v in variables}
+    zone_values = None if zones is None else zones.astype(object).to_numpy()
+    zone_names = [] if zone_values is None else sorted(
+        {z for z in zone_values if isinstance(z, str) and z}
+    )
+    rows = []
+    for h, hc in codes.items():
+        for k, state in enumerate(model.states(h)):
+            mask = hc == k
+            n = int(mask.sum())
+            row: dict[str, Any] = {"hidden": h, "state": state, "steps": n,
+                                   "share_pct": 100.0 * n / max(len(hc), 1)}
+            found = []
+            if n:
+                for v in variables:
+                    values = obs[v]
+                    known = pd.notna(values)
+                    overall = pd.Series(values[known]).value_counts(normalize=True)
+                    sel = mask & known
+                    if not sel.any():
+                        continue
+                    here = pd.Series(values[sel]).value_counts(normalize=True)
+                    lift = here / overall.loc[here.index]
+                    best = lift.idxmax()
+                    if lift[best] >= min_lift:
+                        found.append((float(lift[best]), f"{v}={best} {100 * here[best]:.0f}% x{lift[best]:.1f}"))
+            found.sort(key=lambda x: -x[0])
+            row["likely"] = "; ".join(s for _, s in found[:top])
+            if zone_values is not None:
+                zs = pd.Series(zone_values[mask]).dropna()
+                zs = zs[zs.astype(str) != ""]
+                shares = zs.value_counts(normalize=True)
+                row["zones"] = ", ".join(f"{z} {100 * p:.0f}%" for z, p in shares.items())
+                for z in zone_names:
+                    row[f"zone_{z}_pct"] = 100.0 * float(shares.get(z, 0.0))
+            rows.append(row)
+    return pd.DataFrame(rows)
+
+
+def plot_viterbi_timeline(
+    model: DBN,
+    run_data: pd.DataFrame,
+    run_path: pd.DataFrame,
+    *,
+    zones: pd.Series | None = None,
+    variables: Sequence[str] = ("v", "obstacle_distance", "strategy", "adequacy"),
+    title: str | None = None,
+) -> Any:
+    """One run: its Viterbi hidden trajectory (one band per hidden variable, a colour per
+    state), the zones (when given) and a few observed variables, over time (s, from the ``t``
+    column, else 0.4 s per step). Returns the matplotlib figure."""
+    import matplotlib.pyplot as plt
+    from matplotlib.colors import ListedColormap
+
+    variables = [v for v in variables if v in run_data.columns]
+    times = (run_data["t"].to_numpy(float) if "t" in run_data.columns
+             else 0.4 * np.arange(len(run_data)))
+    codes = viterbi_codes(model, run_path)
+    bands: list[tuple[str, np.ndarray, list[str]]] = []
+    for h, c in codes.items():
+        bands.append((h, c, list(model.states(h))))
+    if zones is not None:
+        z = zones.astype(object).fillna("").to_numpy()
+        names = sorted({s for s in z if s})
+        lookup = {s: i for i, s in enumerate(names)}
+        bands.append(("zone (truth)", np.array([lookup.get(s, -1) for s in z]), names))
+    for v in variables:
+        states = list(model.states(v))
+        cat = pd.Categorical(run_data[v].astype(object), categories=states)
+        bands.append((v, np.asarray(cat.codes, dtype=np.int64), states))
+    fig, axes = plt.subplots(len(bands), 1, figsize=(10, 0.75 * len(bands) + 1.2), sharex=True,
+                             squeeze=False)
+    edges = np.concatenate([times, [times[-1] + (times[-1] - times[-2] if len(times) > 1 else 0.4)]])
+    for ax, (label, c, states) in zip(axes[:, 0], bands):
+        base = plt.get_cmap("tab10" if len(states) <= 10 else "tab20")
+        cmap = ListedColormap([base(i % base.N) for i in range(max(len(states), 1))])
+        masked = np.ma.masked_less(c.astype(float), 0)
+        ax.pcolormesh(edges, [0, 1], masked[None, :], cmap=cmap, vmin=-0.5,
+                      vmax=len(states) - 0.5, shading="flat")
+        ax.set_yticks([])
+        ax.set_ylabel(label, rotation=0, ha="right", va="center", fontsize=8)
+        present = sorted({int(i) for i in c if i >= 0})
+        handles = [plt.Rectangle((0, 0), 1, 1, color=cmap(i)) for i in present]
+        ax.legend(handles, [states[i] for i in present], loc="center left",
+                  bbox_to_anchor=(1.0, 0.5), fontsize=6, ncol=min(len(present), 6) or 1,
+                  frameon=False)
+    axes[-1, 0].set_xlabel("time (s)")
+    fig.suptitle(title or "Viterbi hidden trajectory")
+    fig.tight_layout()
+    return fig
+
+
+def viterbi_timelines(model: DBN, path: pd.DataFrame, run_data: pd.DataFrame) -> dict[str, Any]:
+    """Extra scalar timelines for a run's recording: ``{"viterbi/<hidden>": (T,) state index}``
+    plus ``"time_s"``, ready for the navigation recording hook."""
+    codes = viterbi_codes(model, path)
+    times = (run_data["t"].to_numpy(float) if "t" in run_data.columns
+             else 0.4 * np.arange(len(run_data)))
+    out: dict[str, Any] = {"time_s": times}
+    for h, c in codes.items():
+        out[f"viterbi/{h}"] = c.astype(float)
+    return out
