@@ -1,0 +1,299 @@
+"""The structure of the navigation DBN, as data (paper §2.3, Figures 2-4).
+
+Functional links between the four sets of :mod:`dbnlab.features.variables` (Figure 2):
+
+- (a) the environment at t and t-1 acts on the robot and mission variables;
+- (b) the parameters at t and t-1 act on the robot and mission variables;
+- (c) every variable but the parameters depends on its own previous value (one variable to
+  itself, not set to set);
+- (d) the robot state acts on the perceived environment (at the next step: within a slice it
+  would close a cycle with (a)).
+
+As-is, (a)-(d) give every robot and mission variable 21 parents, tables of ~10^14 entries: the
+model does not fit in memory (§5.3). Two hidden variables (Figure 3) take the links over:
+``hidden_env`` compresses the environment (3a), ``hidden_state`` abstracts robot state and mission
+(3b). The paper's figures are not available and the text leaves two choices open; the variants
+below build the alternatives:
+
+``cause`` (default)
+    ``hidden_env`` is a cause of the five environment variables:
+    ``hidden_env[t] <- hidden_env[t-1], hidden_state[t-1]`` (c, d);
+    ``E_i[t] <- hidden_env[t], E_i[t-1]`` (3a, c);
+    ``hidden_state[t] <- hidden_state[t-1], hidden_env[t], P[t]`` (a, b, c);
+    robot and mission ``X[t] <- hidden_state[t], X[t-1]`` (3b, c).
+``summary``
+    ``hidden_env`` summarises the environment variables, which are its parents:
+    ``hidden_env[t] <- E_1..E_5[t], hidden_env[t-1]``; ``E_i[t] <- E_i[t-1], hidden_state[t-1]``
+    (c, d); the rest as in ``cause``.
+``cause-lag``
+    as ``cause``, and ``hidden_state`` also takes ``hidden_env[t-1]``: the environment at both
+    steps explicitly (Figure 2a's "value or change of value").
+``flat``
+    no hidden variable, the links (a)-(d) as they are: only for the table sizes (§5.3), too large
+    to build.
+
+The parameters at t-1 (Figure 2b) reach the robot and mission through ``hidden_state[t-1]``;
+giving them to ``hidden_state[t]`` directly would multiply its table by 432. Hidden
+cardinalities are parameters (default 4 x 5 = 20 joint states, small for exact inference).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from collections.abc import Mapping
+from typing import Any
+
+import numpy as np
+import pandas as pd
+
+from dbnlab.errors import ModelError
+from dbnlab.features import variables as V
+from dbnlab.model.dbn import DBN, Variable
+
+N_ENV: int = 4
+"""Default cardinality of ``hidden_env``."""
+
+N_STATE: int = 5
+"""Default cardinality of ``hidden_state``."""
+
+DEFAULT_VARIANT = "cause"
+
+
+@dataclasses.dataclass(frozen=True)
+class Variant:
+    """One structure: how the hidden environment variable relates to the environment set
+    (``"cause"``, ``"summary"`` or ``None`` for no hidden variables) and the lags of
+    ``hidden_env`` among ``hidden_state``'s parents."""
+
+    name: str
+    env_role: str | None
+    state_env_lags: tuple[int, ...]
+    description: str
+
+    @property
+    def hidden(self) -> bool:
+        return self.env_role is not None
+
+
+VARIANTS: dict[str, Variant] = {
+    "cause": Variant("cause", "cause", (0,), "hidden environment causes the 5 environment variables"),
+    "summary": Variant("summary", "summary", (0,), "hidden environment summarises the 5 environment variables"),
+    "cause-lag": Variant("cause-lag", "cause", (0, 1), "as cause; hidden state also reads hidden_env[t-1]"),
+    "flat": Variant("flat", None, (), "Figure 2 links without hidden variables (too large to build)"),
+}
+"""The structure variants, by name."""
+
+BUILDABLE: tuple[str, ...] = tuple(n for n, v in VARIANTS.items() if v.hidden)
+
+
+def variant(name: str) -> Variant:
+    """The :class:`Variant` called ``name`` (``ModelError`` naming the known ones otherwise)."""
+    try:
+        return VARIANTS[name]
+    except KeyError:
+        raise ModelError(f"unknown structure variant {name!r}; known: {list(VARIANTS)}") from None
+
+
+def parents(name: str = DEFAULT_VARIANT) -> dict[str, list[tuple[str, int]]]:
+    """Transition-slice parents ``{variable: [(parent, lag), ...]}`` of a variant (hidden
+    variables included for the hidden variants). The initial slice keeps the lag-0 parents."""
+    var = variant(name)
+    P, E, R, M = V.PARAMETERS, V.ENVIRONMENT, V.ROBOT, V.MISSION
+    H_E, H_S = V.HIDDEN_ENV, V.HIDDEN_STATE
+    pa: dict[str, list[tuple[str, int]]] = {p: [] for p in P}
+    if var.env_role is None:
+        for e in E:
+            pa[e] = [(e, 1)] + [(r, 1) for r in R]
+        for x in (*R, *M):
+            pa[x] = ([(e, 0) for e in E] + [(e, 1) for e in E] + [(p, 0) for p in P]
+                     + [(p, 1) for p in P] + [(x, 1)])
+        return pa
+    if var.env_role == "cause":
+        pa[H_E] = [(H_E, 1), (H_S, 1)]
+        for e in E:
+            pa[e] = [(H_E, 0), (e, 1)]
+    else:
+        pa[H_E] = [(e, 0) for e in E] + [(H_E, 1)]
+        for e in E:
+            pa[e] = [(e, 1), (H_S, 1)]
+    pa[H_S] = [(H_S, 1)] + [(H_E, lag) for lag in var.state_env_lags] + [(p, 0) for p in P]
+    for x in (*R, *M):
+        pa[x] = [(H_S, 0), (x, 1)]
+    return pa
+
+
+def _sorted_states(values: pd.Series) -> tuple[str, ...]:
+    if isinstance(values.dtype, pd.CategoricalDtype):
+        return tuple(str(c) for c in values.cat.categories)
+    uniq = [str(u) for u in pd.unique(values.dropna())]
+
+    def key(s: str) -> tuple[int, float, str]:
+        try:
+            return (0, float(s), s)
+        except ValueError:
+            return (1, 0.0, s)
+
+    return tuple(sorted(uniq, key=key))
+
+
+def default_states() -> dict[str, tuple[str, ...]]:
+    """States used when no data is given: the simulator's parameter levels, 5 k-means states for
+    the scalars, the fixed sets of the others."""
+    from dbnlab.features.discretise import _level_name
+    from dbnlab.navigation.params import PARAMETERS as LEVELS
+
+    out: dict[str, tuple[str, ...]] = {}
+    for v in V.VARIABLES:
+        if v.states:
+            out[v.name] = v.states
+        elif v.kind == "levels":
+            out[v.name] = tuple(_level_name(x) for x in LEVELS[v.name])
+        else:
+            out[v.name] = tuple(f"q{i}" for i in range(5))
+    return out
+
+
+def observed_states(states_from: Any = None) -> dict[str, tuple[str, ...]]:
+    """The state names of the 19 observed variables from fitted discretisers
+    (:class:`~dbnlab.features.discretise.Discretisers` or their JSON dict), a discrete dataset
+    (categorical columns keep their category order; other columns sorted, numerically where
+    possible), a mapping ``{name: states}``, or ``None`` (:func:`default_states`)."""
+    from dbnlab.features.discretise import FORMAT, Discretisers
+
+    if states_from is None:
+        return default_states()
+    if isinstance(states_from, Mapping) and states_from.get("format") == FORMAT:
+        states_from = Discretisers.from_json(states_from)
+    if isinstance(states_from, Discretisers):
+        table = states_from.states
+    elif isinstance(states_from, pd.DataFrame):
+        table = {n: _sorted_states(states_from[n]) for n in V.OBSERVED if n in states_from.columns}
+    elif isinstance(states_from, Mapping):
+        table = {str(k): tuple(str(s) for s in v) for k, v in states_from.items()}
+    else:
+        raise ModelError(
+            f"states_from must be Discretisers, a DataFrame, a mapping or None, got {type(states_from).__name__}"
+        )
+    missing = [n for n in V.OBSERVED if n not in table]
+    if missing:
+        raise ModelError(f"no states for observed variable(s) {missing}")
+    empty = [n for n in V.OBSERVED if len(table[n]) == 0]
+    if empty:
+        raise ModelError(f"variable(s) {empty} have no states")
+    return {n: tuple(table[n]) for n in V.OBSERVED}
+
+
+def navigation_variables(states: Mapping[str, tuple[str, ...]], *, n_env: int = N_ENV,
+                         n_state: int = N_STATE, hidden: bool = True) -> list[Variable]:
+    """dbnlab :class:`~dbnlab.model.Variable` objects: the observed ones in model order, then
+    the hidden ones (states ``e0..``, ``s0..``)."""
+    for label, n in (("n_env", n_env), ("n_state", n_state)):
+        if not isinstance(n, (int, np.integer)) or n < 1:
+            raise ModelError(f"{label} must be a positive integer, got {n!r}")
+    out = [Variable(n, states[n]) for n in V.OBSERVED]
+    if hidden:
+        out.append(Variable(V.HIDDEN_ENV, tuple(f"e{i}" for i in range(n_env)), hidden=True))
+        out.append(Variable(V.HIDDEN_STATE, tuple(f"s{i}" for i in range(n_state)), hidden=True))
+    return out
+
+
+def table_sizes(name: str = DEFAULT_VARIANT, states_from: Any = None, *, n_env: int = N_ENV,
+                n_state: int = N_STATE) -> dict[str, int]:
+    """CPD entries per variable (transition + initial slice, exact integers), computed from the
+    structure without allocating anything -- also for ``flat``."""
+    var = variant(name)
+    card = {n: len(s) for n, s in observed_states(states_from).items()}
+    if var.hidden:
+        card[V.HIDDEN_ENV], card[V.HIDDEN_STATE] = int(n_env), int(n_state)
+    out: dict[str, int] = {}
+    for child, refs in parents(name).items():
+        trans = math.prod(card[p] for p, _ in refs) * card[child]
+        init = math.prod(card[p] for p, lag in refs if lag == 0) * card[child]
+        out[child] = trans + init
+    return out
+
+
+def memory_comparison(states_from: Any = None, *, n_env: int = N_ENV, n_state: int = N_STATE) -> pd.DataFrame:
+    """§5.3's memory argument in numbers: one row per variant with the number of CPD entries, the
+    largest table, float64 bytes, the joint hidden state, and the ratio to ``flat``."""
+    rows = []
+    flat_total = sum(table_sizes("flat", states_from).values())
+    for name, var in VARIANTS.items():
+        sizes = table_sizes(name, states_from, n_env=n_env, n_state=n_state)
+        total = sum(sizes.values())
+        biggest = max(sizes, key=lambda k: sizes[k])
+        rows.append({
+            "variant": name,
+            "hidden": var.hidden,
+            "joint_hidden_states": n_env * n_state if var.hidden else 0,
+            "cpd_entries": total,
+            "largest_table": biggest,
+            "largest_entries": sizes[biggest],
+            "float64_bytes": 8 * total,
+            "fraction_of_flat": total / flat_total,
+        })
+    return pd.DataFrame(rows)
+
+
+def navigation_model(
+    name: str = DEFAULT_VARIANT,
+    n_env: int = N_ENV,
+    n_state: int = N_STATE,
+    *,
+    states_from: Any = None,
+    rng: np.random.Generator | None = None,
+    concentration: float = 1.0,
+) -> DBN:
+    """The navigation DBN of variant ``name`` (see the module docstring).
+
+    ``states_from`` gives the observed state names (:func:`observed_states`); when it is a
+    :class:`~dbnlab.features.discretise.Discretisers`, they are also stored in
+    ``model.metadata["discretisers"]``. CPDs are uniform, or drawn from a symmetric
+    Dirichlet(``concentration``) when ``rng`` is given (EM needs a non-symmetric start).
+    ``model.metadata["structure"]`` records variant and hidden cardinalities. The ``flat``
+    variant raises :class:`ModelError` with the size it would need.
+    """
+    from dbnlab.features.discretise import Discretisers
+
+    var = variant(name)
+    states = observed_states(states_from)
+    if not var.hidden:
+        total = sum(table_sizes(name, states).values())
+        raise ModelError(
+            f"variant {name!r} needs {total:.3g} CPD entries ({8 * total / 2**30:.3g} GiB of float64): "
+            f"it cannot be built; use one of {list(BUILDABLE)}"
+        )
+    variables = navigation_variables(states, n_env=n_env, n_state=n_state)
+    metadata: dict[str, Any] = {
+        "structure": {"variant": name, "n_env": int(n_env), "n_state": int(n_state),
+                      "description": var.description},
+        "groups": {g: list(m) for g, m in V.GROUP_MEMBERS.items()},
+    }
+    if isinstance(states_from, Discretisers):
+        metadata["discretisers"] = states_from.to_dict()
+    elif isinstance(states_from, Mapping) and "format" in states_from:
+        metadata["discretisers"] = dict(states_from)
+    pa = parents(name)
+    if rng is None:
+        return DBN(variables, pa, metadata=metadata)
+    return DBN.random(variables, pa, rng=rng, concentration=concentration, metadata=metadata)
+
+
+def structure_graph(name: str = DEFAULT_VARIANT):
+    """The two-slice graph as a networkx ``DiGraph``: nodes ``(variable, slice)`` with slice 0 =
+    t-1 and 1 = t, attributes ``group`` and ``hidden``; edges from each parent to its child in
+    slice 1 (and the lag-0 edges inside slice 0)."""
+    import networkx as nx
+
+    g = nx.DiGraph()
+    pa = parents(name)
+    for n in pa:
+        for s in (0, 1):
+            g.add_node((n, s), group=V.group_of(n), hidden=n in V.HIDDEN, label=n)
+    for child, refs in pa.items():
+        for p, lag in refs:
+            g.add_edge((p, 1 - lag), (child, 1), lag=lag)
+            if lag == 0:
+                g.add_edge((p, 0), (child, 0), lag=0)
+    return g
