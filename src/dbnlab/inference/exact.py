@@ -645,3 +645,79 @@ def _check_parents_present(lay: Layout, f: _Factor, model: DBN) -> None:
                 f"{'the previous row' if lag else 'that row'}, which is missing (exact "
                 "prediction does not marginalise conditioning values)"
             )
+
+
+# ---------------------------------------------------------------------------- expected counts
+class Counts(NamedTuple):
+    """Expected sufficient statistics of a data set under a model.
+
+    ``transition[name]`` / ``initial[name]``: arrays shaped like the CPDs, the expected number
+    of times each entry was used (parent configuration and child value); ``log_likelihood`` the
+    exact log-likelihood of the data under the model the expectations were taken with.
+    """
+
+    transition: dict[str, np.ndarray]
+    initial: dict[str, np.ndarray]
+    log_likelihood: float
+
+
+def expected_counts(lay: Layout, model: DBN) -> Counts:
+    """E-step: expected counts of every CPD entry, hidden parents at t and t-1 included."""
+    R = lay.R
+    pot = potentials(lay, model)
+    fw = forward(lay, pot)
+    _impossible(lay, fw)
+    beta = backward(lay, pot, fw)
+    gamma = fw.alpha * beta
+    sizes = {
+        (n, "transition"): int(np.prod(model.transition_shape(n))) for n in model.names
+    } | {(n, "initial"): int(np.prod(model.initial_shape(n))) for n in model.names}
+    acc = {k: np.zeros(v) for k, v in sizes.items()}
+    cache: dict[tuple[str, str, tuple[int, ...]], np.ndarray] = {}
+
+    def add(f: _Factor, w: np.ndarray, lo: int = 0, hi: int | None = None) -> None:
+        base = f.base[lo:hi]
+        if f.present is not None:
+            w = w * f.present[lo:hi, None]
+        idx = (base[:, None] + f.off[None, :]).ravel()
+        acc[(f.var, f.slice)] += np.bincount(idx, weights=w.ravel(), minlength=acc[(f.var, f.slice)].size)
+
+    pair_factors = []
+    for f in lay.factors:
+        rows = lay.rows(f.slice)
+        if f.prev_sig and f.cur_sig:
+            pair_factors.append(f)
+            continue
+        if not f.prev_sig and not f.cur_sig:
+            w = np.ones((rows.stop - rows.start, 1))
+        elif not f.prev_sig:
+            key = (f.slice, "cur", f.cur_sig)
+            if key not in cache:
+                cache[key] = lay.reduce_to(gamma[rows], f.cur_sig)
+            w = cache[key]
+        else:
+            key = (f.slice, "prev", f.prev_sig)
+            if key not in cache:
+                cache[key] = lay.reduce_to(gamma[lay.tm_prev], f.prev_sig)
+            w = cache[key]
+        add(f, w)
+    if pair_factors:
+        for s0_, s1_ in _step_blocks(lay):
+            lo, hi = lay.off[s0_] - R, lay.off[s1_] - R
+            P, _ = _pair_block(lay, pot, lo, hi)
+            assert P is not None
+            prev = fw.alpha[lay.tm_prev[lo:hi]]
+            if pot.Bp is not None:
+                prev = prev * pot.Bp[lo:hi]
+            after = pot.B[R + lo : R + hi] * beta[R + lo : R + hi] / fw.norm[R + lo : R + hi, None]
+            P *= prev[:, :, None]
+            P *= after[:, None, :]
+            xi_cache: dict[tuple[tuple[int, ...], tuple[int, ...]], np.ndarray] = {}
+            for f in pair_factors:
+                key2 = (f.prev_sig, f.cur_sig)
+                if key2 not in xi_cache:
+                    xi_cache[key2] = lay.reduce_pair_to(P, f.prev_sig, f.cur_sig)
+                add(f, xi_cache[key2], lo, hi)
+    trans = {n: acc[(n, "transition")].reshape(model.transition_shape(n)) for n in model.names}
+    init = {n: acc[(n, "initial")].reshape(model.initial_shape(n)) for n in model.names}
+    return Counts(trans, init, float(fw.ll_runs.sum()))

@@ -1,9 +1,184 @@
-"""Exact EM for DBNs with hidden variables."""
+"""Exact EM for DBNs with hidden variables (accumulate, then maximise).
+
+E-step: :func:`dbnlab.inference.exact.expected_counts` — forward/backward over the joint hidden
+state of every run at once, expected counts of every CPD entry from the smoothed and pairwise
+posteriors (hidden parents at t and t-1 included), parameters tied over time.
+
+M-step: :func:`maximise` — ``cpd = normalise(counts + pseudo_count)`` over the child axis, where
+the Dirichlet pseudo-count is added only to entries that are non-zero in the current model, so
+structural zeros stay zero (as in hmmlearn). A parent configuration with neither counts nor
+pseudo-counts keeps its current row.
+
+With ``pseudo_count > 0`` EM maximises the log-posterior (log-likelihood plus the Dirichlet
+log-prior); the monitor watches that objective, and warns when it falls.
+``log_likelihood_history_`` records the exact log-likelihood at every E-step.
+
+The learned attributes (sklearn manners): ``log_likelihood_history_``, ``n_iter_`` (M-steps
+done), ``converged_``, ``confidence_counts_`` / ``initial_confidence_counts_`` (expected number
+of times each CPD entry was used, under the final model: §4.3 of the paper).
+"""
 
 from __future__ import annotations
 
-from typing import Any
+import warnings
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+
+from dbnlab.errors import ParameterError
+from dbnlab.inference import exact
+
+if TYPE_CHECKING:
+    from dbnlab.model.dbn import DBN
 
 
-def fit_em(*_: Any, **__: Any) -> Any:
-    raise NotImplementedError("exact EM is being written; see issue 3")
+class ConvergenceWarning(UserWarning):
+    """EM's objective fell between two iterations (numerical trouble or a bug)."""
+
+
+def check_params(max_iter: Any, tol: Any, n_init: Any, init: Any, pseudo_count: Any) -> None:
+    if not isinstance(max_iter, (int, np.integer)) or max_iter < 1:
+        raise ParameterError(f"max_iter must be an integer >= 1, got {max_iter!r}")
+    if not np.isfinite(tol) or tol < 0:
+        raise ParameterError(f"tol must be a finite number >= 0, got {tol!r}")
+    if not isinstance(n_init, (int, np.integer)) or n_init < 1:
+        raise ParameterError(f"n_init must be an integer >= 1, got {n_init!r}")
+    if init not in ("random", "model"):
+        raise ParameterError(f"init must be 'random' or 'model', got {init!r}")
+    if not np.isfinite(pseudo_count) or pseudo_count < 0:
+        raise ParameterError(f"pseudo_count must be a finite number >= 0, got {pseudo_count!r}")
+
+
+def maximise(
+    model: DBN, counts: exact.Counts, pseudo_count: float
+) -> tuple[dict[str, np.ndarray], dict[str, np.ndarray]]:
+    """M-step: new transition and initial CPDs from expected counts (see module docstring)."""
+    out = []
+    for table, cnt in ((model.transition, counts.transition), (model.initial, counts.initial)):
+        new = {}
+        for n, c in cnt.items():
+            cur = table[n]
+            num = c + pseudo_count * (cur > 0)
+            tot = num.sum(axis=-1, keepdims=True)
+            with np.errstate(invalid="ignore", divide="ignore"):
+                new[n] = np.where(tot > 0, num / np.where(tot > 0, tot, 1.0), cur)
+        out.append(new)
+    return out[0], out[1]
+
+
+def log_prior(model: DBN, pseudo_count: float) -> float:
+    """Dirichlet log-prior (up to a constant) of the model's CPDs, structural zeros excluded."""
+    if pseudo_count == 0:
+        return 0.0
+    total = 0.0
+    for table in (model.transition, model.initial):
+        for cpd in table.values():
+            pos = cpd > 0
+            total += float(pseudo_count * np.log(cpd[pos]).sum())
+    return total
+
+
+def _run_em(
+    model: DBN, lay: exact.Layout, *, max_iter: int, tol: float, pseudo_count: float,
+    progress: bool, label: str,
+) -> tuple[list[float], int, bool, exact.Counts]:
+    """EM in place on ``model``: (history, n_iter, converged, counts of the final model)."""
+    from tqdm.auto import tqdm
+
+    history: list[float] = []
+    objective: list[float] = []
+    converged = False
+    n_iter = 0
+    bar = tqdm(total=max_iter, desc=label, disable=not progress, leave=False)
+    counts = exact.expected_counts(lay, model)
+    while True:
+        history.append(counts.log_likelihood)
+        objective.append(counts.log_likelihood + log_prior(model, pseudo_count))
+        if len(objective) >= 2:
+            gain = objective[-1] - objective[-2]
+            if gain < -1e-8 * max(1.0, abs(objective[-1])):
+                warnings.warn(
+                    f"EM objective fell by {-gain:.3g} at iteration {n_iter} "
+                    f"({objective[-2]:.6f} -> {objective[-1]:.6f})",
+                    ConvergenceWarning,
+                    stacklevel=3,
+                )
+            if abs(gain) < tol:
+                converged = True
+                break
+        if n_iter >= max_iter:
+            break
+        trans, init = maximise(model, counts, pseudo_count)
+        model.transition.update(trans)
+        model.initial.update(init)
+        n_iter += 1
+        bar.update(1)
+        bar.set_postfix(ll=f"{history[-1]:.2f}")
+        counts = exact.expected_counts(lay, model)
+    bar.close()
+    return history, n_iter, converged, counts
+
+
+def fit_em(
+    model: DBN,
+    data: Any,
+    *,
+    max_iter: int = 100,
+    tol: float = 1e-4,
+    n_init: int = 1,
+    init: str = "random",
+    pseudo_count: float = 1.0,
+    rng: np.random.Generator | None = None,
+    progress: bool = False,
+) -> DBN:
+    """Exact EM on ``model`` in place; returns it with the learned attributes set.
+
+    Parameters
+    ----------
+    data
+        DataFrame (see :mod:`dbnlab.model.data`); every run needs at least 2 rows.
+    max_iter, tol
+        At most ``max_iter`` M-steps; converged when the objective gains less than ``tol``
+        (absolute, in nats) between two E-steps.
+    n_init, init, rng
+        ``n_init`` restarts; the best final log-likelihood wins. ``init="random"`` draws every
+        restart's CPDs from ``rng`` (Dirichlet(1) rows); ``init="model"`` starts the first from
+        the current CPDs and the others from random draws. ``rng`` is required whenever a draw
+        is needed (restarts use ``rng.spawn``).
+    pseudo_count
+        Dirichlet pseudo-count added to every non-structural-zero entry at each M-step.
+    """
+    check_params(max_iter, tol, n_init, init, pseudo_count)
+    if not model.hidden:
+        from dbnlab.learning.counting import fit_counts
+
+        return fit_counts(model, data, pseudo_count=pseudo_count)
+    needs_rng = init == "random" or n_init > 1
+    if needs_rng and not isinstance(rng, np.random.Generator):
+        raise ParameterError(
+            "rng must be a numpy Generator for random initialisation or restarts "
+            f"(init={init!r}, n_init={n_init}); got {rng!r}"
+        )
+    lay = exact.layout(model, data, min_length=2)
+    children = rng.spawn(n_init) if needs_rng else [None] * n_init
+    best: tuple[float, DBN, list[float], int, bool, exact.Counts] | None = None
+    for i, child in enumerate(children):
+        start = model.copy()
+        if not (init == "model" and i == 0):
+            start.randomize(rng=child)
+        hist, n_iter, conv, counts = _run_em(
+            start, lay, max_iter=max_iter, tol=tol, pseudo_count=pseudo_count,
+            progress=progress, label=f"EM restart {i + 1}/{n_init}",
+        )
+        if best is None or hist[-1] > best[0]:
+            best = (hist[-1], start, hist, n_iter, conv, counts)
+    assert best is not None
+    _, fitted, hist, n_iter, conv, counts = best
+    model.transition.update({n: a.copy() for n, a in fitted.transition.items()})
+    model.initial.update({n: a.copy() for n, a in fitted.initial.items()})
+    model.log_likelihood_history_ = list(hist)
+    model.n_iter_ = int(n_iter)
+    model.converged_ = bool(conv)
+    model.confidence_counts_ = {n: a.copy() for n, a in counts.transition.items()}
+    model.initial_confidence_counts_ = {n: a.copy() for n, a in counts.initial.items()}
+    return model

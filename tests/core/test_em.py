@@ -1,0 +1,146 @@
+"""Exact EM: hmmlearn as a peer on an HMM-shaped model, monotonicity, counting MLE."""
+
+import warnings
+
+import numpy as np
+import pandas as pd
+import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+from dbnlab import DBN, Variable
+from dbnlab.errors import ModelError, ParameterError
+from dbnlab.inference import exact
+from dbnlab.learning.counting import fit_counts
+
+from . import oracle
+
+
+def _hmm_model(rng, K=3, M=4):
+    variables = [Variable.with_cardinality("H", K, hidden=True), Variable.with_cardinality("X", M)]
+    model = DBN.random(variables, {"H": [("H", 1)], "X": ["H"]}, rng=rng)
+    model.set_cpds(initial={"X": model.transition["X"]})  # hmmlearn ties emissions over time
+    return model
+
+
+def _hmm_data(rng, lengths, M=4):
+    x = rng.integers(0, M, size=sum(lengths))
+    run = np.repeat(np.arange(len(lengths)), lengths)
+    return pd.DataFrame({"X": x, "run": run}), x
+
+
+def _hmmlearn(model, n_iter):
+    from hmmlearn.hmm import CategoricalHMM
+
+    K = model.cardinality("H")
+    peer = CategoricalHMM(n_components=K, n_iter=n_iter, tol=0.0, init_params="", params="ste",
+                          n_features=model.cardinality("X"), implementation="scaling")
+    peer.startprob_ = model.initial["H"].copy()
+    peer.transmat_ = model.transition["H"].copy()
+    peer.emissionprob_ = model.transition["X"].copy()
+    return peer
+
+
+def test_log_likelihood_equals_hmmlearn_score():
+    rng = np.random.default_rng(0)
+    model = _hmm_model(rng)
+    lengths = [50, 7, 120, 1, 30]
+    df, x = _hmm_data(rng, lengths)
+    peer = _hmmlearn(model, 1)
+    assert model.log_likelihood(df) == pytest.approx(peer.score(x[:, None], lengths), abs=1e-8)
+
+
+def test_one_em_step_equals_hmmlearn():
+    rng = np.random.default_rng(1)
+    model = _hmm_model(rng)
+    lengths = [40, 15, 90, 33]
+    df, x = _hmm_data(rng, lengths)
+    peer = _hmmlearn(model, 1)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        peer.fit(x[:, None], lengths)
+    counts = exact.expected_counts(exact.layout(model, df), model)
+    emission = counts.initial["X"] + counts.transition["X"]
+    emission /= emission.sum(axis=1, keepdims=True)
+    fitted = model.copy().fit(df, max_iter=1, tol=0.0, init="model", pseudo_count=0.0)
+    np.testing.assert_allclose(fitted.initial["H"], peer.startprob_, atol=1e-8, rtol=0)
+    np.testing.assert_allclose(fitted.transition["H"], peer.transmat_, atol=1e-8, rtol=0)
+    np.testing.assert_allclose(emission, peer.emissionprob_, atol=1e-8, rtol=0)
+    assert fitted.n_iter_ == 1
+    assert len(fitted.log_likelihood_history_) == 2
+    assert fitted.log_likelihood_history_[0] == pytest.approx(
+        model.log_likelihood(df), abs=1e-9)
+
+
+def _tiny_data(model, rng, n_runs, T):
+    df = model.sample([T] * n_runs, rng=rng)
+    return df
+
+
+@settings(max_examples=12, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(seed=st.integers(0, 10_000), n_runs=st.integers(1, 4), T=st.integers(2, 12))
+def test_em_never_lowers_the_log_likelihood(seed, n_runs, T):
+    rng = np.random.default_rng(seed)
+    truth = oracle.random_tiny_model(rng)
+    df = _tiny_data(truth, rng, n_runs, T)
+    model = oracle.random_tiny_model(np.random.default_rng(seed)).randomize(rng=rng)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        model.fit(df, max_iter=8, tol=0.0, init="model", pseudo_count=0.0)
+    h = np.array(model.log_likelihood_history_)
+    assert np.all(np.diff(h) >= -1e-9 * np.maximum(1, np.abs(h[1:])))
+    assert model.log_likelihood(df) == pytest.approx(h[-1], abs=1e-9)
+    for table in (model.transition, model.initial):
+        for cpd in table.values():
+            assert np.all(cpd >= 0)
+            np.testing.assert_allclose(cpd.sum(axis=-1), 1.0, atol=1e-12)
+
+
+def test_em_with_pseudo_counts_restarts_and_attributes():
+    rng = np.random.default_rng(4)
+    truth = oracle.random_tiny_model(rng)
+    df = truth.sample([30, 25, 40], rng=rng)
+    model = oracle.random_tiny_model(np.random.default_rng(4))
+    a = model.copy().fit(df, n_init=3, max_iter=30, rng=np.random.default_rng(9))
+    b = model.copy().fit(df, n_init=3, max_iter=30, rng=np.random.default_rng(9))
+    for n in model.names:
+        np.testing.assert_array_equal(a.transition[n], b.transition[n])
+    assert a.n_iter_ >= 1 and isinstance(a.converged_, bool)
+    total = sum(a.confidence_counts_[n].sum() for n in ["X1"])
+    assert total == pytest.approx(len(df) - 3)  # one per transition row of each run
+    assert a.initial_confidence_counts_["H1"].sum() == pytest.approx(3)
+
+
+def test_em_parameter_errors():
+    rng = np.random.default_rng(0)
+    model = oracle.random_tiny_model(rng)
+    df = model.sample([5], rng=rng)
+    with pytest.raises(ParameterError, match="rng"):
+        model.fit(df)
+    with pytest.raises(ParameterError, match="max_iter"):
+        model.fit(df, max_iter=0, rng=rng)
+    with pytest.raises(ParameterError, match="method"):
+        model.fit(df, method="magic")
+    with pytest.raises(Exception, match="run 1"):
+        model.fit(model.sample([5, 1], rng=rng), rng=rng)
+
+
+def test_counting_mle_matches_frequencies():
+    rng = np.random.default_rng(2)
+    variables = [Variable.with_cardinality("U", 2), Variable.with_cardinality("X", 3)]
+    model = DBN(variables, {"X": [("X", 1), "U"]})
+    df = pd.DataFrame({"U": [0, 1, 1, 0, 1, 0], "X": [0, 2, 2, 1, 0, 0], "run": [0, 0, 0, 1, 1, 1]})
+    fit_counts(model, df, pseudo_count=0.0)
+    # transitions (X[t-1], U[t]) -> X[t]: (0,1)->2, (2,1)->2, (1,1)->0, (0,0)->0
+    np.testing.assert_allclose(model.transition["X"][0, 1], [0, 0, 1])
+    np.testing.assert_allclose(model.transition["X"][1, 1], [1, 0, 0])
+    np.testing.assert_allclose(model.transition["X"][1, 0], [1 / 3] * 3)  # unseen: kept
+    np.testing.assert_allclose(model.initial["U"], [1.0, 0.0])
+    np.testing.assert_allclose(model.transition["U"], [0.25, 0.75])
+    assert model.confidence_counts_["X"][0, 1, 2] == 1
+    smoothed = fit_counts(DBN(variables, {"X": [("X", 1), "U"]}), df, pseudo_count=1.0)
+    np.testing.assert_allclose(smoothed.transition["X"][0, 1], [1 / 4, 1 / 4, 2 / 4])
+    assert DBN(variables, {"X": [("X", 1), "U"]}).fit(df, pseudo_count=0.0).converged_
+    with pytest.raises(ModelError, match="hidden"):
+        fit_counts(oracle.random_tiny_model(rng), df)
+    del rng
