@@ -24,7 +24,7 @@ def tiny_template() -> DBN:
         "h": [("h", 1), ("p1", 0)],
         "x": [("h", 0), ("x", 1)],
         "y": [("h", 0), ("p2", 0)],
-        "z": [("x", 0), ("z", 1)],
+        "z": [("h", 0), ("x", 1), ("z", 1)],
     }
     return DBN(variables, parents)
 

@@ -146,7 +146,7 @@ def test_no_hidden_and_hmm_structures(template):
     assert set(nh.observed) == set(template.observed)
     assert nh.parents["x"] == (("x", 1),)
     assert nh.parents["y"] == (("y", 1), ("p2", 0))
-    assert nh.parents["z"] == (("z", 1), ("x", 1))  # observed parent moved to t-1
+    assert nh.parents["z"] == (("z", 1), ("x", 1))
     assert nh.roots == template.roots
     hmm = cvm.flat_hmm_model(template, 5)
     assert hmm.hidden == (cvm.HMM_STATE,)

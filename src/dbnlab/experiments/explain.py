@@ -188,3 +188,72 @@ def viterbi_timelines(model: DBN, path: pd.DataFrame, run_data: pd.DataFrame) ->
     for h, c in codes.items():
         out[f"viterbi/{h}"] = c.astype(float)
     return out
+
+
+def record_viterbi(
+    model: DBN,
+    run_data: pd.DataFrame,
+    run_path: pd.DataFrame,
+    *,
+    run: Any,
+    data_dir: str | os.PathLike,
+    reports_dir: str | os.PathLike,
+    maps_dir: str | os.PathLike | None = None,
+) -> Path | None:
+    """Write the rerun recording of ``run`` with its Viterbi hidden trajectory as extra
+    timelines, to ``<reports_dir>/runs/<run>-viterbi.rrd``, through the navigation recording
+    hook (``dbnlab.navigation.record_run(log, world, path, extra=...)``).
+
+    The raw log is read from ``<data_dir>/raw`` and the map named in its ``runs.csv`` from
+    ``maps_dir`` (default: the project's ``data/maps``, searched recursively). Returns the path,
+    or ``None`` when the hook, the raw log or the map is not available.
+    """
+    try:
+        from dbnlab.navigation import record_run
+    except ImportError:
+        return None
+    root = Path(data_dir) / "raw"
+    folder = root / "raw" if (root / "raw").is_dir() else root
+    log_path = folder / f"{run}.parquet"
+    runs_csv = next((p for p in (root / "runs.csv", folder / "runs.csv") if p.is_file()), None)
+    if not log_path.is_file() or runs_csv is None:
+        return None
+    log = pd.read_parquet(log_path)
+    runs = pd.read_csv(runs_csv, dtype=str)
+    id_col = "run_id" if "run_id" in runs.columns else "run"
+    match = runs.loc[runs[id_col] == str(run)]
+    if match.empty or "map" not in runs.columns:
+        return None
+    world = _find_map(str(match["map"].iloc[0]), maps_dir)
+    if world is None:
+        return None
+    extra = viterbi_timelines(model, run_path, run_data)
+    keys = np.round(log["t"].to_numpy(float) * 1000).astype(np.int64)
+    where = {int(k): i for i, k in enumerate(
+        np.round(np.asarray(extra.pop("time_s"), float) * 1000).astype(np.int64))}
+    aligned = {}
+    for name, values in extra.items():
+        col = np.full(len(log), np.nan)
+        for i, k in enumerate(keys):
+            j = where.get(int(k))
+            if j is not None:
+                col[i] = values[j]
+        aligned[name] = col
+    out = Path(reports_dir) / "runs" / f"{run}-viterbi.rrd"
+    out.parent.mkdir(parents=True, exist_ok=True)
+    record_run(log, world, out, extra=aligned)
+    return out
+
+
+def _find_map(name: str, maps_dir: str | os.PathLike | None) -> Any:
+    from dbnlab.navigation import load_map
+
+    candidate = Path(name)
+    if candidate.is_file():
+        return load_map(candidate)
+    root = Path(maps_dir) if maps_dir is not None else Path(__file__).resolve().parents[3] / "data" / "maps"
+    stem = candidate.stem
+    for p in sorted(root.rglob("*.json")) if root.is_dir() else []:
+        if p.stem == stem:
+            return load_map(p)
+    return None

@@ -170,12 +170,14 @@ def compare_em(
     *,
     seed: int,
     methods: Sequence[str] = ("exact", "particle"),
-    max_iter: int = 30,
+    max_iter: int | Mapping[str, int] = 30,
     tol: float = 1e-4,
     n_particles: int = 500,
     progress: bool = False,
 ) -> tuple[pd.DataFrame, pd.DataFrame, dict[str, DBN]]:
     """Exact and particle EM from the same seed on the same runs.
+
+    ``max_iter``: one budget for both, or ``{method: budget}``.
 
     Returns ``history`` (one row per method and iteration: ``method, iteration,
     log_likelihood, log_likelihood_per_step``), ``summary`` (one row per method: ``n_iter,
@@ -184,9 +186,10 @@ def compare_em(
     """
     rows, summary, models = [], [], {}
     seqs = np.random.SeedSequence(seed).spawn(len(methods))
+    budgets = dict(max_iter) if isinstance(max_iter, Mapping) else dict.fromkeys(methods, max_iter)
     for method, seq in zip(methods, seqs):
         model, info = trace_fit(template, train, method, rng=np.random.default_rng(seq),
-                                max_iter=max_iter, tol=tol, n_particles=n_particles,
+                                max_iter=int(budgets[method]), tol=tol, n_particles=n_particles,
                                 progress=progress)
         models[method] = model
         for k, ll in enumerate(info["history"], 1):
