@@ -1,0 +1,204 @@
+"""One decision of the dynamic decision network: Algorithm 4 with confidence classes (§4.2, §4.3).
+
+:class:`DecisionMaker` takes belief particles (any ``(N0, n_vars)`` array of joint states, e.g.
+:meth:`dbnlab.inference.particle.ParticleFilter.sample`), resamples ``n_particles`` of them, projects
+them under every candidate (:func:`dbnlab.decision.projection.project`) and chooses:
+
+1. every candidate gets a *confidence*: the share of the CPD rows its particles went through that
+   were well learned (training count >= ``min_count``);
+2. candidates are put in classes by confidence thresholds, class 0 the most confident
+   (:class:`ConfidenceClasses`);
+3. if the best non-empty class is *confident enough* (class 0), the candidate of highest expected
+   utility in it is chosen;
+4. otherwise failure is avoided first: among the best non-empty class, the candidates whose
+   projected failure probability is within ``fail_tolerance`` of the lowest, and among them the
+   highest utility.
+
+Remaining ties (equal utility, e.g. no particle reaches any reward within the horizon) go to the
+lower failure probability, then to the parameters in force (no needless switching), then to the
+lower candidate index. ``use_confidence=False`` (the ablation) skips steps 1-4 and takes the
+highest utility over all candidates with the same tie rules.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Sequence
+
+import numpy as np
+
+from dbnlab.decision.projection import DEFAULT_MIN_COUNT, CompiledModel, Projection, project
+from dbnlab.decision.rewards import Objective
+from dbnlab.errors import ParameterError
+
+
+@dataclasses.dataclass(frozen=True)
+class ConfidenceClasses:
+    """Confidence thresholds, decreasing: class 0 holds confidences >= ``thresholds[0]``, class
+    k confidences in ``[thresholds[k], thresholds[k-1])``, the last class what is below all.
+    Class 0 is the one "confident enough" to choose by utility alone."""
+
+    thresholds: tuple[float, ...] = (0.9, 0.75, 0.5)
+
+    def __post_init__(self) -> None:
+        th = tuple(float(t) for t in self.thresholds)
+        if not th or any(b >= a for a, b in zip(th, th[1:])) or not all(0.0 <= t <= 1.0 for t in th):
+            raise ParameterError(f"confidence thresholds must be decreasing values in [0, 1], got {self.thresholds}")
+        object.__setattr__(self, "thresholds", th)
+
+    @property
+    def n_classes(self) -> int:
+        return len(self.thresholds) + 1
+
+    def classify(self, confidence: np.ndarray) -> np.ndarray:
+        """int ``(C,)`` class of each confidence (0 = most confident)."""
+        conf = np.asarray(confidence, dtype=float)
+        return (conf[:, None] < np.asarray(self.thresholds)[None, :]).sum(axis=1)
+
+
+@dataclasses.dataclass(frozen=True)
+class Decision:
+    """The chosen candidate and what led to it.
+
+    ``index``: row of ``candidates``; ``states``: ``{control: state name}``; ``rule``:
+    ``"utility"`` (a confident class existed, or confidence not used) or ``"avoid-failure"``;
+    ``classes``: ``(C,)`` confidence class per candidate; ``projection``: every candidate's
+    utility, confidence and failure probability.
+    """
+
+    index: int
+    states: dict[str, str]
+    rule: str
+    chosen_class: int
+    classes: np.ndarray
+    projection: Projection
+
+
+def choose(
+    projection: Projection,
+    *,
+    classes: ConfidenceClasses | None,
+    fail_tolerance: float = 0.02,
+    current: int | None = None,
+) -> tuple[int, str, int, np.ndarray]:
+    """``(index, rule, chosen class, classes (C,))`` by the rules of the module docstring.
+    ``classes=None`` chooses by utility alone."""
+    util = projection.utility
+    p_fail = projection.p_fail
+    c = util.shape[0]
+    prefer = np.zeros(c)
+    if current is not None and 0 <= current < c:
+        prefer[current] = -1.0
+    if classes is None:
+        cls = np.zeros(c, dtype=np.int64)
+        members = np.arange(c)
+        rule = "utility"
+        best_class = 0
+    else:
+        cls = classes.classify(projection.confidence)
+        best_class = int(cls.min())
+        members = np.flatnonzero(cls == best_class)
+        if best_class == 0:
+            rule = "utility"
+        else:
+            rule = "avoid-failure"
+            pf = p_fail[members]
+            members = members[pf <= pf.min() + fail_tolerance]
+    # lexsort: last key primary -> -utility, then p_fail, then prefer current, then index
+    order = np.lexsort((members, prefer[members], p_fail[members], -util[members]))
+    return int(members[order[0]]), rule, best_class, cls
+
+
+class DecisionMaker:
+    """Algorithm 4 over a fixed model, objective and candidate set.
+
+    Parameters
+    ----------
+    model
+        The learned DBN (with ``confidence_counts_`` unless ``use_confidence=False``).
+    objective
+        Rewards and discount (:func:`dbnlab.decision.rewards.preset`).
+    n_particles
+        Particles per candidate, resampled from the belief at every decision.
+    horizon
+        Projection steps at most (a particle stops earlier when it dies).
+    classes, min_count, fail_tolerance
+        The confidence mechanism (§4.3); see :class:`ConfidenceClasses`.
+    use_confidence
+        ``False``: choose by utility alone (the ablation).
+    candidates
+        int ``(C, n_controls)`` state indices of the controls (default: all combinations).
+    """
+
+    def __init__(
+        self,
+        model,
+        objective: Objective,
+        *,
+        n_particles: int = 100,
+        horizon: int = 30,
+        classes: ConfidenceClasses | None = None,
+        min_count: float = DEFAULT_MIN_COUNT,
+        fail_tolerance: float = 0.02,
+        use_confidence: bool = True,
+        controls: Sequence[str] | None = None,
+        candidates: np.ndarray | None = None,
+    ) -> None:
+        if int(n_particles) < 1:
+            raise ParameterError(f"n_particles must be >= 1, got {n_particles}")
+        if int(horizon) < 1:
+            raise ParameterError(f"horizon must be >= 1, got {horizon}")
+        if use_confidence and model.confidence_counts_ is None:
+            raise ParameterError(
+                "the model has no confidence counts (model.confidence_counts_, set by learning); "
+                "learn it with fit() or decide with use_confidence=False"
+            )
+        self.model = model
+        self.objective = objective
+        self.n_particles = int(n_particles)
+        self.horizon = int(horizon)
+        self.classes = (classes or ConfidenceClasses()) if use_confidence else None
+        self.fail_tolerance = float(fail_tolerance)
+        self.use_confidence = bool(use_confidence)
+        self.compiled = CompiledModel(
+            model, objective, controls=None if controls is None else tuple(controls),
+            candidates=candidates, min_count=min_count,
+        )
+
+    @property
+    def controls(self) -> tuple[str, ...]:
+        return self.compiled.controls
+
+    @property
+    def candidates(self) -> np.ndarray:
+        return self.compiled.candidates
+
+    def candidate_index(self, states: Sequence[int]) -> int | None:
+        """Row of ``candidates`` equal to the given control state indices, or ``None``."""
+        hit = np.flatnonzero((self.candidates == np.asarray(states)[None, :]).all(axis=1))
+        return int(hit[0]) if hit.size else None
+
+    def decide(
+        self,
+        belief: np.ndarray,
+        *,
+        rng: np.random.Generator,
+        weights: np.ndarray | None = None,
+        current: int | None = None,
+    ) -> Decision:
+        """Choose a candidate for the belief particles ``(N0, n_vars)`` (with optional
+        ``weights (N0,)``); ``current`` is the candidate in force (tie-break)."""
+        belief = np.asarray(belief)
+        if belief.ndim != 2 or belief.shape[0] == 0:
+            raise ParameterError(f"belief must be (N0, n_vars) with N0 >= 1, got {belief.shape}")
+        r_pick, r_proj = rng.spawn(2)
+        if weights is None:
+            pick = r_pick.integers(0, belief.shape[0], size=self.n_particles)
+        else:
+            w = np.asarray(weights, dtype=float)
+            pick = r_pick.choice(belief.shape[0], size=self.n_particles, p=w / w.sum())
+        proj = project(self.compiled, belief[pick], horizon=self.horizon, rng=r_proj)
+        idx, rule, best_class, cls = choose(
+            proj, classes=self.classes, fail_tolerance=self.fail_tolerance, current=current
+        )
+        return Decision(idx, self.compiled.candidate_states(idx), rule, best_class, cls, proj)

@@ -1,0 +1,437 @@
+"""Projection of belief particles through the model for every candidate decision (Algorithm 4).
+
+For each candidate decision (one state per controllable variable, held for the whole projection)
+the same N belief particles are pushed forward through the transition slice *without weighting*
+(no future observation is available): every step samples each needed variable from its CPD given
+its parents, collects the discounted rewards of the step's transitions, and looks up how well the
+training data covered the CPD rows it used (§4.3). A particle stops when the mission status
+reaches a terminal state (its *death*) or at the horizon.
+
+All candidates and particles move together as one ``(n_vars, C*N)`` array; the only Python loops
+are over time steps and variables. The candidates share their random numbers (common random
+numbers: particle i of every candidate uses the same uniforms), so differences between candidates
+come from the decision, not from sampling noise.
+
+Two exact savings, neither of which changes any candidate's utility or confidence distribution:
+
+- *barren variables* are not sampled: only the ancestors, in the two-slice graph, of the reward
+  variables and of the status variable are (a variable none of them depends on, at any lag, cannot
+  change a utility or a death);
+- the controllable variables' contribution to every CPD row index is a per-candidate constant,
+  tabulated once.
+
+:func:`project_reference` is the same algorithm written as plain loops over candidates, particles,
+steps and variables; with the same ``rng`` it returns the same numbers (tests, benchmark peer).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import itertools
+from typing import TYPE_CHECKING
+
+import numpy as np
+
+from dbnlab.decision.rewards import CompiledObjective, Objective
+from dbnlab.errors import ModelError, ParameterError
+
+if TYPE_CHECKING:
+    from dbnlab.model.dbn import DBN
+
+DEFAULT_MIN_COUNT = 5.0
+"""A CPD row is *well learned* when its training count (sum of the row of
+``model.confidence_counts_``) reaches this."""
+
+
+def relevant_variables(model: DBN, targets: tuple[str, ...]) -> tuple[str, ...]:
+    """``targets`` and all their ancestors in the two-slice graph (any lag), in ``model.order``."""
+    need = set(targets)
+    frontier = list(targets)
+    while frontier:
+        name = frontier.pop()
+        for parent, _lag in model.parents[name]:
+            if parent not in need:
+                need.add(parent)
+                frontier.append(parent)
+    return tuple(n for n in model.order if n in need)
+
+
+def all_candidates(cards: tuple[int, ...]) -> np.ndarray:
+    """int64 ``(C, n_controls)``: every combination of state indices, lexicographic order."""
+    return np.array(list(itertools.product(*[range(int(c)) for c in cards])), dtype=np.int64).reshape(
+        -1, len(cards)
+    )
+
+
+@dataclasses.dataclass
+class _VarTables:
+    index: int
+    card: int
+    cdf: np.ndarray  # (card - 1, n_rows) float64: cumulative probabilities, rows flattened
+    ok: np.ndarray  # (n_rows,) intp: 1 when the row is well learned
+    free: list[tuple[int, int, int]]  # non-controllable parents: (variable index, lag, stride)
+    control_lag0: list[tuple[int, int]]  # controllable parents at lag 0: (control position, stride)
+    control_lag1: list[tuple[int, int]]  # controllable parents at lag 1: (variable index, stride)
+    offset: np.ndarray  # (C,) intp: row offset of the candidate's controls (both lags)
+    offset_first: np.ndarray  # (C,) intp: row offset of the lag-0 controls only (first step)
+    lookup: np.ndarray  # (n_rows * QUANT_BINS,) int8: inverse-CDF lookup (see _lookup_table)
+
+
+class CompiledModel:
+    """A model, an objective and the candidate set, laid out for fast projection.
+
+    Parameters
+    ----------
+    model
+        The DBN (CPDs used as learned).
+    objective
+        Rewards, discount and terminal states.
+    controls
+        Names of the controllable variables (default: the model's roots).
+    candidates
+        int ``(C, n_controls)`` state indices (default: all combinations).
+    min_count
+        Training count from which a CPD row counts as well learned.
+    """
+
+    def __init__(
+        self,
+        model: DBN,
+        objective: Objective,
+        *,
+        controls: tuple[str, ...] | None = None,
+        candidates: np.ndarray | None = None,
+        min_count: float = DEFAULT_MIN_COUNT,
+    ) -> None:
+        self.model = model
+        self.objective = objective
+        self.compiled: CompiledObjective = objective.compile(model)
+        controls = tuple(model.roots if controls is None else controls)
+        if not controls:
+            raise ModelError("the model has no controllable variable (no root variable)")
+        for c in controls:
+            model.variable(c)
+            if model.parents[c]:
+                raise ModelError(f"controllable variable {c!r} has parents {model.parents[c]}; controls must be roots")
+        self.controls = controls
+        self.control_indices = tuple(model.index(c) for c in controls)
+        self.control_cards = tuple(model.cardinality(c) for c in controls)
+        if candidates is None:
+            candidates = all_candidates(self.control_cards)
+        candidates = np.asarray(candidates, dtype=np.int64)
+        if candidates.ndim != 2 or candidates.shape[1] != len(controls) or candidates.shape[0] == 0:
+            raise ParameterError(
+                f"candidates must have shape (C, {len(controls)}) with C >= 1, got {candidates.shape}"
+            )
+        if np.any(candidates < 0) or np.any(candidates >= np.asarray(self.control_cards)):
+            raise ParameterError(f"candidate state indices outside the controls' cardinalities {self.control_cards}")
+        self.candidates = candidates
+        self.min_count = float(min_count)
+        counts = model.confidence_counts_
+        targets = (*objective.variables, objective.status_variable)
+        self.sampled_names = tuple(n for n in relevant_variables(model, targets) if n not in controls)
+        control_pos = {model.index(c): k for k, c in enumerate(controls)}
+        # the projection state holds only the rows it reads or writes
+        rows = sorted({model.index(n) for n in self.sampled_names} | set(self.control_indices)
+                      | set(self.compiled.indices) | {self.compiled.status_index})
+        local = {m: i for i, m in enumerate(rows)}
+        self.rows = np.asarray(rows, dtype=np.intp)
+        self.local_controls = [local[i] for i in self.control_indices]
+        self.local_compiled = dataclasses.replace(
+            self.compiled, indices=tuple(local[i] for i in self.compiled.indices),
+            status_index=local[self.compiled.status_index],
+        )
+        self.tables: list[_VarTables] = []
+        for name in self.sampled_names:
+            cpd = model.transition[name]
+            card = cpd.shape[-1]
+            n_rows = int(np.prod(cpd.shape[:-1], dtype=np.int64))
+            cdf = np.cumsum(cpd.reshape(n_rows, card), axis=1)[:, : card - 1].T.copy()
+            if counts is not None and name in counts:
+                row_counts = np.asarray(counts[name], dtype=float).reshape(n_rows, card).sum(axis=1)
+                ok = (row_counts >= self.min_count).astype(np.intp)
+            else:
+                ok = np.zeros(n_rows, dtype=np.intp)
+            strides = _strides(cpd.shape[:-1])
+            free, c0, c1 = [], [], []
+            offset = np.zeros(len(candidates), dtype=np.intp)
+            offset_first = np.zeros(len(candidates), dtype=np.intp)
+            for (parent, lag), stride in zip(model.parents[name], strides):
+                pi = model.index(parent)
+                if pi in control_pos:
+                    contribution = candidates[:, control_pos[pi]].astype(np.intp) * int(stride)
+                    offset += contribution
+                    if lag == 0:
+                        offset_first += contribution
+                        c0.append((control_pos[pi], int(stride)))
+                    else:
+                        c1.append((local[pi], int(stride)))
+                else:
+                    free.append((local[pi], int(lag), int(stride)))
+            self.tables.append(
+                _VarTables(local[model.index(name)], card, cdf, ok, free, c0, c1, offset, offset_first,
+                           _lookup_table(cdf))
+            )
+        self.has_counts = counts is not None
+
+    @property
+    def n_candidates(self) -> int:
+        return int(self.candidates.shape[0])
+
+    def candidate_states(self, k: int) -> dict[str, str]:
+        """``{control: state name}`` of candidate ``k``."""
+        return {
+            c: self.model.states(c)[int(s)] for c, s in zip(self.controls, self.candidates[k])
+        }
+
+
+def _strides(shape: tuple[int, ...]) -> list[int]:
+    """C-order strides (in elements) of an index tuple of the given shape."""
+    out = [1] * len(shape)
+    for i in range(len(shape) - 2, -1, -1):
+        out[i] = out[i + 1] * int(shape[i + 1])
+    return out
+
+
+@dataclasses.dataclass(frozen=True)
+class Projection:
+    """Per-candidate results of one projection; every array is ``(C,)``.
+
+    ``utility``: mean discounted utility over the N particles; ``utility_se`` its standard
+    error; ``confidence``: share of the sampled CPD rows, over all particles, steps and sampled
+    variables, that were well learned; ``p_fail`` / ``p_end``: share of particles that died in
+    failure / success within the horizon; ``mean_steps``: mean number of projected steps.
+    """
+
+    utility: np.ndarray
+    utility_se: np.ndarray
+    confidence: np.ndarray
+    p_fail: np.ndarray
+    p_end: np.ndarray
+    mean_steps: np.ndarray
+    n_particles: int
+    horizon: int
+
+
+def _check_particles(cm: CompiledModel, particles: np.ndarray) -> np.ndarray:
+    p = np.asarray(particles)
+    n_vars = len(cm.model.names)
+    if p.ndim != 2 or p.shape[1] != n_vars or p.shape[0] == 0:
+        raise ParameterError(f"particles must have shape (N, {n_vars}) with N >= 1, got {p.shape}")
+    cards = np.asarray([cm.model.cardinality(n) for n in cm.model.names])
+    if np.any(p < 0) or np.any(p >= cards):
+        raise ParameterError("particles hold state indices outside the variables' cardinalities")
+    return p.astype(np.intp)
+
+
+def _uniforms(rng: np.random.Generator, horizon: int, n_sampled: int, n: int) -> np.ndarray:
+    """float64 ``(horizon, n_sampled, N)``: the uniforms of particle i at step k for the j-th
+    sampled variable, shared by every candidate."""
+    return rng.random((horizon, n_sampled, n))
+
+
+QUANT_BINS = 64
+"""Bins of the inverse-CDF lookup table (a power of two, so ``floor(u * Q)`` is exact)."""
+
+
+def _lookup_table(cdf: np.ndarray, q: int = QUANT_BINS) -> np.ndarray:
+    """int8 ``(n_rows * q,)``: for bin b of row r, the state drawn by every u in
+    ``[b/q, (b+1)/q)`` by inverse-CDF sampling, or -1 when a CDF step falls inside the bin.
+
+    ``cdf``: ``(K - 1, n_rows)`` cumulative probabilities (the last, 1, left out).
+    """
+    n_rows = cdf.shape[1]
+    lo = np.arange(q) / q
+    hi = (np.arange(q) + 1) / q
+    if cdf.shape[0] == 0:
+        return np.zeros(n_rows * q, dtype=np.int8)
+    # state at the bin's left edge: number of CDF steps <= lo
+    state = (cdf.T[:, :, None] <= lo[None, None, :]).sum(axis=1)  # (n_rows, q)
+    inside = ((cdf.T[:, :, None] > lo[None, None, :]) & (cdf.T[:, :, None] < hi[None, None, :])).any(axis=1)
+    table = np.where(inside, -1, state).astype(np.int8)
+    return table.reshape(-1)
+
+
+def project(
+    cm: CompiledModel, particles: np.ndarray, *, horizon: int, rng: np.random.Generator
+) -> Projection:
+    """Project ``particles`` (N, n_vars) under every candidate of ``cm`` for at most
+    ``horizon`` steps (vectorised over candidates x particles).
+
+    Sampling is exact inverse-CDF sampling (the same draws as :func:`project_reference`),
+    accelerated by a lookup table of :data:`QUANT_BINS` bins per CPD row; the few draws that fall
+    in a bin holding a CDF step are resolved by comparing with the CDF.
+    """
+    if horizon < 1:
+        raise ParameterError(f"horizon must be >= 1 step, got {horizon}")
+    p = _check_particles(cm, particles)
+    n, _ = p.shape
+    c = cm.n_candidates
+    comp = cm.local_compiled
+    q = QUANT_BINS
+    uni = _uniforms(rng, horizon, len(cm.tables), n)
+    bins = np.floor(uni * q).astype(np.intp)
+    cand = np.repeat(np.arange(c, dtype=np.intp), n)
+    pid = np.tile(np.arange(n, dtype=np.intp), c)
+    control_rows = cm.local_controls
+    prev = np.ascontiguousarray(p.T[cm.rows][:, pid])
+    new = prev.copy()
+    new[control_rows] = cm.candidates.T.astype(np.intp)[:, cand]
+    spare = new.copy()
+    size = c * n
+    util = np.zeros(size)
+    ok_sum = np.zeros(size, dtype=np.intp)
+    steps = np.zeros(size, dtype=np.intp)
+    alive = np.ones(size, dtype=bool)
+    n_alive = size
+    acc = _Accumulator(c)
+    weight = 1.0
+    status = comp.status_index
+    tmp = np.empty(size, dtype=np.intp)
+    r = np.empty(size, dtype=np.intp)
+    offsets = [t.offset.take(cand) * q for t in cm.tables]
+    for k in range(horizon):
+        first = k == 0
+        for i, tab in enumerate(cm.tables):
+            if first:
+                np.multiply(tab.offset_first.take(cand), q, out=r)
+                for vi, stride in tab.control_lag1:
+                    np.multiply(prev[vi], stride * q, out=tmp)
+                    r += tmp
+            else:
+                r[...] = offsets[i]
+            for vi, lag, stride in tab.free:
+                np.multiply(new[vi] if lag == 0 else prev[vi], stride * q, out=tmp)
+                r += tmp
+            # r = row * q; add the bin of each particle's uniform
+            np.add(r, bins[k, i].take(pid, mode="clip"), out=tmp)
+            x = tab.lookup.take(tmp, mode="clip")
+            row = new[tab.index]
+            row[...] = x
+            bad = np.flatnonzero(x < 0)
+            if bad.size:
+                rb = r[bad] // q
+                ub = uni[k, i].take(pid[bad])
+                xb = np.zeros(bad.size, dtype=np.intp)
+                for j in range(tab.card - 1):
+                    xb += ub >= tab.cdf[j].take(rb)
+                row[bad] = xb
+            np.floor_divide(r, q, out=tmp)
+            ok_sum += tab.ok.take(tmp, mode="clip")
+        util += weight * comp.step_reward(new, prev)
+        weight *= comp.discount
+        steps += 1
+        if k == horizon - 1:
+            acc.add(cand[alive], util[alive], ok_sum[alive], steps[alive], new[status][alive],
+                    comp.failure, comp.terminal)
+            break
+        dying = comp.terminal.take(new[status]) & alive
+        n_dying = int(np.count_nonzero(dying))
+        if n_dying:
+            acc.add(cand[dying], util[dying], ok_sum[dying], steps[dying], new[status][dying],
+                    comp.failure, comp.terminal)
+            alive &= ~dying
+            n_alive -= n_dying
+            if n_alive == 0:
+                break
+            if n_alive < 0.8 * alive.size:
+                keep = np.flatnonzero(alive)
+                cand, pid, util, ok_sum, steps = cand[keep], pid[keep], util[keep], ok_sum[keep], steps[keep]
+                new = new[:, keep]
+                spare = new.copy()
+                prev = new.copy()
+                alive = np.ones(keep.size, dtype=bool)
+                tmp = np.empty(keep.size, dtype=np.intp)
+                r = np.empty(keep.size, dtype=np.intp)
+                offsets = [t.offset.take(cand) * q for t in cm.tables]
+        # steps and ok_sum of dead particles keep growing but were flushed already
+        prev, new, spare = new, spare, prev
+        # controls are held: the new buffer must carry them (it may hold older rows)
+        if k == 0:
+            spare[control_rows] = prev[control_rows]
+    return acc.result(n, horizon, len(cm.tables))
+
+
+class _Accumulator:
+    def __init__(self, c: int) -> None:
+        self.c = c
+        self.u = np.zeros(c)
+        self.u2 = np.zeros(c)
+        self.ok = np.zeros(c)
+        self.steps = np.zeros(c)
+        self.fail = np.zeros(c)
+        self.end = np.zeros(c)
+
+    def add(self, cand, util, ok, steps, status, failure, terminal) -> None:
+        c = self.c
+        self.u += np.bincount(cand, weights=util, minlength=c)
+        self.u2 += np.bincount(cand, weights=util * util, minlength=c)
+        self.ok += np.bincount(cand, weights=ok, minlength=c)
+        self.steps += np.bincount(cand, weights=steps, minlength=c)
+        is_fail = status == failure
+        self.fail += np.bincount(cand, weights=is_fail, minlength=c)
+        self.end += np.bincount(cand, weights=terminal[status] & ~is_fail, minlength=c)
+
+    def result(self, n: int, horizon: int, n_sampled: int) -> Projection:
+        mean = self.u / n
+        var = np.maximum(self.u2 / n - mean * mean, 0.0)
+        se = np.sqrt(var / max(n - 1, 1))
+        conf = self.ok / np.maximum(self.steps * max(n_sampled, 1), 1)
+        return Projection(
+            utility=mean, utility_se=se, confidence=conf, p_fail=self.fail / n, p_end=self.end / n,
+            mean_steps=self.steps / n, n_particles=n, horizon=horizon,
+        )
+
+
+def project_reference(
+    cm: CompiledModel, particles: np.ndarray, *, horizon: int, rng: np.random.Generator
+) -> Projection:
+    """The same projection as :func:`project`, as plain loops over candidates, particles,
+    steps and variables, reading the model's CPD tensors directly (test oracle and benchmark
+    peer). Same ``rng`` state, same results."""
+    if horizon < 1:
+        raise ParameterError(f"horizon must be >= 1 step, got {horizon}")
+    p = _check_particles(cm, particles)
+    model = cm.model
+    comp = cm.compiled
+    n = p.shape[0]
+    c = cm.n_candidates
+    uni = _uniforms(rng, horizon, len(cm.tables), n)
+    counts = model.confidence_counts_
+    sampled = [(model.index(s), s) for s in cm.sampled_names]
+    parent_idx = {s: [(model.index(q), lag) for q, lag in model.parents[s]] for s in cm.sampled_names}
+    acc = _Accumulator(c)
+    for ci in range(c):
+        for i in range(n):
+            prev = [int(v) for v in p[i]]
+            cur = list(prev)
+            for pos, vi in enumerate(cm.control_indices):
+                cur[vi] = int(cm.candidates[ci, pos])
+            util = 0.0
+            ok = 0
+            weight = 1.0
+            k_done = 0
+            for k in range(horizon):
+                for j, (vi, name) in enumerate(sampled):
+                    key = tuple(cur[q] if lag == 0 else prev[q] for q, lag in parent_idx[name])
+                    probs = model.transition[name][key]
+                    cdf = np.cumsum(probs)
+                    x = int(np.searchsorted(cdf[:-1], uni[k, j, i], side="right"))
+                    cur[vi] = x
+                    if counts is not None and name in counts and float(np.sum(counts[name][key])) >= cm.min_count:
+                        ok += 1
+                r = 0.0
+                for vi, vt, et in zip(comp.indices, comp.value_tables, comp.enter_tables):
+                    r += vt[cur[vi]] + (et[cur[vi]] if cur[vi] != prev[vi] else 0.0)
+                util += weight * r
+                weight *= comp.discount
+                k_done = k + 1
+                if comp.terminal[cur[comp.status_index]]:
+                    break
+                prev = list(cur)
+            status = cur[comp.status_index]
+            acc.add(
+                np.array([ci]), np.array([util]), np.array([ok]), np.array([k_done]),
+                np.array([status]), comp.failure, comp.terminal,
+            )
+    return acc.result(n, horizon, len(cm.tables))

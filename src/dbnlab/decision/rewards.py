@@ -1,0 +1,210 @@
+"""Rewards of the dynamic decision network (paper §4, §4.1, §5.2).
+
+A learned DBN becomes a DDN by two additions: rewards on the values of some variables, and a set
+of *controllable* variables whose values the decision layer chooses (the model's roots: the five
+controller parameters). Nothing else changes; the CPDs are used as learned.
+
+A :class:`Reward` pays ``value`` either at every step the variable is in ``state``
+(``on="value"``) or at every transition into ``state`` from another state (``on="enter"``; for an
+absorbing state such as the mission's *end* this is "once, when it happens"). An
+:class:`Objective` gathers rewards and a per-step discount factor: a projected trajectory
+``x_0`` (the current belief particle), ``x_1 .. x_K`` (K steps until death or the horizon) is worth
+
+    U = sum_{k=1..K} discount^(k-1) * sum_rewards r(x_k, x_{k-1})
+
+so the first projected transition is undiscounted. A particle *dies* when the mission status
+reaches one of the terminal states (``end`` or ``fail``); nothing is collected after that.
+
+The behaviour presets of Table 2 (:func:`preset`):
+
+- ``efficient``: +1 on entering ``mission_status = end``; only the discount makes a quicker
+  success worth more (§5.2).
+- ``friendly``: the same reward (+1) on success and on every step with ``adequacy = good``, the
+  opposite (-1) on every step with ``adequacy = aggressive``.
+- ``mixed``: +10^6 once on success, +1 per step ``good``, -1 per step ``aggressive`` or ``shy``:
+  success incommensurably above comfort, a two-level criterion by plain summation.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Sequence
+from typing import TYPE_CHECKING
+
+import numpy as np
+
+from dbnlab.errors import ModelError, ParameterError
+
+if TYPE_CHECKING:
+    from dbnlab.model.dbn import DBN
+
+STATUS_VARIABLE = "mission_status"
+"""Name of the mission status variable of the navigation model."""
+ADEQUACY_VARIABLE = "adequacy"
+"""Name of the human adequacy variable of the navigation model."""
+SUCCESS_STATE = "end"
+FAILURE_STATE = "fail"
+TERMINAL_STATES: tuple[str, ...] = (SUCCESS_STATE, FAILURE_STATE)
+
+DEFAULT_DISCOUNT = 0.97
+"""Per model step (0.4 s): a reward 10 s ahead counts ~47 %."""
+
+ON_KINDS = ("value", "enter")
+
+
+@dataclasses.dataclass(frozen=True)
+class Reward:
+    """``value`` paid when ``variable`` is in ``state`` (``on="value"``, every step) or enters it
+    from another state (``on="enter"``)."""
+
+    variable: str
+    state: str
+    value: float
+    on: str = "value"
+
+    def __post_init__(self) -> None:
+        if self.on not in ON_KINDS:
+            raise ParameterError(f"reward on {self.variable}={self.state}: on must be one of {ON_KINDS}, got {self.on!r}")
+        if not np.isfinite(self.value):
+            raise ParameterError(f"reward on {self.variable}={self.state}: value {self.value!r} is not finite")
+
+
+@dataclasses.dataclass(frozen=True)
+class Objective:
+    """Rewards, a per-step discount in (0, 1], and the variable whose terminal states end a
+    projected particle."""
+
+    name: str
+    rewards: tuple[Reward, ...]
+    discount: float = DEFAULT_DISCOUNT
+    status_variable: str = STATUS_VARIABLE
+    terminal_states: tuple[str, ...] = TERMINAL_STATES
+    failure_state: str = FAILURE_STATE
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "rewards", tuple(self.rewards))
+        if not 0.0 < float(self.discount) <= 1.0:
+            raise ParameterError(f"objective {self.name!r}: discount must be in (0, 1], got {self.discount!r}")
+        if self.failure_state not in self.terminal_states:
+            raise ParameterError(
+                f"objective {self.name!r}: failure state {self.failure_state!r} is not among the "
+                f"terminal states {list(self.terminal_states)}"
+            )
+
+    @property
+    def variables(self) -> tuple[str, ...]:
+        """The variables that carry a reward, in first-mention order."""
+        return tuple(dict.fromkeys(r.variable for r in self.rewards))
+
+    def compile(self, model: DBN) -> CompiledObjective:
+        """Reward tables indexed by state, checked against ``model``'s variables and states."""
+        def state_index(var: str, state: str, what: str) -> int:
+            if var not in model.names:
+                raise ModelError(f"objective {self.name!r}: {what} variable {var!r} is not in the model")
+            states = model.states(var)
+            if state not in states:
+                raise ModelError(
+                    f"objective {self.name!r}: {what} {var}={state!r} is not a state of {var!r} "
+                    f"(states {list(states)})"
+                )
+            return states.index(state)
+
+        names = self.variables
+        for var in (*names, self.status_variable):
+            if var not in model.names:
+                raise ModelError(
+                    f"objective {self.name!r}: variable {var!r} is not in the model "
+                    f"(variables {list(model.names)})"
+                )
+        value_tables = [np.zeros(model.cardinality(v)) for v in names]
+        enter_tables = [np.zeros(model.cardinality(v)) for v in names]
+        for r in self.rewards:
+            k = names.index(r.variable)
+            table = value_tables[k] if r.on == "value" else enter_tables[k]
+            table[state_index(r.variable, r.state, "reward")] += float(r.value)
+        terminal = np.zeros(model.cardinality(self.status_variable), dtype=bool)
+        for s in self.terminal_states:
+            terminal[state_index(self.status_variable, s, "terminal")] = True
+        failure = state_index(self.status_variable, self.failure_state, "failure")
+        return CompiledObjective(
+            objective=self,
+            indices=tuple(model.index(v) for v in names),
+            value_tables=tuple(value_tables),
+            enter_tables=tuple(enter_tables),
+            status_index=model.index(self.status_variable),
+            terminal=terminal,
+            failure=failure,
+        )
+
+
+@dataclasses.dataclass(frozen=True)
+class CompiledObjective:
+    """An :class:`Objective` bound to a model: ``value_tables[i][s]``, ``enter_tables[i][s]``
+    for the reward variable ``indices[i]``; ``terminal[s]`` for the status variable."""
+
+    objective: Objective
+    indices: tuple[int, ...]
+    value_tables: tuple[np.ndarray, ...]
+    enter_tables: tuple[np.ndarray, ...]
+    status_index: int
+    terminal: np.ndarray
+    failure: int
+
+    @property
+    def discount(self) -> float:
+        return float(self.objective.discount)
+
+    def step_reward(self, new: np.ndarray, old: np.ndarray) -> np.ndarray:
+        """Reward of the transitions ``old -> new``; both ``(n_vars, M)`` state indices;
+        returns ``(M,)``."""
+        out = np.zeros(new.shape[1])
+        for i, vt, et in zip(self.indices, self.value_tables, self.enter_tables):
+            out += vt[new[i]]
+            if et.any():
+                out += et[new[i]] * (new[i] != old[i])
+        return out
+
+
+def trajectory_utility(model: DBN, objective: Objective, trajectory: np.ndarray) -> float:
+    """Discounted utility of one trajectory, ``(K + 1, n_vars)`` state indices in
+    ``model.names`` order, row 0 the starting state. Stops at the first terminal status (the
+    particle's death); rows after it are ignored."""
+    comp = objective.compile(model)
+    traj = np.asarray(trajectory, dtype=np.int64)
+    if traj.ndim != 2 or traj.shape[1] != len(model.names):
+        raise ParameterError(f"trajectory must have shape (K + 1, {len(model.names)}), got {traj.shape}")
+    total = 0.0
+    weight = 1.0
+    for k in range(1, traj.shape[0]):
+        new = traj[k][:, None]
+        old = traj[k - 1][:, None]
+        total += weight * float(comp.step_reward(new, old)[0])
+        weight *= comp.discount
+        if comp.terminal[traj[k, comp.status_index]]:
+            break
+    return total
+
+
+BEHAVIOUR_PRESETS: tuple[str, ...] = ("efficient", "friendly", "mixed")
+
+
+def preset(name: str, *, discount: float = DEFAULT_DISCOUNT) -> Objective:
+    """The objective of a Table 2 behaviour: ``efficient``, ``friendly`` or ``mixed``."""
+    s, a = STATUS_VARIABLE, ADEQUACY_VARIABLE
+    table: dict[str, Sequence[Reward]] = {
+        "efficient": (Reward(s, SUCCESS_STATE, 1.0, on="enter"),),
+        "friendly": (
+            Reward(s, SUCCESS_STATE, 1.0, on="enter"),
+            Reward(a, "good", 1.0),
+            Reward(a, "aggressive", -1.0),
+        ),
+        "mixed": (
+            Reward(s, SUCCESS_STATE, 1e6, on="enter"),
+            Reward(a, "good", 1.0),
+            Reward(a, "aggressive", -1.0),
+            Reward(a, "shy", -1.0),
+        ),
+    }
+    if name not in table:
+        raise ParameterError(f"unknown behaviour preset {name!r}; choose one of {list(table)}")
+    return Objective(name, tuple(table[name]), discount=discount)

@@ -1,0 +1,53 @@
+"""Small models for the decision tests."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from dbnlab.model.dbn import DBN, Variable
+
+STATUS = ("begin", "normal", "end", "fail")
+
+
+def race_model(p_end=(0.05, 0.3), p_fail=(0.01, 0.01), counts=(100.0, 100.0)) -> DBN:
+    """A control ``speed`` (slow, fast) and the mission status: from begin/normal the mission ends
+    with ``p_end[speed]`` and fails with ``p_fail[speed]`` per step; adequacy is ``aggressive`` when
+    fast, ``good`` when slow. ``counts[speed]``: training count of every row with that speed."""
+    speed = Variable("speed", ("slow", "fast"))
+    status = Variable("mission_status", STATUS)
+    adequacy = Variable("adequacy", ("good", "aggressive", "shy"))
+    hidden = Variable("h", ("a", "b"), hidden=True)
+    parents = {
+        "mission_status": [("speed", 0), ("mission_status", 1)],
+        "adequacy": [("speed", 0)],
+        "h": [("h", 1)],
+    }
+    st = np.zeros((2, 4, 4))
+    for s in range(2):
+        for prev in range(4):
+            if prev >= 2:
+                st[s, prev] = np.eye(4)[prev]
+            else:
+                st[s, prev] = [0.0, 1 - p_end[s] - p_fail[s], p_end[s], p_fail[s]]
+    ad = np.array([[0.9, 0.05, 0.05], [0.1, 0.85, 0.05]])
+    model = DBN([speed, status, adequacy, hidden], parents,
+                transition={"mission_status": st, "adequacy": ad, "h": np.array([[0.9, 0.1], [0.2, 0.8]])})
+    cc = {}
+    for name in model.names:
+        cc[name] = model.transition[name] * 100.0
+    cc["mission_status"] = st * np.asarray(counts)[:, None, None]
+    cc["adequacy"] = ad * np.asarray(counts)[:, None]
+    model.confidence_counts_ = cc
+    return model
+
+
+def normal_state(model: DBN, n: int) -> np.ndarray:
+    out = np.zeros((n, len(model.names)), dtype=np.int64)
+    out[:, model.index("mission_status")] = STATUS.index("normal")
+    return out
+
+
+@pytest.fixture
+def rng():
+    return np.random.default_rng(12345)

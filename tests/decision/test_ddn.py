@@ -1,0 +1,94 @@
+"""Choosing a decision: utility, confidence classes, failure avoidance, determinism."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from dbnlab.decision.ddn import ConfidenceClasses, DecisionMaker, choose
+from dbnlab.decision.projection import Projection
+from dbnlab.decision.rewards import preset
+from dbnlab.decision.synthetic import belief_particles, navigation_like_model
+from dbnlab.errors import ParameterError
+
+from .conftest import normal_state, race_model
+
+
+def _proj(utility, confidence, p_fail):
+    c = len(utility)
+    z = np.zeros(c)
+    return Projection(np.asarray(utility, float), z, np.asarray(confidence, float),
+                      np.asarray(p_fail, float), z, z, 10, 5)
+
+
+def test_confidence_classes_are_ordered():
+    cc = ConfidenceClasses((0.9, 0.6, 0.3))
+    np.testing.assert_array_equal(cc.classify(np.array([1.0, 0.9, 0.89, 0.6, 0.5, 0.1, 0.0])),
+                                  [0, 0, 1, 1, 2, 3, 3])
+    assert cc.n_classes == 4
+    with pytest.raises(ParameterError):
+        ConfidenceClasses((0.5, 0.9))
+
+
+def test_choose_by_utility_inside_the_confident_class():
+    # candidate 2 has the best utility but is not confident: 1 wins
+    p = _proj([1.0, 2.0, 9.0], [0.95, 0.99, 0.2], [0.1, 0.1, 0.0])
+    idx, rule, best, cls = choose(p, classes=ConfidenceClasses((0.9, 0.5)))
+    assert (idx, rule, best) == (1, "utility", 0)
+    # without confidence (the ablation) the raw utility wins
+    assert choose(p, classes=None)[0] == 2
+
+
+def test_avoid_failure_first_without_a_confident_class():
+    p = _proj([5.0, 1.0, 2.0, 9.0], [0.7, 0.7, 0.7, 0.1], [0.30, 0.05, 0.06, 0.0])
+    idx, rule, best, _ = choose(p, classes=ConfidenceClasses((0.9, 0.5)), fail_tolerance=0.02)
+    # class 1 is the best class; within it 1 and 2 fail least (0.05, 0.06); 2 has more utility
+    assert (idx, rule, best) == (2, "avoid-failure", 1)
+
+
+def test_ties_prefer_low_failure_then_the_current_candidate():
+    p = _proj([0.0, 0.0, 0.0, 0.0], [1, 1, 1, 1], [0.2, 0.1, 0.1, 0.1])
+    assert choose(p, classes=ConfidenceClasses(), current=3)[0] == 3
+    assert choose(p, classes=ConfidenceClasses(), current=0)[0] == 1
+
+
+def test_decision_prefers_the_obviously_better_candidate(rng):
+    # fast ends the mission six times sooner at the same failure rate
+    model = race_model(p_end=(0.05, 0.3), p_fail=(0.01, 0.01))
+    dm = DecisionMaker(model, preset("efficient"), n_particles=200, horizon=30)
+    d = dm.decide(normal_state(model, 50), rng=rng)
+    assert d.states == {"speed": "fast"} and d.rule == "utility"
+    assert d.projection.utility[1] > d.projection.utility[0]
+    # friendly: fast is aggressive at every step, slow is good: slow wins
+    d = DecisionMaker(model, preset("friendly"), n_particles=200).decide(normal_state(model, 50), rng=rng)
+    assert d.states == {"speed": "slow"}
+
+
+def test_unlearned_transitions_lose_under_confidence_but_not_in_the_ablation(rng):
+    # the fast rows were never seen in training
+    model = race_model(p_end=(0.05, 0.3), p_fail=(0.01, 0.01), counts=(100.0, 0.0))
+    belief = normal_state(model, 50)
+    d = DecisionMaker(model, preset("efficient"), n_particles=200).decide(belief, rng=rng)
+    assert d.states == {"speed": "slow"}
+    assert d.classes[1] > d.classes[0]
+    d = DecisionMaker(model, preset("efficient"), n_particles=200, use_confidence=False).decide(belief, rng=rng)
+    assert d.states == {"speed": "fast"}
+
+
+def test_decisions_are_deterministic():
+    model = navigation_like_model(rng=np.random.default_rng(8), n_env=3, n_state=4)
+    belief = belief_particles(model, 80, rng=np.random.default_rng(9))
+    dm = DecisionMaker(model, preset("mixed"), n_particles=20, horizon=10)
+    a = dm.decide(belief, rng=np.random.default_rng(5))
+    b = dm.decide(belief, rng=np.random.default_rng(5))
+    assert a.index == b.index
+    np.testing.assert_array_equal(a.projection.utility, b.projection.utility)
+    assert a.projection.utility.shape == (432,)
+
+
+def test_model_without_counts_needs_the_ablation():
+    model = race_model()
+    model.confidence_counts_ = None
+    with pytest.raises(ParameterError, match="confidence counts"):
+        DecisionMaker(model, preset("efficient"))
+    DecisionMaker(model, preset("efficient"), use_confidence=False)

@@ -1,0 +1,102 @@
+"""The vectorised projection against the plain-loop reference, and its savings."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from dbnlab.decision.projection import (
+    CompiledModel,
+    _lookup_table,
+    all_candidates,
+    project,
+    project_reference,
+    relevant_variables,
+)
+from dbnlab.decision.rewards import preset
+from dbnlab.decision.synthetic import belief_particles, navigation_like_model
+from dbnlab.errors import ParameterError
+
+from .conftest import normal_state, race_model
+
+FIELDS = ("utility", "utility_se", "confidence", "p_fail", "p_end", "mean_steps")
+
+
+@pytest.fixture(scope="module")
+def nav():
+    return navigation_like_model(rng=np.random.default_rng(3), n_env=3, n_state=4)
+
+
+@pytest.mark.parametrize("behaviour", ["efficient", "friendly", "mixed"])
+def test_vectorised_equals_reference_loop_for_a_fixed_rng(nav, behaviour):
+    rng = np.random.default_rng(0)
+    cands = all_candidates((4, 3, 4, 3, 3))[rng.choice(432, size=6, replace=False)]
+    cm = CompiledModel(nav, preset(behaviour), candidates=cands)
+    particles = belief_particles(nav, 12, rng=rng)
+    a = project(cm, particles, horizon=25, rng=np.random.default_rng(7))
+    b = project_reference(cm, particles, horizon=25, rng=np.random.default_rng(7))
+    for f in FIELDS:
+        np.testing.assert_allclose(getattr(a, f), getattr(b, f), rtol=1e-12, atol=1e-12, err_msg=f)
+    assert np.all(a.mean_steps <= 25) and np.all(a.p_end + a.p_fail <= 1)
+
+
+def test_projection_matches_exact_probabilities_in_distribution():
+    # two candidates; P(end within H) and P(fail within H) in closed form
+    model = race_model(p_end=(0.05, 0.3), p_fail=(0.02, 0.01))
+    cm = CompiledModel(model, preset("efficient", discount=1.0))
+    h = 10
+    res = project(cm, normal_state(model, 4000), horizon=h, rng=np.random.default_rng(1))
+    for k, (pe, pf) in enumerate(((0.05, 0.02), (0.3, 0.01))):
+        stop = 1 - (1 - pe - pf) ** h
+        assert res.p_end[k] == pytest.approx(pe / (pe + pf) * stop, abs=0.03)
+        assert res.p_fail[k] == pytest.approx(pf / (pe + pf) * stop, abs=0.02)
+        # efficient without discount: utility = P(end within H)
+        assert res.utility[k] == pytest.approx(res.p_end[k])
+
+
+def test_lookup_table_is_exact_inverse_cdf():
+    rng = np.random.default_rng(4)
+    probs = rng.dirichlet(np.full(5, 0.3), size=50)
+    probs[0] = [0.5, 0.5, 0.0, 0.0, 0.0]  # a CDF step exactly on a bin edge, zero-probability states
+    cdf = np.cumsum(probs, axis=1)[:, :4].T.copy()
+    table = _lookup_table(cdf, 64).reshape(50, 64)
+    u = rng.random(20000)
+    rows = rng.integers(0, 50, 20000)
+    exact = (u[None, :] >= cdf[:, rows]).sum(axis=0)
+    fast = table[rows, np.floor(u * 64).astype(int)]
+    known = fast >= 0
+    assert known.mean() > 0.8
+    np.testing.assert_array_equal(fast[known], exact[known])
+
+
+def test_barren_variables_are_not_sampled(nav):
+    cm = CompiledModel(nav, preset("efficient"))
+    need = set(relevant_variables(nav, ("mission_status",)))
+    assert set(cm.sampled_names) == need - set(nav.roots)
+    # environment observations depend on the hidden environment only: nothing reads them
+    assert "cluttering" not in cm.sampled_names and "hidden_env" in cm.sampled_names
+    # adequacy joins with the friendly objective
+    assert "adequacy" in CompiledModel(nav, preset("friendly")).sampled_names
+
+
+def test_common_random_numbers_make_identical_candidates_identical(nav):
+    cands = all_candidates((4, 3, 4, 3, 3))[[5, 5, 17]]
+    cm = CompiledModel(nav, preset("mixed"), candidates=cands)
+    res = project(cm, belief_particles(nav, 30, rng=np.random.default_rng(2)), horizon=20,
+                  rng=np.random.default_rng(3))
+    assert res.utility[0] == res.utility[1] and res.confidence[0] == res.confidence[1]
+
+
+def test_bad_inputs(nav):
+    cm = CompiledModel(nav, preset("efficient"), candidates=all_candidates((4, 3, 4, 3, 3))[:2])
+    good = belief_particles(nav, 5, rng=np.random.default_rng(0))
+    with pytest.raises(ParameterError, match="horizon"):
+        project(cm, good, horizon=0, rng=np.random.default_rng(0))
+    with pytest.raises(ParameterError, match="shape"):
+        project(cm, good[:, :3], horizon=3, rng=np.random.default_rng(0))
+    bad = good.copy()
+    bad[0, 0] = 99
+    with pytest.raises(ParameterError, match="outside"):
+        project(cm, bad, horizon=3, rng=np.random.default_rng(0))
+    with pytest.raises(ParameterError, match="candidates"):
+        CompiledModel(nav, preset("efficient"), candidates=np.zeros((2, 3), dtype=int))
