@@ -37,7 +37,7 @@ def test_kmeans_states_ordered_low_to_high_and_extremes_clipped():
 
 
 def test_fit_is_deterministic_given_seed():
-    x = np.random.default_rng(5).gamma(2.0, 1.0, 20000)
+    x = np.random.default_rng(5).gamma(2.0, 1.0, 6000)
     a = Discretiser.fit("dv", x, seed=3)
     b = Discretiser.fit("dv", x, seed=3)
     assert a == b

@@ -3,8 +3,9 @@
 One :class:`Discretiser` per observed variable, of one of four kinds (see
 :mod:`dbnlab.features.variables`):
 
-- ``kmeans``: 1-D k-means (scikit-learn, ``random_state`` derived from the seed and the variable
-  name, 10 initialisations) on the training values, winsorised at their 1st and 99th percentiles
+- ``kmeans``: 1-D k-means (scikit-learn; started from the K quantile midpoints of the data,
+  which in one dimension is a good and deterministic start; k-means++ with ``random_state``
+  derived from the seed and the variable name when quantiles coincide) on the training values, winsorised at their 1st and 99th percentiles
   so that a handful of outliers cannot claim clusters of their own. The number of clusters K is
   chosen in 3..6 by an explained-variance elbow: the smallest K whose between-cluster share of the
   variance ``1 - inertia / total`` reaches :data:`EXPLAINED_VARIANCE` (0.9), else 6. The fit uses
@@ -157,7 +158,11 @@ class Discretiser:
         for k in range(K_RANGE[0], K_RANGE[1] + 1):
             if np.unique(sample).size < k:
                 break
-            km = KMeans(n_clusters=k, n_init=10, random_state=_seed_for(seed, name) % (2**31)).fit(sample)
+            init = np.quantile(sample[:, 0], (np.arange(k) + 0.5) / k)[:, None]
+            if np.unique(init).size < k:
+                init = "k-means++"
+            km = KMeans(n_clusters=k, init=init, n_init=1 if not isinstance(init, str) else 4,
+                        random_state=_seed_for(seed, name) % (2**31)).fit(sample)
             ks.append(k)
             explained.append(1.0 - float(km.inertia_) / total if total > 0 else 1.0)
             fits.append(np.sort(km.cluster_centers_[:, 0]))
@@ -281,6 +286,12 @@ class Discretisers(Mapping[str, Discretiser]):
             return self._d[name]
         except KeyError:
             raise DataError(f"no discretiser for variable {name!r}; have {list(self._d)}") from None
+
+    def get(self, name: str, default: Any = None) -> Any:
+        return self._d.get(name, default)
+
+    def __contains__(self, name: object) -> bool:
+        return name in self._d
 
     def __iter__(self) -> Iterator[str]:
         return iter(self._d)

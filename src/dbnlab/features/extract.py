@@ -420,7 +420,8 @@ def tick_features(raw: pd.DataFrame, *, where: str = "raw log") -> pd.DataFrame:
     for name, arr in scan.items():
         out[name] = arr
     for col, allowed in RAW_CATEGORICAL.items():
-        out[col] = pd.Categorical(raw[col].astype(object).where(raw[col].notna(), None), categories=list(allowed))
+        vals = raw[col].astype(object).where(raw[col].notna(), None).to_numpy()
+        out[col] = pd.Categorical(vals, categories=list(allowed))
     return out
 
 

@@ -163,7 +163,8 @@ def observed_states(states_from: Any = None) -> dict[str, tuple[str, ...]]:
 
     if states_from is None:
         return default_states()
-    if isinstance(states_from, Mapping) and states_from.get("format") == FORMAT:
+    if not isinstance(states_from, Discretisers) and isinstance(states_from, Mapping) \
+            and states_from.get("format") == FORMAT:
         states_from = Discretisers.from_json(states_from)
     if isinstance(states_from, Discretisers):
         table = states_from.states

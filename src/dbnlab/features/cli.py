@@ -1,0 +1,21 @@
+"""``dbnlab dataset``: raw logs -> features -> discrete navigation dataset."""
+
+from __future__ import annotations
+
+import argparse
+import time
+
+from dbnlab.features.dataset import build_dataset
+
+
+def dataset_command(args: argparse.Namespace) -> int:
+    """``dbnlab dataset --raw DIR --out DIR --seed S`` (see :func:`build_dataset`)."""
+    start = time.perf_counter()
+    result = build_dataset(args.raw, args.out, seed=args.seed)
+    card = result.card
+    print(
+        f"dbnlab dataset: {card['rows']} rows, {card['runs']} runs -> {result.paths['dataset']} "
+        f"(distinct observations {card['distinct_observations']} of {card['observation_space']:.3g}; "
+        f"{time.perf_counter() - start:.1f} s)"
+    )
+    return 0

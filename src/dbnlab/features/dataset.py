@@ -1,0 +1,326 @@
+"""Raw logs -> the discrete navigation dataset (+ discretisers and data card), and the online path.
+
+:func:`build_dataset` reads a folder written by ``dbnlab simulate`` (``runs.csv`` and
+``raw/<run_id>.parquet``, schema ``docs/raw-log.md``), computes the features of every run
+(:mod:`dbnlab.features.extract`), fits one discretiser per variable on these runs (or applies
+given ones), and writes into ``out_dir``:
+
+- ``navigation.parquet``: the dataset -- a ``run`` column and one column per observed variable
+  (:data:`dbnlab.features.variables.OBSERVED`), ordered categoricals of state names, NA where
+  missing, runs one after another in ``runs.csv`` order;
+- ``features.parquet``: the continuous features behind it (``run``, ``t``, the 19 variables);
+- ``discretisers.json``: :class:`~dbnlab.features.discretise.Discretisers` (with the window);
+- ``datacard.json`` and ``datacard.md``: rows, runs, per-variable value counts and missing
+  values, and how much of the joint observation space the data covers.
+
+Runs with fewer than :data:`MIN_RUN_ROWS` rows (no transition to learn from) are left out and
+listed in the data card; runs shorter than the feature window are kept (expanding windows, see
+:mod:`dbnlab.features.extract`) and counted. Every file is written atomically; the same inputs
+and seed give byte-identical files.
+
+The online path, for the decision layer: :func:`online_observations` (or the incremental
+:class:`OnlineObserver`) turns the raw-log rows of one run so far into its discrete observation
+rows, with the same columns and values as the dataset.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+import os
+import tempfile
+from collections.abc import Mapping
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pandas as pd
+
+from dbnlab.errors import DataError
+from dbnlab.features import variables as V
+from dbnlab.features.discretise import Discretisers
+from dbnlab.features.extract import WINDOW, compute_features, tick_features, window_features
+from dbnlab.rawlog import TICK_S, observable_columns, read_raw_log, read_runs_table
+
+MIN_RUN_ROWS: int = 2
+"""Runs with fewer rows are left out of the dataset (listed in the data card)."""
+
+PAPER_OBSERVATION_SPACE: float = 15e9
+"""The paper's size of the joint observation space (§2.2)."""
+
+DATASET_FILE = "navigation.parquet"
+FEATURES_FILE = "features.parquet"
+DISCRETISERS_FILE = "discretisers.json"
+DATACARD_FILE = "datacard.json"
+
+
+@dataclasses.dataclass
+class Dataset:
+    """What :func:`build_dataset` produced: the frames, the discretisers, the card, the paths."""
+
+    data: pd.DataFrame
+    features: pd.DataFrame
+    discretisers: Discretisers
+    card: dict[str, Any]
+    paths: dict[str, Path]
+
+
+def _atomic(path: Path, write) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    os.close(fd)
+    try:
+        write(tmp)
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
+
+
+def _write_text(path: Path, text: str) -> None:
+    def w(tmp: str) -> None:
+        with open(tmp, "w", encoding="utf-8") as fh:
+            fh.write(text)
+
+    _atomic(path, w)
+
+
+def read_dataset(folder: str | os.PathLike) -> tuple[pd.DataFrame, Discretisers]:
+    """Read ``navigation.parquet`` and ``discretisers.json`` from a :func:`build_dataset` folder."""
+    folder = Path(folder)
+    path = folder / DATASET_FILE
+    if not path.exists():
+        raise DataError(f"{path}: no navigation dataset (run `dbnlab dataset`)")
+    data = pd.read_parquet(path)
+    return data, Discretisers.load(folder / DISCRETISERS_FILE)
+
+
+def load_features(raw_dir: str | os.PathLike, *, window: int = WINDOW, progress: bool = True
+                  ) -> tuple[pd.DataFrame, pd.DataFrame]:
+    """Features of every run of a ``dbnlab simulate`` folder, in ``runs.csv`` order.
+
+    Returns ``(features, runs)`` (the runs table as read)."""
+    from tqdm.auto import tqdm
+
+    raw_dir = Path(raw_dir)
+    runs = read_runs_table(raw_dir / "runs.csv")
+    if len(runs) == 0:
+        raise DataError(f"{raw_dir / 'runs.csv'}: no runs")
+    frames = []
+    for rid in tqdm(runs["run_id"].astype(str), desc="features", disable=not progress, leave=False):
+        path = raw_dir / "raw" / f"{rid}.parquet"
+        raw = read_raw_log(path, validate=False)
+        f = compute_features(observable_columns(raw), window=window, where=str(path))
+        if set(f["run"]) != {rid}:
+            raise DataError(f"{path}: column 'run_id' holds {sorted(set(f['run']))}, expected {rid!r}")
+        frames.append(f)
+    return pd.concat(frames, ignore_index=True), runs
+
+
+def _card(data: pd.DataFrame, discretisers: Discretisers, runs: pd.DataFrame, dropped: list[dict],
+          *, seed: int, source: str, fitted: bool) -> dict[str, Any]:
+    lengths = data.groupby("run", sort=False).size()
+    card_vars: dict[str, Any] = {}
+    for name in V.OBSERVED:
+        col = data[name]
+        d = discretisers[name]
+        counts = col.value_counts(sort=False, dropna=True).reindex(list(d.states), fill_value=0)
+        entry: dict[str, Any] = {
+            "group": V.BY_NAME[name].group,
+            "kind": d.kind,
+            "states": list(d.states),
+            "counts": {str(k): int(v) for k, v in counts.items()},
+            "missing": int(col.isna().sum()),
+        }
+        if d.centers is not None:
+            entry["centers"] = [round(float(c), 6) for c in d.centers]
+            entry["boundaries"] = [round(float(b), 6) for b in d.boundaries]
+        card_vars[name] = entry
+    space = math.prod(len(discretisers[n].states) for n in V.OBSERVED)
+    complete = data[list(V.OBSERVED)].dropna()
+    codes = np.column_stack([complete[n].cat.codes.to_numpy() for n in V.OBSERVED]) if len(complete) else np.zeros((0, 19))
+    distinct = int(len(np.unique(codes, axis=0))) if len(codes) else 0
+    no_params = [n for n in V.OBSERVED if n not in V.PARAMETERS]
+    distinct_np = int(len(np.unique(codes[:, len(V.PARAMETERS):], axis=0))) if len(codes) else 0
+    space_np = math.prod(len(discretisers[n].states) for n in no_params)
+    card: dict[str, Any] = {
+        "format": "dbnlab-datacard/1",
+        "source": source,
+        "seed": seed,
+        "discretisers": "fitted on these runs" if fitted else "given",
+        "window_ticks": discretisers.window,
+        "window_s": discretisers.window * TICK_S,
+        "rows": int(len(data)),
+        "runs": int(lengths.size),
+        "rows_per_run": {"min": int(lengths.min()), "median": float(lengths.median()),
+                         "max": int(lengths.max())},
+        "runs_shorter_than_window": int((lengths < discretisers.window).sum()),
+        "dropped_runs": dropped,
+        "complete_rows": int(len(complete)),
+        "observation_space": space,
+        "distinct_observations": distinct,
+        "coverage": distinct / space,
+        "observation_space_without_parameters": space_np,
+        "distinct_without_parameters": distinct_np,
+        "coverage_without_parameters": distinct_np / space_np,
+        "paper_observation_space": PAPER_OBSERVATION_SPACE,
+        "variables": card_vars,
+    }
+    for col in ("map", "status", "schedule"):
+        if col in runs.columns:
+            kept = runs[runs["run_id"].astype(str).isin(set(lengths.index))]
+            card[f"runs_by_{col}"] = {str(k): int(v) for k, v in kept[col].astype(str).value_counts().sort_index().items()}
+    return card
+
+
+def datacard_markdown(card: Mapping[str, Any]) -> str:
+    """The data card as Markdown."""
+    lines = [
+        "# Navigation dataset: data card",
+        "",
+        f"- source: `{card['source']}`, seed {card['seed']}, discretisers {card['discretisers']}",
+        f"- rows: {card['rows']}, runs: {card['runs']} (rows per run: min {card['rows_per_run']['min']}, "
+        f"median {card['rows_per_run']['median']:g}, max {card['rows_per_run']['max']})",
+        f"- feature window: {card['window_ticks']} ticks ({card['window_s']:g} s), causal; "
+        f"runs shorter than a window: {card['runs_shorter_than_window']}; "
+        f"runs left out (< {MIN_RUN_ROWS} rows): {len(card['dropped_runs'])}",
+        f"- joint observation space: {card['observation_space']:.3g} combinations "
+        f"(the paper: {card['paper_observation_space']:.3g}); distinct observations seen: "
+        f"{card['distinct_observations']} of {card['complete_rows']} complete rows "
+        f"(coverage {card['coverage']:.3g})",
+        f"- without the parameters: {card['observation_space_without_parameters']:.3g} combinations, "
+        f"{card['distinct_without_parameters']} seen (coverage {card['coverage_without_parameters']:.3g})",
+    ]
+    for key in ("runs_by_map", "runs_by_status"):
+        if key in card:
+            lines.append(f"- {key.replace('_', ' ')}: " + ", ".join(f"{k}: {v}" for k, v in card[key].items()))
+    lines += ["", "| variable | set | kind | states | counts | missing |", "|---|---|---|---|---|---|"]
+    for name, e in card["variables"].items():
+        counts = ", ".join(f"{s}: {c}" for s, c in e["counts"].items())
+        lines.append(f"| {name} | {e['group']} | {e['kind']} | {len(e['states'])} | {counts} | {e['missing']} |")
+    return "\n".join(lines) + "\n"
+
+
+def build_dataset(
+    raw_dir: str | os.PathLike,
+    out_dir: str | os.PathLike,
+    *,
+    seed: int,
+    window: int = WINDOW,
+    discretisers: Discretisers | Mapping[str, Any] | str | None = None,
+    progress: bool = True,
+) -> Dataset:
+    """Build the discrete navigation dataset of the runs in ``raw_dir`` into ``out_dir``
+    (see the module docstring).
+
+    ``seed`` seeds the k-means fits. With ``discretisers`` (e.g. a model's
+    ``metadata["discretisers"]``) they are applied instead of fitted -- for held-out runs -- and
+    their window is used.
+    """
+    raw_dir, out_dir = Path(raw_dir), Path(out_dir)
+    given = None
+    if discretisers is not None:
+        given = discretisers if isinstance(discretisers, Discretisers) else Discretisers.from_json(discretisers)
+        window = given.window
+    features, runs = load_features(raw_dir, window=window, progress=progress)
+    lengths = features.groupby("run", sort=False).size()
+    short = lengths[lengths < MIN_RUN_ROWS]
+    dropped = [{"run": str(r), "rows": int(n), "reason": f"fewer than {MIN_RUN_ROWS} rows"} for r, n in short.items()]
+    if len(short):
+        features = features[~features["run"].isin(set(short.index))].reset_index(drop=True)
+    if len(features) == 0:
+        raise DataError(f"{raw_dir}: no run with at least {MIN_RUN_ROWS} rows")
+    ds = given if given is not None else Discretisers.fit(features, seed=seed, window=window)
+    data = ds.transform(features)
+    card = _card(data, ds, runs, dropped, seed=seed, source=raw_dir.name, fitted=given is None)
+    paths = {
+        "dataset": out_dir / DATASET_FILE,
+        "features": out_dir / FEATURES_FILE,
+        "discretisers": out_dir / DISCRETISERS_FILE,
+        "datacard": out_dir / DATACARD_FILE,
+        "datacard_md": out_dir / "datacard.md",
+    }
+    _atomic(paths["dataset"], lambda tmp: data.to_parquet(tmp, index=False))
+    _atomic(paths["features"], lambda tmp: features.to_parquet(tmp, index=False))
+    _write_text(paths["discretisers"], ds.to_json() + "\n")
+    _write_text(paths["datacard"], json.dumps(card, indent=1) + "\n")
+    _write_text(paths["datacard_md"], datacard_markdown(card))
+    return Dataset(data, features, ds, card, paths)
+
+
+# ---------------------------------------------------------------------------------- online
+def _as_discretisers(discretisers: Any) -> Discretisers:
+    if isinstance(discretisers, Discretisers):
+        return discretisers
+    return Discretisers.from_json(discretisers)
+
+
+def _empty(ds: Discretisers) -> pd.DataFrame:
+    out = pd.DataFrame({"run": pd.Series([], dtype=object)})
+    for name, d in ds.items():
+        out[name] = pd.Categorical([], categories=list(d.states), ordered=True)
+    return out
+
+
+class OnlineObserver:
+    """Incremental :func:`online_observations` for one run: each :meth:`update` with the run's
+    raw-log rows so far computes the per-tick scan features of the new rows only and returns
+    the discrete observation rows of the whole run so far (same columns as the dataset).
+
+    A log that does not extend the previous one (another run, fewer rows) starts afresh.
+    """
+
+    def __init__(self, discretisers: Discretisers | Mapping[str, Any] | str) -> None:
+        self.discretisers = _as_discretisers(discretisers)
+        self._ticks: pd.DataFrame | None = None
+        self._run: str | None = None
+        self._t_last: float | None = None
+
+    def reset(self) -> None:
+        self._ticks, self._run, self._t_last = None, None, None
+
+    def update(self, log_so_far: pd.DataFrame) -> pd.DataFrame:
+        if not isinstance(log_so_far, pd.DataFrame):
+            raise DataError(f"online observations: expected a DataFrame, got {type(log_so_far).__name__}")
+        if len(log_so_far) == 0:
+            self.reset()
+            return _empty(self.discretisers)
+        log = observable_columns(log_so_far)
+        if "run_id" in log.columns and log["run_id"].nunique(dropna=False) > 1:
+            raise DataError("online observations: log_so_far holds several runs; pass one run's rows")
+        run = str(log["run_id"].iloc[0]) if "run_id" in log.columns else None
+        done = 0 if self._ticks is None else len(self._ticks)
+        if (self._ticks is None or run != self._run or len(log) < done
+                or float(log["t"].iloc[done - 1]) != self._t_last):
+            self.reset()
+            done = 0
+        if len(log) > done:
+            new = tick_features(log.iloc[done:], where=f"online log of run {run!r}")
+            if done and abs(float(new["t"].iloc[0]) - self._t_last - TICK_S) > 1e-6:
+                raise DataError(
+                    f"online log of run {run!r}: step from {self._t_last:.6g} s to "
+                    f"{float(new['t'].iloc[0]):.6g} s; expected {TICK_S} s ticks"
+                )
+            self._ticks = new if self._ticks is None else pd.concat([self._ticks, new], ignore_index=True)
+            self._run, self._t_last = run, float(self._ticks["t"].iloc[-1])
+        feats = window_features(self._ticks, window=self.discretisers.window)
+        out = self.discretisers.transform(feats)
+        out.index = log.index
+        return out
+
+
+def online_observations(log_so_far: pd.DataFrame, discretisers: Discretisers | Mapping[str, Any] | str,
+                        *, observer: OnlineObserver | None = None) -> pd.DataFrame:
+    """The discrete observation rows of one run so far (columns ``run`` + the 19 variables,
+    values as in the dataset), from its raw-log rows so far (truth columns are dropped).
+
+    Windows are causal, so row k is the same whether computed now or from the whole run.
+    ``discretisers``: fitted :class:`Discretisers` or ``model.metadata["discretisers"]``. Pass an
+    :class:`OnlineObserver` (built once per run) to reuse the per-tick scan features of earlier
+    calls; without one the whole log is processed (~0.3 ms per row).
+    """
+    if observer is None:
+        observer = OnlineObserver(discretisers)
+    return observer.update(log_so_far)

@@ -1,0 +1,133 @@
+"""The dataset builder, data card and online path (dbnlab.features.dataset)."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pandas as pd
+import pytest
+from rawfactory import make_raw
+
+from dbnlab.errors import DataError
+from dbnlab.features import variables as V
+from dbnlab.features.dataset import (
+    OnlineObserver,
+    build_dataset,
+    online_observations,
+    read_dataset,
+)
+from dbnlab.features.structure import navigation_model
+from dbnlab.rawlog import write_raw_log, write_runs_table
+
+LEVELS = {"size_growing": (0.0, 0.06, 0.12, 0.2), "security_distance": (0.15, 0.35, 0.6),
+          "max_v": (0.25, 0.45, 0.65, 0.9), "max_w": (0.5, 0.9, 1.4), "linearity": (0.5, 1.0, 2.5)}
+
+
+def _random_run(run_id: str, n: int, rng: np.random.Generator) -> pd.DataFrame:
+    parts = []
+    for k0 in range(0, n, 10):  # a parameter change every 4 s
+        params = {p: float(rng.choice(lv)) for p, lv in LEVELS.items()}
+        m = min(10, n - k0)
+        parts.append(make_raw(m, rng=rng, params=params, run_id=run_id))
+    raw = pd.concat(parts, ignore_index=True)
+    raw["t"] = 0.4 * np.arange(n)
+    raw["path_remaining_m"] = np.linspace(8.0, 0.2, n) + rng.normal(0, 0.05, n).clip(0)
+    raw["status"] = np.where(raw["t"] < 2.0, "begin", "normal")
+    raw.loc[n - 1, "status"] = "end" if rng.random() < 0.6 else "fail"
+    return raw
+
+
+@pytest.fixture(scope="module")
+def raw_folder(tmp_path_factory):
+    root = tmp_path_factory.mktemp("sim")
+    rng = np.random.default_rng(42)
+    rows = []
+    for i, n in enumerate([40, 25, 3, 1, 33, 18]):
+        rid = f"train-{i % 2:02d}-{i:03d}"
+        raw = _random_run(rid, n, rng)
+        write_raw_log(raw, root / "raw" / f"{rid}.parquet")
+        rows.append({"map": f"train-{i % 2:02d}", "run": i, "run_id": rid, "seed": 42, "schedule": "random",
+                     "status": raw["status"].iloc[-1], "fail_cause": "" if raw["status"].iloc[-1] == "end" else "timeout",
+                     "duration_s": 0.4 * n, "path_length_m": 1.0, "n_rows": n, "aggressive_pct": 0.0,
+                     "shy_pct": 0.0, "good_pct": 100.0, "n_param_changes": 1, "min_person_distance_m": np.nan})
+    write_runs_table(pd.DataFrame(rows), root / "runs.csv")
+    return root
+
+
+def test_build_dataset_writes_dataset_card_and_is_deterministic(raw_folder, tmp_path):
+    a = build_dataset(raw_folder, tmp_path / "a", seed=3, progress=False)
+    b = build_dataset(raw_folder, tmp_path / "b", seed=3, progress=False)
+    for key, path in a.paths.items():
+        assert path.read_bytes() == b.paths[key].read_bytes(), key
+    data, ds = read_dataset(tmp_path / "a")
+    assert list(data.columns) == ["run", *V.OBSERVED]
+    card = json.loads(a.paths["datacard"].read_text())
+    assert card["rows"] == len(data) == 40 + 25 + 3 + 33 + 18
+    assert card["runs"] == 5 and card["dropped_runs"][0]["rows"] == 1
+    assert card["runs_shorter_than_window"] == 1
+    assert card["observation_space"] == int(np.prod([len(ds[n].states) for n in V.OBSERVED]))
+    assert 0 < card["distinct_observations"] <= card["complete_rows"]
+    assert card["coverage"] == card["distinct_observations"] / card["observation_space"]
+    for name in V.OBSERVED:
+        assert sum(card["variables"][name]["counts"].values()) + card["variables"][name]["missing"] == len(data)
+        assert list(data[name].cat.categories) == list(ds[name].states)
+    assert "| cluttering |" in a.paths["datacard_md"].read_text()
+    # a model over the dataset's states encodes it
+    from dbnlab.model.data import encode
+
+    model = navigation_model("cause", states_from=ds)
+    enc = encode(model, data)
+    assert enc.n_runs == 5
+    assert model.metadata["discretisers"]["window"] == ds.window
+
+
+def test_other_seed_can_change_discretisers_but_not_shape(raw_folder, tmp_path):
+    c = build_dataset(raw_folder, tmp_path / "c", seed=4, progress=False)
+    assert len(c.data) == 119
+
+
+def test_given_discretisers_are_applied_not_refitted(raw_folder, tmp_path):
+    a = build_dataset(raw_folder, tmp_path / "a", seed=3, progress=False)
+    b = build_dataset(raw_folder, tmp_path / "b", seed=99, discretisers=a.discretisers.to_dict(), progress=False)
+    assert b.discretisers == a.discretisers
+    assert b.card["discretisers"] == "given"
+    pd.testing.assert_frame_equal(a.data, b.data)
+
+
+def test_online_rows_equal_dataset_rows(raw_folder, tmp_path):
+    built = build_dataset(raw_folder, tmp_path / "a", seed=3, progress=False)
+    rid = "train-00-000"
+    raw = pd.read_parquet(raw_folder / "raw" / f"{rid}.parquet")
+    expected = built.data[built.data["run"] == rid].reset_index(drop=True)
+    obs = OnlineObserver(built.discretisers.to_dict())
+    assert len(obs.update(raw.iloc[:0])) == 0
+    for k in (1, 3, 4, 9, 10, 23, 40):
+        got = obs.update(raw.iloc[:k])
+        pd.testing.assert_frame_equal(got.reset_index(drop=True), expected.iloc[:k].reset_index(drop=True))
+    fresh = online_observations(raw.iloc[:17], built.discretisers)
+    pd.testing.assert_frame_equal(fresh.reset_index(drop=True), expected.iloc[:17])
+    with pytest.raises(DataError, match="several runs"):
+        online_observations(pd.concat([raw.iloc[:3], raw.iloc[:3].assign(run_id="x")]), built.discretisers)
+
+
+def test_bad_raw_file_names_the_file(raw_folder, tmp_path):
+    import shutil
+
+    bad = tmp_path / "bad"
+    shutil.copytree(raw_folder, bad)
+    rid = "train-01-001"
+    raw = pd.read_parquet(bad / "raw" / f"{rid}.parquet").drop(columns=["nd_valleys"])
+    raw.to_parquet(bad / "raw" / f"{rid}.parquet")
+    with pytest.raises(DataError, match=rf"{rid}\.parquet: missing column\(s\) \['nd_valleys'\]"):
+        build_dataset(bad, tmp_path / "out", seed=0, progress=False)
+    with pytest.raises(DataError, match="no runs table"):
+        build_dataset(tmp_path / "nowhere", tmp_path / "out", seed=0, progress=False)
+
+
+def test_cli_dataset(raw_folder, tmp_path, capsys):
+    from dbnlab.cli import main
+
+    assert main(["dataset", "--raw", str(raw_folder), "--out", str(tmp_path / "cli"), "--seed", "1"]) == 0
+    assert "119 rows, 5 runs" in capsys.readouterr().out
+    assert main(["dataset", "--raw", str(tmp_path / "none"), "--out", str(tmp_path / "x")]) == 2
