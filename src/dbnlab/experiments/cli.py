@@ -27,7 +27,8 @@ def learn_command(args: argparse.Namespace) -> int:
 
     data, discretisers = load_dataset(args.data)
     seeds = np.random.SeedSequence(args.seed).spawn(2)
-    template = default_template(args.variant, rng=np.random.default_rng(seeds[0]))
+    template = default_template(args.variant, states_from=discretisers if discretisers else data,
+                                rng=np.random.default_rng(seeds[0]))
     fit_seed = int(seeds[1].generate_state(1)[0])
     model, info = learn_navigation(
         template, data, method=args.method, seed=fit_seed, max_iter=args.max_iter,

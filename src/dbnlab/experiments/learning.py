@@ -27,7 +27,7 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
-from dbnlab.errors import DataError, ParameterError
+from dbnlab.errors import DataError, ModelError, ParameterError
 from dbnlab.experiments.crossval import (
     observed_frame,
     run_labels,
@@ -213,18 +213,21 @@ def navigation_candidates(
     n_env: Sequence[int],
     n_state: Sequence[int],
     *,
+    states_from: Any = None,
     rng: np.random.Generator,
 ) -> dict[str, DBN]:
     """Navigation structures (:func:`dbnlab.features.structure.navigation_model`) for every
-    variant and pair of hidden cardinalities, labelled ``"<variant>/env<k>/state<m>"``; the
-    structure's metadata records ``variant``, ``n_env``, ``n_state``."""
+    variant and pair of hidden cardinalities, labelled ``"<variant>/env<k>/state<m>"``;
+    ``states_from``: the discretisers (JSON) or the dataset, giving the observed state names.
+    The metadata records ``variant``, ``n_env``, ``n_state``."""
     from dbnlab.features.structure import navigation_model
 
     out = {}
     for variant in variants:
         for ke in n_env:
             for ks in n_state:
-                model = navigation_model(variant=variant, n_env=int(ke), n_state=int(ks), rng=rng)
+                model = navigation_model(variant, n_env=int(ke), n_state=int(ks),
+                                         states_from=states_from, rng=rng)
                 model.metadata.update(variant=variant, n_env=int(ke), n_state=int(ks))
                 out[f"{variant}/env{int(ke)}/state{int(ks)}"] = model
     return out
@@ -243,11 +246,20 @@ def _task_structure(task: tuple[Any, ...]) -> dict[str, Any]:
         "n_parameters": int(template.n_parameters),
         "train_ll_per_step": per_step_log_likelihood(model, train),
         "heldout_ll_per_step": per_step_log_likelihood(model, heldout),
-        "heldout_accuracy_pct": one_step_accuracy(model, heldout),
+        "heldout_accuracy_pct": _accuracy_or_nan(model, heldout),
         "n_iter": info["n_iter"],
         "converged": info["converged"],
         "seconds": info["seconds"],
     }
+
+
+def _accuracy_or_nan(model: DBN, data: pd.DataFrame) -> float:
+    """:func:`one_step_accuracy`, or NaN for a structure exact ``predict_next`` cannot handle
+    (a hidden variable with a same-slice observed parent: the ``summary`` variant)."""
+    try:
+        return one_step_accuracy(model, data)
+    except ModelError:
+        return float("nan")
 
 
 def compare_structures(
@@ -280,11 +292,14 @@ def compare_structures(
 
 def choose_structure(comparison: pd.DataFrame) -> pd.Series:
     """The row of :func:`compare_structures` with the highest held-out log-likelihood per step
-    (ties: fewer parameters)."""
+    (ties: fewer parameters), among the candidates that predict one step ahead exactly (a
+    finite ``heldout_accuracy_pct``; Table 1 needs it) when there are any."""
     if comparison.empty:
         raise ParameterError("no candidate structure to choose from")
-    ranked = comparison.sort_values(["heldout_ll_per_step", "n_parameters"],
-                                    ascending=[False, True], kind="stable")
+    usable = comparison.loc[comparison["heldout_accuracy_pct"].notna()]
+    frame = usable if not usable.empty else comparison
+    ranked = frame.sort_values(["heldout_ll_per_step", "n_parameters"],
+                               ascending=[False, True], kind="stable")
     return ranked.iloc[0]
 
 
@@ -347,29 +362,36 @@ def default_template(
     n_env: int | None = None,
     n_state: int | None = None,
     *,
+    states_from: Any = None,
     rng: np.random.Generator,
 ) -> DBN:
-    """The navigation structure learned by default (:data:`DEFAULT_VARIANT` etc. unless
-    given)."""
-    from dbnlab.features.structure import navigation_model
+    """The navigation structure learned by default (:data:`DEFAULT_VARIANT`,
+    :data:`DEFAULT_N_ENV`, :data:`DEFAULT_N_STATE` unless given; the structure module's own
+    defaults where those are ``None``). ``states_from``: discretisers (JSON) or the dataset."""
+    from dbnlab.features import structure
 
-    kwargs: dict[str, Any] = {}
-    variant = variant if variant is not None else DEFAULT_VARIANT
-    n_env = n_env if n_env is not None else DEFAULT_N_ENV
-    n_state = n_state if n_state is not None else DEFAULT_N_STATE
-    if variant is not None:
-        kwargs["variant"] = variant
-    if n_env is not None:
-        kwargs["n_env"] = int(n_env)
-    if n_state is not None:
-        kwargs["n_state"] = int(n_state)
-    model = navigation_model(rng=rng, **kwargs)
-    model.metadata.setdefault("variant", variant)
-    if n_env is not None:
-        model.metadata.setdefault("n_env", int(n_env))
-    if n_state is not None:
-        model.metadata.setdefault("n_state", int(n_state))
+    variant = variant or DEFAULT_VARIANT or structure.DEFAULT_VARIANT
+    n_env = int(n_env or DEFAULT_N_ENV or structure.N_ENV)
+    n_state = int(n_state or DEFAULT_N_STATE or structure.N_STATE)
+    model = structure.navigation_model(variant, n_env=n_env, n_state=n_state,
+                                       states_from=states_from, rng=rng)
+    model.metadata.update(variant=variant, n_env=n_env, n_state=n_state)
     return model
+
+
+def dataset_times(data_dir: str | os.PathLike, data: pd.DataFrame) -> pd.Series | None:
+    """The time ``t`` (s) of every row of the dataset, from the ``features.parquet`` written
+    beside it (same rows, same order), or ``None`` when it is missing or does not line up."""
+    parquet, _ = dataset_paths(data_dir)
+    path = parquet.with_name("features.parquet")
+    if not path.is_file():
+        return None
+    feats = pd.read_parquet(path, columns=[RUN_COLUMN, "t"])
+    if len(feats) != len(data) or not np.array_equal(
+        feats[RUN_COLUMN].astype(str).to_numpy(), data[RUN_COLUMN].astype(str).to_numpy()
+    ):
+        return None
+    return pd.Series(feats["t"].to_numpy(float), index=data.index, name="t")
 
 
 def heldout_split(data: pd.DataFrame, holdout_fraction: float, *, seed: int) -> tuple[pd.DataFrame, pd.DataFrame]:
