@@ -220,6 +220,62 @@ def signature_codes(
     return code
 
 
+class JointCoder:
+    """Codes of the joint value of all the state (latent) columns, when there are few.
+
+    ``code(state)`` is ``(P,)`` int64 in ``[0, size)``; a *pair code* ``now * size + prev``
+    describes a particle's latent values at t and t-1. Signature codes and histograms are then
+    read off pair codes with a lookup (:meth:`sig_map`) or a projection matrix
+    (:meth:`projection`): one pass over the particles per step instead of one per signature.
+    """
+
+    MAX_SIZE = 64
+
+    def __init__(self, state_cols: np.ndarray, cards: Sequence[int]) -> None:
+        self.state_cols = np.asarray(state_cols, dtype=np.int64)
+        self.cards = tuple(int(cards[c]) for c in self.state_cols)
+        self.mults = np.array(_c_strides(self.cards), dtype=np.int64)
+        self.size = int(np.prod(self.cards, dtype=np.int64)) if self.cards else 1
+        self._pos = {int(c): q for q, c in enumerate(self.state_cols)}
+        self._maps: dict[tuple, np.ndarray] = {}
+        self._proj: dict[tuple, np.ndarray] = {}
+
+    @classmethod
+    def maybe(cls, state_cols: np.ndarray, cards: Sequence[int]) -> JointCoder | None:
+        size = int(np.prod([cards[c] for c in state_cols], dtype=np.int64)) if len(state_cols) else 1
+        return cls(state_cols, cards) if size <= cls.MAX_SIZE else None
+
+    def code(self, state: np.ndarray) -> np.ndarray:
+        out = np.zeros(state.shape[0], dtype=np.int64)
+        for q, mult in enumerate(self.mults):
+            out += state[:, q].astype(np.int64) * int(mult)
+        return out
+
+    def sig_map(self, sig: Signature) -> np.ndarray:
+        """``(size * size,)`` the code of ``sig`` for every pair code."""
+        out = self._maps.get(sig.members)
+        if out is None:
+            pair = np.arange(self.size * self.size)
+            now, prev = pair // self.size, pair % self.size
+            out = np.zeros(pair.size, dtype=np.int64)
+            for (col, lag), mult in zip(sig.members, sig.mults):
+                q = self._pos[col]
+                j = now if lag == 0 else prev
+                out += (j // self.mults[q]) % self.cards[q] * mult
+            self._maps[sig.members] = out
+        return out
+
+    def projection(self, sig: Signature) -> np.ndarray:
+        """``(size * size, sig.size)`` 0/1 matrix: pair-code histogram -> signature histogram."""
+        out = self._proj.get(sig.members)
+        if out is None:
+            m = self.sig_map(sig)
+            out = np.zeros((m.size, sig.size))
+            out[np.arange(m.size), m] = 1.0
+            self._proj[sig.members] = out
+        return out
+
+
 _RUN_CACHE: dict[tuple[int, int], np.ndarray] = {}
 
 
@@ -247,7 +303,9 @@ def propagate(
     dtype: type,
     *,
     rng: np.random.Generator,
-) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    coder: JointCoder | None = None,
+    joint_prev: np.ndarray | None = None,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray | None]:
     """Propagate and weight the particles of ``R`` runs by one slice.
 
     Parameters
@@ -271,6 +329,9 @@ def propagate(
         ``(R * N,)`` log weight increments that vary between the particles of a run.
     log_c
         ``(R,)`` the increment shared by all the particles of a run.
+    joint
+        ``(R * N,)`` joint codes of ``new`` when a ``coder`` is given (``joint_prev``: those of
+        ``prev``), else ``None``.
     """
     r = obs.shape[0]
     p = r * n
@@ -316,10 +377,19 @@ def propagate(
             else:
                 val = draw
             new[:, q] = val
-        for sig in plan.sigs:
-            code = signature_codes(sig, new, prev, pos)
-            log_g += tabs[sig.members].reshape(-1)[run * sig.size + code]
-    return new, log_g, log_c
+        joint = coder.code(new) if coder is not None else None
+        if coder is not None and plan.sigs:
+            k2 = coder.size * coder.size
+            pair = joint * coder.size + (joint_prev if prev is not None else 0)
+            tab = np.zeros((r, k2))
+            for sig in plan.sigs:
+                tab += tabs[sig.members][:, coder.sig_map(sig)]
+            log_g += tab.reshape(-1)[run * k2 + pair]
+        else:
+            for sig in plan.sigs:
+                code = signature_codes(sig, new, prev, pos)
+                log_g += tabs[sig.members].reshape(-1)[run * sig.size + code]
+    return new, log_g, log_c, joint
 
 
 # ============================================================================ batch engine
@@ -332,6 +402,7 @@ class StepView:
     t, ``prev`` those at t-1 they were propagated from (same particle index; ``None`` at t = 0);
     ``weights`` ``(k, N)`` normalised; ``ancestors`` is filled after resampling: ``(k * N,)`` the
     flat index in ``new`` of the particle each particle of the next step descends from.
+    ``joint``/``joint_prev``: the joint latent codes of ``new``/``prev`` (when ``coder`` is set).
     """
 
     t: int
@@ -345,6 +416,9 @@ class StepView:
     log_increment: np.ndarray
     resampled: np.ndarray
     ancestors: np.ndarray | None = None
+    joint: np.ndarray | None = None
+    joint_prev: np.ndarray | None = None
+    coder: JointCoder | None = None
 
 
 @dataclasses.dataclass
@@ -400,6 +474,8 @@ def run_filter(
     pos[state_cols] = np.arange(state_cols.size)
     n_state = int(state_cols.size)
     dtype = _state_dtype(cards)
+    coder = JointCoder.maybe(state_cols, cards)
+    joint_state = None
     plan0 = make_plan(init_slice, latent, None, cards)
     plan1 = make_plan(trans_slice, latent, latent, cards)
     order = np.argsort(-lengths, kind="stable")
@@ -421,14 +497,17 @@ def run_filter(
         rows = starts[runs] + t
         obs = values[rows]
         if t == 0:
-            new, log_g, log_c = propagate(plan0, None, obs, None, n, pos, n_state, dtype, rng=rng)
-            prev = None
+            new, log_g, log_c, joint = propagate(plan0, None, obs, None, n, pos, n_state, dtype,
+                                                 rng=rng, coder=coder)
+            prev = joint_prev = None
             log_prior = np.full((k, n), -np.log(n))
         else:
             prev = state[: k * n]  # type: ignore[index]
+            joint_prev = None if joint_state is None else joint_state[: k * n]
             obs_prev = obs_prev[:k]  # type: ignore[index]
-            new, log_g, log_c = propagate(plan1, prev, obs, obs_prev, n, pos, n_state, dtype,
-                                          rng=rng)
+            new, log_g, log_c, joint = propagate(plan1, prev, obs, obs_prev, n, pos, n_state,
+                                                 dtype, rng=rng, coder=coder,
+                                                 joint_prev=joint_prev)
             log_prior = log_w[:k]  # type: ignore[index]
         w, log_total = rs.normalise_log_weights(log_prior + log_g.reshape(k, n))
         inc = log_total + log_c
@@ -436,7 +515,8 @@ def run_filter(
         e = rs.ess(w)
         ess_rows[rows] = e
         need = e < thr * n
-        view = StepView(t, runs, rows, obs, obs_prev, new, prev, w, inc, need)
+        view = StepView(t, runs, rows, obs, obs_prev, new, prev, w, inc, need,
+                        joint=joint, joint_prev=joint_prev, coder=coder)
         with np.errstate(divide="ignore"):
             log_w = np.log(w)
         anc = np.broadcast_to(np.arange(n), (k, n)).copy()
@@ -448,6 +528,8 @@ def run_filter(
         if hook is not None:
             hook(view)
         state = new[flat_anc] if need.any() else new
+        if joint is not None:
+            joint_state = joint[flat_anc] if need.any() else joint
         obs_prev = obs
     return FilterRun(loglik, ess_rows, pos, state_cols, latent)
 
@@ -653,7 +735,7 @@ class ParticleFilter:
         """Draw the particles of the initial slice given the first observation row."""
         row = self.encode_row(obs)
         plan = self._plan(0, row < 0, None)
-        new, log_g, log_c = propagate(plan, None, row[None, :], None, self.n_particles,
+        new, log_g, log_c, _ = propagate(plan, None, row[None, :], None, self.n_particles,
                                       self._pos, len(self._cards), self._dtype, rng=self.rng)
         self.log_likelihood = 0.0
         self.t = 0
@@ -666,7 +748,7 @@ class ParticleFilter:
             raise ParameterError("call start(first_row) before step(row)")
         row = self.encode_row(obs)
         plan = self._plan(1, row < 0, self._obs_prev < 0)  # type: ignore[operator]
-        new, log_g, log_c = propagate(plan, self._particles, row[None, :],
+        new, log_g, log_c, _ = propagate(plan, self._particles, row[None, :],
                                       self._obs_prev[None, :],  # type: ignore[index]
                                       self.n_particles, self._pos, len(self._cards),
                                       self._dtype, rng=self.rng)

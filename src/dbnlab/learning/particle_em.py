@@ -66,8 +66,10 @@ from dbnlab.errors import ParameterError
 from dbnlab.inference.particle import (
     CompiledCPD,
     CompiledSlice,
+    JointCoder,
     Signature,
     StepView,
+    _run_index,
     compile_model,
     make_signature,
     run_filter,
@@ -152,12 +154,24 @@ def _codes(sig: Signature, now: np.ndarray, prev: np.ndarray | None, pos: np.nda
 
 
 def _histograms(sigs: dict[tuple, Signature], now: np.ndarray, prev: np.ndarray | None,
-                pos: np.ndarray, w: np.ndarray) -> dict[tuple, np.ndarray]:
-    """``{members: (k, K)}`` weighted histogram of every signature's codes per run."""
+                pos: np.ndarray, w: np.ndarray, coder: JointCoder | None = None,
+                joint: np.ndarray | None = None,
+                joint_prev: np.ndarray | None = None) -> dict[tuple, np.ndarray]:
+    """``{members: (k, K)}`` weighted histogram of every signature's codes per run.
+
+    With a ``coder`` (and the joint codes of ``now``/``prev``), one histogram of pair codes is
+    taken and projected on every signature."""
     k, n = w.shape
-    run = np.repeat(np.arange(k), n)
+    run = _run_index(k, n)
     wflat = w.reshape(-1)
     out = {}
+    if coder is not None and sigs:
+        k2 = coder.size * coder.size
+        pair = joint * coder.size + (joint_prev if joint_prev is not None else 0)  # type: ignore[operator]
+        hist = np.bincount(run * k2 + pair, weights=wflat, minlength=k * k2).reshape(k, k2)
+        for key, sig in sigs.items():
+            out[key] = hist @ coder.projection(sig)
+        return out
     for key, sig in sigs.items():
         code = run * sig.size + _codes(sig, now, prev, pos)
         out[key] = np.bincount(code, weights=wflat, minlength=k * sig.size).reshape(k, sig.size)
@@ -172,9 +186,12 @@ class _Store:
     w: list = dataclasses.field(default_factory=list)
     obs: list = dataclasses.field(default_factory=list)
     k: list = dataclasses.field(default_factory=list)
+    coder: JointCoder | None = None
 
     def hook(self, v: StepView) -> None:
-        self.new.append(v.new)
+        self.coder = v.coder
+        # with a coder only the joint codes are kept (the particles are read off them)
+        self.new.append(v.joint if v.coder is not None else v.new)
         self.anc.append(v.ancestors)
         self.w.append(v.weights)
         self.obs.append(v.obs)
@@ -202,15 +219,20 @@ def _smoother_counts(store: _Store, n: int, pos: np.ndarray, plans0: list[_Count
     sigs0 = {pl.sig.members: pl.sig for pl in plans0 if pl.sig is not None}
     sigs1 = {pl.sig.members: pl.sig for pl in plans1 if pl.sig is not None}
 
+    coder = store.coder
+
     def count_at(s: int, idx: np.ndarray, w: np.ndarray) -> None:
         k = store.k[s]
         now = store.new[s][idx]
+        prev = store.new[s - 1][store.anc[s - 1][idx]] if s else None
+        if coder is not None:  # now/prev are joint codes
+            sigs = sigs0 if s == 0 else sigs1
+            hists = _histograms(sigs, None, None, pos, w, coder, now, prev)  # type: ignore[arg-type]
+        else:
+            hists = _histograms(sigs0 if s == 0 else sigs1, now, prev, pos, w)
         if s == 0:
-            hists = _histograms(sigs0, now, None, pos, w)
             _accumulate(plans0, counts0, hists, store.obs[0], None, k)
         else:
-            prev = store.new[s - 1][store.anc[s - 1][idx]]
-            hists = _histograms(sigs1, now, prev, pos, w)
             _accumulate(plans1, counts1, hists, store.obs[s], store.obs[s - 1], k)
 
     def trace(top: int, bottom: int, visit: Callable[[int, np.ndarray, np.ndarray], None] | None):
@@ -372,7 +394,8 @@ class _PaperStore:
     def hook(self, v: StepView) -> None:
         plans = self.plans0 if v.t == 0 else self.plans1
         sigs = {pl.par_sig.members: pl.par_sig for pl in plans if pl.par_sig is not None}
-        self.b.append(_histograms(sigs, v.new, v.prev, self.pos, v.weights))
+        self.b.append(_histograms(sigs, v.new, v.prev, self.pos, v.weights, v.coder, v.joint,
+                                  v.joint_prev))
         self.obs.append(v.obs)
         self.k.append(v.weights.shape[0])
 
