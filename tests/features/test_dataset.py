@@ -131,3 +131,18 @@ def test_cli_dataset(raw_folder, tmp_path, capsys):
     assert main(["dataset", "--raw", str(raw_folder), "--out", str(tmp_path / "cli"), "--seed", "1"]) == 0
     assert "119 rows, 5 runs" in capsys.readouterr().out
     assert main(["dataset", "--raw", str(tmp_path / "none"), "--out", str(tmp_path / "x")]) == 2
+
+
+def test_online_observer_accepts_trailing_rows(raw_folder, tmp_path):
+    built = build_dataset(raw_folder, tmp_path / "a", seed=3, progress=False)
+    rid = "train-00-004"
+    raw = pd.read_parquet(raw_folder / "raw" / f"{rid}.parquet")
+    expected = built.data[built.data["run"] == rid].reset_index(drop=True)
+    obs = OnlineObserver(built.discretisers)
+    obs.update(raw.iloc[:5])
+    got = obs.update(raw.iloc[3:12])  # only the trailing rows
+    pd.testing.assert_frame_equal(got.reset_index(drop=True), expected.iloc[:12])
+    with pytest.raises(DataError, match="reach back"):
+        obs.update(raw.iloc[20:25])
+    again = obs.update(raw.iloc[:4])  # a whole log from t = 0: a new run
+    pd.testing.assert_frame_equal(again.reset_index(drop=True), expected.iloc[:4])

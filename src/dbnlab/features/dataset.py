@@ -265,49 +265,64 @@ def _empty(ds: Discretisers) -> pd.DataFrame:
 
 
 class OnlineObserver:
-    """Incremental :func:`online_observations` for one run: each :meth:`update` with the run's
-    raw-log rows so far computes the per-tick scan features of the new rows only and returns
-    the discrete observation rows of the whole run so far (same columns as the dataset).
+    """Incremental :func:`online_observations` for one run.
 
-    A log that does not extend the previous one (another run, fewer rows) starts afresh.
+    Each :meth:`update` takes the run's raw-log rows so far -- all of them, or only the trailing
+    ones (a schedule with ``log_rows = k``), as long as they reach back to the last row already
+    seen -- computes the per-tick scan features of the new rows only, and returns the discrete
+    observation rows of the whole run so far (same columns as the dataset; index = the log's
+    when it holds the whole run, else 0..n-1). A log of another run, or a whole log starting
+    at t = 0 with fewer rows than already seen, starts afresh. ``mission_achieved`` is measured
+    from the first row seen.
     """
 
     def __init__(self, discretisers: Discretisers | Mapping[str, Any] | str) -> None:
         self.discretisers = _as_discretisers(discretisers)
-        self._ticks: pd.DataFrame | None = None
-        self._run: str | None = None
-        self._t_last: float | None = None
+        self.reset()
 
     def reset(self) -> None:
-        self._ticks, self._run, self._t_last = None, None, None
+        self._ticks: pd.DataFrame | None = None
+        self._run: str | None = None
+        self._t_last: float = -np.inf
 
     def update(self, log_so_far: pd.DataFrame) -> pd.DataFrame:
         if not isinstance(log_so_far, pd.DataFrame):
             raise DataError(f"online observations: expected a DataFrame, got {type(log_so_far).__name__}")
         if len(log_so_far) == 0:
-            self.reset()
-            return _empty(self.discretisers)
+            return self._current(None) if self._ticks is not None else _empty(self.discretisers)
         log = observable_columns(log_so_far)
-        if "run_id" in log.columns and log["run_id"].nunique(dropna=False) > 1:
+        if "run_id" not in log.columns or "t" not in log.columns:
+            raise DataError("online observations: log_so_far needs the raw-log columns 'run_id' and 't'")
+        if log["run_id"].nunique(dropna=False) > 1:
             raise DataError("online observations: log_so_far holds several runs; pass one run's rows")
-        run = str(log["run_id"].iloc[0]) if "run_id" in log.columns else None
-        done = 0 if self._ticks is None else len(self._ticks)
-        if (self._ticks is None or run != self._run or len(log) < done
-                or float(log["t"].iloc[done - 1]) != self._t_last):
+        run = str(log["run_id"].iloc[0])
+        t = log["t"].to_numpy(dtype=float)
+        restart = (self._ticks is None or run != self._run
+                   or (abs(t[0]) < 1e-6 and len(log) < len(self._ticks)))
+        if restart:
             self.reset()
-            done = 0
-        if len(log) > done:
-            new = tick_features(log.iloc[done:], where=f"online log of run {run!r}")
-            if done and abs(float(new["t"].iloc[0]) - self._t_last - TICK_S) > 1e-6:
+        elif t[0] > self._t_last + TICK_S + 1e-6:
+            raise DataError(
+                f"online log of run {run!r}: starts at {t[0]:.6g} s, after the last row seen "
+                f"({self._t_last:.6g} s); pass rows that reach back to it"
+            )
+        new_rows = log[t > self._t_last + 1e-6]
+        if len(new_rows):
+            new = tick_features(new_rows, where=f"online log of run {run!r}")
+            if self._ticks is not None and abs(float(new["t"].iloc[0]) - self._t_last - TICK_S) > 1e-6:
                 raise DataError(
                     f"online log of run {run!r}: step from {self._t_last:.6g} s to "
                     f"{float(new['t'].iloc[0]):.6g} s; expected {TICK_S} s ticks"
                 )
             self._ticks = new if self._ticks is None else pd.concat([self._ticks, new], ignore_index=True)
             self._run, self._t_last = run, float(self._ticks["t"].iloc[-1])
+        return self._current(log)
+
+    def _current(self, log: pd.DataFrame | None) -> pd.DataFrame:
         feats = window_features(self._ticks, window=self.discretisers.window)
         out = self.discretisers.transform(feats)
-        out.index = log.index
+        if log is not None and len(log) == len(out):
+            out.index = log.index
         return out
 
 

@@ -28,7 +28,7 @@ below build the alternatives:
 ``cause-lag``
     as ``cause``, and ``hidden_state`` also takes ``hidden_env[t-1]``: the environment at both
     steps explicitly (Figure 2a's "value or change of value").
-``flat``
+``flat`` (:data:`FLAT`, not in :data:`VARIANTS`)
     no hidden variable, the links (a)-(d) as they are: only for the table sizes (§5.3), too large
     to build.
 
@@ -80,19 +80,23 @@ VARIANTS: dict[str, Variant] = {
     "cause": Variant("cause", "cause", (0,), "hidden environment causes the 5 environment variables"),
     "summary": Variant("summary", "summary", (0,), "hidden environment summarises the 5 environment variables"),
     "cause-lag": Variant("cause-lag", "cause", (0, 1), "as cause; hidden state also reads hidden_env[t-1]"),
-    "flat": Variant("flat", None, (), "Figure 2 links without hidden variables (too large to build)"),
 }
-"""The structure variants, by name."""
+"""The structure variants that can be built and learned, by name."""
 
-BUILDABLE: tuple[str, ...] = tuple(n for n, v in VARIANTS.items() if v.hidden)
+FLAT = Variant("flat", None, (), "Figure 2 links without hidden variables (too large to build)")
+"""The reference without hidden variables: only for :func:`table_sizes` / :func:`memory_comparison`."""
+
+ALL_VARIANTS: dict[str, Variant] = {**VARIANTS, "flat": FLAT}
+
+BUILDABLE: tuple[str, ...] = tuple(VARIANTS)
 
 
 def variant(name: str) -> Variant:
     """The :class:`Variant` called ``name`` (``ModelError`` naming the known ones otherwise)."""
     try:
-        return VARIANTS[name]
+        return ALL_VARIANTS[name]
     except KeyError:
-        raise ModelError(f"unknown structure variant {name!r}; known: {list(VARIANTS)}") from None
+        raise ModelError(f"unknown structure variant {name!r}; known: {list(ALL_VARIANTS)}") from None
 
 
 def parents(name: str = DEFAULT_VARIANT) -> dict[str, list[tuple[str, int]]]:
@@ -220,7 +224,7 @@ def memory_comparison(states_from: Any = None, *, n_env: int = N_ENV, n_state: i
     largest table, float64 bytes, the joint hidden state, and the ratio to ``flat``."""
     rows = []
     flat_total = sum(table_sizes("flat", states_from).values())
-    for name, var in VARIANTS.items():
+    for name, var in ALL_VARIANTS.items():
         sizes = table_sizes(name, states_from, n_env=n_env, n_state=n_state)
         total = sum(sizes.values())
         biggest = max(sizes, key=lambda k: sizes[k])
