@@ -45,6 +45,8 @@ if TYPE_CHECKING:
 
 #: Largest number of float64 entries of one block of (rows, K, K) pair potentials.
 BLOCK_ENTRIES = 1 << 23
+#: Largest number of entries of a factor's precomputed gather indices.
+IDX_ENTRIES = 1 << 22
 
 
 # ---------------------------------------------------------------------------- layout
@@ -61,6 +63,7 @@ class _Factor:
     present: np.ndarray | None  # (n,) bool: child value present (None: always)
     child_stride: int  # 1: the child is the CPD's last axis
     child_hidden: bool
+    idx: np.ndarray | None = None  # (n, n_sub) base + off, kept when small
 
 
 class Layout:
@@ -102,6 +105,26 @@ class Layout:
                 self.factors.append(
                     self._factor(name, "transition", vals[R:], prev_vals, check_missing)
                 )
+        for f in self.factors:
+            if f.base.size * f.off.size <= IDX_ENTRIES:
+                f.idx = f.base[:, None] + f.off[None, :]
+        # Pair factors (hidden parents at t-1 and t) depend on the row only through their
+        # observed values: evaluate them once per distinct configuration.
+        self.pair_pos: dict[int, int] = {}
+        for i, f in enumerate(self.factors):
+            if f.slice == "transition" and f.prev_sig and f.cur_sig:
+                self.pair_pos[i] = len(self.pair_pos)
+        if self.pair_pos:
+            keys = np.stack(
+                [np.where(self.factors[i].present if self.factors[i].present is not None
+                          else True, self.factors[i].base, -1) for i in self.pair_pos], axis=1)
+            self.cfg_keys, inv = np.unique(keys, axis=0, return_inverse=True)
+            self.cfg = inv.reshape(-1).astype(np.int64)
+        else:
+            self.cfg_keys = np.zeros((1, 0), dtype=np.int64)
+            self.cfg = np.zeros(T - R, dtype=np.int64)
+        self.C = int(self.cfg_keys.shape[0])
+        self.cfg_sort = np.argsort(self.cfg, kind="stable")
         # Hidden evidence: (slice rows, hidden position, value) for clamped rows.
         self.evidence: list[tuple[np.ndarray, int, np.ndarray]] = []
         for h in self.hidden:
@@ -229,20 +252,24 @@ def _log_tables(model: DBN) -> dict[tuple[str, str], np.ndarray]:
 class Potentials(NamedTuple):
     """Scaled potentials of a data set under a model (time-major rows).
 
-    ``B (T, K)`` = exp(log_cur - shift); ``Bp (T-R, K)`` = exp(log_prev - shift) (or None);
-    ``pair`` the pair groups ``[(prev_sig, cur_sig, log values (T-R, n_sub))]``;
-    ``shift (T,)`` the log constants taken out of each row (constants of hidden-free factors
-    included); the pair blocks' own shifts are added while running.
+    ``B (T, K)`` = exp(log_cur - shift); ``Bp (T-R, K)`` = exp(log_prev - shift) or None;
+    ``pair`` the pair groups on the layout's configurations,
+    ``[(prev_sig, cur_sig, exp(log values - max) (C, n_sub))]``; ``P_u (C, K, K)`` the pair
+    potentials of every configuration when they fit in memory (else built by blocks of rows);
+    ``shift (T,)`` the log constants taken out of each row (hidden-free factors and the pair
+    groups' maxima included), so that the row's true potential is ``exp(shift) * B * Bp * P``.
     """
 
     B: np.ndarray
     Bp: np.ndarray | None
     pair: list[tuple[tuple[int, ...], tuple[int, ...], np.ndarray]]
+    P_u: np.ndarray | None
     shift: np.ndarray
 
 
 def _gather(table: np.ndarray, f: _Factor) -> np.ndarray:
-    g = table[f.base[:, None] + f.off[None, :]]
+    idx = f.idx if f.idx is not None else f.base[:, None] + f.off[None, :]
+    g = table[idx]
     if f.present is not None:
         g = np.where(f.present[:, None], g, 0.0)
     return g
@@ -259,16 +286,20 @@ def potentials(lay: Layout, model: DBN, *, only_hidden: bool = False) -> Potenti
     log_prev = np.zeros((T - R, K)) if T > R else None
     const = np.zeros(T)
     groups: dict[tuple[str, tuple[int, ...], tuple[int, ...]], np.ndarray] = {}
-    for f in lay.factors:
+    pair_groups: dict[tuple[tuple[int, ...], tuple[int, ...]], np.ndarray] = {}
+    for i, f in enumerate(lay.factors):
         if only_hidden and not f.child_hidden:
             continue
+        if i in lay.pair_pos:
+            key = lay.cfg_keys[:, lay.pair_pos[i]]
+            g = tables[(f.var, f.slice)][np.maximum(key, 0)[:, None] + f.off[None, :]]
+            g = np.where((key >= 0)[:, None], g, 0.0)
+            k2 = (f.prev_sig, f.cur_sig)
+            pair_groups[k2] = pair_groups[k2] + g if k2 in pair_groups else g
+            continue
         g = _gather(tables[(f.var, f.slice)], f)
-        key = (f.slice, f.prev_sig, f.cur_sig)
-        if key in groups:
-            groups[key] = groups[key] + g
-        else:
-            groups[key] = g
-    pair = []
+        key3 = (f.slice, f.prev_sig, f.cur_sig)
+        groups[key3] = groups[key3] + g if key3 in groups else g
     for (slice_, prev_sig, cur_sig), g in groups.items():
         rows = lay.rows(slice_)
         n = g.shape[0]
@@ -277,22 +308,32 @@ def potentials(lay: Layout, model: DBN, *, only_hidden: bool = False) -> Potenti
         elif not prev_sig:
             view = log_cur[rows].reshape((n,) + lay.cards)
             view += g.reshape([n] + lay.bshape(cur_sig))
-        elif not cur_sig:
-            assert log_prev is not None
+        else:
+            assert log_prev is not None and not cur_sig
             view = log_prev.reshape((n,) + lay.cards)
             view += g.reshape([n] + lay.bshape(prev_sig))
-        else:
-            pair.append((prev_sig, cur_sig, g))
     if not only_hidden:
         for rows, hpos, val in lay.evidence:
             bad = lay.hstates[None, :, hpos] != val[:, None]
             log_cur[rows] = np.where(bad, -np.inf, log_cur[rows])
     shift = const
+    pair = []
+    if pair_groups:
+        pm = np.zeros(lay.C)
+        for (prev_sig, cur_sig), g in pair_groups.items():
+            m = g.max(axis=1)
+            m = np.where(np.isfinite(m), m, 0.0)
+            pm += m
+            pair.append((prev_sig, cur_sig, np.exp(g - m[:, None])))
+        shift[R:] += pm[lay.cfg]
     B = _shift_exp(log_cur, shift)
     Bp = None
     if log_prev is not None and np.any(log_prev != 0):
         Bp = _shift_exp(log_prev, shift[R:])
-    return Potentials(B, Bp, pair, shift)
+    P_u = None
+    if pair and lay.C * K * K <= BLOCK_ENTRIES:
+        P_u = _pair_of_configs(lay, pair, np.arange(lay.C))
+    return Potentials(B, Bp, pair, P_u, shift)
 
 
 def _shift_exp(logs: np.ndarray, shift: np.ndarray) -> np.ndarray:
@@ -305,31 +346,24 @@ def _shift_exp(logs: np.ndarray, shift: np.ndarray) -> np.ndarray:
     return logs
 
 
-def _pair_log_block(lay: Layout, pot: Potentials, lo: int, hi: int) -> np.ndarray | None:
-    """Log pair potentials ``(hi-lo, K, K)`` of transition rows ``lo:hi`` (None if no pair)."""
-    if not pot.pair:
-        return None
-    n = hi - lo
-    out = np.zeros((n,) + lay.cards + lay.cards)
-    for prev_sig, cur_sig, g in pot.pair:
-        out += g[lo:hi].reshape([n] + lay.bshape(prev_sig) + lay.bshape(cur_sig))
+def _pair_of_configs(lay: Layout, pair: list, ids: np.ndarray) -> np.ndarray:
+    """Scaled pair potentials ``(n, K, K)`` of configurations ``ids (n,)``."""
+    n = ids.shape[0]
+    out = None
+    for prev_sig, cur_sig, e in pair:
+        term = e[ids].reshape([n] + lay.bshape(prev_sig) + lay.bshape(cur_sig))
+        if out is None:
+            out = np.broadcast_to(term, (n,) + lay.cards + lay.cards).copy()
+        else:
+            out *= term
+    assert out is not None
     return out.reshape(n, lay.K, lay.K)
 
 
-def _pair_block(lay: Layout, pot: Potentials, lo: int, hi: int) -> tuple[np.ndarray | None, np.ndarray]:
-    """Scaled pair potentials ``P (hi-lo, K, K)`` and their log shifts ``(hi-lo,)``."""
-    L = _pair_log_block(lay, pot, lo, hi)
-    if L is None:
-        return None, np.zeros(hi - lo)
-    m = L.max(axis=(1, 2))
-    m = np.where(np.isfinite(m), m, 0.0)
-    L -= m[:, None, None]
-    np.exp(L, out=L)
-    return L, m
-
-
-def _step_blocks(lay: Layout) -> list[tuple[int, int]]:
+def _step_blocks(lay: Layout, pot: Potentials) -> list[tuple[int, int]]:
     """Consecutive transition steps ``[s0, s1)`` whose rows fit one pair block."""
+    if pot.P_u is not None or not pot.pair:
+        return [(1, lay.L)] if lay.L > 1 else []
     budget = max(1, BLOCK_ENTRIES // (lay.K * lay.K))
     blocks = []
     s = 1
@@ -344,6 +378,65 @@ def _step_blocks(lay: Layout) -> list[tuple[int, int]]:
     return blocks
 
 
+def _steps(lay: Layout, pot: Potentials, *, reverse: bool = False):
+    """Yield ``(s, a, b, P)`` for every transition step ``s``: transition rows ``a:b`` and their
+    scaled pair potentials (``(n, K, K)``, one shared ``(K, K)`` matrix, or None)."""
+    R = lay.R
+    blocks = _step_blocks(lay, pot)
+    for s0_, s1_ in reversed(blocks) if reverse else blocks:
+        lo, hi = lay.off[s0_] - R, lay.off[s1_] - R
+        blk = None
+        if pot.pair and pot.P_u is None:
+            blk = _pair_of_configs(lay, pot.pair, lay.cfg[lo:hi])
+        steps = range(s1_ - 1, s0_ - 1, -1) if reverse else range(s0_, s1_)
+        for s in steps:
+            a = lay.off[s] - R
+            b = a + lay.n_step[s]
+            if not pot.pair:
+                P = None
+            elif blk is not None:
+                P = blk[a - lo : b - lo]
+            elif lay.C == 1:
+                P = pot.P_u[0]
+            else:
+                P = pot.P_u[lay.cfg[a:b]]
+            yield s, a, b, P
+
+
+def _propagate(prev: np.ndarray, P: np.ndarray | None) -> np.ndarray:
+    """``(n, K)`` messages times the pair potentials: sum_j prev[n, j] P[n, j, k]."""
+    if P is None:
+        return np.broadcast_to(prev.sum(axis=1, keepdims=True), prev.shape)
+    if P.ndim == 2:
+        return prev @ P
+    return np.matmul(prev[:, None, :], P)[:, 0, :]
+
+
+def _propagate_back(v: np.ndarray, P: np.ndarray | None) -> np.ndarray:
+    """``(n, K)``: sum_k P[n, j, k] v[n, k]."""
+    if P is None:
+        return np.broadcast_to(v.sum(axis=1, keepdims=True), v.shape)
+    if P.ndim == 2:
+        return v @ P.T
+    return np.matmul(P, v[:, :, None])[:, :, 0]
+
+
+def _row_chunks(lay: Layout) -> list[tuple[int, int]]:
+    """Chunks ``[lo, hi)`` of transition rows whose ``(rows, K, K)`` arrays fit one block."""
+    n = lay.T - lay.R
+    size = max(1, BLOCK_ENTRIES // (lay.K * lay.K))
+    return [(lo, min(n, lo + size)) for lo in range(0, n, size)]
+
+
+def _pair_rows(lay: Layout, pot: Potentials, lo: int, hi: int) -> np.ndarray | None:
+    """Scaled pair potentials ``(hi-lo, K, K)`` of transition rows ``lo:hi`` (None: no pair)."""
+    if not pot.pair:
+        return None
+    if pot.P_u is not None:
+        return pot.P_u[lay.cfg[lo:hi]]
+    return _pair_of_configs(lay, pot.pair, lay.cfg[lo:hi])
+
+
 # ---------------------------------------------------------------------------- forward / backward
 class Forward(NamedTuple):
     alpha: np.ndarray  # (T, K) filtered marginals, time-major
@@ -356,59 +449,34 @@ def forward(lay: Layout, pot: Potentials) -> Forward:
     """Scaled forward pass: filtered joint-state marginals and log-likelihoods."""
     T, R = lay.T, lay.R
     alpha = np.empty((T, lay.K))
-    log_norm = pot.shift.copy()
     norm = np.empty(T)
     a0 = pot.B[:R]
-    s0 = a0.sum(axis=1)
-    norm[:R] = s0
+    norm[:R] = a0.sum(axis=1)
     with np.errstate(divide="ignore", invalid="ignore"):
-        alpha[:R] = a0 / s0[:, None]
-        log_norm[:R] += np.log(s0)
-    for s0_, s1_ in _step_blocks(lay):
-        lo, hi = lay.off[s0_] - R, lay.off[s1_] - R
-        P, pm = _pair_block(lay, pot, lo, hi)
-        log_norm[R + lo : R + hi] += pm
-        for s in range(s0_, s1_):
-            n = lay.n_step[s]
-            a, b = lay.off[s] - R, lay.off[s] - R + n
-            prev = alpha[lay.off[s - 1] : lay.off[s - 1] + n]
+        alpha[:R] = a0 / norm[:R, None]
+        for s, a, b, P in _steps(lay, pot):
+            prev = alpha[lay.off[s - 1] : lay.off[s - 1] + (b - a)]
             if pot.Bp is not None:
                 prev = prev * pot.Bp[a:b]
-            if P is None:
-                pred = np.broadcast_to(prev.sum(axis=1, keepdims=True), (n, lay.K))
-            else:
-                pred = np.matmul(prev[:, None, :], P[a - lo : b - lo])[:, 0, :]
-            new = pred * pot.B[R + a : R + b]
+            new = _propagate(prev, P) * pot.B[R + a : R + b]
             z = new.sum(axis=1)
             norm[R + a : R + b] = z
-            with np.errstate(divide="ignore", invalid="ignore"):
-                alpha[R + a : R + b] = new / z[:, None]
-                log_norm[R + a : R + b] += np.log(z)
+            alpha[R + a : R + b] = new / z[:, None]
+        log_norm = pot.shift + np.log(norm)
     ll_runs = np.bincount(lay.run_pos, weights=log_norm, minlength=R)
     return Forward(alpha, log_norm, norm, ll_runs)
 
 
 def backward(lay: Layout, pot: Potentials, fw: Forward) -> np.ndarray:
     """Scaled backward messages ``beta (T, K)`` (time-major), so that alpha * beta = smoothed."""
-    T, R, K = lay.T, lay.R, lay.K
-    beta = np.ones((T, K))
-    blocks = _step_blocks(lay)
-    for s0_, s1_ in reversed(blocks):
-        lo, hi = lay.off[s0_] - R, lay.off[s1_] - R
-        P, _ = _pair_block(lay, pot, lo, hi)
-        for s in range(s1_ - 1, s0_ - 1, -1):
-            n = lay.n_step[s]
-            a, b = lay.off[s] - R, lay.off[s] - R + n
-            rows = slice(R + a, R + b)
-            z = fw.norm[rows]
-            v = beta[rows] * pot.B[rows]
-            if P is None:
-                back = np.broadcast_to(v.sum(axis=1, keepdims=True), (n, K))
-            else:
-                back = np.matmul(P[a - lo : b - lo], v[:, :, None])[:, :, 0]
-            if pot.Bp is not None:
-                back = back * pot.Bp[a:b]
-            beta[lay.off[s - 1] : lay.off[s - 1] + n] = back / z[:, None]
+    R = lay.R
+    beta = np.ones((lay.T, lay.K))
+    for s, a, b, P in _steps(lay, pot, reverse=True):
+        rows = slice(R + a, R + b)
+        back = _propagate_back(beta[rows] * pot.B[rows], P)
+        if pot.Bp is not None:
+            back = back * pot.Bp[a:b]
+        beta[lay.off[s - 1] : lay.off[s - 1] + (b - a)] = back / fw.norm[rows, None]
     return beta
 
 
@@ -490,19 +558,16 @@ def viterbi_codes(model: DBN, data: Any, *, hidden_evidence: bool = False) -> tu
     delta[:R] = logB[:R]
     back = np.zeros((T, K), dtype=np.int64)
     total_shift = pot.shift.copy()
-    for s0_, s1_ in _step_blocks(lay):
-        lo, hi = lay.off[s0_] - R, lay.off[s1_] - R
-        LP = _pair_log_block(lay, pot, lo, hi)
-        for s in range(s0_, s1_):
-            n = lay.n_step[s]
-            a, b = lay.off[s] - R, lay.off[s] - R + n
+    with np.errstate(divide="ignore"):
+        for s, a, b, P in _steps(lay, pot):
+            n = b - a
             prev = delta[lay.off[s - 1] : lay.off[s - 1] + n]
             if logBp is not None:
                 prev = prev + logBp[a:b]
-            if LP is None:
+            if P is None:
                 cand = np.broadcast_to(prev[:, :, None], (n, K, K))
             else:
-                cand = prev[:, :, None] + LP[a - lo : b - lo]
+                cand = prev[:, :, None] + np.log(P)
             arg = cand.argmax(axis=1)
             best = np.take_along_axis(cand, arg[:, None, :], axis=1)[:, 0, :]
             back[R + a : R + b] = arg
@@ -581,9 +646,8 @@ def predict_next(model: DBN, data: Any, *, hidden_evidence: bool = False) -> dic
             wsub = lay.reduce_to(w0, f.cur_sig)  # (R, n_sub)
             cpd = _gather_child(tables[f.var][0], f, model.cardinality(f.var))
             res[f.var][:R] = np.einsum("ns,nsc->nc", wsub, cpd)
-    for s0_, s1_ in _step_blocks(lay):
-        lo, hi = lay.off[s0_] - R, lay.off[s1_] - R
-        P, _ = _pair_block(lay, prior, lo, hi)
+    for lo, hi in _row_chunks(lay):
+        P = _pair_rows(lay, prior, lo, hi)
         prev = fw.alpha[lay.tm_prev[lo:hi]]
         if prior.Bp is not None:
             prev = prev * prior.Bp[lo:hi]
@@ -676,10 +740,12 @@ def expected_counts(lay: Layout, model: DBN) -> Counts:
     cache: dict[tuple[str, str, tuple[int, ...]], np.ndarray] = {}
 
     def add(f: _Factor, w: np.ndarray, lo: int = 0, hi: int | None = None) -> None:
-        base = f.base[lo:hi]
         if f.present is not None:
             w = w * f.present[lo:hi, None]
-        idx = (base[:, None] + f.off[None, :]).ravel()
+        if f.idx is not None:
+            idx = f.idx[lo:hi].ravel()
+        else:
+            idx = (f.base[lo:hi, None] + f.off[None, :]).ravel()
         acc[(f.var, f.slice)] += np.bincount(idx, weights=w.ravel(), minlength=acc[(f.var, f.slice)].size)
 
     pair_factors = []
@@ -702,22 +768,43 @@ def expected_counts(lay: Layout, model: DBN) -> Counts:
             w = cache[key]
         add(f, w)
     if pair_factors:
-        for s0_, s1_ in _step_blocks(lay):
-            lo, hi = lay.off[s0_] - R, lay.off[s1_] - R
-            P, _ = _pair_block(lay, pot, lo, hi)
-            assert P is not None
-            prev = fw.alpha[lay.tm_prev[lo:hi]]
-            if pot.Bp is not None:
-                prev = prev * pot.Bp[lo:hi]
-            after = pot.B[R + lo : R + hi] * beta[R + lo : R + hi] / fw.norm[R + lo : R + hi, None]
-            P *= prev[:, :, None]
-            P *= after[:, None, :]
-            xi_cache: dict[tuple[tuple[int, ...], tuple[int, ...]], np.ndarray] = {}
+        prevw = fw.alpha[lay.tm_prev]
+        if pot.Bp is not None:
+            prevw = prevw * pot.Bp
+        after = pot.B[R:] * beta[R:] / fw.norm[R:, None]
+        if pot.P_u is not None and max(64, (lay.T - R) // 8) >= lay.C:
+            # Few configurations: sum the outer products per configuration (one matmul each,
+            # rows sorted by configuration), then weight by the pair potentials.
+            srt = lay.cfg_sort
+            pw, af = prevw[srt], after[srt]
+            bounds = np.searchsorted(lay.cfg[srt], np.arange(lay.C + 1))
+            outer = np.empty((lay.C, lay.K, lay.K))
+            for c in range(lay.C):
+                np.matmul(pw[bounds[c] : bounds[c + 1]].T, af[bounds[c] : bounds[c + 1]],
+                          out=outer[c])
+            outer *= pot.P_u
+            xi_u: dict[tuple[tuple[int, ...], tuple[int, ...]], np.ndarray] = {}
             for f in pair_factors:
                 key2 = (f.prev_sig, f.cur_sig)
-                if key2 not in xi_cache:
-                    xi_cache[key2] = lay.reduce_pair_to(P, f.prev_sig, f.cur_sig)
-                add(f, xi_cache[key2], lo, hi)
+                if key2 not in xi_u:
+                    xi_u[key2] = lay.reduce_pair_to(outer, f.prev_sig, f.cur_sig)
+                keys = lay.cfg_keys[:, lay.pair_pos[lay.factors.index(f)]]
+                ok = keys >= 0
+                idx2 = (keys[ok][:, None] + f.off[None, :]).ravel()
+                acc[(f.var, f.slice)] += np.bincount(
+                    idx2, weights=xi_u[key2][ok].ravel(), minlength=acc[(f.var, f.slice)].size)
+        else:
+            for lo, hi in _row_chunks(lay):
+                P = _pair_rows(lay, pot, lo, hi)
+                assert P is not None
+                P *= prevw[lo:hi, :, None]
+                P *= after[lo:hi, None, :]
+                xi_cache: dict[tuple[tuple[int, ...], tuple[int, ...]], np.ndarray] = {}
+                for f in pair_factors:
+                    key2 = (f.prev_sig, f.cur_sig)
+                    if key2 not in xi_cache:
+                        xi_cache[key2] = lay.reduce_pair_to(P, f.prev_sig, f.cur_sig)
+                    add(f, xi_cache[key2], lo, hi)
     trans = {n: acc[(n, "transition")].reshape(model.transition_shape(n)) for n in model.names}
     init = {n: acc[(n, "initial")].reshape(model.initial_shape(n)) for n in model.names}
     return Counts(trans, init, float(fw.ll_runs.sum()))
