@@ -1,0 +1,370 @@
+"""Table 2: the behaviours compared on the same maps and the same worlds (paper §5.2).
+
+Behaviours:
+
+- ``random``: the training schedule (uniform over all combinations, redrawn every U(2, 10) s);
+- ``hand-tuned``: the simulator's static hand-tuned set (tuned on the train maps only, see
+  :mod:`dbnlab.navigation.params`);
+- ``best-static``: the best static combination found by exhaustive search over all 432 on the
+  train maps (highest success, then lowest mean time; :func:`best_static_search`);
+- ``efficient``, ``friendly``, ``mixed``: the learned model as a DDN
+  (:class:`dbnlab.decision.controller.DDNSchedule`, rewards of :mod:`dbnlab.decision.rewards`);
+- ``efficient-no-confidence``: efficient choosing by utility alone (ablation of §4.3).
+
+:func:`run_behaviors` runs every behaviour on every map x run, in parallel (joblib), with a
+progress bar. Run ``r`` on map ``m`` draws its world (people, sensor noise, operator) from the same
+spawned seed for every behaviour, so the behaviours meet the same situations; the decisions draw
+from another child of it. Results do not depend on ``n_jobs``. Written into ``out``:
+``runs.csv`` (one row per navigation), ``table2.csv`` / ``table2.md`` (:func:`table2`), and
+``recordings/<behavior>/<run_id>.rrd`` (the simulator's recording with the decision timelines:
+chosen candidate's utility, confidence, class, failure probability, parameters) plus
+``<run_id>-decisions.rrd`` (every candidate's utility and confidence at every decision).
+
+This module is the runner: it is the only part of :mod:`dbnlab.decision` that imports the
+simulator; the controller itself sees only raw-log rows.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+import os
+import tempfile
+from collections.abc import Mapping, Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pandas as pd
+
+from dbnlab.decision.controller import DDNSchedule, DecisionSettings
+from dbnlab.errors import ParameterError
+from dbnlab.rawlog import TICK_S
+
+DDN_BEHAVIORS: tuple[str, ...] = ("efficient", "friendly", "mixed", "efficient-no-confidence")
+STATIC_BEHAVIORS: tuple[str, ...] = ("random", "hand-tuned", "best-static")
+BEHAVIORS: tuple[str, ...] = ("random", "hand-tuned", "best-static", "efficient", "friendly", "mixed",
+                              "efficient-no-confidence")
+
+PAPER_TABLE2: dict[str, dict[str, float]] = {
+    "random": {"success_pct": 40.0, "mean_time_s": 74.5, "std_time_s": 23.0},
+    "hand-tuned": {"success_pct": 98.0, "mean_time_s": 32.3, "std_time_s": 1.1},
+    "efficient": {"success_pct": 98.0, "mean_time_s": 25.4, "std_time_s": 2.6},
+    "friendly": {"success_pct": 90.0, "mean_time_s": 30.0, "std_time_s": 6.5},
+    "mixed": {"success_pct": 98.0, "mean_time_s": 30.0, "std_time_s": 5.4},
+}
+"""The paper's Table 2 (about 30 navigations per behaviour)."""
+
+
+def parse_behaviors(text: str | Sequence[str] | None) -> tuple[str, ...]:
+    """``"a,b"`` or a sequence of names (default: all of :data:`BEHAVIORS`), validated."""
+    if text is None:
+        return BEHAVIORS
+    names = [s.strip() for s in (text.split(",") if isinstance(text, str) else text) if s.strip()]
+    bad = [n for n in names if n not in BEHAVIORS]
+    if bad or not names:
+        raise ParameterError(f"unknown behaviour(s) {bad or names}; choose among {list(BEHAVIORS)}")
+    return tuple(dict.fromkeys(names))
+
+
+# ------------------------------------------------------------------------------ statistics
+def wilson_interval(successes: int, n: int, z: float = 1.959963984540054) -> tuple[float, float]:
+    """Wilson score interval of a proportion, in percent."""
+    if n == 0:
+        return (float("nan"), float("nan"))
+    p = successes / n
+    den = 1 + z * z / n
+    center = (p + z * z / (2 * n)) / den
+    half = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / den
+    return (100 * max(0.0, center - half), 100 * min(1.0, center + half))
+
+
+def table2(runs: pd.DataFrame) -> pd.DataFrame:
+    """One row per behaviour (in :data:`BEHAVIORS` order) from ``runs.csv`` rows.
+
+    Columns: ``behavior, runs, successes, success_pct, success_lo, success_hi`` (Wilson 95 %),
+    ``mean_time_s, std_time_s`` (successful runs), ``aggressive_s, shy_s`` (mean seconds per run
+    labelled so), ``min_person_distance_m`` (mean over runs of the closest approach),
+    ``fail_causes`` (``cause:count;...``), and the paper's numbers where it has them.
+    """
+    rows = []
+    order = [b for b in BEHAVIORS if b in set(runs["behavior"])] + sorted(set(runs["behavior"]) - set(BEHAVIORS))
+    for b in order:
+        g = runs[runs["behavior"] == b]
+        ok = g["status"] == "end"
+        n, k = len(g), int(ok.sum())
+        lo, hi = wilson_interval(k, n)
+        times = g.loc[ok, "duration_s"].astype(float)
+        causes = g.loc[~ok, "fail_cause"].fillna("").astype(str).value_counts()
+        paper = PAPER_TABLE2.get(b, {})
+        rows.append({
+            "behavior": b,
+            "runs": n,
+            "successes": k,
+            "success_pct": 100.0 * k / n if n else float("nan"),
+            "success_lo": lo,
+            "success_hi": hi,
+            "mean_time_s": float(times.mean()) if k else float("nan"),
+            "std_time_s": float(times.std(ddof=1)) if k > 1 else float("nan"),
+            "aggressive_s": float(g["aggressive_s"].mean()),
+            "shy_s": float(g["shy_s"].mean()),
+            "min_person_distance_m": float(g["min_person_distance_m"].mean()),
+            "fail_causes": ";".join(f"{c}:{int(v)}" for c, v in causes.items()),
+            "paper_success_pct": paper.get("success_pct", float("nan")),
+            "paper_mean_time_s": paper.get("mean_time_s", float("nan")),
+            "paper_std_time_s": paper.get("std_time_s", float("nan")),
+        })
+    return pd.DataFrame(rows)
+
+
+# ------------------------------------------------------------------------------ best static
+def best_static_search(
+    train_maps: str | os.PathLike | Sequence[Any],
+    *,
+    runs: int = 1,
+    seed: int,
+    n_jobs: int = 1,
+    progress: bool = True,
+) -> tuple[dict[str, float], pd.DataFrame]:
+    """Every static combination of parameter levels on the train maps (``runs`` each);
+    returns the best (highest success rate, then lowest mean time of the successful runs,
+    then the lower aggressive share) and the sweep table (one row per combination)."""
+    from dbnlab.navigation.params import PARAMETER_NAMES, all_combinations
+    from dbnlab.navigation.schedules import static_factory
+    from dbnlab.navigation.sim import simulate_many
+
+    rows = []
+    combos = all_combinations()
+    from tqdm.auto import tqdm
+
+    for k, combo in enumerate(tqdm(combos, desc="best-static search", disable=not progress)):
+        params = dict(zip(PARAMETER_NAMES, (float(x) for x in combo)))
+        res, _ = simulate_many(train_maps, runs, static_factory(params), seed, n_jobs=n_jobs,
+                               progress=False)
+        ok = res["status"] == "end"
+        rows.append({"combination": k, **params, "runs": len(res), "success_pct": 100 * ok.mean(),
+                     "mean_time_s": float(res.loc[ok, "duration_s"].mean()) if ok.any() else float("inf"),
+                     "aggressive_pct": float(res["aggressive_pct"].mean())})
+    sweep = pd.DataFrame(rows)
+    best = sweep.sort_values(["success_pct", "mean_time_s", "aggressive_pct", "combination"],
+                             ascending=[False, True, True, True]).iloc[0]
+    return {n: float(best[n]) for n in PARAMETER_NAMES}, sweep
+
+
+def load_or_search_best_static(
+    cache: str | os.PathLike,
+    train_maps: str | os.PathLike,
+    *,
+    runs: int = 1,
+    seed: int,
+    n_jobs: int = 1,
+    progress: bool = True,
+) -> dict[str, float]:
+    """The best static set from ``cache`` (JSON written by an earlier search with the same train
+    maps, runs and seed), else :func:`best_static_search` and write the cache (and the sweep
+    beside it as CSV)."""
+    from dbnlab.navigation.world import map_files
+
+    cache = Path(cache)
+    key = {"train_maps": sorted(p.name for p in map_files(train_maps)), "runs": int(runs), "seed": int(seed)}
+    if cache.is_file():
+        data = json.loads(cache.read_text())
+        if data.get("key") == key:
+            return {k: float(v) for k, v in data["params"].items()}
+    params, sweep = best_static_search(train_maps, runs=runs, seed=seed, n_jobs=n_jobs, progress=progress)
+    cache.parent.mkdir(parents=True, exist_ok=True)
+    _atomic_text(cache.with_suffix(".csv"), sweep.to_csv(index=False))
+    _atomic_text(cache, json.dumps({"key": key, "params": params}, indent=1, sort_keys=True))
+    return params
+
+
+# ------------------------------------------------------------------------------ one navigation
+_MODELS: dict[tuple[str, float], Any] = {}
+
+
+def _load_model(path: Any) -> Any:
+    from dbnlab.model.dbn import DBN
+
+    if isinstance(path, DBN):
+        return path
+    key = (os.path.abspath(path), os.path.getmtime(path))
+    if key not in _MODELS:
+        _MODELS.clear()
+        _MODELS[key] = DBN.load(path)
+    return _MODELS[key]
+
+
+@dataclasses.dataclass(frozen=True)
+class _Task:
+    behavior: str
+    map_path: str
+    map_name: str
+    run: int
+    seed_seq: np.random.SeedSequence
+    model_path: Any  # a model file, or the DBN itself
+    settings: DecisionSettings
+    static_params: dict[str, float] | None
+    record_dir: str | None
+
+
+def _schedule(task: _Task, world: Any, rng: np.random.Generator) -> Any:
+    from dbnlab.navigation.params import HAND_TUNED
+    from dbnlab.navigation.schedules import RandomSchedule, StaticSchedule
+
+    if task.behavior == "random":
+        return RandomSchedule(rng=rng)
+    if task.behavior == "hand-tuned":
+        return StaticSchedule(HAND_TUNED, name="hand-tuned")
+    if task.behavior == "best-static":
+        assert task.static_params is not None
+        return StaticSchedule(task.static_params, name="best-static")
+    assert task.model_path is not None
+    return DDNSchedule(_load_model(task.model_path), task.behavior, settings=task.settings, rng=rng)
+
+
+def _run_one(task: _Task) -> dict[str, Any]:
+    from dbnlab.navigation.sim import simulate_run
+    from dbnlab.navigation.world import load_map
+
+    world = load_map(task.map_path)
+    rng = np.random.default_rng(task.seed_seq)
+    r_sched, r_run = rng.spawn(2)
+    schedule = _schedule(task, world, r_sched)
+    run_id = f"{task.map_name}-{task.run:03d}"
+    log, summary = simulate_run(world, schedule, rng=r_run, run_id=run_id)
+    labels = log["adequacy"].astype(str).to_numpy()
+    row: dict[str, Any] = {
+        "behavior": task.behavior, "map": task.map_name, "run": task.run, "run_id": run_id,
+        "status": summary["status"], "fail_cause": summary["fail_cause"],
+        "duration_s": summary["duration_s"], "path_length_m": summary["path_length_m"],
+        "aggressive_s": float(np.sum(labels == "aggressive") * TICK_S),
+        "shy_s": float(np.sum(labels == "shy") * TICK_S),
+        "good_s": float(np.sum(labels == "good") * TICK_S),
+        "min_person_distance_m": summary["min_person_distance_m"],
+        "n_param_changes": summary["n_param_changes"],
+        "n_decisions": 0, "decision_s_mean": float("nan"), "decision_s_max": float("nan"),
+        "share_avoid_failure": float("nan"),
+    }
+    decisions = None
+    if isinstance(schedule, DDNSchedule) and schedule.decisions:
+        decisions = schedule.decisions_frame()
+        row.update({
+            "n_decisions": len(decisions),
+            "decision_s_mean": float(decisions["seconds"].mean()),
+            "decision_s_max": float(decisions["seconds"].max()),
+            "share_avoid_failure": float((decisions["rule"] == "avoid-failure").mean()),
+        })
+    if task.record_dir is not None:
+        folder = Path(task.record_dir) / task.behavior
+        folder.mkdir(parents=True, exist_ok=True)
+        from dbnlab.decision.recording import record_navigation
+
+        record_navigation(log, world, folder / f"{run_id}.rrd",
+                          schedule if isinstance(schedule, DDNSchedule) else None)
+    return row
+
+
+# ------------------------------------------------------------------------------ the runner
+def run_behaviors(
+    maps: str | os.PathLike,
+    *,
+    runs: int,
+    seed: int,
+    out: str | os.PathLike | None = None,
+    behaviors: Sequence[str] | str | None = None,
+    model: str | os.PathLike | Any = None,
+    settings: DecisionSettings | Mapping[str, Any] | None = None,
+    best_static: Mapping[str, float] | None = None,
+    train_maps: str | os.PathLike | None = None,
+    best_static_runs: int = 1,
+    n_jobs: int = 1,
+    record: bool = True,
+    progress: bool = True,
+) -> tuple[pd.DataFrame, pd.DataFrame]:
+    """Run the behaviours (module docstring) and return ``(table2, runs)``; with ``out``, also
+    write ``runs.csv``, ``table2.csv``, ``table2.md`` and the recordings.
+
+    ``model``: the saved model file, or a :class:`~dbnlab.model.dbn.DBN` (needed by the DDN
+    behaviours). ``best_static``: the static set of
+    the ``best-static`` behaviour; when not given it is searched on ``train_maps`` (default
+    ``data/maps/train`` of the project) and cached in ``out``.
+    """
+    from joblib import Parallel, delayed
+    from tqdm.auto import tqdm
+
+    from dbnlab.navigation.world import load_maps, map_files
+
+    names = parse_behaviors(behaviors)
+    if runs < 1:
+        raise ParameterError(f"runs must be >= 1, got {runs}")
+    if not isinstance(settings, DecisionSettings):
+        settings = DecisionSettings.from_mapping(settings)
+    worlds = load_maps(maps)  # validates every map before any run
+    paths = map_files(maps)
+    model_path = None
+    if any(b in DDN_BEHAVIORS for b in names):
+        if model is None:
+            raise ParameterError(f"behaviours {[b for b in names if b in DDN_BEHAVIORS]} need --model")
+        from dbnlab.model.dbn import DBN
+
+        model_path = model if isinstance(model, DBN) else str(model)
+        _load_model(model_path)  # fail early on a bad model file
+    static = None
+    if "best-static" in names:
+        if best_static is not None:
+            from dbnlab.navigation.params import snap
+
+            static = snap(best_static, where="best-static")
+        else:
+            tm = Path(train_maps) if train_maps is not None else Path(__file__).resolve().parents[3] / "data" / "maps" / "train"
+            cache = (Path(out) if out is not None else Path(tempfile.gettempdir())) / "best_static.json"
+            static = load_or_search_best_static(cache, tm, runs=best_static_runs, seed=seed,
+                                                n_jobs=n_jobs, progress=progress)
+    record_dir = None
+    if out is not None:
+        out = Path(out)
+        out.mkdir(parents=True, exist_ok=True)
+        if record:
+            record_dir = str(out / "recordings")
+    children = np.random.SeedSequence(seed).spawn(len(worlds) * runs)
+    tasks = []
+    for b in names:
+        for i, (w, p) in enumerate(zip(worlds, paths)):
+            for r in range(runs):
+                tasks.append(_Task(b, str(p), w.name, r, children[i * runs + r], model_path, settings,
+                                   static, record_dir))
+    calls = [delayed(_run_one)(t) for t in tasks]
+    if n_jobs == 1:
+        rows = [_run_one(t) for t in tqdm(tasks, desc="behaviours", disable=not progress)]
+    else:
+        gen = Parallel(n_jobs=n_jobs, return_as="generator")(calls)
+        rows = list(tqdm(gen, total=len(tasks), desc="behaviours", disable=not progress))
+    runs_df = pd.DataFrame(rows)
+    runs_df.insert(4, "seed", int(seed))
+    table = table2(runs_df)
+    if static is not None:
+        table.attrs["best_static"] = static
+    if out is not None:
+        _atomic_text(out / "runs.csv", runs_df.to_csv(index=False))
+        from dbnlab.report import write_table
+
+        write_table(table, "table2", out)
+        meta = {"seed": int(seed), "runs_per_map": int(runs), "maps": [w.name for w in worlds],
+                "behaviors": list(names), "settings": dataclasses.asdict(settings),
+                "best_static": static, "model": model_path if model_path is None or isinstance(model_path, str) else "in memory"}
+        _atomic_text(out / "behaviors.json", json.dumps(meta, indent=1, sort_keys=True))
+    return table, runs_df
+
+
+def _atomic_text(path: Path, text: str) -> None:
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    try:
+        with os.fdopen(fd, "w") as fh:
+            fh.write(text)
+        os.replace(tmp, path)
+    finally:
+        if os.path.exists(tmp):
+            os.unlink(tmp)

@@ -1,0 +1,28 @@
+"""``dbnlab behaviors``: the behaviours of Table 2 with a learned model."""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+
+def behaviors_command(args: argparse.Namespace) -> int:
+    """``dbnlab behaviors --model MODEL --maps DIR --runs N [--behaviors a,b] --seed S --out DIR
+    [--n-jobs J]``: runs every behaviour on every map x run and writes ``table2.csv``,
+    ``table2.md``, ``runs.csv``, ``behaviors.json`` and ``recordings/`` into ``--out``.
+
+    ``best-static`` is searched over every parameter combination on the project's train maps
+    (``data/maps/train``), once, and cached as ``<out>/best_static.json``.
+    """
+    from dbnlab.decision.behaviors import parse_behaviors, run_behaviors
+
+    names = parse_behaviors(args.behaviors)
+    table, _ = run_behaviors(
+        args.maps, runs=args.runs, seed=args.seed, out=args.out, behaviors=names,
+        model=args.model, n_jobs=args.n_jobs,
+    )
+    cols = ["behavior", "runs", "success_pct", "success_lo", "success_hi", "mean_time_s",
+            "std_time_s", "aggressive_s", "shy_s"]
+    print(table[cols].to_string(index=False, float_format=lambda x: f"{x:.1f}"))
+    print(f"wrote {Path(args.out) / 'table2.csv'}")
+    return 0

@@ -1,0 +1,251 @@
+"""The online controller: a parameter schedule that decides with the learned model (§4.2).
+
+:class:`DDNSchedule` is a schedule in the simulator's sense (``schedule(log_so_far, t) ->
+{parameter: value}``, called every second) but reads nothing of the simulator: only the raw-log
+rows it is given, through the features' online path (:class:`dbnlab.features.dataset.OnlineObserver`,
+which drops the ``truth_*`` columns), the saved model and its discretisers. A real robot's log in
+the raw-log schema drives it the same way.
+
+At every call:
+
+1. the new raw rows become discrete observation rows (the model's variables);
+2. the belief -- a particle filter over all the model's variables
+   (:class:`dbnlab.inference.particle.ParticleFilter`) -- is updated with each new row;
+3. :class:`dbnlab.decision.ddn.DecisionMaker` resamples it, projects every candidate and chooses;
+4. the chosen control states are turned back into physical values by the discretisers' centers.
+
+Before the first row exists (t = 0) the belief is the model's initial slice with nothing
+observed. Every decision is kept in :attr:`DDNSchedule.decisions` (time, chosen candidate, rule,
+every candidate's utility, confidence and failure probability) for the recordings.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import time
+from collections.abc import Mapping, Sequence
+from typing import Any
+
+import numpy as np
+import pandas as pd
+
+from dbnlab.decision.ddn import ConfidenceClasses, DecisionMaker
+from dbnlab.decision.rewards import DEFAULT_DISCOUNT, preset
+from dbnlab.errors import ModelError, ParameterError
+from dbnlab.model.dbn import DBN
+
+
+@dataclasses.dataclass(frozen=True)
+class DecisionSettings:
+    """How the controller decides (the same for every behaviour of a comparison).
+
+    ``n_belief``: particles of the belief filter; ``n_particles``: particles per candidate in a
+    projection; ``horizon``: projection steps (0.4 s each) at most; ``discount`` per step;
+    ``min_count``, ``thresholds``, ``fail_tolerance``: the confidence mechanism.
+    """
+
+    n_belief: int = 300
+    n_particles: int = 48
+    horizon: int = 30
+    discount: float = DEFAULT_DISCOUNT
+    min_count: float = 5.0
+    thresholds: tuple[float, ...] = (0.9, 0.75, 0.5)
+    fail_tolerance: float = 0.02
+
+    @classmethod
+    def from_mapping(cls, values: Mapping[str, Any] | None) -> DecisionSettings:
+        values = dict(values or {})
+        known = {f.name for f in dataclasses.fields(cls)}
+        unknown = sorted(set(values) - known)
+        if unknown:
+            raise ParameterError(f"unknown decision setting(s) {unknown}; known: {sorted(known)}")
+        if "thresholds" in values:
+            values["thresholds"] = tuple(values["thresholds"])
+        return cls(**values)
+
+
+@dataclasses.dataclass(frozen=True)
+class DecisionRecord:
+    """One decision: ``t`` (s), the chosen candidate and its control values, the rule used, and
+    ``(C,)`` arrays of every candidate's utility, confidence, confidence class and failure
+    probability; ``seconds``: wall-clock time of the decision."""
+
+    t: float
+    index: int
+    values: dict[str, float]
+    rule: str
+    chosen_class: int
+    utility: np.ndarray
+    confidence: np.ndarray
+    classes: np.ndarray
+    p_fail: np.ndarray
+    seconds: float
+
+
+def control_values(model: DBN, controls: Sequence[str]) -> dict[str, np.ndarray]:
+    """``{control: (card,) physical value of each state}`` from the model's discretisers
+    (``model.metadata["discretisers"]``), or from state names that are numbers."""
+    meta = model.metadata.get("discretisers")
+    out: dict[str, np.ndarray] = {}
+    ds = None
+    if meta is not None:
+        from dbnlab.features.discretise import Discretisers
+
+        ds = Discretisers.from_json(meta)
+    for c in controls:
+        states = model.states(c)
+        if ds is not None and c in ds:
+            d = ds[c]
+            out[c] = np.array([d.value_of(s) for s in states], dtype=float)
+            continue
+        try:
+            out[c] = np.array([float(s) for s in states])
+        except ValueError:
+            raise ModelError(
+                f"control {c!r}: the model has no discretiser for it and its states {list(states)} "
+                "are not numbers; cannot turn a decision into a parameter value"
+            ) from None
+    return out
+
+
+class DDNSchedule:
+    """A parameter schedule that decides with the model (see the module docstring).
+
+    Parameters
+    ----------
+    model
+        The learned DBN, with ``metadata["discretisers"]`` and ``confidence_counts_``.
+    behavior
+        ``efficient``, ``friendly``, ``mixed`` (:func:`dbnlab.decision.rewards.preset`), or
+        ``efficient-no-confidence`` (efficient, choosing by utility alone).
+    settings
+        :class:`DecisionSettings`.
+    rng
+        Every random draw of the belief and the decisions.
+    observer
+        Turns raw rows into discrete rows; default the features' online path with the model's
+        discretisers. Anything with ``update(log_so_far) -> DataFrame`` of the run's discrete
+        rows so far (state names, one column per observed variable).
+    """
+
+    log_rows = None  # the whole run so far (the online features need every tick once)
+
+    def __init__(
+        self,
+        model: DBN,
+        behavior: str,
+        *,
+        settings: DecisionSettings | None = None,
+        rng: np.random.Generator,
+        observer: Any = None,
+        decision_maker: DecisionMaker | None = None,
+    ) -> None:
+        from dbnlab.inference.particle import ParticleFilter
+
+        self.model = model
+        self.behavior = behavior
+        self.name = behavior
+        self.settings = settings or DecisionSettings()
+        s = self.settings
+        use_conf = behavior != "efficient-no-confidence"
+        objective = preset("efficient" if behavior == "efficient-no-confidence" else behavior,
+                           discount=s.discount)
+        self.maker = decision_maker or DecisionMaker(
+            model, objective, n_particles=s.n_particles, horizon=s.horizon,
+            classes=ConfidenceClasses(s.thresholds), min_count=s.min_count,
+            fail_tolerance=s.fail_tolerance, use_confidence=use_conf,
+        )
+        self.values = control_values(model, self.maker.controls)
+        if observer is None:
+            from dbnlab.features.dataset import OnlineObserver
+
+            meta = model.metadata.get("discretisers")
+            if meta is None:
+                raise ModelError("the model has no metadata['discretisers']; the online features need them")
+            observer = OnlineObserver(meta)
+        self.observer = observer
+        self.rng = rng
+        self._r_filter, self._r_decide = rng.spawn(2)
+        self._pf_cls = ParticleFilter
+        self.filter: Any = None
+        self.n_fed = 0
+        self.current: int | None = None
+        self.decisions: list[DecisionRecord] = []
+        names = model.names
+        self._observed = [n for n in model.observed if n in names]
+
+    # ------------------------------------------------------------------ observations
+    def _encode(self, rows: pd.DataFrame) -> np.ndarray:
+        """int64 ``(K, n_vars)`` model state indices of discrete rows, -1 where missing/hidden."""
+        model = self.model
+        out = np.full((len(rows), len(model.names)), -1, dtype=np.int64)
+        for name in self._observed:
+            if name not in rows.columns:
+                continue
+            states = model.states(name)
+            col = rows[name].astype(object).to_numpy()
+            lookup = {s: i for i, s in enumerate(states)}
+            j = model.index(name)
+            for k, v in enumerate(col):
+                if v is None or (isinstance(v, float) and np.isnan(v)) or v is pd.NA:
+                    continue
+                if str(v) not in lookup:
+                    raise ModelError(
+                        f"online observation {name}={v!r} is not a state of the model's {name!r} "
+                        f"(states {list(states)})"
+                    )
+                out[k, j] = lookup[str(v)]
+        return out
+
+    def _feed(self, log_so_far: pd.DataFrame) -> None:
+        obs = self.observer.update(log_so_far)
+        if len(obs) < self.n_fed:  # a new run: start again
+            self.filter, self.n_fed = None, 0
+        new = obs.iloc[self.n_fed:]
+        if len(new) == 0:
+            return
+        rows = self._encode(new)
+        for row in rows:
+            if self.filter is None:
+                self.filter = self._pf_cls(self.model, self.settings.n_belief, rng=self._r_filter)
+                self.filter.start(row)
+            else:
+                self.filter.step(row)
+        self.n_fed = len(obs)
+
+    def belief(self) -> tuple[np.ndarray, np.ndarray]:
+        """``(particles (N, n_vars), weights (N,))`` of the current belief (the initial slice
+        with nothing observed before the first row)."""
+        if self.filter is None:
+            pf = self._pf_cls(self.model, self.settings.n_belief, rng=self._r_filter)
+            pf.start(np.full(len(self.model.names), -1, dtype=np.int64))
+            return pf.particles, pf.weights
+        return self.filter.particles, self.filter.weights
+
+    # ------------------------------------------------------------------ the schedule
+    def __call__(self, log_so_far: pd.DataFrame, t: float) -> dict[str, float]:
+        t0 = time.perf_counter()
+        self._feed(log_so_far)
+        particles, weights = self.belief()
+        d = self.maker.decide(particles, weights=weights, rng=self._r_decide, current=self.current)
+        self.current = d.index
+        values = {c: float(self.values[c][int(s)]) for c, s in zip(self.maker.controls, self.maker.candidates[d.index])}
+        self.decisions.append(DecisionRecord(
+            t=float(t), index=d.index, values=values, rule=d.rule, chosen_class=d.chosen_class,
+            utility=d.projection.utility, confidence=d.projection.confidence, classes=d.classes,
+            p_fail=d.projection.p_fail, seconds=time.perf_counter() - t0,
+        ))
+        return values
+
+    def decisions_frame(self) -> pd.DataFrame:
+        """One row per decision: t, candidate, rule, class, chosen utility / confidence /
+        failure probability, best utility overall, seconds, and the chosen values."""
+        rows = []
+        for r in self.decisions:
+            row = {"t": r.t, "candidate": r.index, "rule": r.rule, "class": r.chosen_class,
+                   "utility": float(r.utility[r.index]), "confidence": float(r.confidence[r.index]),
+                   "p_fail": float(r.p_fail[r.index]), "best_utility": float(r.utility.max()),
+                   "seconds": r.seconds}
+            row.update(r.values)
+            rows.append(row)
+        return pd.DataFrame(rows)
