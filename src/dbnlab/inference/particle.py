@@ -224,9 +224,9 @@ class JointCoder:
     """Codes of the joint value of all the state (latent) columns, when there are few.
 
     ``code(state)`` is ``(P,)`` int64 in ``[0, size)``; a *pair code* ``now * size + prev``
-    describes a particle's latent values at t and t-1. Signature codes and histograms are then
-    read off pair codes with a lookup (:meth:`sig_map`) or a projection matrix
-    (:meth:`projection`): one pass over the particles per step instead of one per signature.
+    describes a particle's latent values at t and t-1. Signature codes are read off pair codes
+    with a lookup (:meth:`sig_map`): one pass over the particles per step instead of one per
+    signature.
     """
 
     MAX_SIZE = 64
@@ -238,7 +238,6 @@ class JointCoder:
         self.size = int(np.prod(self.cards, dtype=np.int64)) if self.cards else 1
         self._pos = {int(c): q for q, c in enumerate(self.state_cols)}
         self._maps: dict[tuple, np.ndarray] = {}
-        self._proj: dict[tuple, np.ndarray] = {}
 
     @classmethod
     def maybe(cls, state_cols: np.ndarray, cards: Sequence[int]) -> JointCoder | None:
@@ -263,16 +262,6 @@ class JointCoder:
                 j = now if lag == 0 else prev
                 out += (j // self.mults[q]) % self.cards[q] * mult
             self._maps[sig.members] = out
-        return out
-
-    def projection(self, sig: Signature) -> np.ndarray:
-        """``(size * size, sig.size)`` 0/1 matrix: pair-code histogram -> signature histogram."""
-        out = self._proj.get(sig.members)
-        if out is None:
-            m = self.sig_map(sig)
-            out = np.zeros((m.size, sig.size))
-            out[np.arange(m.size), m] = 1.0
-            self._proj[sig.members] = out
         return out
 
 

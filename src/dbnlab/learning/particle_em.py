@@ -160,7 +160,7 @@ def _histograms(sigs: dict[tuple, Signature], now: np.ndarray, prev: np.ndarray 
     """``{members: (k, K)}`` weighted histogram of every signature's codes per run.
 
     With a ``coder`` (and the joint codes of ``now``/``prev``), one histogram of pair codes is
-    taken and projected on every signature."""
+    taken per run and summed into every signature's codes."""
     k, n = w.shape
     run = _run_index(k, n)
     wflat = w.reshape(-1)
@@ -169,8 +169,11 @@ def _histograms(sigs: dict[tuple, Signature], now: np.ndarray, prev: np.ndarray 
         k2 = coder.size * coder.size
         pair = joint * coder.size + (joint_prev if joint_prev is not None else 0)  # type: ignore[operator]
         hist = np.bincount(run * k2 + pair, weights=wflat, minlength=k * k2).reshape(k, k2)
+        rows = np.arange(k)[:, None]
         for key, sig in sigs.items():
-            out[key] = hist @ coder.projection(sig)
+            idx = (rows * sig.size + coder.sig_map(sig)[None, :]).ravel()
+            out[key] = np.bincount(idx, weights=hist.ravel(),
+                                   minlength=k * sig.size).reshape(k, sig.size)
         return out
     for key, sig in sigs.items():
         code = run * sig.size + _codes(sig, now, prev, pos)
