@@ -502,7 +502,7 @@ class ParticleEM:
         A tqdm progress bar over iterations.
 
     Learned attributes (also set on the model): ``log_likelihood_history_`` (one estimate per
-    iteration, for the CPDs of that E-step), ``n_iter_``, ``converged_``,
+    E-step, for the CPDs of that E-step), ``n_iter_`` (M-steps done), ``converged_``,
     ``confidence_counts_`` / ``initial_confidence_counts_`` (expected counts of the last E-step,
     without pseudo-counts), ``iteration_seconds_`` and ``model_``.
     """
@@ -597,14 +597,15 @@ class ParticleEM:
         if not np.isfinite(history[-1]):
             warnings.warn("particle EM: the log-likelihood estimate is -inf (an observation "
                           "impossible under the model)", RuntimeWarning, stacklevel=2)
+        n_m_steps = len(history) - 1 if converged else len(history)
         model.log_likelihood_history_ = list(history)
-        model.n_iter_ = len(history)
+        model.n_iter_ = n_m_steps
         model.converged_ = converged
         model.confidence_counts_ = {k: v.copy() for k, v in trans.items()}  # type: ignore[union-attr]
         model.initial_confidence_counts_ = {k: v.copy() for k, v in init.items()}  # type: ignore[union-attr]
         self.model_ = model
         self.log_likelihood_history_ = list(history)
-        self.n_iter_ = len(history)
+        self.n_iter_ = n_m_steps
         self.converged_ = converged
         self.confidence_counts_ = model.confidence_counts_
         self.initial_confidence_counts_ = model.initial_confidence_counts_
