@@ -3,8 +3,8 @@
 Zone types (each once, in a random order, unless ``zones`` is given):
 
 - ``room``: an open room, 6–8 m high, a pillar or two, one or two people crossing it;
-- ``corridor``: 2.0–2.6 m wide, 6–10 m long, walkers keeping to their right;
-- ``clutter``: furniture (circles and boxes) with gaps of 0.7–1.4 m, people standing in it;
+- ``corridor``: 2.4–3.0 m wide, 6–10 m long, walkers keeping to their right;
+- ``clutter``: furniture (circles and boxes) with gaps of 0.6–1.3 m, people standing in it;
 - ``crowd``: a hall with 5–9 people walking, pausing and standing in groups, some inattentive.
 
 Doors 1.0–1.6 m wide join consecutive zones. People never stand in doorways nor start next to
@@ -28,6 +28,13 @@ from dbnlab.navigation.world import box_edges, parse_map, static_clearance
 
 ZONE_KINDS = ("room", "corridor", "clutter", "crowd")
 DOOR_WIDTH_M = (1.0, 1.6)
+CLUTTER_SPACING_M = 1.5
+"""Grid spacing of clutter furniture (m)."""
+INATTENTIVE_SHARE = 0.15
+"""Share of crowd walkers who ignore the robot."""
+MIN_GAP_M = 0.72
+"""Smallest gap between two pieces of furniture or furniture and a wall (m): narrower gaps,
+passable for ND with a small size growing but not for the planner, would be traps."""
 
 
 def _r(x: float) -> float:
@@ -54,11 +61,46 @@ def generate_map(
     for _ in range(max_tries):
         doc = _layout(kinds, rng=rng, name=name, people_scale=people_scale)
         try:
-            parse_map(doc, where=f"generated map {name!r}")
+            world = parse_map(doc, where=f"generated map {name!r}")
         except MapError:
             continue
+        _clear_path_of_standers(doc, world, rng=rng)
         return doc
     raise MapError(f"generated map {name!r}: no valid layout in {max_tries} tries")
+
+
+STANDER_PATH_CLEARANCE_M = 1.0
+"""People standing still keep their centre this far from the static shortest path."""
+
+
+def _clear_path_of_standers(doc: dict[str, Any], world, *, rng: np.random.Generator) -> None:
+    """Move people who stand (one waypoint) off the static shortest path: they narrow it but
+    never close it. People who cannot be placed are removed."""
+    pl = world.planner
+    path = pl.path_from(world.start[:2], 1e6)
+    boxes = [z.box for z in world.zones if z.type != "door"]
+    keep = []
+    for p in doc["people"]:
+        if len(p["waypoints"]) != 1:
+            keep.append(p)
+            continue
+        pt = np.asarray(p["waypoints"][0], float)
+        if np.hypot(*(path - pt).T).min() >= STANDER_PATH_CLEARANCE_M:
+            keep.append(p)
+            continue
+        box = next((b for b in boxes if b[0] <= pt[0] <= b[2] and b[1] <= pt[1] <= b[3]), None)
+        if box is None:
+            continue
+        for _ in range(30):
+            q = np.array([rng.uniform(box[0] + 0.6, box[2] - 0.6), rng.uniform(box[1] + 0.6, box[3] - 0.6)])
+            if np.hypot(*(path - q).T).min() < STANDER_PATH_CLEARANCE_M:
+                continue
+            if static_clearance(q, world.segments, world.circles, world.boxes) < 0.5:
+                continue
+            p["waypoints"] = [[_r(q[0]), _r(q[1])]]
+            keep.append(p)
+            break
+    doc["people"] = keep
 
 
 def _layout(kinds: list[str], *, rng: np.random.Generator, name: str, people_scale: float) -> dict[str, Any]:
@@ -69,7 +111,7 @@ def _layout(kinds: list[str], *, rng: np.random.Generator, name: str, people_sca
     for k in kinds:
         if k == "corridor":
             L = rng.uniform(6.0, 10.0)
-            wdt = rng.uniform(2.0, 2.6)
+            wdt = rng.uniform(2.4, 3.0)
             y0 = yc - wdt / 2 + rng.uniform(-0.3, 0.3)
             boxes_z.append((k, x, y0, x + L, y0 + wdt))
         else:
@@ -140,7 +182,7 @@ def _layout(kinds: list[str], *, rng: np.random.Generator, name: str, people_sca
                                    "pause_s": _r(rng.uniform(0, 2))})
         elif k == "corridor":
             ycm = (y0 + y1) / 2
-            off = (y1 - y0) / 4
+            off = (y1 - y0) / 2 - 0.45  # walkers keep to their right, 0.45 m from the wall
             for _ in range(n_people(1, 2)):
                 xa, xb = x0 + 1.0, x1 - 1.0
                 people.append({"waypoints": [[_r(xa), _r(ycm - off)], [_r(xb), _r(ycm - off)], [_r(xb), _r(ycm + off)], [_r(xa), _r(ycm + off)]],
@@ -151,22 +193,32 @@ def _layout(kinds: list[str], *, rng: np.random.Generator, name: str, people_sca
                     people[-1]["waypoints"] = people[-1]["waypoints"][2:] + people[-1]["waypoints"][:2]
         elif k == "clutter":
             # jittered grid of furniture: spacing so that gaps are 0.7-1.4 m
-            nx = max(2, int((x1 - x0 - 1.0) / 1.6))
-            ny = max(2, int((y1 - y0 - 1.0) / 1.6))
-            xs = np.linspace(x0 + 1.2, x1 - 1.2, nx)
-            ys = np.linspace(y0 + 1.0, y1 - 1.0, ny)
+            sp = CLUTTER_SPACING_M
+            placed: list[tuple[float, float, float]] = []
+            xs = np.arange(x0 + 1.3, x1 - 1.0, sp)
+            ys = np.arange(y0 + 0.9, y1 - 0.6, sp)
+            xs += (x1 - 1.0 - xs[-1]) / 2 - 0.15
             for gx in xs:
                 for gy in ys:
-                    p = np.array([gx, gy]) + rng.uniform(-0.25, 0.25, 2)
+                    p = np.array([gx, gy]) + rng.uniform(-0.2, 0.2, 2)
                     if not far_from(p, keep_free, 1.3):
                         continue
-                    if rng.random() < 0.15:
+                    if rng.random() < 0.2:
                         continue
                     if rng.random() < 0.6:
-                        circles.append([_r(p[0]), _r(p[1]), _r(rng.uniform(0.2, 0.4))])
+                        rad = rng.uniform(0.2, 0.4)
+                        cand = ("c", [_r(p[0]), _r(p[1]), _r(rad)])
                     else:
-                        hx, hy = rng.uniform(0.2, 0.45, 2)
-                        boxes.append([_r(p[0] - hx), _r(p[1] - hy), _r(p[0] + hx), _r(p[1] + hy)])
+                        hx, hy = rng.uniform(0.2, 0.4, 2)
+                        rad = math.hypot(hx, hy)
+                        cand = ("b", [_r(p[0] - hx), _r(p[1] - hy), _r(p[0] + hx), _r(p[1] + hy)])
+                    # a gap is either wide enough for the planner's robot or none at all
+                    if placed and (np.hypot(*(np.array([q[:2] for q in placed]) - p).T) - np.array([q[2] for q in placed]) - rad < MIN_GAP_M).any():
+                        continue
+                    if not clear_point(p, rad + MIN_GAP_M):
+                        continue
+                    placed.append((p[0], p[1], rad))
+                    (circles if cand[0] == "c" else boxes).append(cand[1])
             for _ in range(n_people(1, 3)):
                 p = sample_point(zb, 0.8, 1.8)
                 if p is not None and far_from(p, [start[:2]], 3.0):
@@ -181,7 +233,7 @@ def _layout(kinds: list[str], *, rng: np.random.Generator, name: str, people_sca
                     pts = pts[:1]  # standing
                 person = {"waypoints": [[_r(p[0]), _r(p[1])] for p in pts], "speed": _r(rng.uniform(0.5, 1.3)),
                           "radius": _r(rng.uniform(0.22, 0.3)), "loop": True, "pause_s": _r(rng.uniform(0, 3))}
-                if rng.random() < 0.25:
+                if rng.random() < INATTENTIVE_SHARE:
                     person["attentive"] = False
                 people.append(person)
     people = [p for p in people if far_from(np.array(p["waypoints"][0]), [start[:2]], 2.5)]

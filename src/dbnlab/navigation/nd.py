@@ -4,13 +4,14 @@ One control step (:func:`nd_step`) takes the laser scan and the local goal in th
 and returns the speed references, the situation and the number of valleys:
 
 1. **Profile**: 360° in :data:`N_SECTORS` sectors of 2°, each the nearest return in it; sectors
-   outside the laser's field of view hold a pseudo-obstacle just beyond the robot (unknown space
-   is not a passage, so a blocked front gives STOP rather than an endless turn to the back).
+   outside the laser's field of view come from a short memory of earlier returns (the local
+   map of the robot's "aspect" module), free when nothing was seen there.
 2. **Gaps** between adjacent sectors whose distances differ by more than 2R,
    R = robot radius + size growing. **Regions** lie between consecutive gaps; a region is a
-   valley when one of its gaps rises into it, and passable when it spans at least 180° or its
-   opening (the distance between its two edge points) is at least 2R. ``n_valleys`` counts the
-   passable ones.
+   candidate when one of its gaps rises into it, and passable when its opening is at least 2R:
+   the distance from the near point of each rising gap to the nearest obstacle point on the
+   region's side of it (the other jamb of a door, the wall beside a person). ``n_valleys`` counts
+   the valleys: maximal runs of adjacent passable regions.
 3. **Choice** of the passable region nearest to the goal direction, with commitment: the region
    chosen at the previous step is kept unless another is better by more than
    :data:`SWITCH_MARGIN_RAD` (without this ND flip-flops between left and right while turning).
@@ -21,9 +22,12 @@ and returns the speed references, the situation and the number of valleys:
    (narrow region: aim at its middle). STOP when no passable region exists.
 5. **Motion generator**: ω = clip(K_ω·err, ±max_w), v = max_v · c · cos(err)^k for |err| < 90°
    (else 0), k the linearity factor, c = min(1, clearance / ds) the security scaling in low
-   safety.
+   safety, the clearance (less :data:`STOP_MARGIN_M`) measured along the path the body sweeps in the chosen direction, so
+   that door jambs beside the robot do not stop it.
 
-The LS1 deflection keeps its sign for an obstacle almost dead ahead (within
+The low-safety deflection stays within :data:`CLAMP_MARGIN_RAD` of the chosen region (a door
+jamb cannot push the robot into the wall beside the door). HSGR requires that a disc of
+radius R can reach the goal in a straight line. The LS1 deflection keeps its sign for an obstacle almost dead ahead (within
 :data:`DEAD_AHEAD_RAD`), so noise cannot make it swing from side to side.
 """
 
@@ -39,15 +43,23 @@ from dbnlab.navigation.params import ROBOT_RADIUS_M
 N_SECTORS = 180
 SECTOR_RAD = 2 * math.pi / N_SECTORS
 SECTOR_CENTRES = -math.pi + (np.arange(N_SECTORS) + 0.5) * SECTOR_RAD
+COS_S = np.cos(SECTOR_CENTRES)
+SIN_S = np.sin(SECTOR_CENTRES)
+_HALF = np.arange(1, N_SECTORS // 2 + 1)
 WIDE_REGION_RAD = math.pi / 2
 """A region wider than this is "wide" (HSWR), else "narrow" (HSNR)."""
 SWITCH_MARGIN_RAD = 0.6
 SECURITY_CONE_RAD = math.radians(80)
 DEAD_AHEAD_RAD = math.radians(15)
+CLAMP_MARGIN_RAD = 0.5
+PATH_MARGIN_M = 0.0
+SPEED_CONE_RAD = math.radians(60)
+CREEP = 0.15
+STOP_MARGIN_M = 0.06
+"""The motion generator stops (v = 0, turning only) this far before a return in its path."""
 K_W = 2.0
 """Gain of the angular speed reference on the heading error (1/s)."""
 PROFILE_MAX_M = 8.0
-UNSEEN_MARGIN_M = 0.05
 
 SITUATIONS = ("HSGR", "HSWR", "HSNR", "LS1", "LS2", "STOP")
 
@@ -64,6 +76,7 @@ class NDState:
 
     region_dir_world: float | None = None
     ls1_side: float = 1.0
+    regions: list | None = None
 
 
 @dataclass(frozen=True)
@@ -75,20 +88,25 @@ class NDOutput:
     direction: float  # robot frame, rad (the direction of motion chosen)
 
 
-def profile(ranges: np.ndarray, angles: np.ndarray, range_max: float, size_growing: float) -> tuple[np.ndarray, np.ndarray]:
+def profile(
+    ranges: np.ndarray, angles: np.ndarray, range_max: float, memory: np.ndarray | None = None
+) -> tuple[np.ndarray, np.ndarray]:
     """Sector profile ``(N_SECTORS,)`` and the mask of sectors seen by the laser.
 
     ``ranges (B,)`` metres, ``angles (B,)`` robot frame. Returns at ``range_max`` are "free"
-    (distance ``PROFILE_MAX_M``); unseen sectors read ``R + UNSEEN_MARGIN_M``.
+    (distance ``PROFILE_MAX_M``). Sectors outside the field of view take the nearest of the
+    ``memory (M, 2)`` points (earlier returns, robot frame) that fall in them, else free.
     """
-    R = ROBOT_RADIUS_M + size_growing
     k = np.clip(((angles + math.pi) / SECTOR_RAD).astype(int), 0, N_SECTORS - 1)
     seen = np.zeros(N_SECTORS, dtype=bool)
     seen[k] = True
     d = np.full(N_SECTORS, PROFILE_MAX_M)
     r = np.where(ranges >= range_max - 1e-3, PROFILE_MAX_M, ranges)
     np.minimum.at(d, k, r)
-    d[~seen] = R + UNSEEN_MARGIN_M
+    if memory is not None and len(memory):
+        km = np.clip(((np.arctan2(memory[:, 1], memory[:, 0]) + math.pi) / SECTOR_RAD).astype(int), 0, N_SECTORS - 1)
+        keep = ~seen[km]
+        np.minimum.at(d, km[keep], np.hypot(memory[keep, 0], memory[keep, 1]))
     return d, seen
 
 
@@ -104,27 +122,32 @@ def nd_step(
     params: dict[str, float],
     state: NDState,
     heading: float,
+    memory: np.ndarray | None = None,
 ) -> NDOutput:
     """One ND control step.
 
     ``ranges (B,)``, ``angles (B,)`` robot frame; ``goal (2,)`` the local goal in the robot
     frame; ``params`` the five parameters; ``state`` updated in place; ``heading`` the robot's
-    world heading (to keep the chosen region across steps).
+    world heading (to keep the chosen region across steps); ``memory (M, 2)`` earlier returns
+    in the robot frame, filling the sectors the laser does not see (the local map).
     """
     sg = params["size_growing"]
     ds = params["security_distance"]
     R = ROBOT_RADIUS_M + sg
-    d, seen = profile(ranges, angles, range_max, sg)
+    d, _ = profile(ranges, angles, range_max, memory)
     theta_g = math.atan2(goal[1], goal[0])
     dist_g = math.hypot(goal[0], goal[1])
 
     # --- gaps and regions
     jump = np.abs(d - np.roll(d, -1)) > 2 * R  # gap between sector k and k+1
+    occ = d < PROFILE_MAX_M - 1e-6
+    px = d * COS_S
+    py = d * SIN_S
     gaps = np.flatnonzero(jump)
     regions = []  # (a0, span, e0, e1, passable, s_first, s_last)
     if len(gaps) == 0:
         if d.min() > R:
-            regions.append((-math.pi, 2 * math.pi, np.inf, np.inf, True, 0, N_SECTORS - 1))
+            regions.append((-math.pi, 2 * math.pi, np.inf, np.inf, True, 0, N_SECTORS, 0))
     else:
         ng = len(gaps)
         for j in range(ng):
@@ -144,19 +167,22 @@ def nd_step(
             e0 = min(d_in0, d_out0)
             e1 = min(d_in1, d_out1)
             a1 = a0 + span
-            if span >= math.pi:
-                passable = True
-            else:
-                w = math.hypot(e0 * math.cos(a0) - e1 * math.cos(a1), e0 * math.sin(a0) - e1 * math.sin(a1))
-                passable = w >= 2 * R
-            if passable:
-                # the robot must fit at the region's own depth as well
-                passable = (
-                    float(d[s_first] if n_sec == 1 else _region_max(d, s_first, n_sec)) > R + 0.05
-                )
-            regions.append((a0, span, e0, e1, passable, s_first, n_sec))
+            # opening: from each rising edge's near point to the nearest obstacle on the
+            # region's side (the other jamb of a door, the wall beside a person)
+            width = np.inf
+            if rising0:
+                width = min(width, _gap_width(px, py, occ, g0, +1))
+            if rising1:
+                width = min(width, _gap_width(px, py, occ, (g1 + 1) % N_SECTORS, -1))
+            passable = width >= 2 * R and _region_max(d, s_first, n_sec) > R + 0.05
+            regions.append((a0, span, e0, e1, passable, s_first, n_sec, j))
     passable = [r for r in regions if r[4]]
-    n_valleys = len(passable)
+    state.regions = regions
+    # a valley: a maximal run of consecutive passable regions (the gaps between them are steps
+    # of one opening, e.g. a corridor's walls seen at a grazing angle)
+    ids = [r[7] for r in passable]
+    ng = max(len(gaps), 1)
+    n_valleys = sum(1 for j in ids if (j - 1) % ng not in ids) if len(ids) < ng else 1
 
     if not passable:
         state.region_dir_world = None
@@ -178,13 +204,16 @@ def nd_step(
                 if costs[i] <= costs[best] + SWITCH_MARGIN_RAD:
                     best = i
                 break
-    a0, span, e0, e1, _, s_first, n_sec = passable[best]
+    a0, span, e0, e1, _, s_first, n_sec, _ = passable[best]
     a1 = a0 + span
 
     # --- high-safety direction within the chosen region
     goal_in = _in_span(theta_g, a0, span)
     gs = int((theta_g + math.pi) / SECTOR_RAD) % N_SECTORS
-    goal_visible = goal_in and d[gs] >= dist_g - 0.05 and d[(gs - 1) % N_SECTORS] >= dist_g - R and d[(gs + 1) % N_SECTORS] >= dist_g - R
+    real = ranges < range_max - 1e-3
+    goal_visible = goal_in and d[gs] >= dist_g - 0.05 and (
+        _path_clearance(ranges[real], angles[real], theta_g, R) >= dist_g - 0.05
+    )
     if goal_visible:
         situation, theta_sol = "HSGR", theta_g
     else:
@@ -204,13 +233,11 @@ def nd_step(
     state.region_dir_world = float(wrap(theta_sol + heading))
 
     # --- security analysis around the direction of motion (real returns only)
-    real = ranges < range_max - 1e-3
     surf = ranges[real] - R
     ang = angles[real]
     rel = wrap(ang - theta_sol)
     close = (surf < ds) & (np.abs(rel) < SECURITY_CONE_RAD)
     theta = theta_sol
-    c = 1.0
     if close.any():
         cs, cr = surf[close], rel[close]
         side = np.sign(cr)
@@ -232,10 +259,27 @@ def nd_step(
             s = -side[i]  # away from the obstacle
             state.ls1_side = float(s)
             theta = theta_sol + s * push[i]
-        front = np.abs(ang) < math.pi / 2
-        clear = float(surf[front].min()) if front.any() else ds
-        c = float(np.clip(clear / ds, 0.0, 1.0))
+    if close.any():
+        # the deflected direction stays inside the chosen region
+        m = CLAMP_MARGIN_RAD
+        rel0 = (theta - a0 + m) % (2 * math.pi)
+        if not rel0 <= span + 2 * m:
+            lo_d = abs(float(wrap(theta - (a0 - m))))
+            hi_d = abs(float(wrap(theta - (a1 + m))))
+            theta = a0 - m if lo_d <= hi_d else a1 + m
     theta = float(wrap(theta))
+    # speed scaling by the free distance along the path the body sweeps, in the chosen
+    # direction (low safety) and along the current heading (always)
+    rr = ranges[real]
+    c_path = min(_path_clearance(rr, ang, 0.0), _path_clearance(rr, ang, theta) if close.any() else np.inf)
+    c = float(np.clip((c_path - STOP_MARGIN_M) / ds, 0.0, 1.0))
+    if close.any():
+        # and by the nearest return in front (not beside: door jambs), never below a creep
+        # speed while the path itself is free
+        front = np.abs(ang) < SPEED_CONE_RAD
+        if front.any():
+            c_front = float(np.clip((rr[front].min() - ROBOT_RADIUS_M) / ds, CREEP, 1.0))
+            c = min(c, c_front)
 
     # --- motion generator
     k = params["linearity"]
@@ -243,6 +287,28 @@ def nd_step(
     cosv = math.cos(theta)
     v = params["max_v"] * c * (cosv**k) if cosv > 0 else 0.0
     return NDOutput(float(v), w, situation, n_valleys, theta)
+
+
+def _path_clearance(ranges: np.ndarray, angles: np.ndarray, direction: float, radius: float | None = None) -> float:
+    """Free distance (m) a disc of ``radius`` (default: the body) can travel along
+    ``direction`` (robot frame) before touching a return; inf when nothing is in the way."""
+    fwd = ranges * np.cos(angles - direction)
+    lat = ranges * np.sin(angles - direction)
+    rp = ROBOT_RADIUS_M + PATH_MARGIN_M if radius is None else radius
+    in_path = (fwd > 0) & (np.abs(lat) < rp)
+    if not in_path.any():
+        return np.inf
+    return float((fwd[in_path] - np.sqrt(rp * rp - lat[in_path] ** 2)).min())
+
+
+def _gap_width(px: np.ndarray, py: np.ndarray, occ: np.ndarray, k: int, side: int) -> float:
+    """Distance from the obstacle point of sector ``k`` to the nearest obstacle point in the
+    half-turn of sectors on ``side`` (+1: increasing angles) of it; inf if none."""
+    idx = (k + side * _HALF) % N_SECTORS
+    idx = idx[occ[idx]]
+    if len(idx) == 0:
+        return np.inf
+    return float(np.hypot(px[idx] - px[k], py[idx] - py[k]).min())
 
 
 def _region_max(d: np.ndarray, s_first: int, n_sec: int) -> float:

@@ -72,9 +72,11 @@ class OperatorThresholds:
 @dataclass(frozen=True)
 class MonitorThresholds:
     goal_tolerance_m: float = 0.4
-    estop_range_m: float = 0.07
-    """E-stop: a laser return within this of the robot's surface in the front cone while moving."""
-    estop_cone_rad: float = 0.7
+    estop_range_m: float = 0.04
+    """E-stop: moving faster than estop_min_v, a laser return in the path the body sweeps
+    (half-width robot radius + estop_lateral_margin_m) closer than the braking distance
+    v^2 / (2 a_max) plus estop_range_m."""
+    estop_lateral_margin_m: float = 0.0
     estop_min_v: float = 0.05
     still_window_s: float = 10.0
     still_min_m: float = 0.3
@@ -88,6 +90,20 @@ OPERATOR = OperatorThresholds()
 MONITOR = MonitorThresholds()
 
 LABELS = ("good", "aggressive", "shy")
+
+
+def time_to_collision(rel_pos: np.ndarray, rel_vel: np.ndarray, radii: np.ndarray) -> np.ndarray:
+    """Time until two discs touch at constant velocities, ``(P,)`` seconds (``inf`` if never,
+    0 if they overlap). ``rel_pos (P, 2)`` = other minus robot, ``rel_vel (P, 2)`` likewise,
+    ``radii (P,)`` the sums of radii."""
+    a = (rel_vel * rel_vel).sum(1)
+    b = 2.0 * (rel_pos * rel_vel).sum(1)
+    c = (rel_pos * rel_pos).sum(1) - radii**2
+    disc = b * b - 4 * a * c
+    with np.errstate(divide="ignore", invalid="ignore"):
+        t = (-b - np.sqrt(np.maximum(disc, 0.0))) / (2 * a)
+    t = np.where((disc >= 0) & (a > 1e-12) & (t >= 0), t, np.inf)
+    return np.where(c <= 0, 0.0, t)
 
 
 def judge(

@@ -19,6 +19,7 @@ A_PEOPLE, B_PEOPLE = 2.0, 0.3
 A_WALL, B_WALL = 3.0, 0.15
 A_ROBOT, B_ROBOT = 3.0, 0.4
 ROBOT_LOOKAHEAD_S = 1.0
+SIDESTEP = 1.5
 JITTER = 0.3
 WAYPOINT_REACHED_M = 0.35
 MAX_SPEED_FACTOR = 1.3
@@ -127,7 +128,13 @@ class Crowd:
         diff = self.pos - ahead
         dr = np.linalg.norm(diff, axis=1)
         mag = A_ROBOT * np.exp((self.radius + robot_radius - dr) / B_ROBOT)
-        force += np.where(self.attentive[:, None], mag[:, None] * diff / np.maximum(dr, 1e-6)[:, None], 0.0)
+        n = diff / np.maximum(dr, 1e-6)[:, None]
+        # walking towards the robot: also step aside to one's right
+        heading = self.vel / np.maximum(np.linalg.norm(self.vel, axis=1), 1e-6)[:, None]
+        towards = np.clip(-(heading * n).sum(1), 0.0, 1.0)
+        right = np.column_stack([heading[:, 1], -heading[:, 0]])
+        push = mag[:, None] * n + SIDESTEP * (mag * towards)[:, None] * right
+        force += np.where(self.attentive[:, None], push, 0.0)
         force += JITTER * rng.standard_normal((P, 2))
         vel = self.vel + dt * force
         sp = np.linalg.norm(vel, axis=1)

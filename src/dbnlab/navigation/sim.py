@@ -30,7 +30,7 @@ from dbnlab import rawlog
 from dbnlab.errors import ParameterError
 from dbnlab.navigation.laser import LaserSpec, scan
 from dbnlab.navigation.nd import NDState, nd_step, wrap
-from dbnlab.navigation.operator import MONITOR, OPERATOR, OperatorModel, judge
+from dbnlab.navigation.operator import MONITOR, OPERATOR, OperatorModel, judge, time_to_collision
 from dbnlab.navigation.params import PARAMETER_NAMES, ROBOT_RADIUS_M, snap
 from dbnlab.navigation.people import Crowd
 from dbnlab.navigation.schedules import CALL_PERIOD_S, Schedule, ScheduleFactory, schedule_factory
@@ -48,6 +48,9 @@ ODOM_SCALE_STD = 0.03
 ODOM_V_STD = 0.01
 ODOM_W_STD = 0.02
 LOCAL_GOAL_M = 2.0
+MEMORY_STEPS = 15
+"""Control steps (3 s) of returns kept in the local map that fills ND's unseen sectors."""
+MEMORY_RANGE_M = 4.0
 LASER = LaserSpec()
 
 assert math.isclose(LOG_EVERY * DT_S, rawlog.TICK_S)
@@ -136,6 +139,8 @@ def simulate_run(
     static_circ = world.circles
     angles = LASER.angles
     log_rows = getattr(schedule, "log_rows", None)
+    memory: list[np.ndarray] = []  # odometry-frame points of earlier scans
+    cos_a, sin_a = np.cos(angles), np.sin(angles)
 
     pose = world.start.astype(float).copy()  # true x, y, theta
     odom = pose.copy()
@@ -192,20 +197,37 @@ def simulate_run(
             c, s = math.cos(pose[2]), math.sin(pose[2])
             gx, gy = lg[0] - pose[0], lg[1] - pose[1]
             goal_r = np.array([c * gx + s * gy, -s * gx + c * gy])
-            out = nd_step(last_scan.astype(float), angles, LASER.range_max, goal_r, params, nd_state, pose[2])
+            # local map: earlier returns (odometry frame) into the robot frame
+            oc, os_ = math.cos(odom[2]), math.sin(odom[2])
+            if memory:
+                m = np.concatenate(memory)
+                mx, my = m[:, 0] - odom[0], m[:, 1] - odom[1]
+                mem_r = np.column_stack([oc * mx + os_ * my, -os_ * mx + oc * my])
+            else:
+                mem_r = None
+            rr = last_scan.astype(float)
+            near_m = rr < MEMORY_RANGE_M
+            px, py = rr[near_m] * cos_a[near_m], rr[near_m] * sin_a[near_m]
+            memory.append(np.column_stack([odom[0] + oc * px - os_ * py, odom[1] + os_ * px + oc * py]))
+            if len(memory) > MEMORY_STEPS:
+                memory.pop(0)
+            out = nd_step(rr, angles, LASER.range_max, goal_r, params, nd_state, pose[2], mem_r)
             v_ref, w_ref, situation, n_valleys = out.v, out.w, out.situation, out.n_valleys
             # e-stop: a return too close in the front cone while moving
-            front = np.abs(angles) < MONITOR.estop_cone_rad
-            if v > MONITOR.estop_min_v and (last_scan[front] < ROBOT_RADIUS_M + MONITOR.estop_range_m).any():
-                ended, ended_at = "estop", t
+            # e-stop: a return in the path of the body closer than the braking distance
+            if v > MONITOR.estop_min_v:
+                fwd, lat = rr * cos_a, rr * sin_a
+                body = ROBOT_RADIUS_M + MONITOR.estop_lateral_margin_m
+                hit = (fwd > 0) & (np.abs(lat) < body) & (rr < LASER.range_max - 1e-3)
+                if hit.any():
+                    clear = float((fwd[hit] - np.sqrt(body * body - lat[hit] ** 2)).min())
+                    if clear < v * v / (2 * A_V) + MONITOR.estop_range_m:
+                        ended, ended_at = "estop", t
             # fail button: time to collision with a person
             if ended is None and P:
                 rel = crowd.pos - pose[:2]
-                dist_c = np.hypot(rel[:, 0], rel[:, 1])
-                surf = dist_c - crowd.radius - ROBOT_RADIUS_M
-                rv = np.array([v * c, v * s]) - crowd.vel
-                closing = (rel * rv).sum(1) / np.maximum(dist_c, 1e-6)
-                ttc = np.where(closing > 0.05, surf / np.maximum(closing, 1e-6), np.inf)
+                surf = np.hypot(rel[:, 0], rel[:, 1]) - crowd.radius - ROBOT_RADIUS_M
+                ttc = time_to_collision(rel, crowd.vel - np.array([v * c, v * s]), crowd.radius + ROBOT_RADIUS_M)
                 if ((ttc < OPERATOR.fail_ttc_s) & (surf < OPERATOR.fail_range_m)).any():
                     ended, ended_at = "fail_button", t
             if ended is not None:
@@ -239,9 +261,7 @@ def simulate_run(
                 surf = dist_c - crowd.radius - ROBOT_RADIUS_M
                 j = int(np.argmin(surf))
                 person_d = float(surf[j])
-                rv = np.array([v * c, v * s]) - crowd.vel[j]
-                closing = float((rel[j] * rv).sum() / max(dist_c[j], 1e-6))
-                ttc = person_d / closing if closing > 0.05 else np.inf
+                ttc = float(time_to_collision(rel, crowd.vel - np.array([v * c, v * s]), crowd.radius + ROBOT_RADIUS_M).min())
                 v_tow = float((rel[j] * np.array([v * c, v * s])).sum() / max(dist_c[j], 1e-6))
                 near = int((surf < 2.0).sum())
                 min_person = min(min_person, person_d)

@@ -56,6 +56,8 @@ MAX_TIME_LIMIT_S = 3600.0
 GRID_RES_M = 0.1
 """Planner grid resolution (m)."""
 PLANNER_INFLATION_M = ROBOT_RADIUS_M + 0.06
+LINE_OF_SIGHT_CLEARANCE_M = ROBOT_RADIUS_M + 0.04
+"""The local goal must be reachable in a straight line with this clearance."""
 """Obstacles are grown by this for the global path (the robot radius plus a margin)."""
 
 _REQUIRED = ("format", "name", "bounds", "walls", "start", "goal", "time_limit_s")
@@ -93,6 +95,7 @@ class Planner:
     nxt: list[int]  # successor cell towards the goal (-1 at the goal or blocked)
     nearest: np.ndarray  # (ny*nx,) index of the nearest cell with finite dist
     free: np.ndarray  # (ny, nx) bool, free of (non-inflated) static obstacles
+    sight: np.ndarray  # (ny, nx) bool, clearance >= LINE_OF_SIGHT_CLEARANCE_M
 
     def cell(self, xy: np.ndarray) -> int:
         ny, nx = self.shape
@@ -130,15 +133,18 @@ class Planner:
         return self.cell_center(np.asarray(cells))
 
     def line_free(self, a: np.ndarray, pts: np.ndarray) -> np.ndarray:
-        """For each point of ``pts (K, 2)``: is the segment ``a -> pt`` free of static obstacles
-        on the grid? Returns ``(K,)`` bool."""
+        """For each point of ``pts (K, 2)``: can the robot's body follow the segment ``a -> pt``
+        without touching static obstacles (grid clearance >= LINE_OF_SIGHT_CLEARANCE_M, the
+        first 0.3 m ignored)? Returns ``(K,)`` bool."""
         n = 24
         s = np.linspace(0.0, 1.0, n)
         p = a[None, None, :] + (pts[:, None, :] - a[None, None, :]) * s[None, :, None]  # (K, n, 2)
         ny, nx = self.shape
         ix = np.clip(((p[..., 0] - self.origin[0]) / self.res).astype(int), 0, nx - 1)
         iy = np.clip(((p[..., 1] - self.origin[1]) / self.res).astype(int), 0, ny - 1)
-        return self.free[iy, ix].all(axis=1)
+        length = np.hypot(pts[:, 0] - a[0], pts[:, 1] - a[1])
+        near = s[None, :] * length[:, None] < 0.3
+        return (self.sight[iy, ix] | near).all(axis=1)
 
 
 @dataclass
@@ -496,5 +502,5 @@ def build_planner(world: World, res: float = GRID_RES_M) -> Planner:
     nearest = (inds[0] * nx + inds[1]).ravel()
     return Planner(
         origin=origin, shape=(ny, nx), res=res, dist=dist, nxt=pred.astype(int).tolist(),
-        nearest=nearest, free=~occ,
+        nearest=nearest, free=~occ, sight=clearance >= LINE_OF_SIGHT_CLEARANCE_M,
     )
