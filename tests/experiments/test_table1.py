@@ -73,6 +73,7 @@ def test_verdict_names_where_baselines_win(cv):
     text = "\n".join(lines)
     assert "adequacy" in text and "does not beat same-as-before" in text
     assert "On strategy, classifier per variable beats the DBN" in text
+    assert "adequacy (" in text
     assert f"{PAPER_MEAN_IMPROVEMENT:+.1f}" in lines[0]
     m = metrics(table, cv)
     assert m["baselines_beating_dbn"]["strategy"] == "classifier"

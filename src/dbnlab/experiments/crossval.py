@@ -153,6 +153,17 @@ class SameAsBefore:
         return {v: prev[:, self.template.index(v)] for v in target_variables(self.template)}
 
 
+DEFAULT_TOL: float = 1e-3
+"""EM stops when an iteration gains less than this (see :func:`core_tol`)."""
+
+
+def core_tol(method: str, tol: float, n_rows: int) -> float:
+    """The ``tol`` handed to ``model.fit``: experiments state it in nats per step; exact EM's
+    monitor takes the absolute gain of the whole objective (``tol * n_rows``), particle EM its
+    gain relative to ``|log L|`` (``tol`` nats per step at ~10 nats per step: ``tol / 10``)."""
+    return tol * n_rows if method == "exact" else tol / 10.0
+
+
 def _argmax_predictions(model: DBN, test: pd.DataFrame, targets: Sequence[str]) -> dict[str, np.ndarray]:
     dist = model.predict_next(observed_frame(model, test))
     return {v: np.asarray(dist[v]).argmax(axis=1).astype(np.int64) for v in targets}
@@ -172,7 +183,7 @@ class DBNPredictor:
         name: str = "dbn",
         method: str = "exact",
         max_iter: int = 30,
-        tol: float = 1e-4,
+        tol: float = DEFAULT_TOL,
         n_init: int = 1,
         pseudo_count: float = 1.0,
         n_particles: int = 500,
@@ -189,7 +200,8 @@ class DBNPredictor:
     def fit(self, train: pd.DataFrame, *, rng: np.random.Generator) -> DBNPredictor:
         model = self.template.copy()
         kwargs: dict[str, Any] = dict(
-            method=self.method, max_iter=self.max_iter, tol=self.tol,
+            method=self.method, max_iter=self.max_iter,
+            tol=core_tol(self.method, self.tol, len(train)),
             pseudo_count=self.pseudo_count, rng=rng,
         )
         if self.method == "particle":
@@ -270,7 +282,7 @@ class FlatHMM(DBNPredictor):
     """:func:`flat_hmm_model` learned by exact EM; argmax of ``predict_next``."""
 
     def __init__(self, template: DBN, *, n_states: int = 20, max_iter: int = 30,
-                 tol: float = 1e-4, pseudo_count: float = 1.0) -> None:
+                 tol: float = DEFAULT_TOL, pseudo_count: float = 1.0) -> None:
         super().__init__(flat_hmm_model(template, n_states), name="flat_hmm", method="exact",
                          max_iter=max_iter, tol=tol, pseudo_count=pseudo_count)
         self.targets = target_variables(template)
@@ -417,7 +429,7 @@ def default_predictors(
     *,
     method: str = "exact",
     max_iter: int = 30,
-    tol: float = 1e-4,
+    tol: float = DEFAULT_TOL,
     n_init: int = 1,
     n_particles: int = 500,
     hmm_states: int = 20,

@@ -72,11 +72,13 @@ def hidden_state_profiles(
     variables: Sequence[str] | None = None,
     top: int = 4,
     min_lift: float = 1.25,
+    min_share: float = 0.2,
 ) -> pd.DataFrame:
     """One row per (hidden variable, state) of the Viterbi path ``path`` over ``data``.
 
     Columns: ``hidden, state, steps, share_pct``, ``likely`` (up to ``top`` observed values with
-    the largest lift >= ``min_lift``, as ``"var=value p% xlift"``), ``zones`` (the zone shares at
+    the largest lift >= ``min_lift`` among those seen at >= ``min_share`` of the state's steps,
+    as ``"var=value p% xlift"``), ``zones`` (the zone shares at
     the steps in that state, largest first) and ``zone_<name>_pct`` per zone when ``zones`` is
     given. ``variables``: the observed variables to profile (default: the non-root ones).
     """
@@ -108,7 +110,9 @@ def hidden_state_profiles(
                     if not sel.any():
                         continue
                     here = pd.Series(values[sel]).value_counts(normalize=True)
-                    lift = here / overall.loc[here.index]
+                    lift = (here / overall.loc[here.index])[here >= min_share]
+                    if lift.empty:
+                        continue
                     best = lift.idxmax()
                     if lift[best] >= min_lift:
                         found.append((float(lift[best]), f"{v}={best} {100 * here[best]:.0f}% x{lift[best]:.1f}"))

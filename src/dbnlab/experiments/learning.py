@@ -29,6 +29,8 @@ import pandas as pd
 
 from dbnlab.errors import DataError, ModelError, ParameterError
 from dbnlab.experiments.crossval import (
+    DEFAULT_TOL,
+    core_tol,
     observed_frame,
     run_labels,
     score_predictions,
@@ -108,7 +110,7 @@ def trace_fit(
     *,
     rng: np.random.Generator,
     max_iter: int = 30,
-    tol: float = 1e-4,
+    tol: float = DEFAULT_TOL,
     n_init: int = 1,
     n_particles: int = 500,
     pseudo_count: float = 1.0,
@@ -116,13 +118,17 @@ def trace_fit(
 ) -> tuple[DBN, dict[str, Any]]:
     """Learn a copy of ``template`` (random initial CPDs from ``rng``) and time it.
 
+    EM stops after ``max_iter`` iterations or when one gains less than ``tol`` nats per step
+    (:func:`~dbnlab.experiments.crossval.core_tol`).
+
     Returns the learned model and ``{"method", "n_iter", "converged", "seconds",
     "seconds_per_iter", "history"}`` where ``history`` is the model's
     ``log_likelihood_history_`` (one value per iteration; exact for exact EM, the particle
     estimate for particle EM).
     """
     model = template.copy()
-    kwargs: dict[str, Any] = dict(method=method, max_iter=max_iter, tol=tol, rng=rng,
+    kwargs: dict[str, Any] = dict(method=method, max_iter=max_iter, rng=rng,
+                                  tol=core_tol(method, tol, len(data)),
                                   pseudo_count=pseudo_count, progress=progress)
     if method == "particle":
         kwargs["n_particles"] = n_particles
@@ -142,7 +148,19 @@ def trace_fit(
         "seconds_per_iter": seconds / max(n_iter, 1),
         "history": [float(x) for x in model.log_likelihood_history_],
     }
+    info["iter_to_tol"] = iterations_to_tolerance(info["history"], len(data), tol)
     return model, info
+
+
+def iterations_to_tolerance(history: Sequence[float], n_rows: int, tol: float = DEFAULT_TOL) -> int | None:
+    """The first iteration after which the log-likelihood gained less than ``tol`` nats per
+    step (``None``: it never did within the history). Same rule for both EMs, read off their
+    histories (particle EM's history is its noisy estimate)."""
+    h = np.asarray(history, dtype=float) / max(n_rows, 1)
+    for k in range(1, len(h)):
+        if h[k] - h[k - 1] < tol:
+            return k
+    return None
 
 
 def per_step_log_likelihood(model: DBN, data: pd.DataFrame) -> float:
@@ -171,7 +189,7 @@ def compare_em(
     seed: int,
     methods: Sequence[str] = ("exact", "particle"),
     max_iter: int | Mapping[str, int] = 30,
-    tol: float = 1e-4,
+    tol: float = DEFAULT_TOL,
     n_particles: int = 500,
     progress: bool = False,
 ) -> tuple[pd.DataFrame, pd.DataFrame, dict[str, DBN]]:
@@ -199,6 +217,7 @@ def compare_em(
             "method": method,
             "n_iter": info["n_iter"],
             "converged": info["converged"],
+            "iter_to_tol": info["iter_to_tol"],
             "seconds": info["seconds"],
             "seconds_per_iter": info["seconds_per_iter"],
             "train_ll_per_step": per_step_log_likelihood(model, train),
@@ -269,7 +288,7 @@ def compare_structures(
     *,
     seed: int,
     max_iter: int = 30,
-    tol: float = 1e-4,
+    tol: float = DEFAULT_TOL,
     n_init: int = 1,
     n_jobs: int = 1,
     progress: bool = False,
@@ -311,7 +330,7 @@ def learn_navigation(
     method: str = "exact",
     seed: int,
     max_iter: int = 30,
-    tol: float = 1e-4,
+    tol: float = DEFAULT_TOL,
     n_init: int = 1,
     n_particles: int = 500,
     discretisers: Mapping[str, Any] | None = None,

@@ -131,7 +131,8 @@ def verdict(table: pd.DataFrame, *, model_label: str = "the DBN") -> list[str]:
         f"the paper: {PAPER_MEAN_IMPROVEMENT:+.1f}."
     )
     body = table.loc[table["variable"] != MEAN_ROW]
-    worse = body.loc[body["improvement"] <= 0, "variable"].tolist()
+    worse = [f"{r['variable']} ({r['improvement']:+.2f})" for _, r in body.iterrows()
+             if r["improvement"] <= 0]
     if worse:
         lines.append(f"{model_label} does not beat same-as-before on: {', '.join(worse)}.")
     else:
@@ -145,7 +146,7 @@ def verdict(table: pd.DataFrame, *, model_label: str = "the DBN") -> list[str]:
     for _, row in beaten.iterrows():
         lines.append(
             f"On {row['variable']}, {PREDICTOR_LABELS.get(row['best_other'], row['best_other'])} "
-            f"beats {model_label}: {row['best_other_pct']:.1f} % against {row['dbn_pct']:.1f} %."
+            f"beats {model_label}: {row['best_other_pct']:.2f} % against {row['dbn_pct']:.2f} %."
         )
     if beaten.empty:
         lines.append(f"No baseline beats {model_label} on any variable.")

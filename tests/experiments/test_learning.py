@@ -1,0 +1,76 @@
+"""Learning helpers: EM traces, structure comparison, the saved model."""
+
+from __future__ import annotations
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from dbnlab.errors import DataError, ParameterError
+from dbnlab.experiments import learning as L
+from dbnlab.model.dbn import DBN
+
+
+def test_split_runs_is_deterministic_and_disjoint():
+    runs = [f"r{i}" for i in range(10)]
+    a_train, a_test = L.split_runs(runs, 0.3, seed=4)
+    b_train, b_test = L.split_runs(runs, 0.3, seed=4)
+    assert list(a_test) == list(b_test) and len(a_test) == 3
+    assert not set(a_train) & set(a_test) and set(a_train) | set(a_test) == set(runs)
+    with pytest.raises(ParameterError):
+        L.split_runs(runs, 1.5, seed=0)
+
+
+def test_trace_and_compare_em(template, sticky_data):
+    train, heldout = L.heldout_split(sticky_data, 0.25, seed=0)
+    history, summary, models = L.compare_em(template, train, heldout, seed=3, methods=("exact",),
+                                            max_iter=5)
+    assert summary["method"].tolist() == ["exact"]
+    row = summary.iloc[0]
+    assert 1 <= row["n_iter"] <= 5 and row["seconds_per_iter"] > 0
+    ll = history["log_likelihood"].to_numpy()
+    assert len(ll) >= 1 and np.all(np.isfinite(ll))
+    assert row["heldout_ll_per_step"] < 0 and 0 <= row["heldout_accuracy_pct"] <= 100
+
+
+def test_choose_structure_prefers_heldout_likelihood(template, sticky_data):
+    train, heldout = L.heldout_split(sticky_data, 0.25, seed=0)
+    small = template.copy()
+    small.metadata.update(variant="tiny", n_env=3, n_state=0)
+    comparison = L.compare_structures({"tiny": small}, train, heldout, seed=0, max_iter=3)
+    assert comparison["candidate"].tolist() == ["tiny"]
+    assert L.choose_structure(comparison)["candidate"] == "tiny"
+    better = comparison.iloc[[0]].assign(candidate="better",
+                                         heldout_ll_per_step=comparison["heldout_ll_per_step"] + 1)
+    two = pd.concat([comparison, better], ignore_index=True)
+    assert L.choose_structure(two)["candidate"] == "better"
+
+
+def test_saved_model_loads_and_reproduces_predictions(template, sticky_data, tmp_path):
+    discretisers = {"v": {"kind": "kmeans", "edges": [0.1, 0.4]}}
+    model, info = L.learn_navigation(template, sticky_data, seed=1, max_iter=4,
+                                     discretisers=discretisers)
+    path = L.save_navigation_model(model, tmp_path / "models" / "navigation.dbn")
+    assert path.is_file() and not list(path.parent.glob(".*tmp*"))
+    back = DBN.load(path)
+    assert back.metadata["discretisers"] == discretisers
+    assert back.metadata["learning"]["n_iter"] == info["n_iter"]
+    assert back.confidence_counts_ is not None
+    for n in template.names:
+        np.testing.assert_array_equal(back.confidence_counts_[n], model.confidence_counts_[n])
+    frame = L.observed_frame(model, sticky_data)
+    a, b = model.predict_next(frame), back.predict_next(frame)
+    for v in model.observed:
+        np.testing.assert_array_equal(a[v], b[v])
+    assert back.viterbi(frame).equals(model.viterbi(frame))
+
+
+def test_dataset_paths(tmp_path, sticky_data):
+    with pytest.raises(DataError, match="navigation.parquet"):
+        L.dataset_paths(tmp_path)
+    proc = tmp_path / "processed"
+    proc.mkdir()
+    sticky_data.to_parquet(proc / "navigation.parquet")
+    (proc / "discretisers.json").write_text('{"a": 1}')
+    data, disc = L.load_dataset(tmp_path)
+    assert len(data) == len(sticky_data) and disc == {"a": 1}
