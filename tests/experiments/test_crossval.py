@@ -154,3 +154,16 @@ def test_no_hidden_and_hmm_structures(template):
     for v in target_variables(template):
         assert hmm.parents[v] == ((cvm.HMM_STATE, 0),)
     assert hmm.roots == template.roots
+
+
+def test_all_predictors_on_data_from_a_known_dbn(template):
+    truth = template.copy().randomize(rng=np.random.default_rng(8), concentration=0.3)
+    data = truth.sample(np.full(24, 40), rng=np.random.default_rng(9))
+    res = cross_validate(data, template, n_folds=2, seed=4, max_iter=15, hmm_states=3)
+    acc = res.accuracy()
+    assert list(acc.columns) == ["same_as_before", "dbn", "no_hidden", "flat_hmm", "classifier"]
+    assert acc.shape == (3, 5) and np.all((acc >= 0) & (acc <= 100))
+    # the learned structure is the generating one: it must predict better than persistence
+    assert acc["dbn"].mean() > acc["same_as_before"].mean()
+    assert res.counted.sum() == 24 * 39 * 3
+    assert all(i["n_iter"] >= 1 for i in res.info["dbn"])
