@@ -1,12 +1,163 @@
-"""Save and load models."""
+"""Model files: one zip holding ``model.json`` and ``.npy`` arrays, versioned, never pickled.
+
+``model.json``::
+
+    {"format": "dbnlab-model", "version": 1,
+     "variables": [{"name": ..., "states": [...], "hidden": bool}, ...],
+     "parents": {name: [[parent, lag], ...]}, "initial_parents": {name: [parent, ...]},
+     "metadata": {...}, "learned": {"log_likelihood_history_": [...], "n_iter_": int,
+                                    "converged_": bool | null},
+     "arrays": {"transition": [file, ...], "initial": [...],
+                "confidence": [...] | null, "initial_confidence": [...] | null}}
+
+Arrays are stored as ``arrays/<table>/<variable index>.npy`` (variable names may hold any
+character) and read with ``np.load(allow_pickle=False)``. Files are written atomically (a
+temporary file in the same folder, then a rename). Loading re-validates the model (CPD shapes,
+normalisation), so a file whose CPDs were edited into an invalid model is refused.
+"""
 
 from __future__ import annotations
 
-from typing import Any
+import io
+import json
+import os
+import tempfile
+import zipfile
+import zlib
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+
+from dbnlab.errors import ModelError
+
+if TYPE_CHECKING:
+    from dbnlab.model.dbn import DBN
+
+FORMAT = "dbnlab-model"
+VERSION = 1
 
 
-def _pending(*_: Any, **__: Any) -> Any:
-    raise NotImplementedError("model files are being written; see issue 3")
+def _npy(arr: np.ndarray) -> bytes:
+    buf = io.BytesIO()
+    np.save(buf, np.ascontiguousarray(arr, dtype=np.float64), allow_pickle=False)
+    return buf.getvalue()
 
 
-save = load = _pending
+def save(model: DBN, path: str | os.PathLike) -> None:
+    """Write ``model`` to ``path`` (see the module docstring)."""
+    path = Path(path)
+    names = list(model.names)
+    files: dict[str, bytes] = {}
+    arrays: dict[str, list[str] | None] = {}
+    tables: list[tuple[str, dict[str, np.ndarray] | None]] = [
+        ("transition", model.transition),
+        ("initial", model.initial),
+        ("confidence", model.confidence_counts_),
+        ("initial_confidence", model.initial_confidence_counts_),
+    ]
+    for label, table in tables:
+        if table is None:
+            arrays[label] = None
+            continue
+        arrays[label] = []
+        for i, n in enumerate(names):
+            fname = f"arrays/{label}/{i}.npy"
+            files[fname] = _npy(table[n])
+            arrays[label].append(fname)
+    doc = {
+        "format": FORMAT,
+        "version": VERSION,
+        "variables": [{"name": v.name, "states": list(v.states), "hidden": v.hidden}
+                      for v in model.variables],
+        "parents": {n: [[p, lag] for p, lag in model.parents[n]] for n in names},
+        "initial_parents": {n: list(model.initial_parents[n]) for n in names},
+        "metadata": model.metadata,
+        "learned": {
+            "log_likelihood_history_": [float(x) for x in model.log_likelihood_history_],
+            "n_iter_": int(model.n_iter_),
+            "converged_": None if model.converged_ is None else bool(model.converged_),
+        },
+        "arrays": arrays,
+    }
+    try:
+        text = json.dumps(doc, indent=1, allow_nan=True)
+    except (TypeError, ValueError) as e:
+        raise ModelError(f"model metadata is not JSON-serialisable: {e}") from None
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    try:
+        with os.fdopen(fd, "wb") as fh, zipfile.ZipFile(fh, "w", zipfile.ZIP_DEFLATED) as zf:
+            zf.writestr("model.json", text)
+            for fname, data in files.items():
+                zf.writestr(fname, data)
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
+
+
+def load(path: str | os.PathLike) -> DBN:
+    """Read a model written by :func:`save`; :class:`ModelError` names the file and the fault."""
+    from dbnlab.model.dbn import DBN, Variable
+
+    path = Path(path)
+    if not path.is_file():
+        raise ModelError(f"{path}: no such model file")
+    try:
+        with zipfile.ZipFile(path) as zf:
+            try:
+                doc = json.loads(zf.read("model.json").decode("utf-8"))
+            except KeyError:
+                raise ModelError(f"{path}: not a dbnlab model (no model.json inside)") from None
+            if not isinstance(doc, dict) or doc.get("format") != FORMAT:
+                raise ModelError(f"{path}: not a dbnlab model (format {doc.get('format')!r})"
+                                 if isinstance(doc, dict) else f"{path}: not a dbnlab model")
+            if doc.get("version") != VERSION:
+                raise ModelError(
+                    f"{path}: model format version {doc.get('version')!r}; this dbnlab reads "
+                    f"version {VERSION}"
+                )
+
+            def read(label: str) -> dict[str, np.ndarray] | None:
+                files = doc["arrays"].get(label)
+                if files is None:
+                    return None
+                out = {}
+                for v, fname in zip(doc["variables"], files, strict=True):
+                    out[v["name"]] = np.load(io.BytesIO(zf.read(fname)), allow_pickle=False)
+                return out
+
+            variables = [Variable(v["name"], tuple(v["states"]), bool(v["hidden"]))
+                         for v in doc["variables"]]
+            parents = {n: [tuple(r) for r in refs] for n, refs in doc["parents"].items()}
+            transition, initial = read("transition"), read("initial")
+            confidence, initial_confidence = read("confidence"), read("initial_confidence")
+    except ModelError:
+        raise
+    except (zipfile.BadZipFile, zlib.error, EOFError, OSError) as e:
+        raise ModelError(f"{path}: truncated or corrupted model file ({e})") from None
+    except (KeyError, ValueError, TypeError, json.JSONDecodeError, UnicodeDecodeError) as e:
+        raise ModelError(f"{path}: malformed model file ({type(e).__name__}: {e})") from None
+    try:
+        model = DBN(variables, parents, doc["initial_parents"], transition, initial,
+                    doc.get("metadata") or {})
+    except ModelError as e:
+        raise ModelError(f"{path}: {e}") from None
+    for label, table in (("confidence", confidence), ("initial_confidence", initial_confidence)):
+        if table is None:
+            continue
+        for n, arr in table.items():
+            want = model.transition[n].shape if label == "confidence" else model.initial[n].shape
+            if arr.shape != want or not np.all(np.isfinite(arr)) or np.any(arr < 0):
+                raise ModelError(f"{path}: {label} counts of {n!r} are malformed "
+                                 f"(shape {arr.shape}, expected {want})")
+    model.confidence_counts_ = confidence
+    model.initial_confidence_counts_ = initial_confidence
+    learned: dict[str, Any] = doc.get("learned") or {}
+    model.log_likelihood_history_ = [float(x) for x in learned.get("log_likelihood_history_", [])]
+    model.n_iter_ = int(learned.get("n_iter_", 0))
+    conv = learned.get("converged_")
+    model.converged_ = None if conv is None else bool(conv)
+    return model

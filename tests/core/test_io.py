@@ -1,0 +1,141 @@
+"""Model files: round trip, and clear errors for files that are not valid models."""
+
+import json
+import zipfile
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from dbnlab import DBN
+from dbnlab.errors import ModelError
+
+from . import oracle
+
+
+@pytest.fixture
+def fitted():
+    rng = np.random.default_rng(0)
+    model = oracle.random_tiny_model(rng)
+    model.metadata["discretisers"] = {"X1": [0.5, 1.5]}
+    df = model.sample([20, 15], rng=rng)
+    return model.fit(df, max_iter=3, rng=rng), df
+
+
+def test_round_trip_keeps_everything(tmp_path, fitted):
+    model, df = fitted
+    path = tmp_path / "sub" / "m.dbn"
+    model.save(path)
+    back = DBN.load(path)
+    assert back.same_structure(model)
+    for n in model.names:
+        np.testing.assert_array_equal(back.transition[n], model.transition[n])
+        np.testing.assert_array_equal(back.initial[n], model.initial[n])
+        np.testing.assert_array_equal(back.confidence_counts_[n], model.confidence_counts_[n])
+        np.testing.assert_array_equal(back.initial_confidence_counts_[n],
+                                      model.initial_confidence_counts_[n])
+    assert back.metadata == model.metadata
+    assert back.log_likelihood_history_ == model.log_likelihood_history_
+    assert back.n_iter_ == model.n_iter_ and back.converged_ == model.converged_
+    assert back.log_likelihood(df) == model.log_likelihood(df)
+    assert not list(tmp_path.joinpath("sub").glob("*.tmp"))
+
+
+def test_unfitted_model_round_trip(tmp_path):
+    model = oracle.random_tiny_model(np.random.default_rng(1))
+    model.save(tmp_path / "m.dbn")
+    back = DBN.load(tmp_path / "m.dbn")
+    assert back.confidence_counts_ is None and back.converged_ is None
+
+
+def _rewrite(src, dst, edit):
+    with zipfile.ZipFile(src) as zin, zipfile.ZipFile(dst, "w") as zout:
+        for item in zin.namelist():
+            data = zin.read(item)
+            data = edit(item, data)
+            if data is not None:
+                zout.writestr(item, data)
+
+
+def test_truncated_file(tmp_path, fitted):
+    model, _ = fitted
+    model.save(tmp_path / "m.dbn")
+    raw = (tmp_path / "m.dbn").read_bytes()
+    (tmp_path / "t.dbn").write_bytes(raw[: len(raw) // 2])
+    with pytest.raises(ModelError, match="t.dbn.*(truncated|corrupted)"):
+        DBN.load(tmp_path / "t.dbn")
+
+
+def test_not_ours(tmp_path):
+    (tmp_path / "x.dbn").write_text("hello")
+    with pytest.raises(ModelError, match="x.dbn"):
+        DBN.load(tmp_path / "x.dbn")
+    with zipfile.ZipFile(tmp_path / "y.dbn", "w") as zf:
+        zf.writestr("other.txt", "x")
+    with pytest.raises(ModelError, match="not a dbnlab model"):
+        DBN.load(tmp_path / "y.dbn")
+    with pytest.raises(ModelError, match="no such"):
+        DBN.load(tmp_path / "missing.dbn")
+
+
+def test_wrong_version(tmp_path, fitted):
+    model, _ = fitted
+    model.save(tmp_path / "m.dbn")
+
+    def edit(item, data):
+        if item == "model.json":
+            doc = json.loads(data)
+            doc["version"] = 99
+            return json.dumps(doc)
+        return data
+
+    _rewrite(tmp_path / "m.dbn", tmp_path / "v.dbn", edit)
+    with pytest.raises(ModelError, match="version 99"):
+        DBN.load(tmp_path / "v.dbn")
+
+
+def test_edited_cpd_that_no_longer_sums_to_one(tmp_path, fitted):
+    model, _ = fitted
+    model.save(tmp_path / "m.dbn")
+    j = model.index("X1")
+
+    def edit(item, data):
+        if item == f"arrays/transition/{j}.npy":
+            import io
+
+            arr = np.load(io.BytesIO(data))
+            arr = arr * 1.5
+            buf = io.BytesIO()
+            np.save(buf, arr)
+            return buf.getvalue()
+        return data
+
+    _rewrite(tmp_path / "m.dbn", tmp_path / "e.dbn", edit)
+    with pytest.raises(ModelError, match="'X1'.*sum to one"):
+        DBN.load(tmp_path / "e.dbn")
+
+
+def test_object_array_is_refused(tmp_path, fitted):
+    model, _ = fitted
+    model.save(tmp_path / "m.dbn")
+
+    def edit(item, data):
+        if item == "arrays/initial/0.npy":
+            import io
+
+            buf = io.BytesIO()
+            np.save(buf, np.array([{"a": 1}], dtype=object), allow_pickle=True)
+            return buf.getvalue()
+        return data
+
+    _rewrite(tmp_path / "m.dbn", tmp_path / "p.dbn", edit)
+    with pytest.raises(ModelError, match="malformed"):
+        DBN.load(tmp_path / "p.dbn")
+
+
+def test_metadata_must_be_json(tmp_path):
+    model = oracle.random_tiny_model(np.random.default_rng(1))
+    model.metadata["bad"] = pd.Timestamp("2020-01-01")
+    with pytest.raises(ModelError, match="JSON"):
+        model.save(tmp_path / "m.dbn")
+    assert not list(tmp_path.iterdir())
