@@ -9,6 +9,8 @@ Run: ``.venv/bin/python benchmarks/em.py [--quick] [--seed S] [--only NAME ...]`
   with the same 20 hidden states and the 19 categorical features (a small subclass of its
   ``BaseHMM``). ``ratio = dbnlab_s / peer_s``.
 - ``em_scale``: exact EM seconds per step (per row) for one run of T = 1e4, 1e5, 1e6 steps.
+- ``em_particle``: seconds per particle EM iteration with 1000 particles per run on the same
+  DBN and data, and (without ``--quick``) particle EM against exact EM from the same start.
 
 Each benchmark line is one function ``bench_<name>(args) -> dict`` registered in ``BENCHMARKS``.
 """
@@ -225,7 +227,70 @@ def bench_em_scale(args: argparse.Namespace) -> dict:
             "max_over_min": round(max(vals) / min(vals), 3), "joint_states": 20}
 
 
-BENCHMARKS = {"em_exact": bench_em_exact, "em_scale": bench_em_scale}
+def bench_em_particle(args: argparse.Namespace) -> dict:
+    """``em_particle``: seconds per particle EM iteration (E-step + M-step, ``n_particles`` per
+    run, the default smoother E-step; ``paper_s``: the paper's Algorithms 2 + 3) on the
+    paper-scale DBN. Without ``--quick``, also particle EM against exact EM from the same start
+    on the same data: the exact log-likelihood reached (train and held-out runs), the one-step
+    predictive accuracy of the 14 non-root variables on the held-out runs (argmax of
+    ``predict_next``), iterations and seconds per iteration."""
+    from dbnlab.learning.em import fit_em
+    from dbnlab.learning.particle_em import ParticleEM
+    from dbnlab.model.data import encode
+
+    rng = np.random.default_rng(args.seed)
+    truth = paper_scale_model(rng=rng)
+    train = (paper_scale_data(truth, rng=rng, n_runs=40, total=2000) if args.quick
+             else paper_scale_data(truth, rng=rng))
+    start = paper_scale_model(rng=rng)
+    n_particles = 1000
+
+    def per_iter(algorithm: str, n_iter: int) -> float:
+        est = ParticleEM(n_particles=n_particles, max_iter=n_iter + 1, tol=0.0,
+                         patience=n_iter + 1, init="model", algorithm=algorithm,
+                         rng=np.random.default_rng(args.seed))
+        est.fit(start.copy(), train)
+        return float(np.mean(est.iteration_seconds_[1:]))  # the first one warms up
+
+    n_iter = 2 if args.quick else 4
+    out = {"benchmark": "em_particle", "dbnlab_s": round(per_iter("smoother", n_iter), 4),
+           "n_particles": n_particles, "paper_s": round(per_iter("paper", n_iter), 4),
+           "n_rows": len(train), "n_runs": int(train["run"].nunique()), "n_iter": n_iter}
+    if args.quick:
+        return out
+    test = paper_scale_data(truth, rng=rng, n_runs=40, total=2000)
+    enc = encode(truth, test)
+    targets = [n for n in truth.observed if n not in truth.roots]
+
+    def scores(m: DBN) -> dict:
+        pred = m.predict_next(test)
+        acc = np.mean([np.mean(pred[n].argmax(axis=1) == enc.values[:, m.index(n)])
+                       for n in targets])
+        return {"train_ll": round(float(exact.log_likelihood(m, train)), 2),
+                "test_ll": round(float(exact.log_likelihood(m, test)), 2),
+                "test_accuracy": round(float(acc), 4)}
+
+    compare = {"truth": scores(truth), "start": scores(start)}
+    for name in ("exact", "smoother", "paper"):
+        m = start.copy()
+        t0 = time.perf_counter()
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            if name == "exact":
+                fit_em(m, train, max_iter=500, tol=1e-4, init="model", pseudo_count=1.0)
+            else:
+                ParticleEM(n_particles=n_particles, max_iter=100, algorithm=name, init="model",
+                           pseudo_count=1.0, rng=np.random.default_rng(args.seed + 1)
+                           ).fit(m, train)
+        dt = time.perf_counter() - t0
+        compare[name] = {**scores(m), "n_iter": int(m.n_iter_), "converged": bool(m.converged_),
+                         "s_per_iter": round(dt / max(len(m.log_likelihood_history_), 1), 4)}
+    out["compare"] = compare
+    return out
+
+
+BENCHMARKS = {"em_exact": bench_em_exact, "em_scale": bench_em_scale,
+              "em_particle": bench_em_particle}
 
 
 def main(argv: list[str] | None = None) -> int:
