@@ -13,9 +13,9 @@ from typing import Any
 PROFILES: dict[str, dict[str, dict[str, Any]]] = {
     "smoke": {
         "common": {"seed": 7, "data_subdir": "smoke", "n_jobs": 2},
-        "01-simulate": {},
+        "01-simulate": {"n_runs": 4, "min_rows": 0, "max_maps": 2, "n_trajectories": 2},
         "02-features": {},
-        "03-structure": {},
+        "03-structure": {"n_env": 3, "n_state": 4},
         "04-learning": {},
         "05-table1": {},
         "06-table2": {},
@@ -23,9 +23,9 @@ PROFILES: dict[str, dict[str, dict[str, Any]]] = {
     },
     "paper": {
         "common": {"seed": 2024, "data_subdir": "", "n_jobs": -1},
-        "01-simulate": {},
+        "01-simulate": {"n_runs": 160, "min_rows": 7000, "max_maps": None, "n_trajectories": 3},
         "02-features": {},
-        "03-structure": {},
+        "03-structure": {"n_env": 4, "n_state": 5},
         "04-learning": {},
         "05-table1": {},
         "06-table2": {},

@@ -339,3 +339,55 @@ def online_observations(log_so_far: pd.DataFrame, discretisers: Discretisers | M
     if observer is None:
         observer = OnlineObserver(discretisers)
     return observer.update(log_so_far)
+
+
+# ---------------------------------------------------------------------------------- training runs
+def default_maps_dir() -> Path:
+    """The project's committed maps, ``<project>/data/maps`` (``train/`` and ``test/``)."""
+    return Path(__file__).resolve().parents[3] / "data" / "maps"
+
+
+def simulate_training_runs(
+    maps: str | os.PathLike,
+    out_dir: str | os.PathLike,
+    *,
+    n_runs: int,
+    seed: int,
+    min_rows: int = 0,
+    max_maps: int | None = None,
+    n_jobs: int = 1,
+    max_rounds: int = 3,
+    progress: bool = True,
+) -> pd.DataFrame:
+    """The raw training data: random-schedule navigations on the maps of ``maps`` (a folder),
+    written by :func:`dbnlab.navigation.sim.simulate_many` into ``out_dir`` (``runs.csv`` and
+    ``raw/``); returns the runs table.
+
+    ``n_runs`` in total, spread evenly over the first ``max_maps`` maps (all by default). When
+    the logs hold fewer than ``min_rows`` rows, the runs per map are raised in proportion and
+    everything is simulated again (at most ``max_rounds`` times), so the result depends only on
+    the arguments. Earlier ``runs.csv`` and ``raw/`` in ``out_dir`` are replaced.
+    """
+    import shutil
+
+    from dbnlab.errors import ParameterError
+    from dbnlab.navigation.sim import simulate_many
+    from dbnlab.navigation.world import map_files
+
+    files = map_files(maps)
+    if max_maps is not None:
+        files = files[: int(max_maps)]
+    if n_runs < 1:
+        raise ParameterError(f"n_runs must be >= 1, got {n_runs}")
+    out_dir = Path(out_dir)
+    per_map = max(1, math.ceil(n_runs / len(files)))
+    runs = pd.DataFrame()
+    for _ in range(max_rounds):
+        shutil.rmtree(out_dir / "raw", ignore_errors=True)
+        (out_dir / "runs.csv").unlink(missing_ok=True)
+        runs, _ = simulate_many(files, per_map, "random", seed, n_jobs=n_jobs, out=out_dir, progress=progress)
+        rows = int(runs["n_rows"].sum())
+        if rows >= min_rows:
+            break
+        per_map = math.ceil(per_map * 1.1 * min_rows / max(rows, 1))
+    return runs

@@ -1,0 +1,113 @@
+# ---
+# jupyter:
+#   jupytext:
+#     text_representation:
+#       extension: .py
+#       format_name: percent
+#   kernelspec:
+#     display_name: Python 3
+#     language: python
+#     name: python3
+# ---
+
+# %% tags=["parameters"]
+profile = "paper"
+seed = 2024
+reports_dir = "reports"
+data_dir = "data"
+n_jobs = 1
+maps_dir = None  # None: the project's data/maps (train/ and test/)
+n_runs = 160  # random-schedule training navigations in total, spread over the train maps
+min_rows = 7000  # more runs are simulated until the logs hold at least this many rows
+max_maps = None  # use only the first max_maps train maps (None: all)
+n_trajectories = 3  # trajectories drawn per map
+
+# %% [markdown]
+# # 01 — Simulated navigations: the raw training data (paper §5)
+#
+# The robot navigates the train maps with the **random** schedule of the paper's learning phase:
+# a parameter set drawn uniformly among all level combinations, held for U(2, 10) s. Each run is
+# logged at 2.5 Hz (`docs/raw-log.md`) into `data_dir/raw/train`. This notebook draws the maps
+# with a few trajectories, summarises the runs, and shows the simulator's static sweep if it is
+# committed.
+
+# %%
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")
+import pandas as pd
+
+from dbnlab.features.dataset import default_maps_dir, simulate_training_runs
+from dbnlab.features.plots import plot_maps
+from dbnlab.navigation.world import load_maps
+from dbnlab.rawlog import read_raw_log
+from dbnlab.report import save_figure, write_metrics, write_table
+
+maps_root = Path(maps_dir) if maps_dir else default_maps_dir()
+train_maps = maps_root / "train"
+raw_train = Path(data_dir) / "raw" / "train"
+runs = simulate_training_runs(train_maps, raw_train, n_runs=n_runs, seed=seed, min_rows=min_rows,
+                              max_maps=max_maps, n_jobs=n_jobs)
+print(f"{len(runs)} runs on {runs['map'].nunique()} maps, {int(runs['n_rows'].sum())} rows "
+      f"-> {raw_train}")
+
+# %% [markdown]
+# ## The train maps and a few trajectories (green: goal reached, red: failed)
+
+# %%
+worlds = [w for w in load_maps(train_maps) if w.name in set(runs["map"])]
+logs = {}
+for name, group in runs.groupby("map", sort=True):
+    logs[name] = [read_raw_log(raw_train / "raw" / f"{rid}.parquet", validate=False)
+                  for rid in group["run_id"].head(n_trajectories)]
+fig = plot_maps(worlds, logs)
+save_figure(fig, "01_maps_trajectories", reports_dir)
+
+# %% [markdown]
+# ## The runs
+
+# %%
+by_map = runs.groupby("map").agg(
+    runs=("run_id", "size"),
+    success_pct=("status", lambda s: 100.0 * (s == "end").mean()),
+    mean_duration_s=("duration_s", "mean"),
+    rows=("n_rows", "sum"),
+).reset_index()
+causes = runs.loc[runs["status"] == "fail", "fail_cause"].value_counts().rename_axis("fail_cause")
+causes = causes.reset_index(name="runs")
+write_table(by_map, "01_runs_by_map", reports_dir)
+write_table(causes, "01_fail_causes", reports_dir)
+display_cols = ["map", "run_id", "status", "fail_cause", "duration_s", "n_rows", "n_param_changes"]
+print(by_map.to_string(index=False))
+print(causes.to_string(index=False))
+
+# %% [markdown]
+# ## The simulator's static sweep (from `dbnlab.navigation`'s evaluation, when committed)
+
+# %%
+sweep_files = sorted((maps_root.parents[1] / "docs").glob("sweep*.csv"))
+sweep_headline = None
+if sweep_files:
+    sweep = pd.read_csv(sweep_files[0])
+    print(f"{sweep_files[0].name}: {len(sweep)} rows")
+    if "success_pct" in sweep.columns:
+        sweep_headline = {"combinations": int(len(sweep)),
+                          "success_pct_min": float(sweep["success_pct"].min()),
+                          "success_pct_max": float(sweep["success_pct"].max())}
+        write_table(sweep.sort_values("success_pct", ascending=False).head(10), "01_sweep_top", reports_dir)
+    print(sweep.head(10).to_string(index=False))
+else:
+    print("no committed sweep table (docs/sweep*.csv)")
+
+# %%
+write_metrics("01-simulate", {
+    "runs": int(len(runs)),
+    "maps": int(runs["map"].nunique()),
+    "rows": int(runs["n_rows"].sum()),
+    "success_pct": float(100.0 * (runs["status"] == "end").mean()),
+    "mean_duration_s": float(runs["duration_s"].mean()),
+    "fail_causes": {str(k): int(v) for k, v in zip(causes["fail_cause"], causes["runs"])},
+    "sweep": sweep_headline,
+}, reports_dir)
