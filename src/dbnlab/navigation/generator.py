@@ -3,7 +3,7 @@
 Zone types (each once, in a random order, unless ``zones`` is given):
 
 - ``room``: an open room, 6–8 m high, a pillar or two, one or two people crossing it;
-- ``corridor``: 2.4–3.0 m wide, 6–10 m long, walkers keeping to their right;
+- ``corridor``: 2.6–3.2 m wide, 6–10 m long, walkers keeping to their right;
 - ``clutter``: furniture (circles and boxes) with gaps of 0.6–1.3 m, people standing in it;
 - ``crowd``: a hall with 5–9 people walking, pausing and standing in groups, some inattentive.
 
@@ -30,7 +30,7 @@ ZONE_KINDS = ("room", "corridor", "clutter", "crowd")
 DOOR_WIDTH_M = (1.0, 1.6)
 CLUTTER_SPACING_M = 1.5
 """Grid spacing of clutter furniture (m)."""
-INATTENTIVE_SHARE = 0.15
+INATTENTIVE_SHARE = 0.1
 """Share of crowd walkers who ignore the robot."""
 MIN_GAP_M = 0.72
 """Smallest gap between two pieces of furniture or furniture and a wall (m): narrower gaps,
@@ -111,7 +111,7 @@ def _layout(kinds: list[str], *, rng: np.random.Generator, name: str, people_sca
     for k in kinds:
         if k == "corridor":
             L = rng.uniform(6.0, 10.0)
-            wdt = rng.uniform(2.4, 3.0)
+            wdt = rng.uniform(2.6, 3.2)
             y0 = yc - wdt / 2 + rng.uniform(-0.3, 0.3)
             boxes_z.append((k, x, y0, x + L, y0 + wdt))
         else:
@@ -182,7 +182,7 @@ def _layout(kinds: list[str], *, rng: np.random.Generator, name: str, people_sca
                                    "pause_s": _r(rng.uniform(0, 2))})
         elif k == "corridor":
             ycm = (y0 + y1) / 2
-            off = (y1 - y0) / 2 - 0.45  # walkers keep to their right, 0.45 m from the wall
+            off = (y1 - y0) / 2 - 0.4  # walkers keep to their right, 0.4 m from the wall
             for _ in range(n_people(1, 2)):
                 xa, xb = x0 + 1.0, x1 - 1.0
                 people.append({"waypoints": [[_r(xa), _r(ycm - off)], [_r(xb), _r(ycm - off)], [_r(xb), _r(ycm + off)], [_r(xa), _r(ycm + off)]],
@@ -234,7 +234,8 @@ def _layout(kinds: list[str], *, rng: np.random.Generator, name: str, people_sca
                 person = {"waypoints": [[_r(p[0]), _r(p[1])] for p in pts], "speed": _r(rng.uniform(0.5, 1.3)),
                           "radius": _r(rng.uniform(0.22, 0.3)), "loop": True, "pause_s": _r(rng.uniform(0, 3))}
                 if rng.random() < INATTENTIVE_SHARE:
-                    person["attentive"] = False
+                    person["attentive"] = False  # a distracted visitor, walking slowly
+                    person["speed"] = _r(rng.uniform(0.4, 0.6))
                 people.append(person)
     people = [p for p in people if far_from(np.array(p["waypoints"][0]), [start[:2]], 2.5)]
     zones = [{"type": k, "box": [_r(a), _r(b), _r(c), _r(d)]} for k, a, b, c, d in boxes_z]

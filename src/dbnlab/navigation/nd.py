@@ -5,7 +5,9 @@ and returns the speed references, the situation and the number of valleys:
 
 1. **Profile**: 360° in :data:`N_SECTORS` sectors of 2°, each the nearest return in it; sectors
    outside the laser's field of view come from a short memory of earlier returns (the local
-   map of the robot's "aspect" module), free when nothing was seen there.
+   map of the robot's "aspect" module); where nothing was seen they read as an obstacle just
+   beyond the robot (unknown space is no passage, so a blocked front gives STOP and turning
+   towards a goal behind happens through the edge of the field of view).
 2. **Gaps** between adjacent sectors whose distances differ by more than 2R,
    R = robot radius + size growing. **Regions** lie between consecutive gaps; a region is a
    candidate when one of its gaps rises into it, and passable when its opening is at least 2R:
@@ -25,7 +27,9 @@ and returns the speed references, the situation and the number of valleys:
    safety, the clearance (less :data:`STOP_MARGIN_M`) measured along the path the body sweeps in the chosen direction, so
    that door jambs beside the robot do not stop it.
 
-The low-safety deflection stays within :data:`CLAMP_MARGIN_RAD` of the chosen region (a door
+When the low-safety direction is blocked for the body itself (free path shorter than
+:data:`ESCAPE_CLEARANCE_M`), the nearest direction with a free path is taken instead, so the
+robot never parks against an obstacle. The low-safety deflection stays within :data:`CLAMP_MARGIN_RAD` of the chosen region (a door
 jamb cannot push the robot into the wall beside the door). HSGR requires that a disc of
 radius R can reach the goal in a straight line. The LS1 deflection keeps its sign for an obstacle almost dead ahead (within
 :data:`DEAD_AHEAD_RAD`), so noise cannot make it swing from side to side.
@@ -55,11 +59,15 @@ CLAMP_MARGIN_RAD = 0.5
 PATH_MARGIN_M = 0.0
 SPEED_CONE_RAD = math.radians(60)
 CREEP = 0.15
+ESCAPE_CLEARANCE_M = 0.15
+ESCAPE_OFFSETS = np.radians(np.arange(-90, 91, 5, dtype=float))
 STOP_MARGIN_M = 0.06
 """The motion generator stops (v = 0, turning only) this far before a return in its path."""
 K_W = 2.0
 """Gain of the angular speed reference on the heading error (1/s)."""
 PROFILE_MAX_M = 8.0
+UNKNOWN_MARGIN_M = 0.1
+"""Unseen sectors with nothing in the local map read R + this: unknown space is no passage."""
 
 SITUATIONS = ("HSGR", "HSWR", "HSNR", "LS1", "LS2", "STOP")
 
@@ -89,13 +97,15 @@ class NDOutput:
 
 
 def profile(
-    ranges: np.ndarray, angles: np.ndarray, range_max: float, memory: np.ndarray | None = None
+    ranges: np.ndarray, angles: np.ndarray, range_max: float, memory: np.ndarray | None = None,
+    unknown_m: float = PROFILE_MAX_M,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Sector profile ``(N_SECTORS,)`` and the mask of sectors seen by the laser.
 
     ``ranges (B,)`` metres, ``angles (B,)`` robot frame. Returns at ``range_max`` are "free"
     (distance ``PROFILE_MAX_M``). Sectors outside the field of view take the nearest of the
-    ``memory (M, 2)`` points (earlier returns, robot frame) that fall in them, else free.
+    ``memory (M, 2)`` points (earlier returns, robot frame) that fall in them, else
+    ``unknown_m``.
     """
     k = np.clip(((angles + math.pi) / SECTOR_RAD).astype(int), 0, N_SECTORS - 1)
     seen = np.zeros(N_SECTORS, dtype=bool)
@@ -103,6 +113,7 @@ def profile(
     d = np.full(N_SECTORS, PROFILE_MAX_M)
     r = np.where(ranges >= range_max - 1e-3, PROFILE_MAX_M, ranges)
     np.minimum.at(d, k, r)
+    d[~seen] = unknown_m
     if memory is not None and len(memory):
         km = np.clip(((np.arctan2(memory[:, 1], memory[:, 0]) + math.pi) / SECTOR_RAD).astype(int), 0, N_SECTORS - 1)
         keep = ~seen[km]
@@ -134,7 +145,7 @@ def nd_step(
     sg = params["size_growing"]
     ds = params["security_distance"]
     R = ROBOT_RADIUS_M + sg
-    d, _ = profile(ranges, angles, range_max, memory)
+    d, _ = profile(ranges, angles, range_max, memory, R + UNKNOWN_MARGIN_M)
     theta_g = math.atan2(goal[1], goal[0])
     dist_g = math.hypot(goal[0], goal[1])
 
@@ -268,9 +279,17 @@ def nd_step(
             hi_d = abs(float(wrap(theta - (a1 + m))))
             theta = a0 - m if lo_d <= hi_d else a1 + m
     theta = float(wrap(theta))
+    rr = ranges[real]
+    if close.any() and _path_clearance(rr, ang, theta) < ESCAPE_CLEARANCE_M:
+        # the deflected direction is blocked for the body itself: take the nearest direction
+        # whose path is free (else the freest), so that LS never parks against an obstacle
+        cand = theta + ESCAPE_OFFSETS
+        clear = _path_clearances(rr, ang, cand)
+        ok = clear >= ESCAPE_CLEARANCE_M
+        i = int(np.argmin(np.where(ok, np.abs(ESCAPE_OFFSETS), np.inf))) if ok.any() else int(np.argmax(clear))
+        theta = float(wrap(cand[i]))
     # speed scaling by the free distance along the path the body sweeps, in the chosen
     # direction (low safety) and along the current heading (always)
-    rr = ranges[real]
     c_path = min(_path_clearance(rr, ang, 0.0), _path_clearance(rr, ang, theta) if close.any() else np.inf)
     c = float(np.clip((c_path - STOP_MARGIN_M) / ds, 0.0, 1.0))
     if close.any():
@@ -299,6 +318,17 @@ def _path_clearance(ranges: np.ndarray, angles: np.ndarray, direction: float, ra
     if not in_path.any():
         return np.inf
     return float((fwd[in_path] - np.sqrt(rp * rp - lat[in_path] ** 2)).min())
+
+
+def _path_clearances(ranges: np.ndarray, angles: np.ndarray, directions: np.ndarray) -> np.ndarray:
+    """:func:`_path_clearance` of the body for each of ``directions (K,)``; ``(K,)``."""
+    rel = angles[None, :] - directions[:, None]
+    fwd = ranges[None, :] * np.cos(rel)
+    lat = ranges[None, :] * np.sin(rel)
+    rp = ROBOT_RADIUS_M + PATH_MARGIN_M
+    in_path = (fwd > 0) & (np.abs(lat) < rp)
+    c = np.where(in_path, fwd - np.sqrt(np.maximum(rp * rp - lat * lat, 0.0)), np.inf)
+    return c.min(axis=1)
 
 
 def _gap_width(px: np.ndarray, py: np.ndarray, occ: np.ndarray, k: int, side: int) -> float:

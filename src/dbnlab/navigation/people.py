@@ -17,7 +17,7 @@ from dbnlab.navigation.world import PersonSpec, World, point_segment_distance
 TAU_S = 0.5
 A_PEOPLE, B_PEOPLE = 2.0, 0.3
 A_WALL, B_WALL = 3.0, 0.15
-A_ROBOT, B_ROBOT = 3.0, 0.4
+A_ROBOT, B_ROBOT = 8.0, 0.5
 ROBOT_LOOKAHEAD_S = 1.0
 SIDESTEP = 1.5
 JITTER = 0.3
