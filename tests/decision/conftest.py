@@ -51,3 +51,30 @@ def normal_state(model: DBN, n: int) -> np.ndarray:
 @pytest.fixture
 def rng():
     return np.random.default_rng(12345)
+
+
+@pytest.fixture(scope="session")
+def navigation_setup(tmp_path_factory):
+    """A generated map, one random-schedule log on it, and a navigation-structured model with
+    discretisers fitted on that log and random training counts: ``(map_dir, world, log, model)``."""
+    from dbnlab.features.discretise import Discretisers
+    from dbnlab.features.extract import compute_features
+    from dbnlab.features.structure import navigation_model
+    from dbnlab.navigation.generator import generate_map, write_map
+    from dbnlab.navigation.schedules import RandomSchedule
+    from dbnlab.navigation.sim import simulate_run
+    from dbnlab.navigation.world import load_map
+
+    folder = tmp_path_factory.mktemp("decision-maps")
+    write_map(generate_map(rng=np.random.default_rng(12), name="tiny"), folder / "tiny.json")
+    world = load_map(folder / "tiny.json")
+    log, _ = simulate_run(world, RandomSchedule(rng=np.random.default_rng(1)),
+                          rng=np.random.default_rng(2), max_time_s=30)
+    ds = Discretisers.fit(compute_features(log), seed=0, window=5)
+    model = navigation_model(states_from=ds, rng=np.random.default_rng(3))
+    counts_rng = np.random.default_rng(4)
+    model.confidence_counts_ = {
+        n: model.transition[n] * counts_rng.gamma(0.5, 10, size=model.transition[n].shape[:-1])[..., None]
+        for n in model.names
+    }
+    return folder, world, log, model

@@ -206,6 +206,7 @@ class _Task:
     settings: DecisionSettings
     static_params: dict[str, float] | None
     record_dir: str | None
+    max_time_s: float | None = None
 
 
 def _schedule(task: _Task, world: Any, rng: np.random.Generator) -> Any:
@@ -228,11 +229,15 @@ def _run_one(task: _Task) -> dict[str, Any]:
     from dbnlab.navigation.world import load_map
 
     world = load_map(task.map_path)
-    rng = np.random.default_rng(task.seed_seq)
+    # a fresh copy: spawning children advances a SeedSequence, and the same (map, run) seed
+    # serves every behaviour
+    ss = task.seed_seq
+    rng = np.random.default_rng(np.random.SeedSequence(ss.entropy, spawn_key=ss.spawn_key,
+                                                       pool_size=ss.pool_size))
     r_sched, r_run = rng.spawn(2)
     schedule = _schedule(task, world, r_sched)
     run_id = f"{task.map_name}-{task.run:03d}"
-    log, summary = simulate_run(world, schedule, rng=r_run, run_id=run_id)
+    log, summary = simulate_run(world, schedule, rng=r_run, run_id=run_id, max_time_s=task.max_time_s)
     labels = log["adequacy"].astype(str).to_numpy()
     row: dict[str, Any] = {
         "behavior": task.behavior, "map": task.map_name, "run": task.run, "run_id": run_id,
@@ -280,6 +285,7 @@ def run_behaviors(
     best_static_runs: int = 1,
     n_jobs: int = 1,
     record: bool = True,
+    max_time_s: float | None = None,
     progress: bool = True,
 ) -> tuple[pd.DataFrame, pd.DataFrame]:
     """Run the behaviours (module docstring) and return ``(table2, runs)``; with ``out``, also
@@ -288,7 +294,8 @@ def run_behaviors(
     ``model``: the saved model file, or a :class:`~dbnlab.model.dbn.DBN` (needed by the DDN
     behaviours). ``best_static``: the static set of
     the ``best-static`` behaviour; when not given it is searched on ``train_maps`` (default
-    ``data/maps/train`` of the project) and cached in ``out``.
+    ``data/maps/train`` of the project) and cached in ``out``. ``max_time_s`` caps every
+    navigation below its map's time limit (quick checks).
     """
     from joblib import Parallel, delayed
     from tqdm.auto import tqdm
@@ -333,7 +340,7 @@ def run_behaviors(
         for i, (w, p) in enumerate(zip(worlds, paths)):
             for r in range(runs):
                 tasks.append(_Task(b, str(p), w.name, r, children[i * runs + r], model_path, settings,
-                                   static, record_dir))
+                                   static, record_dir, max_time_s))
     calls = [delayed(_run_one)(t) for t in tasks]
     if n_jobs == 1:
         rows = [_run_one(t) for t in tqdm(tasks, desc="behaviours", disable=not progress)]

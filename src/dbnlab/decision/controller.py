@@ -45,7 +45,7 @@ class DecisionSettings:
     """
 
     n_belief: int = 300
-    n_particles: int = 48
+    n_particles: int = 100
     horizon: int = 30
     discount: float = DEFAULT_DISCOUNT
     min_count: float = 5.0

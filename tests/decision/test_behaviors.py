@@ -1,0 +1,61 @@
+"""The Table 2 runner: statistics, outputs, determinism regardless of n_jobs."""
+
+from __future__ import annotations
+
+import pandas as pd
+import pytest
+
+from dbnlab.decision.behaviors import parse_behaviors, run_behaviors, table2, wilson_interval
+from dbnlab.errors import ParameterError
+
+
+def test_wilson_interval_known_values():
+    lo, hi = wilson_interval(0, 2)
+    assert lo == 0.0 and hi == pytest.approx(65.7620, abs=1e-3)
+    lo, hi = wilson_interval(29, 30)
+    assert lo == pytest.approx(83.3296, abs=1e-3) and hi == pytest.approx(99.4091, abs=1e-3)
+    lo, hi = wilson_interval(30, 30)
+    assert hi == pytest.approx(100.0) and lo == pytest.approx(100 * 30 / (30 + 1.959963984540054**2), abs=1e-6)
+
+
+def test_table2_from_runs():
+    runs = pd.DataFrame({
+        "behavior": ["efficient"] * 3 + ["random"] * 2,
+        "status": ["end", "end", "fail", "fail", "end"],
+        "fail_cause": ["", "", "timeout", "estop", ""],
+        "duration_s": [20.0, 30.0, 50.0, 10.0, 70.0],
+        "aggressive_s": [4.0, 2.0, 0.0, 1.0, 1.0],
+        "shy_s": [0.0, 0.0, 6.0, 0.0, 2.0],
+        "min_person_distance_m": [0.5, 0.7, 0.6, 0.2, 0.4],
+    })
+    t = table2(runs).set_index("behavior")
+    assert list(t.index) == ["random", "efficient"]
+    e = t.loc["efficient"]
+    assert e["runs"] == 3 and e["success_pct"] == pytest.approx(200 / 3)
+    assert e["mean_time_s"] == 25.0 and e["std_time_s"] == pytest.approx(7.0710678)
+    assert e["aggressive_s"] == 2.0 and e["fail_causes"] == "timeout:1"
+    assert e["paper_mean_time_s"] == 25.4
+
+
+def test_parse_behaviors():
+    assert parse_behaviors("mixed, random") == ("mixed", "random")
+    with pytest.raises(ParameterError, match="unknown"):
+        parse_behaviors("efficient,greedy")
+
+
+def test_runner_outputs_and_n_jobs_determinism(navigation_setup, tmp_path):
+    folder, _, _, model = navigation_setup
+    kw = dict(runs=2, seed=3, behaviors="random,hand-tuned,efficient", model=model,
+              settings={"n_belief": 64, "n_particles": 8, "horizon": 8}, max_time_s=6.0, progress=False)
+    t1, r1 = run_behaviors(folder, out=tmp_path / "a", n_jobs=1, **kw)
+    t2, r2 = run_behaviors(folder, out=tmp_path / "b", n_jobs=2, record=False, **kw)
+    cols = ["behavior", "run_id", "status", "duration_s", "aggressive_s", "n_decisions"]
+    pd.testing.assert_frame_equal(r1[cols], r2[cols])
+    assert list(t1["behavior"]) == ["random", "hand-tuned", "efficient"]
+    for name in ("table2.csv", "table2.md", "runs.csv", "behaviors.json"):
+        assert (tmp_path / "a" / name).is_file()
+    assert (r1.loc[r1.behavior == "efficient", "n_decisions"] >= 1).all()
+    assert (r1.loc[r1.behavior == "random", "n_decisions"] == 0).all()
+    assert list((tmp_path / "a" / "recordings" / "efficient").glob("*-decisions.rrd"))
+    with pytest.raises(ParameterError, match="need --model"):
+        run_behaviors(folder, runs=1, seed=0, behaviors="efficient", progress=False)

@@ -1,0 +1,82 @@
+"""The decision layer sees only the saved model, its discretisers and the run's raw-log rows."""
+
+from __future__ import annotations
+
+import ast
+from pathlib import Path
+
+import numpy as np
+
+import dbnlab.decision as decision_pkg
+from dbnlab.decision.controller import DDNSchedule, DecisionSettings
+from dbnlab.rawlog import truth_columns
+
+RUNNERS = {"behaviors.py", "cli.py", "recording.py"}
+"""Modules allowed to import the simulator: they run it or draw its world; the controller does not
+read it."""
+
+SETTINGS = DecisionSettings(n_belief=100, n_particles=8, horizon=10)
+
+
+def _imports(path: Path) -> set[str]:
+    tree = ast.parse(path.read_text())
+    out: set[str] = set()
+    for node in ast.walk(tree):
+        if isinstance(node, ast.Import):
+            out.update(a.name for a in node.names)
+        elif isinstance(node, ast.ImportFrom) and node.module:
+            out.add(node.module)
+    return out
+
+
+def test_decision_modules_do_not_import_the_simulator():
+    folder = Path(decision_pkg.__file__).parent
+    checked = 0
+    for path in sorted(folder.glob("*.py")):
+        if path.name in RUNNERS:
+            continue
+        bad = {m for m in _imports(path) if m.startswith("dbnlab.navigation")}
+        assert not bad, f"{path.name} imports {bad}"
+        checked += 1
+    assert checked >= 5
+
+
+def _replay(model, log, times, seed):
+    """Decisions of a fresh schedule fed, at each time, the rows logged before it."""
+    sch = DDNSchedule(model, "mixed", settings=SETTINGS, rng=np.random.default_rng(seed))
+    out = []
+    for t in times:
+        out.append(sch(log[log["t"] < t - 1e-9], t))
+    return out, [d.index for d in sch.decisions], [d.utility for d in sch.decisions]
+
+
+def test_truth_columns_do_not_change_decisions(navigation_setup):
+    _, _, log, model = navigation_setup
+    truth = truth_columns(log.columns)
+    assert truth, "the simulator's log should carry truth columns for this test to mean anything"
+    times = np.arange(0.0, min(12.0, float(log["t"].iloc[-1])), 1.0)
+    plain = log.drop(columns=truth)
+    garbled = log.copy()
+    rng = np.random.default_rng(0)
+    for c in truth:
+        garbled[c] = garbled[c].to_numpy()[rng.permutation(len(garbled))]
+    a = _replay(model, plain, times, 5)
+    b = _replay(model, garbled, times, 5)
+    assert a[0] == b[0] and a[1] == b[1]
+    for ua, ub in zip(a[2], b[2]):
+        np.testing.assert_array_equal(ua, ub)
+
+
+def test_online_decisions_replay_from_the_log_alone(navigation_setup):
+    # decisions made inside the simulator equal decisions recomputed from the final log's rows
+    from dbnlab.navigation.sim import simulate_run
+
+    _, world, _, model = navigation_setup
+    sch = DDNSchedule(model, "efficient", settings=SETTINGS, rng=np.random.default_rng(9))
+    log, _ = simulate_run(world, sch, rng=np.random.default_rng(2), max_time_s=8)
+    times = [d.t for d in sch.decisions]
+    replay = DDNSchedule(model, "efficient", settings=SETTINGS, rng=np.random.default_rng(9))
+    for t in times:
+        replay(log.drop(columns=truth_columns(log.columns))[log["t"] < t - 1e-9], t)
+    assert [d.index for d in replay.decisions] == [d.index for d in sch.decisions]
+    assert len(times) >= 2
