@@ -8,10 +8,17 @@ parameters tied over time; the initial slice learned from the first row of every
     Particle-smoothed expected counts. The forward filter runs over all variables; the weighted
     particle *trajectories* of each run (genealogy tracing: every particle's line of ancestors)
     give, for every time step t and every CPD, a weighted sample of the parents' and the child's
-    values at t-1 and t under P(hidden | all the run's observations). With ``lag=L`` the counts
-    of step t use the lineage traced back from step ``t + L`` (fixed-lag smoothing, against the
-    degeneracy of long genealogies); ``lag=None`` traces from each run's last step. This is the
-    sound variant: as N grows the counts converge to exact EM's expected counts.
+    values at t-1 and t under P(hidden | all the run's observations). With ``lag=L`` (default
+    10) the counts of step t use the lineage traced back from step ``t + L`` (fixed-lag
+    smoothing: P(hidden_t | observations up to t + L)); ``lag=None`` traces from each run's last
+    step. This is the sound variant: with ``lag=None`` the counts converge to exact EM's
+    expected counts as N grows, but the genealogy degenerates over long runs (few distinct
+    ancestors survive far back); a fixed lag trades a small bias for much less variance. On the
+    paper-scale benchmark DBN (``benchmarks/em.py``) with 1000 particles, the relative L1 error
+    of the counts of ``hidden_state``'s CPD (8640 parent configurations) against the exact ones
+    was 0.37 (full genealogy), 0.17 (lag 5), 0.22 (lag 10), 0.27 (lag 20) on 120 runs of ~58
+    steps, and 0.60 / 0.20 / 0.26 / 0.32 on 2 runs of 1000 steps (``hidden_env``: 0.034 /
+    0.012 / 0.018 / 0.022).
 
 ``algorithm="paper"``
     Algorithm 2 with the scaling patch of Algorithm 3, as written. Per variable X^i and time t:
@@ -413,7 +420,7 @@ def expected_counts(
     n_particles: int,
     rng: np.random.Generator,
     algorithm: str = "smoother",
-    lag: int | None = None,
+    lag: int | None = 10,
     resampling: str | Callable = "systematic",
     ess_threshold: float = 0.5,
 ) -> tuple[dict[str, np.ndarray], dict[str, np.ndarray], float]:
@@ -491,7 +498,7 @@ class ParticleEM:
         ``"smoother"`` (default; particle-smoothed expected counts) or ``"paper"``
         (Algorithms 2 + 3 as written).
     lag
-        Fixed lag of the smoother (``None``: trace from each run's last step).
+        Fixed lag of the smoother (default 10; ``None``: trace from each run's last step).
     resampling, ess_threshold
         As in :class:`dbnlab.inference.particle.ParticleFilter`.
     init
@@ -515,7 +522,7 @@ class ParticleEM:
         tol: float = 1e-4,
         pseudo_count: float = 1.0,
         algorithm: str = "smoother",
-        lag: int | None = None,
+        lag: int | None = 10,
         resampling: str | Callable = "systematic",
         ess_threshold: float = 0.5,
         init: str = "random",
@@ -624,7 +631,7 @@ def fit_particle_em(
     rng: np.random.Generator | None = None,
     progress: bool = False,
     algorithm: str = "smoother",
-    lag: int | None = None,
+    lag: int | None = 10,
     resampling: str | Callable = "systematic",
     ess_threshold: float = 0.5,
     init: str = "random",
