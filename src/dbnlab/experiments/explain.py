@@ -34,13 +34,13 @@ ZONE_COLUMN = "truth_zone"
 def zones_for(data: pd.DataFrame, raw_dir: str | os.PathLike) -> pd.Series:
     """The raw logs' ``truth_zone`` at every row of ``data`` (aligned on ``run`` and ``t``).
 
-    ``raw_dir`` holds ``<run>.parquet`` files (or a ``raw/`` folder of them). Rows whose tick is
-    not in the raw log get NA. Needs the dataset's ``t`` column.
+    ``raw_dir``: a folder written by ``dbnlab simulate`` (``raw/<run>.parquet``) or a folder of
+    ``<run>.parquet`` files. Rows whose tick is not in the raw log get NA. Needs the dataset's
+    ``t`` column.
     """
     if "t" not in data.columns:
         raise DataError("aligning zones with the dataset needs its 't' column")
-    root = Path(raw_dir)
-    folder = root / "raw" if (root / "raw").is_dir() else root
+    folder = _log_folder(raw_dir)
     out = pd.Series(pd.NA, index=data.index, dtype=object, name=ZONE_COLUMN)
     for run, rows in data.groupby(RUN_COLUMN, sort=False).groups.items():
         path = folder / f"{run}.parquet"
@@ -52,6 +52,11 @@ def zones_for(data: pd.DataFrame, raw_dir: str | os.PathLike) -> pd.Series:
         keys = np.round(data.loc[rows, "t"].to_numpy(float) * 1000).astype(np.int64)
         out.loc[rows] = [ticks.get(int(k), pd.NA) for k in keys]
     return out
+
+
+def _log_folder(raw_dir: str | os.PathLike) -> Path:
+    root = Path(raw_dir)
+    return root / "raw" if (root / "raw").is_dir() else root
 
 
 def viterbi_codes(model: DBN, path: pd.DataFrame) -> dict[str, np.ndarray]:
@@ -200,7 +205,7 @@ def record_viterbi(
     run_path: pd.DataFrame,
     *,
     run: Any,
-    data_dir: str | os.PathLike,
+    raw_dir: str | os.PathLike,
     reports_dir: str | os.PathLike,
     maps_dir: str | os.PathLike | None = None,
 ) -> Path | None:
@@ -208,16 +213,17 @@ def record_viterbi(
     timelines, to ``<reports_dir>/runs/<run>-viterbi.rrd``, through the navigation recording
     hook (``dbnlab.navigation.record_run(log, world, path, extra=...)``).
 
-    The raw log is read from ``<data_dir>/raw`` and the map named in its ``runs.csv`` from
-    ``maps_dir`` (default: the project's ``data/maps``, searched recursively). Returns the path,
-    or ``None`` when the hook, the raw log or the map is not available.
+    The raw log is read from ``raw_dir`` (a ``dbnlab simulate`` folder: ``runs.csv`` and
+    ``raw/<run>.parquet``) and the map named in ``runs.csv`` from ``maps_dir`` (default: the
+    project's ``data/maps``, searched recursively for ``<name>.json``). Returns the path, or
+    ``None`` when the hook, the raw log or the map is not available.
     """
     try:
         from dbnlab.navigation import record_run
     except ImportError:
         return None
-    root = Path(data_dir) / "raw"
-    folder = root / "raw" if (root / "raw").is_dir() else root
+    root = Path(raw_dir)
+    folder = _log_folder(root)
     log_path = folder / f"{run}.parquet"
     runs_csv = next((p for p in (root / "runs.csv", folder / "runs.csv") if p.is_file()), None)
     if not log_path.is_file() or runs_csv is None:
