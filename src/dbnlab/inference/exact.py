@@ -45,8 +45,8 @@ if TYPE_CHECKING:
 
 #: Largest number of float64 entries of one block of (rows, K, K) pair potentials.
 BLOCK_ENTRIES = 1 << 23
-#: Largest number of entries of a factor's precomputed gather indices.
-IDX_ENTRIES = 1 << 22
+#: Largest total number of precomputed gather indices kept by a layout.
+IDX_ENTRIES = 1 << 23
 
 
 # ---------------------------------------------------------------------------- layout
@@ -105,9 +105,11 @@ class Layout:
                 self.factors.append(
                     self._factor(name, "transition", vals[R:], prev_vals, check_missing)
                 )
-        for f in self.factors:
-            if f.base.size * f.off.size <= IDX_ENTRIES:
+        kept = 0
+        for f in self.factors:  # precomputed gathers, within a total memory budget
+            if kept + f.base.size * f.off.size <= IDX_ENTRIES:
                 f.idx = f.base[:, None] + f.off[None, :]
+                kept += f.idx.size
         # Pair factors (hidden parents at t-1 and t) depend on the row only through their
         # observed values: evaluate them once per distinct configuration.
         self.pair_pos: dict[int, int] = {}
@@ -118,7 +120,16 @@ class Layout:
             keys = np.stack(
                 [np.where(self.factors[i].present if self.factors[i].present is not None
                           else True, self.factors[i].base, -1) for i in self.pair_pos], axis=1)
-            self.cfg_keys, inv = np.unique(keys, axis=0, return_inverse=True)
+            sizes = [int(self.factors[i].base.max(initial=0)) + 2 for i in self.pair_pos]
+            if float(np.prod(np.array(sizes, dtype=float))) < 2.0**62:
+                # one mixed-radix code per row: a 1-D unique is much faster than axis=0
+                code = np.zeros(keys.shape[0], dtype=np.int64)
+                for q, sz in enumerate(sizes):
+                    code = code * sz + (keys[:, q] + 1)
+                _, first, inv = np.unique(code, return_index=True, return_inverse=True)
+                self.cfg_keys = keys[first]
+            else:
+                self.cfg_keys, inv = np.unique(keys, axis=0, return_inverse=True)
             self.cfg = inv.reshape(-1).astype(np.int64)
         else:
             self.cfg_keys = np.zeros((1, 0), dtype=np.int64)

@@ -1,0 +1,101 @@
+"""The model container, sampling, and numerical stability of exact inference on long runs."""
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from dbnlab import DBN, Variable
+from dbnlab.errors import DataError, ModelError, ParameterError
+from dbnlab.inference import exact
+
+from . import oracle
+
+
+def test_cpd_validation_errors_name_the_variable():
+    v = [Variable.with_cardinality("H", 2, hidden=True), Variable.with_cardinality("X", 3)]
+    with pytest.raises(ModelError, match="'X'.*sum to one"):
+        DBN(v, {"X": ["H"]}, transition={"X": np.full((2, 3), 0.5)})
+    with pytest.raises(ModelError, match="'X'.*shape"):
+        DBN(v, {"X": ["H"]}, transition={"X": np.full((3,), 1 / 3)})
+    with pytest.raises(ModelError, match="cycle"):
+        DBN(v, {"X": ["H"], "H": ["X"]})
+    with pytest.raises(ModelError, match="unknown parent"):
+        DBN(v, {"X": ["Q"]})
+
+
+def test_sampling_is_deterministic_and_honours_given_roots():
+    model = oracle.random_tiny_model(np.random.default_rng(0))
+    a = model.sample([5, 3], rng=np.random.default_rng(1), include_hidden=True)
+    b = model.sample([5, 3], rng=np.random.default_rng(1), include_hidden=True)
+    pd.testing.assert_frame_equal(a, b)
+    assert list(a.columns) == list(model.observed) + list(model.hidden) + ["run"]
+    assert a["run"].tolist() == [0] * 5 + [1] * 3
+    roots = pd.DataFrame({"U": ["1", "0", "1", "1", "0", "0", "1", "1"]})
+    c = model.sample([5, 3], rng=np.random.default_rng(2), roots=roots)
+    assert c["U"].astype(str).tolist() == roots["U"].tolist()
+    with pytest.raises(DataError, match="rows"):
+        model.sample([5], rng=np.random.default_rng(2), roots=roots)
+    with pytest.raises(DataError, match="'X1'"):
+        model.sample([8], rng=np.random.default_rng(2), roots=roots.assign(X1="0"))
+    with pytest.raises(ParameterError, match="rng"):
+        model.sample([5], rng=None)
+
+
+def test_sampling_frequencies_follow_the_cpds():
+    v = [Variable.with_cardinality("U", 3)]
+    model = DBN(v, transition={"U": [0.2, 0.3, 0.5]}, initial={"U": [1.0, 0.0, 0.0]})
+    df = model.sample([20_000], rng=np.random.default_rng(0))
+    freq = df["U"].cat.codes.value_counts(normalize=True).sort_index().to_numpy()
+    np.testing.assert_allclose(freq, [0.2, 0.3, 0.5], atol=0.015)
+    assert df["U"].iloc[0] == "0"
+
+
+def test_outputs_are_distributions_aligned_with_rows():
+    rng = np.random.default_rng(3)
+    model = oracle.random_tiny_model(rng)
+    df = model.sample([7, 4, 9], rng=rng)
+    df.index = pd.RangeIndex(100, 100 + len(df))
+    for out in (model.filter(df), model.smooth(df), model.predict_next(df)):
+        for arr in out.values():
+            assert arr.shape[0] == len(df)
+            np.testing.assert_allclose(arr.sum(axis=1), 1.0, atol=1e-12)
+    path = model.viterbi(df)
+    assert path.index.equals(df.index)
+    per_run = exact.log_likelihood(model, df, per_run=True)
+    assert per_run.shape == (3,)
+    assert per_run.sum() == pytest.approx(model.log_likelihood(df))
+
+
+def _long_model():
+    variables = [Variable.with_cardinality("H", 2, hidden=True), Variable.with_cardinality("G", 2, hidden=True),
+                 Variable.with_cardinality("U", 2), Variable.with_cardinality("X", 3),
+                 Variable.with_cardinality("Y", 4)]
+    parents = {"H": [("H", 1), "U"], "G": [("G", 1), ("H", 1)], "X": ["H", ("X", 1)],
+               "Y": ["G", ("H", 1)]}
+    return DBN.random(variables, parents, rng=np.random.default_rng(5))
+
+
+def _check_long(T):
+    model = _long_model()
+    rng = np.random.default_rng(6)
+    df = pd.DataFrame({n: rng.integers(0, model.cardinality(n), size=T) for n in model.observed})
+    lay = exact.layout(model, df, min_length=2)
+    counts = exact.expected_counts(lay, model)
+    assert np.isfinite(counts.log_likelihood)
+    assert counts.log_likelihood < -T * 0.5  # thousands of nats below zero: no underflow
+    for table in (counts.transition, counts.initial):
+        for c in table.values():
+            assert np.all(np.isfinite(c))
+    assert counts.transition["X"].sum() == pytest.approx(T - 1, rel=1e-9)
+    post = exact.posterior(lay, model)
+    assert np.all(np.isfinite(post.gamma))
+    np.testing.assert_allclose(post.gamma.sum(axis=1), 1.0, atol=1e-9)
+
+
+def test_no_underflow_at_5e4_steps():
+    _check_long(50_000)
+
+
+@pytest.mark.slow
+def test_no_nan_or_inf_at_1e6_steps():
+    _check_long(1_000_000)
