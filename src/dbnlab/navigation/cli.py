@@ -1,0 +1,37 @@
+"""``dbnlab simulate``: N runs on each map, raw logs and ``runs.csv`` (and recordings)."""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+
+from dbnlab.errors import ParameterError
+from dbnlab.navigation.schedules import schedule_factory
+from dbnlab.navigation.sim import simulate_many, summarize
+from dbnlab.navigation.world import load_maps
+
+
+def simulate_command(args: argparse.Namespace) -> int:
+    """Validate every map and the schedule first (nothing is written on an error), then run
+    ``args.runs`` runs per map in parallel and write ``<out>/raw/*.parquet`` and
+    ``<out>/runs.csv`` (``<out>/runs/*.rrd`` with ``--record``). Prints a summary line per
+    schedule to stderr."""
+    factory = schedule_factory(args.schedule)
+    worlds = load_maps(args.maps)
+    n_jobs = int(getattr(args, "n_jobs", -1) or -1)
+    if n_jobs == 0 or n_jobs < -1:
+        raise ParameterError(f"--n-jobs {n_jobs}: expected a positive number or -1 (all cores)")
+    if n_jobs == -1:
+        n_jobs = os.cpu_count() or 1
+    runs, _ = simulate_many(
+        worlds, args.runs, factory, args.seed, n_jobs=n_jobs, out=args.out, record=bool(getattr(args, "record", False)),
+    )
+    s = summarize(runs).iloc[0]
+    causes = ", ".join(f"{c[5:]} {int(s[c])}" for c in s.index if c.startswith("fail_") and int(s[c]))
+    print(
+        f"dbnlab simulate: {len(runs)} runs, schedule {s['schedule']}: success {s['success_pct']:.1f} %, "
+        f"mean time {s['mean_time_s']:.1f} s; failures: {causes or 'none'}; wrote {args.out}",
+        file=sys.stderr,
+    )
+    return 0

@@ -1,0 +1,197 @@
+"""Rerun recordings of runs, built from a raw log and its world.
+
+Entities: ``world/map`` (walls, obstacles, zones, goal; static), ``world/robot`` (disc, heading,
+trail of the last 20 s), ``world/scan`` (the laser returns in the map frame), ``world/people``
+(discs and 5 s trails); time series ``params/<name>`` (the five parameters), ``signals/...``
+(v, w, path remaining, nearest person, number of valleys, ND situation, adequacy as indices);
+``events`` (text log). Timelines ``sim_time`` (s) and ``frame`` (log row). A default blueprint
+shows the map beside the series and the events.
+
+``extra`` adds a caller's own timelines: either a callable receiving the open
+``rr.RecordingStream`` (log anything, e.g. with ``rec.set_time("sim_time", duration=t)``) or a
+mapping ``name -> pandas.Series`` indexed by simulated time (s): numeric series become
+``extra/<name>`` scalar series, string series ``extra/<name>`` text logs (empty strings are
+skipped).
+"""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Callable, Mapping
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pandas as pd
+
+from dbnlab import rawlog
+from dbnlab.navigation.params import PARAMETER_NAMES, ROBOT_RADIUS_M
+from dbnlab.navigation.world import World
+
+APPLICATION_ID = "dbnlab"
+TRAIL_S = 20.0
+PEOPLE_TRAIL_S = 5.0
+
+Extra = Callable[[Any], None] | Mapping[str, pd.Series] | None
+
+
+def _blueprint():
+    import rerun.blueprint as rrb
+
+    return rrb.Blueprint(
+        rrb.Horizontal(
+            rrb.Spatial2DView(origin="/world", name="map"),
+            rrb.Vertical(
+                rrb.TimeSeriesView(origin="/params", name="parameters"),
+                rrb.TimeSeriesView(origin="/signals", name="signals"),
+                rrb.TextLogView(origin="/events", name="events"),
+            ),
+            column_shares=[3, 2],
+        ),
+        collapse_panels=True,
+    )
+
+
+def _series(rec, path: str, t: np.ndarray, values: np.ndarray, name: str | None = None) -> None:
+    import rerun as rr
+
+    rec.log(path, rr.SeriesLines(names=[name or path.rsplit("/", 1)[-1]]), static=True)
+    rec.send_columns(
+        path,
+        indexes=[rr.TimeColumn("sim_time", duration=np.asarray(t, dtype=float))],
+        columns=rr.Scalars.columns(scalars=np.asarray(values, dtype=float)),
+    )
+
+
+def record_run(
+    log: pd.DataFrame,
+    world: World,
+    path: str | os.PathLike,
+    extra: Extra = None,
+    *,
+    recording_id: str | None = None,
+) -> Path:
+    """Write a rerun recording (``.rrd``) of one run's raw log (with its ``truth_*``
+    columns) over its world; returns the path. Written atomically."""
+    import rerun as rr
+
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{path.name}.tmp")
+    run_id = str(log["run_id"].iloc[0]) if len(log) else "run"
+    rec = rr.RecordingStream(APPLICATION_ID, recording_id=recording_id or run_id)
+    rec.save(str(tmp), default_blueprint=_blueprint())
+    try:
+        _log_static(rec, world)
+        _log_frames(rec, log)
+        _log_series(rec, log)
+        if extra is not None:
+            if callable(extra):
+                extra(rec)
+            else:
+                for name, series in extra.items():
+                    _log_extra(rec, name, series)
+        rec.flush()
+    finally:
+        rec.disconnect()
+    os.replace(tmp, path)
+    return path
+
+
+def _log_static(rec, world: World) -> None:
+    import rerun as rr
+
+    segs = world.segments
+    rec.log("world/map/walls", rr.LineStrips2D(segs.reshape(-1, 2, 2), colors=[60, 60, 60], radii=0.03), static=True)
+    if len(world.circles):
+        rec.log("world/map/obstacles", rr.Points2D(world.circles[:, :2], radii=world.circles[:, 2], colors=[120, 120, 120]), static=True)
+    if len(world.boxes):
+        b = world.boxes
+        rec.log("world/map/boxes", rr.Boxes2D(mins=b[:, :2], sizes=b[:, 2:] - b[:, :2], colors=[120, 120, 120]), static=True)
+    if world.zones:
+        zb = np.array([z.box for z in world.zones])
+        rec.log(
+            "world/map/zones",
+            rr.Boxes2D(mins=zb[:, :2], sizes=zb[:, 2:] - zb[:, :2], labels=[z.type for z in world.zones], colors=[200, 200, 255, 80]),
+            static=True,
+        )
+    rec.log("world/map/goal", rr.Points2D([world.goal], radii=0.2, colors=[220, 30, 30], labels=["goal"]), static=True)
+
+
+def _log_frames(rec, log: pd.DataFrame) -> None:
+    import rerun as rr
+
+    n = len(log)
+    if n == 0:
+        return
+    t = log["t"].to_numpy(float)
+    x = log["truth_x"].to_numpy(float)
+    y = log["truth_y"].to_numpy(float)
+    th = log["truth_theta"].to_numpy(float)
+    ranges = rawlog.scan_array(log).astype(float)
+    angles = rawlog.scan_angles(log)
+    rmax = float(log["scan_range_max"].iloc[0])
+    pcols = sorted(c[:-2] for c in log.columns if c.startswith("truth_person_") and c.endswith("_x"))
+    px = log[[c + "_x" for c in pcols]].to_numpy(float) if pcols else np.zeros((n, 0))
+    py = log[[c + "_y" for c in pcols]].to_numpy(float) if pcols else np.zeros((n, 0))
+    trail_n = int(TRAIL_S / rawlog.TICK_S)
+    ptrail_n = int(PEOPLE_TRAIL_S / rawlog.TICK_S)
+    for i in range(n):
+        rec.set_time("frame", sequence=i)
+        rec.set_time("sim_time", duration=float(t[i]))
+        rec.log("world/robot", rr.Points2D([[x[i], y[i]]], radii=ROBOT_RADIUS_M, colors=[30, 120, 220]))
+        rec.log("world/robot/heading", rr.Arrows2D(origins=[[x[i], y[i]]], vectors=[[0.5 * np.cos(th[i]), 0.5 * np.sin(th[i])]]))
+        lo = max(0, i - trail_n)
+        if i - lo >= 1:
+            rec.log("world/robot/trail", rr.LineStrips2D([np.column_stack([x[lo: i + 1], y[lo: i + 1]])], colors=[30, 120, 220]))
+        hit = ranges[i] < rmax - 1e-3
+        a = th[i] + angles[hit]
+        pts = np.column_stack([x[i] + ranges[i, hit] * np.cos(a), y[i] + ranges[i, hit] * np.sin(a)])
+        rec.log("world/scan", rr.Points2D(pts, radii=0.03, colors=[240, 120, 0]))
+        if px.shape[1]:
+            rec.log("world/people", rr.Points2D(np.column_stack([px[i], py[i]]), radii=0.25, colors=[30, 160, 60]))
+            lo = max(0, i - ptrail_n)
+            if i - lo >= 1:
+                strips = [np.column_stack([px[lo: i + 1, j], py[lo: i + 1, j]]) for j in range(px.shape[1])]
+                rec.log("world/people/trails", rr.LineStrips2D(strips, colors=[30, 160, 60, 120]))
+
+
+def _log_series(rec, log: pd.DataFrame) -> None:
+    import rerun as rr
+
+    if len(log) == 0:
+        return
+    t = log["t"].to_numpy(float)
+    for name in PARAMETER_NAMES:
+        _series(rec, f"params/{name}", t, log[name].to_numpy(float))
+    for col in ("v", "w", "path_remaining_m", "nd_valleys"):
+        _series(rec, f"signals/{col}", t, log[col].to_numpy(float))
+    if "truth_nearest_person_m" in log:
+        _series(rec, "signals/nearest_person_m", t, log["truth_nearest_person_m"].to_numpy(float))
+    for col, cats in (("nd_situation", rawlog.ND_SITUATIONS), ("adequacy", rawlog.ADEQUACIES)):
+        idx = pd.Categorical(log[col].astype(str), categories=list(cats)).codes
+        _series(rec, f"signals/{col}", t, idx.astype(float), name=f"{col} ({', '.join(cats)})")
+    ev = log["event"].astype(str).to_numpy()
+    for i in np.flatnonzero(ev != ""):
+        rec.set_time("sim_time", duration=float(t[i]))
+        rec.set_time("frame", sequence=int(i))
+        level = "WARN" if any(e in ev[i] for e in rawlog.FAIL_CAUSES) else "INFO"
+        rec.log("events", rr.TextLog(ev[i], level=level))
+    st = log["status"].astype(str).to_numpy()
+    if len(st) and st[-1] in ("end", "fail"):
+        rec.set_time("sim_time", duration=float(t[-1]))
+        rec.log("events", rr.TextLog(f"status {st[-1]}", level="WARN" if st[-1] == "fail" else "INFO"))
+
+
+def _log_extra(rec, name: str, series: pd.Series) -> None:
+    import rerun as rr
+
+    s = pd.Series(series)
+    t = np.asarray(s.index, dtype=float)
+    if pd.api.types.is_numeric_dtype(s.dtype):
+        _series(rec, f"extra/{name}", t, s.to_numpy(dtype=float))
+        return
+    for ti, text in zip(t, s.astype(str)):
+        if text:
+            rec.set_time("sim_time", duration=float(ti))
+            rec.log(f"extra/{name}", rr.TextLog(text))
