@@ -5,6 +5,8 @@ from __future__ import annotations
 import numpy as np
 import pandas as pd
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from dbnlab.errors import DataError, ParameterError
 from dbnlab.inference.particle import ParticleFilter, particle_filter, run_filter
@@ -162,3 +164,22 @@ def test_impossible_observation_gives_minus_infinity():
     values[2, model.index("Y3")] = 1
     res = run_filter(model, values, starts, lengths, 50, rng=np.random.default_rng(0))
     assert res.run_log_likelihood[0] == -np.inf
+
+
+@settings(max_examples=12, deadline=None)
+@given(seed=st.integers(0, 10_000), two=st.booleans(), length=st.integers(2, 8))
+def test_marginals_and_log_likelihood_match_exact_inference(seed, two, length):
+    from dbnlab.inference import exact
+
+    model = (two_hidden_model if two else tiny_model)(seed)
+    full, starts, lengths = sample_runs(model, [length, 3], rng=np.random.default_rng(seed))
+    values = _hide(model, full, model.hidden)
+    from dbnlab.model.data import Encoded
+
+    enc = Encoded(values, starts, lengths, np.arange(2, dtype=object),
+                  pd.RangeIndex(values.shape[0]))
+    want = exact.filter_marginals(model, enc)
+    res = particle_filter(model, enc, 4000, rng=np.random.default_rng(seed))
+    for h in model.hidden:
+        np.testing.assert_allclose(res.marginals[h], want[h], atol=0.08)
+    assert abs(res.log_likelihood - exact.log_likelihood(model, enc)) < 0.3
