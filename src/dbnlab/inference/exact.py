@@ -45,6 +45,8 @@ if TYPE_CHECKING:
 
 #: Largest number of float64 entries of one block of (rows, K, K) pair potentials.
 BLOCK_ENTRIES = 1 << 23
+#: Largest joint hidden state exact inference accepts.
+MAX_JOINT_STATES = 4096
 #: Largest total number of precomputed gather indices kept by a layout.
 IDX_ENTRIES = 1 << 23
 
@@ -82,6 +84,12 @@ class Layout:
         self.hidden_pos = {h: i for i, h in enumerate(self.hidden)}
         self.cards = tuple(model.cardinality(h) for h in self.hidden)
         self.K = int(np.prod(self.cards)) if self.cards else 1
+        if self.K > MAX_JOINT_STATES:
+            raise ModelError(
+                f"the joint hidden state {dict(zip(self.hidden, self.cards))} has {self.K} "
+                f"states; exact inference handles up to {MAX_JOINT_STATES} (use the particle "
+                "filter, fit(method='particle'))"
+            )
         T, R = enc.n_rows, enc.n_runs
         self.T, self.R = T, R
         lengths = enc.lengths
@@ -409,6 +417,8 @@ def _steps(lay: Layout, pot: Potentials, *, reverse: bool = False):
                 P = blk[a - lo : b - lo]
             elif lay.C == 1:
                 P = pot.P_u[0]
+            elif b - a == 1:
+                P = pot.P_u[lay.cfg[a]]  # a view: one run left at this step
             else:
                 P = pot.P_u[lay.cfg[a:b]]
             yield s, a, b, P
