@@ -15,7 +15,9 @@ Behaviours:
 progress bar. Run ``r`` on map ``m`` draws its world (people, sensor noise, operator) from the same
 spawned seed for every behaviour, so the behaviours meet the same situations; the decisions draw
 from another child of it. Results do not depend on ``n_jobs``. Written into ``out``:
-``runs.csv`` (one row per navigation), ``table2.csv`` / ``table2.md`` (:func:`table2`), and
+``runs.csv`` (one row per navigation), ``table2.csv`` / ``table2.md`` (:func:`table2`),
+``tracks.parquet`` (every navigation's trajectory and signals, :data:`TRACK_COLUMNS`),
+``decisions.parquet`` (every decision of the DDN behaviours), and
 ``recordings/<behavior>/<run_id>.rrd`` (the simulator's recording with the decision timelines:
 chosen candidate's utility, confidence, class, failure probability, parameters) plus
 ``<run_id>-decisions.rrd`` (every candidate's utility and confidence at every decision).
@@ -152,6 +154,24 @@ def best_static_search(
     return {n: float(best[n]) for n in PARAMETER_NAMES}, sweep
 
 
+TIME_COLUMNS = ("mean_time_s", "mean_duration_s", "time_s", "duration_s")
+
+
+def best_static_from_sweep(path: str | os.PathLike) -> dict[str, float] | None:
+    """The best combination of a static sweep table (CSV with the five parameter columns, a
+    success percentage and a mean time), by the rule of :func:`best_static_search`; ``None``
+    when the file lacks those columns."""
+    from dbnlab.navigation.params import PARAMETER_NAMES
+
+    sweep = pd.read_csv(path)
+    time_col = next((c for c in TIME_COLUMNS if c in sweep.columns), None)
+    if time_col is None or "success_pct" not in sweep.columns or not set(PARAMETER_NAMES) <= set(sweep.columns):
+        return None
+    sweep = sweep.assign(_t=sweep[time_col].astype(float).fillna(np.inf), _i=np.arange(len(sweep)))
+    best = sweep.sort_values(["success_pct", "_t", "_i"], ascending=[False, True, True]).iloc[0]
+    return {n: float(best[n]) for n in PARAMETER_NAMES}
+
+
 def load_or_search_best_static(
     cache: str | os.PathLike,
     train_maps: str | os.PathLike,
@@ -180,6 +200,11 @@ def load_or_search_best_static(
 
 
 # ------------------------------------------------------------------------------ one navigation
+TRACK_COLUMNS: tuple[str, ...] = (
+    "t", "truth_x", "truth_y", "v", "w", "size_growing", "security_distance", "max_v", "max_w",
+    "linearity", "nd_situation", "status", "adequacy", "truth_nearest_person_m",
+)
+"""Columns of ``tracks.parquet``: the trajectory (ground truth, for plots only) and signals."""
 _MODELS: dict[tuple[str, float], Any] = {}
 
 
@@ -254,6 +279,8 @@ def _run_one(task: _Task) -> dict[str, Any]:
     decisions = None
     if isinstance(schedule, DDNSchedule) and schedule.decisions:
         decisions = schedule.decisions_frame()
+        decisions.insert(0, "run_id", run_id)
+        decisions.insert(0, "behavior", task.behavior)
         row.update({
             "n_decisions": len(decisions),
             "decision_s_mean": float(decisions["seconds"].mean()),
@@ -267,12 +294,15 @@ def _run_one(task: _Task) -> dict[str, Any]:
 
         record_navigation(log, world, folder / f"{run_id}.rrd",
                           schedule if isinstance(schedule, DDNSchedule) else None)
-    return row
+    track = log[[c for c in TRACK_COLUMNS if c in log.columns]].copy()
+    track.insert(0, "run_id", run_id)
+    track.insert(0, "behavior", task.behavior)
+    return {"row": row, "track": track, "decisions": decisions}
 
 
 # ------------------------------------------------------------------------------ the runner
 def run_behaviors(
-    maps: str | os.PathLike,
+    maps: str | os.PathLike | Sequence[str | os.PathLike],
     *,
     runs: int,
     seed: int,
@@ -281,6 +311,7 @@ def run_behaviors(
     model: str | os.PathLike | Any = None,
     settings: DecisionSettings | Mapping[str, Any] | None = None,
     best_static: Mapping[str, float] | None = None,
+    sweep: str | os.PathLike | None = None,
     train_maps: str | os.PathLike | None = None,
     best_static_runs: int = 1,
     n_jobs: int = 1,
@@ -288,13 +319,15 @@ def run_behaviors(
     max_time_s: float | None = None,
     progress: bool = True,
 ) -> tuple[pd.DataFrame, pd.DataFrame]:
-    """Run the behaviours (module docstring) and return ``(table2, runs)``; with ``out``, also
-    write ``runs.csv``, ``table2.csv``, ``table2.md`` and the recordings.
+    """Run the behaviours (module docstring) on ``maps`` (a folder of map files or a list of
+    them) and return ``(table2, runs)``; with ``out``, also write ``runs.csv``, ``table2.csv``,
+    ``table2.md``, the tracks, the decisions and the recordings.
 
     ``model``: the saved model file, or a :class:`~dbnlab.model.dbn.DBN` (needed by the DDN
-    behaviours). ``best_static``: the static set of
-    the ``best-static`` behaviour; when not given it is searched on ``train_maps`` (default
-    ``data/maps/train`` of the project) and cached in ``out``. ``max_time_s`` caps every
+    behaviours). ``best_static``: the static set of the ``best-static`` behaviour; when not
+    given, the best row of ``sweep`` (a static sweep table of the train maps, e.g. the
+    simulator's), else searched on ``train_maps`` (default ``data/maps/train`` of the project)
+    and cached in ``out``. ``max_time_s`` caps every
     navigation below its map's time limit (quick checks).
     """
     from joblib import Parallel, delayed
@@ -307,8 +340,14 @@ def run_behaviors(
         raise ParameterError(f"runs must be >= 1, got {runs}")
     if not isinstance(settings, DecisionSettings):
         settings = DecisionSettings.from_mapping(settings)
-    worlds = load_maps(maps)  # validates every map before any run
-    paths = map_files(maps)
+    if isinstance(maps, (list, tuple)):
+        from dbnlab.navigation.world import load_map
+
+        paths = [Path(p) for p in maps]
+        worlds = [load_map(p) for p in paths]  # validates every map before any run
+    else:
+        worlds = load_maps(maps)  # validates every map before any run
+        paths = map_files(maps)
     model_path = None
     if any(b in DDN_BEHAVIORS for b in names):
         if model is None:
@@ -323,6 +362,8 @@ def run_behaviors(
             from dbnlab.navigation.params import snap
 
             static = snap(best_static, where="best-static")
+        elif sweep is not None and best_static_from_sweep(sweep) is not None:
+            static = best_static_from_sweep(sweep)
         else:
             tm = Path(train_maps) if train_maps is not None else Path(__file__).resolve().parents[3] / "data" / "maps" / "train"
             cache = (Path(out) if out is not None else Path(tempfile.gettempdir())) / "best_static.json"
@@ -343,17 +384,22 @@ def run_behaviors(
                                    static, record_dir, max_time_s))
     calls = [delayed(_run_one)(t) for t in tasks]
     if n_jobs == 1:
-        rows = [_run_one(t) for t in tqdm(tasks, desc="behaviours", disable=not progress)]
+        results = [_run_one(t) for t in tqdm(tasks, desc="behaviours", disable=not progress)]
     else:
         gen = Parallel(n_jobs=n_jobs, return_as="generator")(calls)
-        rows = list(tqdm(gen, total=len(tasks), desc="behaviours", disable=not progress))
-    runs_df = pd.DataFrame(rows)
+        results = list(tqdm(gen, total=len(tasks), desc="behaviours", disable=not progress))
+    runs_df = pd.DataFrame([r["row"] for r in results])
     runs_df.insert(4, "seed", int(seed))
     table = table2(runs_df)
     if static is not None:
         table.attrs["best_static"] = static
     if out is not None:
         _atomic_text(out / "runs.csv", runs_df.to_csv(index=False))
+        tracks = pd.concat([r["track"] for r in results], ignore_index=True)
+        _atomic_parquet(tracks, out / "tracks.parquet")
+        decs = [r["decisions"] for r in results if r["decisions"] is not None]
+        if decs:
+            _atomic_parquet(pd.concat(decs, ignore_index=True), out / "decisions.parquet")
         from dbnlab.report import write_table
 
         write_table(table, "table2", out)
@@ -362,6 +408,17 @@ def run_behaviors(
                 "best_static": static, "model": model_path if model_path is None or isinstance(model_path, str) else "in memory"}
         _atomic_text(out / "behaviors.json", json.dumps(meta, indent=1, sort_keys=True))
     return table, runs_df
+
+
+def _atomic_parquet(df: pd.DataFrame, path: Path) -> None:
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    os.close(fd)
+    try:
+        df.to_parquet(tmp, index=False)
+        os.replace(tmp, path)
+    finally:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
 
 
 def _atomic_text(path: Path, text: str) -> None:

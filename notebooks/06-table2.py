@@ -1,0 +1,151 @@
+# ---
+# jupyter:
+#   jupytext:
+#     text_representation:
+#       extension: .py
+#       format_name: percent
+#   kernelspec:
+#     display_name: Python 3
+#     language: python
+#     name: python3
+# ---
+
+# %% tags=["parameters"]
+profile = "paper"
+seed = 2024
+reports_dir = "reports"
+data_dir = "data"
+n_jobs = 1
+maps_dir = None  # None: the project's data/maps (the behaviours run on test/, best-static is tuned on train/)
+model_path = None  # None: data_dir/models/navigation.dbn (notebook 04)
+navigations = 30  # at least this many navigations per behaviour, spread evenly over the test maps
+max_maps = None  # use only the first max_maps test maps (None: all)
+behaviors = None  # None: all of dbnlab.decision.behaviors.BEHAVIORS
+settings = {}  # dbnlab.decision.controller.DecisionSettings fields (n_belief, n_particles, horizon, ...)
+best_static_runs = 1  # runs per train map and combination in the best-static search
+max_time_s = None  # cap on every navigation (None: the map's time limit)
+
+# %% [markdown]
+# # 06 — Table 2: the learned model as a dynamic decision network (paper §4, §5.2)
+#
+# The learned DBN becomes a DDN: the five controller parameters (the model's roots) are
+# controllable, rewards sit on the mission status and the operator's human adequacy. Every
+# second, the controller updates its belief (a particle filter over all the model's variables,
+# fed by the raw log through the features' online path), resamples it, projects the particles
+# under each of the 432 parameter combinations until they die (mission end or fail) or a
+# horizon, and chooses by expected discounted utility inside the most confident class (§4.3),
+# avoiding failure first when no class is confident enough.
+#
+# The behaviours run on the **test maps** (never used for training or tuning), each map and run
+# index with the same world (people, noise, operator) for every behaviour. `best-static` is the
+# best static combination on the **train** maps, `efficient-no-confidence` the ablation of §4.3.
+
+# %%
+import json
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")
+import numpy as np
+
+from dbnlab.decision.behaviors import PAPER_TABLE2, run_behaviors
+from dbnlab.decision.plots import plot_table2
+from dbnlab.features.dataset import default_maps_dir
+from dbnlab.report import save_figure, write_metrics, write_table
+
+maps_root = Path(maps_dir) if maps_dir else default_maps_dir()
+model_file = Path(model_path) if model_path else Path(data_dir) / "models" / "navigation.dbn"
+out = Path(data_dir) / "table2"
+sweeps = sorted((maps_root.parents[1] / "docs").glob("sweep*.csv"))
+print(f"model {model_file}, test maps {maps_root / 'test'}, output {out}")
+
+# %%
+import math
+
+from dbnlab.navigation.world import map_files
+
+test_maps = map_files(maps_root / "test")[:max_maps]
+runs_per_map = math.ceil(navigations / len(test_maps))
+print(f"{len(test_maps)} test maps x {runs_per_map} runs per behaviour")
+
+# %%
+table, runs = run_behaviors(
+    test_maps, runs=runs_per_map, seed=seed, out=out, behaviors=behaviors,
+    model=model_file, settings=settings, sweep=sweeps[0] if sweeps else None,
+    train_maps=maps_root / "train", best_static_runs=best_static_runs, n_jobs=n_jobs,
+    max_time_s=max_time_s,
+)
+best_static = json.loads((out / "behaviors.json").read_text())["best_static"]
+print("best static set (train maps):", best_static)
+
+# %% [markdown]
+# ## Table 2, with the paper's rows beside
+
+# %%
+cols = ["behavior", "runs", "success_pct", "success_lo", "success_hi", "mean_time_s", "std_time_s",
+        "paper_success_pct", "paper_mean_time_s", "paper_std_time_s", "aggressive_s", "shy_s",
+        "min_person_distance_m", "fail_causes"]
+write_table(table[cols], "table2", reports_dir)
+print(table[cols].to_string(index=False, float_format=lambda x: f"{x:.1f}"))
+
+# %%
+fig = plot_table2(table)
+save_figure(fig, "06_table2", reports_dir)
+
+# %% [markdown]
+# ## How the decisions were made
+#
+# Seconds per decision (belief update, projection of every candidate, choice) and how often no
+# confidence class was confident enough, so that failure avoidance chose.
+
+# %%
+ddn = runs[runs["n_decisions"] > 0]
+decision_stats = ddn.groupby("behavior").agg(
+    navigations=("run_id", "size"), decisions=("n_decisions", "sum"),
+    decision_s_mean=("decision_s_mean", "mean"), decision_s_max=("decision_s_max", "max"),
+    share_avoid_failure=("share_avoid_failure", "mean"),
+).reset_index()
+write_table(decision_stats, "06_decisions", reports_dir)
+print(decision_stats.to_string(index=False))
+
+# %% [markdown]
+# ## The claims, checked on the test maps
+
+# %%
+t = table.set_index("behavior")
+
+
+def get(b, c):
+    return float(t.loc[b, c]) if b in t.index else float("nan")
+
+
+checks = {
+    "efficient_success_ge_hand_tuned": get("efficient", "success_pct") >= get("hand-tuned", "success_pct"),
+    "efficient_time_gain_vs_hand_tuned_pct": 100 * (1 - get("efficient", "mean_time_s") / get("hand-tuned", "mean_time_s")),
+    "friendly_aggressive_s_minus_efficient": get("friendly", "aggressive_s") - get("efficient", "aggressive_s"),
+    "mixed_success_pct": get("mixed", "success_pct"),
+    "random_success_pct": get("random", "success_pct"),
+    "efficient_minus_best_static_success_pct": get("efficient", "success_pct") - get("best-static", "success_pct"),
+    "efficient_time_gain_vs_best_static_pct": 100 * (1 - get("efficient", "mean_time_s") / get("best-static", "mean_time_s")),
+    "confidence_ablation_success_pct_change": get("efficient-no-confidence", "success_pct") - get("efficient", "success_pct"),
+}
+checks["efficient_time_20pct_lower"] = checks["efficient_time_gain_vs_hand_tuned_pct"] >= 20
+checks["friendly_fewer_aggressive"] = checks["friendly_aggressive_s_minus_efficient"] < 0
+checks["mixed_success_ge_95"] = checks["mixed_success_pct"] >= 95
+checks["random_le_60"] = checks["random_success_pct"] <= 60
+for k, v in checks.items():
+    print(f"{k:45s} {v}")
+
+# %%
+write_metrics("06-table2", {
+    "navigations_per_behavior": {b: int(n) for b, n in zip(table["behavior"], table["runs"])},
+    "table2": {r["behavior"]: {k: r[k] for k in ("success_pct", "success_lo", "success_hi", "mean_time_s",
+                                                   "std_time_s", "aggressive_s", "shy_s")}
+               for r in table.to_dict("records")},
+    "paper": PAPER_TABLE2,
+    "best_static": best_static,
+    "checks": {k: (bool(v) if isinstance(v, (bool, np.bool_)) else float(v)) for k, v in checks.items()},
+    "decision_s_mean": float(ddn["decision_s_mean"].mean()) if len(ddn) else None,
+    "test_maps": sorted(runs["map"].unique().tolist()),
+}, reports_dir)
