@@ -34,6 +34,7 @@ def test_kmeans_states_ordered_low_to_high_and_extremes_clipped():
     assert d.criterion["k"][0] == 3 and len(d.criterion["explained_variance"]) == len(d.criterion["k"])
     # nearest centre
     assert d.codes(d.centers).tolist() == list(range(d.cardinality))
+    assert Discretiser.from_json(d.to_json()) == d
 
 
 def test_fit_is_deterministic_given_seed():

@@ -124,6 +124,7 @@ class Discretiser:
         """Fit the discretiser of navigation variable ``name`` (kind from
         :mod:`dbnlab.features.variables` unless given) on training ``values``."""
         from sklearn.cluster import KMeans
+        from threadpoolctl import threadpool_limits
 
         spec = V.BY_NAME.get(name)
         kind = kind or (spec.kind if spec is not None else "kmeans")
@@ -161,8 +162,10 @@ class Discretiser:
             init = np.quantile(sample[:, 0], (np.arange(k) + 0.5) / k)[:, None]
             if np.unique(init).size < k:
                 init = "k-means++"
-            km = KMeans(n_clusters=k, init=init, n_init=1 if not isinstance(init, str) else 4,
-                        random_state=_seed_for(seed, name) % (2**31)).fit(sample)
+            # one thread: OpenMP on a few thousand 1-D points is 30x slower on a busy machine
+            with threadpool_limits(1):
+                km = KMeans(n_clusters=k, init=init, n_init=1 if not isinstance(init, str) else 4,
+                            random_state=_seed_for(seed, name) % (2**31)).fit(sample)
             ks.append(k)
             explained.append(1.0 - float(km.inertia_) / total if total > 0 else 1.0)
             fits.append(np.sort(km.cluster_centers_[:, 0]))
@@ -254,6 +257,19 @@ class Discretiser:
                        d.get("criterion"))
         except KeyError as err:
             raise DataError(f"discretiser JSON lacks the field {err.args[0]!r}") from None
+
+    def to_json(self) -> str:
+        return json.dumps(self.to_dict(), sort_keys=True)
+
+    @classmethod
+    def from_json(cls, data: str | Mapping[str, Any]) -> Discretiser:
+        """From :meth:`to_dict` output or its JSON text."""
+        if isinstance(data, str):
+            try:
+                data = json.loads(data)
+            except json.JSONDecodeError as err:
+                raise DataError(f"discretiser: not JSON ({err})") from None
+        return cls.from_dict(data)
 
     def __eq__(self, other: object) -> bool:
         return isinstance(other, Discretiser) and self.to_dict() == other.to_dict()
