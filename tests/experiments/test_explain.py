@@ -44,3 +44,27 @@ def test_timeline_figure(template, sticky_data):
     fig = plot_viterbi_timeline(template, run, path, zones=pd.Series(["room"] * len(run)),
                                 variables=("x", "z"))
     assert len(fig.axes) == 4
+
+
+def test_viterbi_path_goes_into_the_runs_recording(template, tmp_path):
+    from rerun.chunk import RrdReader
+
+    from dbnlab.experiments.explain import record_viterbi
+    from dbnlab.navigation.generator import generate_map_set
+    from dbnlab.navigation.sim import simulate_many
+
+    generate_map_set(tmp_path / "maps", 1, seed=2, prefix="t1")
+    runs, _ = simulate_many(tmp_path / "maps", 1, "random", seed=3, out=tmp_path / "sim",
+                            progress=False)
+    run_id = runs["run_id"].iloc[0]
+    log = pd.read_parquet(tmp_path / "sim" / "raw" / f"{run_id}.parquet")
+    n = len(log)
+    run_data = pd.DataFrame({"run": run_id, "t": log["t"].to_numpy()})
+    path = pd.DataFrame({"h": np.array(["0", "1", "2"])[np.arange(n) * 3 // n]})
+    out = record_viterbi(template, run_data, path, run=run_id, raw_dir=tmp_path / "sim",
+                         reports_dir=tmp_path / "reports", maps_dir=tmp_path / "maps")
+    assert out == tmp_path / "reports" / "runs" / f"{run_id}-viterbi.rrd" and out.is_file()
+    entities = {str(ch.entity_path) for ch in RrdReader(out).store().stream()}
+    assert "/extra/viterbi/h" in entities and "/extra/viterbi/h/state" in entities
+    assert record_viterbi(template, run_data, path, run="nope", raw_dir=tmp_path / "sim",
+                          reports_dir=tmp_path / "reports", maps_dir=tmp_path / "maps") is None

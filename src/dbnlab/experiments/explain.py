@@ -187,15 +187,19 @@ def plot_viterbi_timeline(
     return fig
 
 
-def viterbi_timelines(model: DBN, path: pd.DataFrame, run_data: pd.DataFrame) -> dict[str, Any]:
-    """Extra scalar timelines for a run's recording: ``{"viterbi/<hidden>": (T,) state index}``
-    plus ``"time_s"``, ready for the navigation recording hook."""
+def viterbi_timelines(model: DBN, path: pd.DataFrame, run_data: pd.DataFrame) -> dict[str, pd.Series]:
+    """Extra timelines of one run for its recording, indexed by simulated time (s, the ``t``
+    column, else 0.4 s per step): ``"viterbi/<hidden>"`` the state index at every step (a
+    scalar series) and ``"viterbi/<hidden>/state"`` the state name at every change (text)."""
     codes = viterbi_codes(model, path)
     times = (run_data["t"].to_numpy(float) if "t" in run_data.columns
              else 0.4 * np.arange(len(run_data)))
-    out: dict[str, Any] = {"time_s": times}
+    out: dict[str, pd.Series] = {}
     for h, c in codes.items():
-        out[f"viterbi/{h}"] = c.astype(float)
+        out[f"viterbi/{h}"] = pd.Series(c.astype(float), index=times)
+        change = np.concatenate([[True], c[1:] != c[:-1]])
+        names = np.asarray(model.states(h), dtype=object)[c[change]]
+        out[f"viterbi/{h}/state"] = pd.Series([f"{h} -> {n}" for n in names], index=times[change])
     return out
 
 
@@ -237,21 +241,12 @@ def record_viterbi(
     world = _find_map(str(match["map"].iloc[0]), maps_dir)
     if world is None:
         return None
+    if "t" not in run_data.columns:
+        return None  # without the dataset's times the path cannot be put on the log's clock
     extra = viterbi_timelines(model, run_path, run_data)
-    keys = np.round(log["t"].to_numpy(float) * 1000).astype(np.int64)
-    where = {int(k): i for i, k in enumerate(
-        np.round(np.asarray(extra.pop("time_s"), float) * 1000).astype(np.int64))}
-    aligned = {}
-    for name, values in extra.items():
-        col = np.full(len(log), np.nan)
-        for i, k in enumerate(keys):
-            j = where.get(int(k))
-            if j is not None:
-                col[i] = values[j]
-        aligned[name] = col
     out = Path(reports_dir) / "runs" / f"{run}-viterbi.rrd"
     out.parent.mkdir(parents=True, exist_ok=True)
-    record_run(log, world, out, extra=aligned)
+    record_run(log, world, out, extra=extra)
     return out
 
 

@@ -1,0 +1,142 @@
+# ---
+# jupyter:
+#   jupytext:
+#     text_representation:
+#       extension: .py
+#       format_name: percent
+#   kernelspec:
+#     display_name: Python 3
+#     language: python
+#     name: python3
+# ---
+
+# %% tags=["parameters"]
+profile = "paper"
+seed = 2024
+reports_dir = "reports"
+data_dir = "data"
+n_jobs = 1
+variants = None  # structure variants to compare (None: every variant of the structure module)
+n_env = [3, 5]  # hidden environment cardinalities
+n_state = [4, 6]  # hidden state cardinalities
+holdout_fraction = 0.2
+max_iter = 30
+tol = 1e-3  # EM stops when an iteration gains less than this (nats per step)
+n_init = 1
+particle_max_iter = 10
+n_particles = 500
+
+# %% [markdown]
+# # 04 — Learning the navigation DBN (paper §3)
+#
+# The discrete navigation dataset (notebooks 01–02) is split by runs into a training part and a
+# held-out part. Every candidate structure — each structure variant of the navigation model with
+# each pair of hidden cardinalities — is learned by exact EM on the training runs and scored by
+# its held-out log-likelihood per step; the best becomes the default. On that structure, exact
+# EM and the paper's particle EM are run from the same seed and compared: log-likelihood per
+# iteration, iterations to convergence, time per iteration. Finally the chosen structure is
+# learned on all runs and saved, with its discretisers and confidence counts, to
+# `data/models/navigation.dbn` — the model Table 1 cross-validates and the decision layer loads.
+
+# %%
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")
+import numpy as np
+import pandas as pd
+
+from dbnlab.experiments import learning as L
+from dbnlab.model.dbn import DBN
+from dbnlab.report import save_figure, write_metrics, write_table
+
+data, discretisers = L.load_dataset(data_dir)
+train, heldout = L.heldout_split(data, holdout_fraction, seed=seed)
+print(f"{len(data)} rows in {data['run'].nunique()} runs; "
+      f"training {train['run'].nunique()} runs, held out {heldout['run'].nunique()} runs")
+
+# %% [markdown]
+# ## Structure variants and hidden cardinalities
+
+# %%
+from dbnlab.features import structure
+
+seeds = np.random.SeedSequence(seed).spawn(4)
+variant_list = list(variants) if variants is not None else list(structure.BUILDABLE)
+states_from = discretisers if discretisers is not None else data
+candidates = L.navigation_candidates(variant_list, n_env, n_state, states_from=states_from,
+                                     rng=np.random.default_rng(seeds[0]))
+comparison = L.compare_structures(candidates, train, heldout,
+                                  seed=int(seeds[1].generate_state(1)[0]), max_iter=max_iter,
+                                  tol=tol, n_init=n_init, n_jobs=n_jobs)
+chosen = L.choose_structure(comparison)
+write_table(comparison, "learning_structures", reports_dir, float_format="%.4f")
+save_figure(L.plot_structures(comparison), "learning_structures", reports_dir)
+comparison
+
+# %%
+print(f"chosen: {chosen['candidate']} (held-out {chosen['heldout_ll_per_step']:.4f} nats/step, "
+      f"one-step accuracy {chosen['heldout_accuracy_pct']:.1f} %)")
+template = candidates[chosen["candidate"]]
+
+# %% [markdown]
+# ## Exact EM against the paper's particle EM, on the chosen structure
+#
+# Both start from random CPDs drawn from the same seed. The exact log-likelihood of the learned
+# models is computed for both (particle EM's own history is its particle estimate).
+
+# %%
+history, em_summary, em_models = L.compare_em(
+    template, train, heldout, seed=int(seeds[2].generate_state(1)[0]),
+    max_iter={"exact": max_iter, "particle": particle_max_iter}, tol=tol, n_particles=n_particles,
+)
+write_table(em_summary, "learning_em", reports_dir, float_format="%.4f")
+save_figure(L.plot_em_history(history, em_summary), "learning_em_history", reports_dir)
+em_summary
+
+# %% [markdown]
+# ## The model everything downstream uses
+
+# %%
+final, final_info = L.learn_navigation(
+    template, data, method="exact", seed=int(seeds[3].generate_state(1)[0]), max_iter=max_iter,
+    tol=tol, n_init=n_init, discretisers=discretisers,
+)
+model_path = L.save_navigation_model(final, Path(data_dir) / L.MODEL_FILE)
+reloaded = DBN.load(model_path)
+same = all(
+    np.array_equal(a, b)
+    for a, b in zip(final.predict_next(L.observed_frame(final, heldout)).values(),
+                    reloaded.predict_next(L.observed_frame(reloaded, heldout)).values())
+)
+assert same, "the saved model does not reproduce the learned model's predictions"
+assert reloaded.confidence_counts_ is not None, "confidence counts were not saved"
+print(final.summary())
+print(f"saved to {model_path}: {final_info['n_iter']} EM iterations, "
+      f"converged={final_info['converged']}, {final_info['seconds_per_iter']:.2f} s/iteration")
+
+# %%
+by_method = em_summary.set_index("method")
+write_metrics("04-learning", {
+    "n_rows": len(data),
+    "n_runs": int(data["run"].nunique()),
+    "chosen": str(chosen["candidate"]),
+    "chosen_variant": chosen["variant"],
+    "chosen_n_env": int(chosen["n_env"]),
+    "chosen_n_state": int(chosen["n_state"]),
+    "structures": comparison[["candidate", "heldout_ll_per_step", "heldout_accuracy_pct",
+                              "n_parameters", "n_iter", "seconds"]].to_dict(orient="records"),
+    "exact_seconds_per_iter": float(by_method.loc["exact", "seconds_per_iter"]),
+    "particle_seconds_per_iter": float(by_method.loc["particle", "seconds_per_iter"]),
+    "exact_iter_to_tol": by_method.loc["exact", "iter_to_tol"],
+    "particle_iter_to_tol": by_method.loc["particle", "iter_to_tol"],
+    "em": {m: {k: (None if pd.isna(v) else v) for k, v in row.items()}
+           for m, row in by_method.to_dict(orient="index").items()},
+    "final_n_iter": final_info["n_iter"],
+    "final_converged": final_info["converged"],
+    "final_seconds_per_iter": final_info["seconds_per_iter"],
+    "final_ll_per_step": final.metadata["learning"]["log_likelihood_per_step"],
+    "model_path": str(model_path),
+    "saved_model_reproduces_predictions": bool(same),
+}, reports_dir)

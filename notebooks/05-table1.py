@@ -1,0 +1,129 @@
+# ---
+# jupyter:
+#   jupytext:
+#     text_representation:
+#       extension: .py
+#       format_name: percent
+#   kernelspec:
+#     display_name: Python 3
+#     language: python
+#     name: python3
+# ---
+
+# %% tags=["parameters"]
+profile = "paper"
+seed = 2024
+reports_dir = "reports"
+data_dir = "data"
+n_jobs = 1
+n_folds = 10
+max_iter = 30
+tol = 1e-3  # EM stops when an iteration gains less than this (nats per step)
+hmm_states = 20
+n_boot = 1000
+timeline_run = None  # run drawn on the Viterbi timeline (None: the run with most zone changes)
+
+# %% [markdown]
+# # 05 — Table 1: the learned model predicts the robot's behaviour (paper §5.1)
+#
+# n-fold cross-validation over runs: every run is in exactly one test fold. In every fold the
+# DBN with the structure chosen in notebook 04 is learned by exact EM on the other folds, and at
+# every step of every test run it predicts each of the 14 non-parameter variables one step
+# ahead — the argmax of `predict_next`, given the run so far and the parameters in force — scored
+# against the value that came. Beside the paper's "same-as-before" predictor, three baselines in
+# the same folds: a DBN without hidden variables (counting), a flat HMM with one hidden variable
+# (the approach of the paper's reference [22]), and a scikit-learn classifier per variable on
+# the current observed state and the next parameters. Intervals: 95 % bootstrap over runs.
+
+# %%
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")
+import numpy as np
+
+from dbnlab.experiments import crossval as C
+from dbnlab.experiments import explain as E
+from dbnlab.experiments import learning as L
+from dbnlab.experiments import table1 as T1
+from dbnlab.model.dbn import DBN
+from dbnlab.report import save_figure, write_metrics, write_table
+
+data, _ = L.load_dataset(data_dir)
+model = DBN.load(Path(data_dir) / L.MODEL_FILE)
+print(model.summary())
+print(f"{len(data)} rows, {data['run'].nunique()} runs, {n_folds} folds")
+
+# %% [markdown]
+# ## Cross-validation
+
+# %%
+cv = C.cross_validate(data, model, n_folds=n_folds, seed=seed, n_jobs=n_jobs, max_iter=max_iter,
+                      tol=tol, hmm_states=hmm_states)
+direct = C.same_as_before_accuracy(data, cv.variables)
+np.testing.assert_allclose(cv.accuracy()["same_as_before"].to_numpy(),
+                           direct.loc[list(cv.variables)].to_numpy(), atol=1e-9)
+table = T1.build_table1(cv, rng=np.random.default_rng(seed), n_boot=n_boot)
+write_table(table, "table1", reports_dir)
+save_figure(T1.plot_table1(table), "table1", reports_dir)
+table[["variable", "same_as_before_pct", "dbn_pct", "improvement", "improvement_low",
+       "improvement_high", "no_hidden_pct", "flat_hmm_pct", "classifier_pct",
+       "paper_same_as_before_pct", "paper_dbn_pct", "paper_improvement"]].round(1)
+
+# %% [markdown]
+# ## What the table says, plainly
+
+# %%
+lines = T1.verdict(table)
+for line in lines:
+    print(line)
+
+# %% [markdown]
+# ## Explanation: what the hidden variables discovered
+#
+# The Viterbi trajectory of the saved model (learned on all runs in notebook 04) over every run;
+# each hidden state is profiled by the observed values it makes likely and by the zones of the
+# map where it occurs (the simulator's ground-truth `truth_zone`, read here for analysis only).
+
+# %%
+path = model.viterbi(C.observed_frame(model, data))
+raw_dir = Path(data_dir) / "raw" / "train"  # written by notebook 01
+times = L.dataset_times(data_dir, data)
+zones = (E.zones_for(data.assign(t=times), raw_dir)
+         if raw_dir.is_dir() and times is not None else None)
+profiles = E.hidden_state_profiles(model, data, path, zones=zones)
+write_table(profiles, "hidden_states", reports_dir, float_format="%.1f")
+profiles
+
+# %%
+if timeline_run is None:
+    if zones is not None and zones.notna().any():
+        changes = zones.groupby(data["run"], sort=False).agg(lambda z: int((z != z.shift()).sum()))
+        timeline_run = changes.idxmax()
+    else:
+        timeline_run = data.groupby("run", sort=False).size().idxmax()
+mask = (data["run"] == timeline_run).to_numpy()
+run_rows = data.loc[mask] if times is None else data.loc[mask].assign(t=times.loc[mask])
+fig = E.plot_viterbi_timeline(model, run_rows, path.loc[mask],
+                              zones=None if zones is None else zones.loc[mask],
+                              title=f"run {timeline_run}: Viterbi hidden trajectory")
+save_figure(fig, "viterbi_timeline", reports_dir)
+
+# %%
+recording = E.record_viterbi(model, run_rows, path.loc[mask], run=timeline_run,
+                             raw_dir=raw_dir, reports_dir=reports_dir)
+print(recording or "no raw log / map for this run: the Viterbi path is not recorded")
+
+# %%
+m = T1.metrics(table, cv)
+m.update({
+    "verdict": lines,
+    "same_as_before_two_ways_agree": True,
+    "hidden_states": profiles[["hidden", "state", "share_pct", "likely"]
+                              + (["zones"] if "zones" in profiles else [])].to_dict(orient="records"),
+    "timeline_run": str(timeline_run),
+    "recording": None if recording is None else str(Path(recording).relative_to(reports_dir)),
+    "fold_n_iter": {p: [i.get("n_iter") for i in cv.info[p]] for p in ("dbn", "flat_hmm")},
+})
+write_metrics("05-table1", m, reports_dir)
