@@ -99,3 +99,29 @@ def test_no_underflow_at_5e4_steps():
 @pytest.mark.slow
 def test_no_nan_or_inf_at_1e6_steps():
     _check_long(1_000_000)
+
+
+def test_block_mode_equals_in_memory_mode(monkeypatch):
+    """With a tiny block budget, pair potentials are built by blocks of rows: same results."""
+    rng = np.random.default_rng(11)
+    model = oracle.random_tiny_model(rng)
+    df = model.sample([30, 12, 25, 2], rng=rng)
+    lay = exact.layout(model, df)
+    ref_counts = exact.expected_counts(lay, model)
+    ref = (model.log_likelihood(df), model.smooth(df), model.filter(df), model.predict_next(df),
+           model.viterbi(df))
+    monkeypatch.setattr(exact, "BLOCK_ENTRIES", 3 * lay.K * lay.K)
+    lay2 = exact.layout(model, df)
+    assert exact.potentials(lay2, model).P_u is None
+    counts = exact.expected_counts(lay2, model)
+    assert counts.log_likelihood == pytest.approx(ref_counts.log_likelihood, abs=1e-9)
+    for n in model.names:
+        np.testing.assert_allclose(counts.transition[n], ref_counts.transition[n], atol=1e-9)
+        np.testing.assert_allclose(counts.initial[n], ref_counts.initial[n], atol=1e-9)
+    got = (model.log_likelihood(df), model.smooth(df), model.filter(df), model.predict_next(df),
+           model.viterbi(df))
+    assert got[0] == pytest.approx(ref[0], abs=1e-9)
+    for a, b in zip(got[1:4], ref[1:4]):
+        for k in a:
+            np.testing.assert_allclose(a[k], b[k], atol=1e-9)
+    pd.testing.assert_frame_equal(got[4], ref[4])
