@@ -506,8 +506,11 @@ def run_filter(
         need = e < thr * n
         view = StepView(t, runs, rows, obs, obs_prev, new, prev, w, inc, need,
                         joint=joint, joint_prev=joint_prev, coder=coder)
-        with np.errstate(divide="ignore"):
-            log_w = np.log(w)
+        with np.errstate(invalid="ignore"):
+            log_w = log_prior + log_g.reshape(k, n) - log_total[:, None]
+        dead = ~np.isfinite(log_total)
+        if dead.any():  # every particle impossible: uniform weights (log-likelihood -inf)
+            log_w[dead] = -np.log(n)
         anc = np.broadcast_to(np.arange(n), (k, n)).copy()
         if need.any():
             anc[need] = scheme(w[need], n, rng=rng)
@@ -756,8 +759,10 @@ class ParticleFilter:
             for h in self.model.hidden
         }
         self.ess = float(rs.ess(w))
-        with np.errstate(divide="ignore"):
-            log_w = np.log(w)
+        if np.isfinite(log_total):
+            log_w = prior + log_g - log_total
+        else:  # every particle impossible: uniform weights (log-likelihood -inf)
+            log_w = np.full(n, -np.log(n))
         if self.ess < self.ess_threshold * n:
             anc = self._scheme(w, n, rng=self.rng)
             new = new[anc]
