@@ -26,16 +26,18 @@ pair = ["efficient", "friendly"]  # behaviours shown side by side on the same ma
 # Notebook 06 left, in `data_dir/table2/`: `runs.csv`, `tracks.parquet` (trajectory and signals
 # of every navigation), `decisions.parquet` (every decision) and `recordings/<behaviour>/`:
 #
-# - `<run_id>.rrd`: the simulator's recording (map, robot, scan, people, parameters, signals)
-#   with the decision timelines (`decision/utility`, `decision/confidence`, `decision/class`,
-#   `decision/p_fail`, the chosen parameters);
-# - `<run_id>-decisions.rrd`: every candidate's expected utility, confidence and projected
-#   failure probability at every decision, as bar charts over the 432 candidates, and the rule
-#   that chose, on the `sim_time` timeline.
+# `<run_id>.rrd`, the simulator's recording (map, robot, scan, people, parameters, signals on the
+# `sim_time` timeline) with, for the DDN behaviours, the decisions on the same timeline:
 #
-# Open them with the viewer shipped in the environment (it needs a display):
+# - `decision/candidates/utility`, `.../confidence`, `.../p_fail`: bar charts over the 432
+#   candidates (every combination of parameter levels) at every decision;
+# - `decision/chosen/*`, `decision/params/*`: the chosen candidate's utility, confidence, class,
+#   projected failure probability and parameter values;
+# - `decision/log`: one line per decision with the rule that chose.
 #
-#     .venv/bin/rerun data/table2/recordings/efficient/<run_id>.rrd data/table2/recordings/efficient/<run_id>-decisions.rrd
+# Open one with the viewer shipped in the environment (it needs a display):
+#
+#     .venv/bin/rerun data/table2/recordings/efficient/<run_id>.rrd
 #
 # or headless in a browser: `.venv/bin/rerun --web-viewer --bind 127.0.0.1 FILE.rrd`.
 # The two runs shown below are also copied into `reports/runs/`.
@@ -114,7 +116,7 @@ if chosen is not None:
 # ## Reading a recording back
 
 # %%
-decision_files = [p for p in recordings if p.name.endswith("-decisions.rrd")]
+decision_files = [p for p in recordings if p.parent.name in pair]
 if decision_files:
     from rerun.chunk import RrdReader
 
@@ -123,7 +125,7 @@ if decision_files:
     n_chunks = sum(1 for _ in reader.store().stream())
     print(f"{decision_files[0].name}: recording {entry.recording_id!r} of {entry.application_id!r}, "
           f"{n_chunks} chunks")
-    metrics["decision_recording_chunks"] = int(n_chunks)
+    metrics["recording_chunks"] = int(n_chunks)
 
 # %%
 write_metrics("07-replay", metrics, reports_dir)

@@ -56,6 +56,7 @@ def test_runner_outputs_and_n_jobs_determinism(navigation_setup, tmp_path):
         assert (tmp_path / "a" / name).is_file()
     assert (r1.loc[r1.behavior == "efficient", "n_decisions"] >= 1).all()
     assert (r1.loc[r1.behavior == "random", "n_decisions"] == 0).all()
-    assert list((tmp_path / "a" / "recordings" / "efficient").glob("*-decisions.rrd"))
+    recs = list((tmp_path / "a" / "recordings" / "efficient").glob("*.rrd"))
+    assert len(recs) == 2 and all(p.stat().st_size > 0 for p in recs)
     with pytest.raises(ParameterError, match="need --model"):
         run_behaviors(folder, runs=1, seed=0, behaviors="efficient", progress=False)
