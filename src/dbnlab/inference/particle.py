@@ -174,6 +174,8 @@ class Step:
 
 @dataclasses.dataclass(frozen=True)
 class Plan:
+    """The steps of a slice in topological order and the distinct signatures they use."""
+
     steps: tuple[Step, ...]
     sigs: tuple[Signature, ...]
 
