@@ -195,20 +195,22 @@ class Discretiser:
         """State indices ``(N,)`` int64 of ``values``, -1 where missing."""
         if self.kind == "categorical":
             s = pd.Series(values)
-            obj = s.astype(object).where(s.notna(), None).to_numpy()
+            if isinstance(s.dtype, pd.CategoricalDtype) and tuple(map(str, s.cat.categories)) == self.states:
+                return s.cat.codes.to_numpy(dtype=np.int64)
+            codes, uniques = pd.factorize(s.astype(object).where(s.notna(), None), use_na_sentinel=True)
             lookup = {st: i for i, st in enumerate(self.states)}
-            out = np.full(len(obj), -1, dtype=np.int64)
-            for i, val in enumerate(obj):
-                if val is None:
-                    continue
+            table = np.empty(len(uniques) + 1, dtype=np.int64)
+            table[-1] = -1
+            for k, val in enumerate(uniques):
                 code = lookup.get(str(val))
                 if code is None:
+                    i = int(np.flatnonzero(codes == k)[0])
                     raise DataError(
                         f"variable {self.name!r}: value {val!r} at position {i} is not a state "
                         f"(states {list(self.states)})"
                     )
-                out[i] = code
-            return out
+                table[k] = code
+            return table[codes]
         x = np.asarray(pd.to_numeric(pd.Series(values), errors="coerce"), dtype=float)
         out = np.searchsorted(self.boundaries, x, side="right").astype(np.int64)
         return np.where(np.isfinite(x), out, -1)
@@ -328,12 +330,12 @@ class Discretisers(Mapping[str, Discretiser]):
         missing = [v for v in self._d if v not in features.columns]
         if missing:
             raise DataError(f"features lack column(s) {missing}")
-        out = pd.DataFrame(index=features.index)
+        cols: dict[str, Any] = {}
         if "run" in features.columns:
-            out["run"] = features["run"].astype(str).to_numpy()
+            cols["run"] = features["run"].astype(str).to_numpy()
         for name, d in self._d.items():
-            out[name] = d.transform(features[name].to_numpy() if d.kind != "categorical" else features[name])
-        return out
+            cols[name] = d.transform(features[name].to_numpy() if d.kind != "categorical" else features[name])
+        return pd.DataFrame(cols, index=features.index)
 
     def to_dict(self) -> dict[str, Any]:
         return {

@@ -147,10 +147,14 @@ def check_raw(raw: pd.DataFrame, where: str = "raw log") -> list[str]:
     if scans != expected:
         bad = next(a for a, b in zip(scans, expected) if a != b)
         raise DataError(f"{where}: scan columns not contiguous from range_000: found {bad!r}")
+    dtypes = raw.dtypes
+    verdict: dict[object, bool] = {}
     for col in (*RAW_NUMERIC, *scans):
-        s = raw[col]
-        if not pd.api.types.is_numeric_dtype(s.dtype) or pd.api.types.is_bool_dtype(s.dtype):
-            raise DataError(f"{where}: column {col!r} must be numeric, has dtype {s.dtype}")
+        dt = dtypes[col]
+        if dt not in verdict:
+            verdict[dt] = pd.api.types.is_numeric_dtype(dt) and not pd.api.types.is_bool_dtype(dt)
+        if not verdict[dt]:
+            raise DataError(f"{where}: column {col!r} must be numeric, has dtype {dt}")
     for col, allowed in RAW_CATEGORICAL.items():
         s = raw[col]
         if pd.api.types.is_numeric_dtype(s.dtype) and not s.isna().all():
@@ -414,15 +418,14 @@ def tick_features(raw: pd.DataFrame, *, where: str = "raw log") -> pd.DataFrame:
     da = raw["scan_angle_increment"].to_numpy(dtype=float)
     angles = a0[:, None] + da[:, None] * np.arange(n_beams)[None, :]
     scan = scan_tick_features(ranges, angles, raw["scan_range_max"].to_numpy(dtype=float))
-    out = pd.DataFrame({"run": raw["run_id"].astype(str).to_numpy(), "t": raw["t"].to_numpy(dtype=float)})
+    cols: dict[str, object] = {"run": raw["run_id"].astype(str).to_numpy(), "t": raw["t"].to_numpy(dtype=float)}
     for col in ("v", "w", "path_remaining_m", "nd_valleys", *PARAMETER_COLUMNS):
-        out[col] = raw[col].to_numpy(dtype=float, na_value=np.nan)
-    for name, arr in scan.items():
-        out[name] = arr
+        cols[col] = raw[col].to_numpy(dtype=float, na_value=np.nan)
+    cols.update(scan)
     for col, allowed in RAW_CATEGORICAL.items():
         vals = raw[col].astype(object).where(raw[col].notna(), None).to_numpy()
-        out[col] = pd.Categorical(vals, categories=list(allowed))
-    return out
+        cols[col] = pd.Categorical(vals, categories=list(allowed))
+    return pd.DataFrame(cols)
 
 
 def window_features(ticks: pd.DataFrame, *, window: int = WINDOW) -> pd.DataFrame:
@@ -463,10 +466,9 @@ def window_features(ticks: pd.DataFrame, *, window: int = WINDOW) -> pd.DataFram
     cats = np.asarray(strat.cat.categories, dtype=object)
     f["strategy"] = pd.Categorical.from_codes(smode, categories=list(cats))
     f["adequacy"] = ticks["adequacy"].to_numpy()
-    out = pd.DataFrame({c: f[c] for c in V.FEATURE_COLUMNS}, index=ticks.index)
     for c in ("mission_status", "strategy", "adequacy"):
-        out[c] = pd.Categorical(out[c], categories=list(V.BY_NAME[c].states))
-    return out
+        f[c] = pd.Categorical(np.asarray(f[c], dtype=object), categories=list(V.BY_NAME[c].states))
+    return pd.DataFrame({c: f[c] for c in V.FEATURE_COLUMNS}, index=ticks.index)
 
 
 def compute_features(raw: pd.DataFrame, *, window: int = WINDOW, where: str = "raw log") -> pd.DataFrame:
