@@ -30,8 +30,9 @@ ZONE_KINDS = ("room", "corridor", "clutter", "crowd")
 DOOR_WIDTH_M = (1.0, 1.6)
 CLUTTER_SPACING_M = 1.5
 """Grid spacing of clutter furniture (m)."""
-INATTENTIVE_SHARE = 0.1
-"""Share of crowd walkers who ignore the robot."""
+INATTENTIVE_SHARE = 0.25
+"""Share of crowd walkers who are distracted: they notice the robot late."""
+DISTRACTED_NOTICE_M = 0.7
 MIN_GAP_M = 0.72
 """Smallest gap between two pieces of furniture or furniture and a wall (m): narrower gaps,
 passable for ND with a small size growing but not for the planner, would be traps."""
@@ -234,8 +235,8 @@ def _layout(kinds: list[str], *, rng: np.random.Generator, name: str, people_sca
                 person = {"waypoints": [[_r(p[0]), _r(p[1])] for p in pts], "speed": _r(rng.uniform(0.5, 1.3)),
                           "radius": _r(rng.uniform(0.22, 0.3)), "loop": True, "pause_s": _r(rng.uniform(0, 3))}
                 if rng.random() < INATTENTIVE_SHARE:
-                    person["attentive"] = False  # a distracted visitor, walking slowly
-                    person["speed"] = _r(rng.uniform(0.4, 0.6))
+                    person["notice_m"] = DISTRACTED_NOTICE_M  # a distracted visitor
+                    person["speed"] = _r(rng.uniform(0.4, 0.7))
                 people.append(person)
     people = [p for p in people if far_from(np.array(p["waypoints"][0]), [start[:2]], 2.5)]
     zones = [{"type": k, "box": [_r(a), _r(b), _r(c), _r(d)]} for k, a, b, c, d in boxes_z]

@@ -13,26 +13,31 @@ and returns the speed references, the situation and the number of valleys:
    candidate when one of its gaps rises into it, and passable when its opening is at least 2R:
    the distance from the near point of each rising gap to the nearest obstacle point on the
    region's side of it (the other jamb of a door, the wall beside a person). ``n_valleys`` counts
-   the valleys: maximal runs of adjacent passable regions.
+   the valleys: maximal runs of adjacent passable regions. The edge of unknown space is no
+   gap into a region.
 3. **Choice** of the passable region nearest to the goal direction, with commitment: the region
    chosen at the previous step is kept unless another is better by more than
    :data:`SWITCH_MARGIN_RAD` (without this ND flip-flops between left and right while turning).
-4. **Situation**: low safety when a return within the security distance lies within
-   :data:`SECURITY_CONE_RAD` of the direction of motion (door jambs beside the robot do not
-   count); LS1 with such returns on one side, LS2 on both; otherwise high safety: HSGR (goal in
-   the region and in sight), HSWR (wide region: pass its edge at a clearance R + ds), HSNR
-   (narrow region: aim at its middle). STOP when no passable region exists.
+4. **Situation**: HSGR when the goal itself is in free sight (a disc of radius R reaches it in
+   a straight line); else high safety in the chosen region: HSWR (wide region, more than
+   :data:`WIDE_REGION_RAD`: pass its edge nearer the goal at a clearance R + ds) or HSNR
+   (narrow region: aim at its middle). Low safety overrides when a return within the security
+   distance lies within :data:`SECURITY_CONE_RAD` of that direction (door jambs beside the robot
+   do not count): LS1 with such returns on one side (deflect away), LS2 on both (balance the
+   two deflections). STOP (v = 0, turning towards the goal) when no passable region exists.
 5. **Motion generator**: ω = clip(K_ω·err, ±max_w), v = max_v · c · cos(err)^k for |err| < 90°
-   (else 0), k the linearity factor, c = min(1, clearance / ds) the security scaling in low
-   safety, the clearance (less :data:`STOP_MARGIN_M`) measured along the path the body sweeps in the chosen direction, so
-   that door jambs beside the robot do not stop it.
+   (else 0), k the linearity factor. c = min(1, (clearance − :data:`STOP_MARGIN_M`) / ds), the
+   clearance measured along the path the body sweeps (along the heading, and in low safety
+   along the chosen direction too), and in low safety also ≤ (nearest return within
+   :data:`SPEED_CONE_RAD` of the heading) / ds, but not below :data:`CREEP` while the path is
+   free (door jambs beside the robot slow it, never stop it).
 
-When the low-safety direction is blocked for the body itself (free path shorter than
-:data:`ESCAPE_CLEARANCE_M`), the nearest direction with a free path is taken instead, so the
-robot never parks against an obstacle. The low-safety deflection stays within :data:`CLAMP_MARGIN_RAD` of the chosen region (a door
-jamb cannot push the robot into the wall beside the door). HSGR requires that a disc of
-radius R can reach the goal in a straight line. The LS1 deflection keeps its sign for an obstacle almost dead ahead (within
-:data:`DEAD_AHEAD_RAD`), so noise cannot make it swing from side to side.
+Fixes that keep it from deadlocking: commitment to the chosen region (above); the LS1
+deflection keeps its sign for an obstacle almost dead ahead (within :data:`DEAD_AHEAD_RAD`);
+the low-safety deflection stays within :data:`CLAMP_MARGIN_RAD` of the chosen region (a jamb
+cannot push the robot into the wall beside the door); and when the low-safety direction is
+blocked for the body itself (free path shorter than :data:`ESCAPE_CLEARANCE_M`) the nearest
+direction with a free path is taken instead, so the robot never parks against an obstacle.
 """
 
 from __future__ import annotations
@@ -50,7 +55,10 @@ SECTOR_CENTRES = -math.pi + (np.arange(N_SECTORS) + 0.5) * SECTOR_RAD
 COS_S = np.cos(SECTOR_CENTRES)
 SIN_S = np.sin(SECTOR_CENTRES)
 _HALF = np.arange(1, N_SECTORS // 2 + 1)
-WIDE_REGION_RAD = math.pi / 2
+WIDE_REGION_RAD = math.radians(60)
+GOAL_REGION_RAD = math.radians(45)
+"""With the goal in sight, low-safety deflections stay within this of its direction (plus the
+clamp margin)."""
 """A region wider than this is "wide" (HSWR), else "narrow" (HSNR)."""
 SWITCH_MARGIN_RAD = 0.6
 SECURITY_CONE_RAD = math.radians(80)
@@ -100,7 +108,8 @@ def profile(
     ranges: np.ndarray, angles: np.ndarray, range_max: float, memory: np.ndarray | None = None,
     unknown_m: float = PROFILE_MAX_M,
 ) -> tuple[np.ndarray, np.ndarray]:
-    """Sector profile ``(N_SECTORS,)`` and the mask of sectors seen by the laser.
+    """Sector profile ``(N_SECTORS,)`` and the mask of known sectors (seen by the laser or
+    holding a local-map point).
 
     ``ranges (B,)`` metres, ``angles (B,)`` robot frame. Returns at ``range_max`` are "free"
     (distance ``PROFILE_MAX_M``). Sectors outside the field of view take the nearest of the
@@ -114,11 +123,14 @@ def profile(
     r = np.where(ranges >= range_max - 1e-3, PROFILE_MAX_M, ranges)
     np.minimum.at(d, k, r)
     d[~seen] = unknown_m
+    known = seen.copy()
     if memory is not None and len(memory):
         km = np.clip(((np.arctan2(memory[:, 1], memory[:, 0]) + math.pi) / SECTOR_RAD).astype(int), 0, N_SECTORS - 1)
         keep = ~seen[km]
+        d[km[keep]] = PROFILE_MAX_M
         np.minimum.at(d, km[keep], np.hypot(memory[keep, 0], memory[keep, 1]))
-    return d, seen
+        known[km[keep]] = True
+    return d, known
 
 
 def _in_span(a: float, a0: float, span: float) -> bool:
@@ -145,7 +157,7 @@ def nd_step(
     sg = params["size_growing"]
     ds = params["security_distance"]
     R = ROBOT_RADIUS_M + sg
-    d, _ = profile(ranges, angles, range_max, memory, R + UNKNOWN_MARGIN_M)
+    d, known = profile(ranges, angles, range_max, memory, R + UNKNOWN_MARGIN_M)
     theta_g = math.atan2(goal[1], goal[0])
     dist_g = math.hypot(goal[0], goal[1])
 
@@ -157,7 +169,7 @@ def nd_step(
     gaps = np.flatnonzero(jump)
     regions = []  # (a0, span, e0, e1, passable, s_first, s_last)
     if len(gaps) == 0:
-        if d.min() > R:
+        if d.max() >= PROFILE_MAX_M - 1e-6:  # open all round (else enclosed: no passage)
             regions.append((-math.pi, 2 * math.pi, np.inf, np.inf, True, 0, N_SECTORS, 0))
     else:
         ng = len(gaps)
@@ -171,8 +183,9 @@ def nd_step(
             span = n_sec * SECTOR_RAD
             d_in0, d_out0 = d[s_first], d[g0]
             d_in1, d_out1 = d[s_last], d[(g1 + 1) % N_SECTORS]
-            rising0 = d_in0 > d_out0
-            rising1 = d_in1 > d_out1
+            # a gap rises into the region from a known obstacle (not from unknown space)
+            rising0 = d_in0 > d_out0 and known[g0]
+            rising1 = d_in1 > d_out1 and known[(g1 + 1) % N_SECTORS]
             if not (rising0 or rising1):
                 continue
             e0 = min(d_in0, d_out0)
@@ -195,40 +208,40 @@ def nd_step(
     ng = max(len(gaps), 1)
     n_valleys = sum(1 for j in ids if (j - 1) % ng not in ids) if len(ids) < ng else 1
 
-    if not passable:
-        state.region_dir_world = None
-        return NDOutput(0.0, 0.0, "STOP", 0, 0.0)
-
-    # --- choose the region nearest to the goal direction, with commitment
-    def cost(r) -> float:
-        a0, span = r[0], r[1]
-        if _in_span(theta_g, a0, span):
-            return 0.0
-        return min(abs(float(wrap(theta_g - a0))), abs(float(wrap(theta_g - (a0 + span)))))
-
-    costs = [cost(r) for r in passable]
-    best = int(np.argmin(costs))
-    if state.region_dir_world is not None:
-        prev = float(wrap(state.region_dir_world - heading))
-        for i, r in enumerate(passable):
-            if _in_span(prev, r[0] - SECTOR_RAD, r[1] + 2 * SECTOR_RAD):
-                if costs[i] <= costs[best] + SWITCH_MARGIN_RAD:
-                    best = i
-                break
-    a0, span, e0, e1, _, s_first, n_sec, _ = passable[best]
-    a1 = a0 + span
-
-    # --- high-safety direction within the chosen region
-    goal_in = _in_span(theta_g, a0, span)
+    # --- the goal itself in free sight: go straight to it (whatever the valleys)
     gs = int((theta_g + math.pi) / SECTOR_RAD) % N_SECTORS
     real = ranges < range_max - 1e-3
-    goal_visible = goal_in and d[gs] >= dist_g - 0.05 and (
+    goal_visible = d[gs] >= dist_g - 0.05 and (
         _path_clearance(ranges[real], angles[real], theta_g, R) >= dist_g - 0.05
     )
     if goal_visible:
         situation, theta_sol = "HSGR", theta_g
+        a0, span = theta_g - GOAL_REGION_RAD, 2 * GOAL_REGION_RAD
+        state.region_dir_world = None
+    elif not passable:
+        # no passage: stand, turning towards the goal (a goal behind comes into view)
+        state.region_dir_world = None
+        w = float(np.clip(K_W * theta_g, -params["max_w"], params["max_w"]))
+        return NDOutput(0.0, w, "STOP", 0, theta_g)
     else:
-        # the region's edge nearer the goal direction
+        # --- choose the region nearest to the goal direction, with commitment
+        def cost(r) -> float:
+            if _in_span(theta_g, r[0], r[1]):
+                return 0.0
+            return min(abs(float(wrap(theta_g - r[0]))), abs(float(wrap(theta_g - (r[0] + r[1])))))
+
+        costs = [cost(r) for r in passable]
+        best = int(np.argmin(costs))
+        if state.region_dir_world is not None:
+            prev = float(wrap(state.region_dir_world - heading))
+            for i, r in enumerate(passable):
+                if _in_span(prev, r[0] - SECTOR_RAD, r[1] + 2 * SECTOR_RAD):
+                    if costs[i] <= costs[best] + SWITCH_MARGIN_RAD:
+                        best = i
+                    break
+        a0, span, e0, e1, _, s_first, n_sec, _ = passable[best]
+        a1 = a0 + span
+        # --- high-safety direction within the chosen region: past the edge nearer the goal
         if abs(float(wrap(theta_g - a0))) <= abs(float(wrap(theta_g - a1))):
             a_disc, e_disc, s_in = a0, e0, 1.0
         else:
@@ -240,8 +253,9 @@ def nd_step(
         else:
             situation = "HSNR"
             theta_sol = a0 + span / 2
+        state.region_dir_world = float(wrap(theta_sol + heading))
     theta_sol = float(wrap(theta_sol))
-    state.region_dir_world = float(wrap(theta_sol + heading))
+    a1 = a0 + span
 
     # --- security analysis around the direction of motion (real returns only)
     surf = ranges[real] - R

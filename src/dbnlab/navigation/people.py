@@ -2,7 +2,7 @@
 
 Each person walks its waypoints at its preferred speed (relaxation time :data:`TAU_S`), pauses
 ``pause_s`` at each waypoint, and is pushed away from other people, walls, obstacles and (when
-attentive) the robot by exponential repulsions. A person with one waypoint stands near it.
+attentive) the robot (when attentive, and only once within its ``notice_m``) by exponential repulsions. A person with one waypoint stands near it.
 Small random forces give the jitter of real walkers.
 """
 
@@ -39,6 +39,7 @@ class Crowd:
     step: np.ndarray
     pause: np.ndarray
     attentive: np.ndarray
+    notice: np.ndarray
 
     @classmethod
     def from_world(cls, world: World, *, rng: np.random.Generator) -> Crowd:
@@ -53,6 +54,7 @@ class Crowd:
             radius=np.array([s.radius for s in specs], dtype=float), speed=speed, target=target,
             step=np.ones(P, dtype=int), pause=np.zeros(P),
             attentive=np.array([s.attentive for s in specs], dtype=bool),
+            notice=np.array([s.notice_m for s in specs], dtype=float),
         )
 
     def __len__(self) -> int:
@@ -134,7 +136,8 @@ class Crowd:
         towards = np.clip(-(heading * n).sum(1), 0.0, 1.0)
         right = np.column_stack([heading[:, 1], -heading[:, 0]])
         push = mag[:, None] * n + SIDESTEP * (mag * towards)[:, None] * right
-        force += np.where(self.attentive[:, None], push, 0.0)
+        aware = self.attentive & (dr - self.radius - robot_radius < self.notice)
+        force += np.where(aware[:, None], push, 0.0)
         force += JITTER * rng.standard_normal((P, 2))
         vel = self.vel + dt * force
         sp = np.linalg.norm(vel, axis=1)

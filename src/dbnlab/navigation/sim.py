@@ -139,6 +139,7 @@ def simulate_run(
     static_circ = world.circles
     angles = LASER.angles
     log_rows = getattr(schedule, "log_rows", None)
+    empty_view: pd.DataFrame | None = None
     memory: list[np.ndarray] = []  # odometry-frame points of earlier scans
     cos_a, sin_a = np.cos(angles), np.sin(angles)
 
@@ -167,7 +168,9 @@ def simulate_run(
         log_tick = k % LOG_EVERY == 0
         if ended is None and k % SCHEDULE_EVERY == 0:
             if log_rows == 0:
-                view = log.frame(last=0)
+                if empty_view is None:
+                    empty_view = log.frame(last=0)
+                view = empty_view
             else:
                 view = log.frame(last=log_rows)
             new = snap(schedule(view, t), where=f"schedule at t={t:.1f} s")
@@ -325,8 +328,8 @@ def simulate_run(
             v_ref = w_ref = 0.0
             v = w = 0.0
         crowd.update(DT_S, static_segs, static_circ, pose[:2], np.array([v * math.cos(pose[2]), v * math.sin(pose[2])]), ROBOT_RADIUS_M, rng=r_people)
-        v += float(np.clip(v_ref - v, -A_V * DT_S, A_V * DT_S))
-        w += float(np.clip(w_ref - w, -A_W * DT_S, A_W * DT_S))
+        v += min(max(v_ref - v, -A_V * DT_S), A_V * DT_S)
+        w += min(max(w_ref - w, -A_W * DT_S), A_W * DT_S)
         th_mid = pose[2] + 0.5 * w * DT_S
         dx, dy = v * DT_S * math.cos(th_mid), v * DT_S * math.sin(th_mid)
         pose[0] += dx

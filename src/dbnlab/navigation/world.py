@@ -18,8 +18,9 @@ A map file (units metres and radians)::
 
 ``obstacles``, ``people`` and ``zones`` are optional. A person may also carry ``"pause_s"``
 (seconds it stands at each waypoint, default 0), ``"attentive"`` (default true: it avoids the
-robot; false: it walks its path as if the robot were not there) and ``"loop"`` (default true;
-false walks back and forth). A person with one waypoint stands. Zone types: ``room``,
+robot; false: it walks its path as if the robot were not there), ``"notice_m"`` (default 3:
+it reacts to the robot only within this surface distance; a distracted visitor notices late)
+and ``"loop"`` (default true; false walks back and forth). A person with one waypoint stands. Zone types: ``room``,
 ``corridor``, ``clutter``, ``crowd``, ``door``; zones are for analysis and the zone oracle only.
 
 :func:`load_map` validates everything before a run: JSON syntax, format, keys and types, finite
@@ -62,7 +63,7 @@ LINE_OF_SIGHT_CLEARANCE_M = ROBOT_RADIUS_M + 0.04
 
 _REQUIRED = ("format", "name", "bounds", "walls", "start", "goal", "time_limit_s")
 _OPTIONAL = ("obstacles", "people", "zones", "description")
-_PERSON_KEYS = {"waypoints", "speed", "radius", "loop", "pause_s", "attentive"}
+_PERSON_KEYS = {"waypoints", "speed", "radius", "loop", "pause_s", "attentive", "notice_m"}
 
 
 @dataclass(frozen=True)
@@ -75,6 +76,7 @@ class PersonSpec:
     loop: bool = True
     pause_s: float = 0.0
     attentive: bool = True
+    notice_m: float = 3.0
 
 
 @dataclass(frozen=True)
@@ -292,13 +294,16 @@ def parse_map(data: Any, *, where: str = "map") -> World:
             raise _err(where, f"{key}.radius {radius} must be in (0, 1] m")
         if pause < 0:
             raise _err(where, f"{key}.pause_s {pause} must be >= 0")
+        notice = _num(p.get("notice_m", 3.0), where, f"{key}.notice_m")
+        if notice < 0:
+            raise _err(where, f"{key}.notice_m {notice} must be >= 0")
         for k in ("loop", "attentive"):
             if k in p and not isinstance(p[k], bool):
                 raise _err(where, f"{key}.{k} must be true or false")
         people.append(
             PersonSpec(
                 np.asarray(wp, dtype=float), speed, radius, bool(p.get("loop", True)), pause,
-                bool(p.get("attentive", True)),
+                bool(p.get("attentive", True)), notice,
             )
         )
 

@@ -1,0 +1,69 @@
+"""Vectorised ray casting against a scalar reference."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from dbnlab.navigation.laser import LaserSpec, cast_rays, scan
+
+
+def _ray_reference(ox, oy, a, segments, circles, rmax):
+    """One ray, one object at a time, plain floats."""
+    dx, dy = math.cos(a), math.sin(a)
+    best = rmax
+    for x0, y0, x1, y1 in segments:
+        ex, ey = x1 - x0, y1 - y0
+        den = dx * ey - dy * ex
+        if abs(den) < 1e-12:
+            continue
+        t = ((x0 - ox) * ey - (y0 - oy) * ex) / den
+        u = ((x0 - ox) * dy - (y0 - oy) * dx) / den
+        if t >= 0 and 0 <= u <= 1:
+            best = min(best, t)
+    for cx, cy, r in circles:
+        fx, fy = ox - cx, oy - cy
+        c = fx * fx + fy * fy - r * r
+        if c < 0:
+            return 0.0
+        b = dx * fx + dy * fy
+        disc = b * b - c
+        if disc < 0:
+            continue
+        t = -b - math.sqrt(disc)
+        if t >= 0:
+            best = min(best, t)
+    return best
+
+
+def test_cast_rays_matches_scalar_reference():
+    rng = np.random.default_rng(0)
+    for _ in range(20):
+        segments = rng.uniform(-6, 6, size=(int(rng.integers(0, 12)), 4))
+        circles = np.column_stack([rng.uniform(-6, 6, size=(6, 2)), rng.uniform(0.1, 0.8, 6)])
+        origin = rng.uniform(-1, 1, 2)
+        angles = rng.uniform(-np.pi, np.pi, 90)
+        got = cast_rays(origin, angles, segments, circles, 8.0)
+        ref = [_ray_reference(origin[0], origin[1], a, segments, circles, 8.0) for a in angles]
+        np.testing.assert_allclose(got, ref, atol=1e-9)
+
+
+def test_cast_rays_known_geometry():
+    # a wall at x = 2 and a circle of radius 0.5 at (0, 3)
+    segs = np.array([[2.0, -5.0, 2.0, 5.0]])
+    circ = np.array([[0.0, 3.0, 0.5]])
+    r = cast_rays(np.zeros(2), np.array([0.0, np.pi / 2, np.pi, np.pi / 4]), segs, circ, 8.0)
+    np.testing.assert_allclose(r, [2.0, 2.5, 8.0, 2 * math.sqrt(2)], atol=1e-12)
+
+
+def test_scan_noise_dropouts_and_dtype():
+    spec = LaserSpec()
+    segs = np.array([[2.0, -50.0, 2.0, 50.0]])
+    r = scan(np.zeros(3), spec, segs, np.zeros((0, 3)), rng=np.random.default_rng(1))
+    assert r.dtype == np.float32 and r.shape == (181,)
+    assert np.all((r >= 0) & (r <= spec.range_max))
+    front = np.abs(spec.angles) < 0.3
+    ok = r[front] < spec.range_max
+    err = r[front][ok] - 2.0 / np.cos(spec.angles[front][ok])
+    assert abs(err.mean()) < 0.01 and 0.005 < err.std() < 0.03
