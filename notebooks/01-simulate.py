@@ -79,7 +79,6 @@ causes = runs.loc[runs["status"] == "fail", "fail_cause"].value_counts().rename_
 causes = causes.reset_index(name="runs")
 write_table(by_map, "01_runs_by_map", reports_dir)
 write_table(causes, "01_fail_causes", reports_dir)
-display_cols = ["map", "run_id", "status", "fail_cause", "duration_s", "n_rows", "n_param_changes"]
 print(by_map.to_string(index=False))
 print(causes.to_string(index=False))
 
@@ -100,6 +99,9 @@ if sweep_files:
     print(sweep.head(10).to_string(index=False))
 else:
     print("no committed sweep table (docs/sweep*.csv)")
+sweep_doc = maps_root.parents[1] / "docs" / "sweep.md"
+if sweep_doc.exists():
+    print("\n".join(sweep_doc.read_text(encoding="utf-8").splitlines()[:40]))
 
 # %%
 write_metrics("01-simulate", {
