@@ -397,11 +397,22 @@ def _step_blocks(lay: Layout, pot: Potentials) -> list[tuple[int, int]]:
     return blocks
 
 
-def _steps(lay: Layout, pot: Potentials, *, reverse: bool = False):
-    """Yield ``(s, a, b, P)`` for every transition step ``s``: transition rows ``a:b`` and their
-    scaled pair potentials (``(n, K, K)``, one shared ``(K, K)`` matrix, or None)."""
+def _single_tail(lay: Layout, pot: Potentials) -> int:
+    """First step from which one run is left (handled by a scalar loop), ``L`` if none or when
+    pair potentials are built by blocks."""
+    if pot.pair and pot.P_u is None:
+        return lay.L
+    many = np.flatnonzero(lay.n_step > 1)
+    return max(1, int(many[-1]) + 1 if many.size else 1)
+
+
+def _steps(lay: Layout, pot: Potentials, *, reverse: bool = False, stop: int | None = None):
+    """Yield ``(s, a, b, P)`` for every transition step ``1 <= s < stop``: transition rows
+    ``a:b`` and their scaled pair potentials (``(n, K, K)``, one shared ``(K, K)`` matrix, or
+    None)."""
     R = lay.R
-    blocks = _step_blocks(lay, pot)
+    stop = lay.L if stop is None else stop
+    blocks = [(s0_, min(s1_, stop)) for s0_, s1_ in _step_blocks(lay, pot) if s0_ < stop]
     for s0_, s1_ in reversed(blocks) if reverse else blocks:
         lo, hi = lay.off[s0_] - R, lay.off[s1_] - R
         blk = None
@@ -475,7 +486,8 @@ def forward(lay: Layout, pot: Potentials) -> Forward:
     norm[:R] = a0.sum(axis=1)
     with np.errstate(divide="ignore", invalid="ignore"):
         alpha[:R] = a0 / norm[:R, None]
-        for s, a, b, P in _steps(lay, pot):
+        tail = _single_tail(lay, pot)
+        for s, a, b, P in _steps(lay, pot, stop=tail):
             prev = alpha[lay.off[s - 1] : lay.off[s - 1] + (b - a)]
             if pot.Bp is not None:
                 prev = prev * pot.Bp[a:b]
@@ -483,6 +495,17 @@ def forward(lay: Layout, pot: Potentials) -> Forward:
             z = new.sum(axis=1)
             norm[R + a : R + b] = z
             alpha[R + a : R + b] = new / z[:, None]
+        if tail < lay.L:  # one run left: 1-D loop, same arithmetic
+            B, Bp, cfg, Pu = pot.B, pot.Bp, lay.cfg, pot.P_u
+            prev = alpha[lay.off[tail - 1]]
+            for i in range(int(lay.off[tail]), T):
+                a = i - R
+                v = prev if Bp is None else prev * Bp[a]
+                v = (v @ Pu[cfg[a]] if Pu is not None else np.full(lay.K, v.sum())) * B[i]
+                z = v.sum()
+                norm[i] = z
+                prev = v / z
+                alpha[i] = prev
         log_norm = pot.shift + np.log(norm)
     ll_runs = np.bincount(lay.run_pos, weights=log_norm, minlength=R)
     return Forward(alpha, log_norm, norm, ll_runs)
@@ -492,7 +515,19 @@ def backward(lay: Layout, pot: Potentials, fw: Forward) -> np.ndarray:
     """Scaled backward messages ``beta (T, K)`` (time-major), so that alpha * beta = smoothed."""
     R = lay.R
     beta = np.ones((lay.T, lay.K))
-    for s, a, b, P in _steps(lay, pot, reverse=True):
+    tail = _single_tail(lay, pot)
+    if tail < lay.L:  # one run left: 1-D loop, same arithmetic
+        B, Bp, cfg, Pu, norm = pot.B, pot.Bp, lay.cfg, pot.P_u, fw.norm
+        nxt = beta[lay.T - 1]
+        for i in range(lay.T - 1, int(lay.off[tail]) - 1, -1):
+            a = i - R
+            v = nxt * B[i]
+            v = Pu[cfg[a]] @ v if Pu is not None else np.full(lay.K, v.sum())
+            if Bp is not None:
+                v = v * Bp[a]
+            nxt = v / norm[i]
+            beta[i - 1 if i > lay.off[tail] else lay.off[tail - 1]] = nxt
+    for s, a, b, P in _steps(lay, pot, reverse=True, stop=tail):
         rows = slice(R + a, R + b)
         back = _propagate_back(beta[rows] * pot.B[rows], P)
         if pot.Bp is not None:
