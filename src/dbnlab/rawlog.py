@@ -293,7 +293,8 @@ def read_runs_table(path: str | os.PathLike) -> pd.DataFrame:
     path = Path(path)
     if not path.exists():
         raise DataError(f"{path}: no runs table")
-    df = pd.read_csv(path, keep_default_na=False, dtype={"fail_cause": str, "map": str, "run_id": str})
+    df = pd.read_csv(path, dtype={"fail_cause": str, "map": str, "run_id": str, "schedule": str})
+    df["fail_cause"] = df["fail_cause"].fillna("")
     validate_runs_table(df, where=str(path))
     return df
 

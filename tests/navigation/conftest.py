@@ -25,6 +25,12 @@ def corridor_doc(**over):
     return doc
 
 
+@pytest.fixture(name="corridor_doc")
+def corridor_doc_fixture():
+    """The builder of corridor map documents (keyword overrides)."""
+    return corridor_doc
+
+
 @pytest.fixture
 def tiny_map(tmp_path):
     path = tmp_path / "maps" / "tiny.json"

@@ -212,7 +212,7 @@ def nd_step(
     gs = int((theta_g + math.pi) / SECTOR_RAD) % N_SECTORS
     real = ranges < range_max - 1e-3
     goal_visible = d[gs] >= dist_g - 0.05 and (
-        _path_clearance(ranges[real], angles[real], theta_g, R) >= dist_g - 0.05
+        path_clearance(ranges[real], angles[real], theta_g, R) >= dist_g - 0.05
     )
     if goal_visible:
         situation, theta_sol = "HSGR", theta_g
@@ -294,7 +294,7 @@ def nd_step(
             theta = a0 - m if lo_d <= hi_d else a1 + m
     theta = float(wrap(theta))
     rr = ranges[real]
-    if close.any() and _path_clearance(rr, ang, theta) < ESCAPE_CLEARANCE_M:
+    if close.any() and path_clearance(rr, ang, theta) < ESCAPE_CLEARANCE_M:
         # the deflected direction is blocked for the body itself: take the nearest direction
         # whose path is free (else the freest), so that LS never parks against an obstacle
         cand = theta + ESCAPE_OFFSETS
@@ -304,7 +304,7 @@ def nd_step(
         theta = float(wrap(cand[i]))
     # speed scaling by the free distance along the path the body sweeps, in the chosen
     # direction (low safety) and along the current heading (always)
-    c_path = min(_path_clearance(rr, ang, 0.0), _path_clearance(rr, ang, theta) if close.any() else np.inf)
+    c_path = min(path_clearance(rr, ang, 0.0), path_clearance(rr, ang, theta) if close.any() else np.inf)
     c = float(np.clip((c_path - STOP_MARGIN_M) / ds, 0.0, 1.0))
     if close.any():
         # and by the nearest return in front (not beside: door jambs), never below a creep
@@ -322,7 +322,7 @@ def nd_step(
     return NDOutput(float(v), w, situation, n_valleys, theta)
 
 
-def _path_clearance(ranges: np.ndarray, angles: np.ndarray, direction: float, radius: float | None = None) -> float:
+def path_clearance(ranges: np.ndarray, angles: np.ndarray, direction: float, radius: float | None = None) -> float:
     """Free distance (m) a disc of ``radius`` (default: the body) can travel along
     ``direction`` (robot frame) before touching a return; inf when nothing is in the way."""
     fwd = ranges * np.cos(angles - direction)

@@ -29,7 +29,7 @@ import pandas as pd
 from dbnlab import rawlog
 from dbnlab.errors import ParameterError
 from dbnlab.navigation.laser import LaserSpec, scan
-from dbnlab.navigation.nd import NDState, nd_step, wrap
+from dbnlab.navigation.nd import NDState, nd_step, path_clearance, wrap
 from dbnlab.navigation.operator import MONITOR, OPERATOR, OperatorModel, judge, time_to_collision
 from dbnlab.navigation.params import PARAMETER_NAMES, ROBOT_RADIUS_M, snap
 from dbnlab.navigation.people import Crowd
@@ -272,8 +272,8 @@ def simulate_run(
                 person_d, ttc, v_tow, near = np.inf, np.inf, 0.0, 0
             obst = _static_clearance(pose[:2], static_segs, static_circ) - ROBOT_RADIUS_M
             obst_all = min(obst, person_d)
-            front = np.abs(angles) < math.radians(30)
-            front_clear = float(last_scan[front].min()) - ROBOT_RADIUS_M
+            # the way ahead: how far the body could drive straight on
+            front_clear = min(path_clearance(last_scan.astype(float), angles, 0.0), LASER.range_max)
             accel = (v - prev_v_tick) / rawlog.TICK_S
             prev_v_tick = v
             stopped_s = stopped_s + rawlog.TICK_S if v < OPERATOR.stopped_v else 0.0

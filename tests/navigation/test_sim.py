@@ -1,0 +1,166 @@
+"""Runs: determinism, the schedule hook, the monitor's failures, logs, recordings, the CLI."""
+
+from __future__ import annotations
+
+import argparse
+import json
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from dbnlab import rawlog
+from dbnlab.navigation import (
+    StaticSchedule,
+    load_map,
+    parse_map,
+    record_run,
+    simulate_many,
+    simulate_run,
+)
+from dbnlab.navigation.cli import simulate_command
+from dbnlab.navigation.operator import OPERATOR, OperatorModel, judge, time_to_collision
+from dbnlab.navigation.params import HAND_TUNED, PARAMETERS
+from dbnlab.navigation.schedules import RandomSchedule
+
+
+def test_same_seed_identical_log(tiny_map):
+    world = load_map(tiny_map)
+    a, sa = simulate_run(world, RandomSchedule(rng=np.random.default_rng(1)), rng=np.random.default_rng(7))
+    b, sb = simulate_run(world, RandomSchedule(rng=np.random.default_rng(1)), rng=np.random.default_rng(7))
+    pd.testing.assert_frame_equal(a, b)
+    assert json.dumps(sa) == json.dumps(sb)
+    c, _ = simulate_run(world, RandomSchedule(rng=np.random.default_rng(1)), rng=np.random.default_rng(8))
+    assert not a[rawlog.scan_column_names(181)].equals(c[rawlog.scan_column_names(181)])
+
+
+def test_hand_tuned_reaches_goal_and_log_follows_schema(tiny_map):
+    log, summary = simulate_run(tiny_map, StaticSchedule(HAND_TUNED), rng=np.random.default_rng(0))
+    rawlog.validate_raw_log(log, "tiny")
+    assert summary["status"] == "end" and summary["fail_cause"] == ""
+    assert log["status"].iloc[0] == "begin" and log["status"].iloc[-1] == "end"
+    assert "goal" in log["event"].iloc[-1]
+    assert log["path_remaining_m"].iloc[0] > log["path_remaining_m"].iloc[-1]
+    assert set(log["truth_zone"]) == {"corridor"}
+    for name, levels in PARAMETERS.items():
+        assert set(log[name]) <= set(levels)
+
+
+class _Recorder:
+    """A decision-layer-like schedule: records its calls, answers off-level values."""
+
+    def __init__(self):
+        self.calls = []
+
+    def __call__(self, log_so_far, t):
+        self.calls.append((t, len(log_so_far), list(log_so_far.columns)))
+        return {"size_growing": 0.01, "security_distance": 0.37, "max_v": 0.5 if t < 3 else 0.88, "max_w": 1.0, "linearity": 1.1}
+
+
+def test_schedule_called_every_second_with_the_log_so_far(tiny_map):
+    sched = _Recorder()
+    log, summary = simulate_run(tiny_map, sched, rng=np.random.default_rng(0))
+    times = [c[0] for c in sched.calls]
+    np.testing.assert_allclose(times, np.arange(len(times)))
+    assert [c[1] for c in sched.calls[:4]] == [0, 3, 5, 8]  # rows at t < 0, 1, 2, 3 s
+    assert set(rawlog.COLUMNS) <= set(sched.calls[1][2])
+    assert set(log["max_v"]) <= {0.45, 0.9}  # snapped to the levels
+    assert set(log["size_growing"]) == {0.0}
+    changed = log.index[log["event"].str.contains("params")]
+    assert len(changed) == 1 and log.loc[changed[0], "t"] == pytest.approx(3.2)
+    assert summary["n_param_changes"] == 1
+
+
+def test_person_walking_into_the_robot_ends_in_fail_button_or_estop(corridor_doc):
+    doc = corridor_doc(
+        obstacles=[],
+        people=[{"waypoints": [[6.5, 1.5], [0.5, 1.5]], "speed": 1.0, "radius": 0.25, "loop": False, "attentive": False}],
+    )
+    for seed in range(3):
+        log, summary = simulate_run(parse_map(doc), StaticSchedule(HAND_TUNED), rng=np.random.default_rng(seed))
+        assert summary["status"] == "fail"
+        assert summary["fail_cause"] in ("fail_button", "estop")
+        assert (log["truth_nearest_person_m"] > 0).all()  # never an overlap
+        assert summary["fail_cause"] in log["event"].iloc[-1].split(";")
+
+
+def test_size_growing_blocks_a_narrow_door_and_times_out(corridor_doc):
+    walls = corridor_doc()["walls"] + [[4, 0, 4, 1.05], [4, 1.95, 4, 3]]  # a 0.9 m door
+    doc = corridor_doc(walls=walls, obstacles=[])
+    big = dict(HAND_TUNED, size_growing=max(PARAMETERS["size_growing"]))
+    log, summary = simulate_run(parse_map(doc), StaticSchedule(big), rng=np.random.default_rng(0))
+    assert summary["fail_cause"] == "timeout"
+    assert (log["nd_situation"] == "STOP").mean() > 0.3
+    assert (log["adequacy"] == "shy").mean() > 0.2
+    _, ok = simulate_run(parse_map(doc), StaticSchedule(dict(HAND_TUNED, size_growing=0.0)), rng=np.random.default_rng(0))
+    assert ok["status"] == "end"
+
+
+def test_simulate_many_is_independent_of_n_jobs(tiny_map, tmp_path):
+    r1, logs1 = simulate_many([tiny_map], 2, "random", seed=3, n_jobs=1, progress=False)
+    r2, _ = simulate_many([tiny_map], 2, "random", seed=3, n_jobs=2, out=tmp_path / "o", progress=False)
+    pd.testing.assert_frame_equal(r1.drop(columns=[]), rawlog.read_runs_table(tmp_path / "o" / "runs.csv"), check_dtype=False)
+    disk, runs = rawlog.read_raw_dir(tmp_path / "o")
+    pd.testing.assert_frame_equal(pd.concat(logs1, ignore_index=True), disk, check_dtype=False)
+    assert list(runs["run_id"]) == ["tiny-000", "tiny-001"]
+
+
+def test_cli_simulate_writes_logs_runs_and_recordings(tiny_map, tmp_path, capsys):
+    out = tmp_path / "out"
+    args = argparse.Namespace(maps=str(tiny_map.parent), runs=1, schedule="hand-tuned", seed=0, out=str(out), n_jobs=1, record=True)
+    assert simulate_command(args) == 0
+    logs, runs = rawlog.read_raw_dir(out)
+    assert runs.loc[0, "status"] == "end" and runs.loc[0, "schedule"] == "hand-tuned"
+    assert (out / "runs" / "tiny-000.rrd").exists()
+    assert "success 100.0 %" in capsys.readouterr().err
+
+
+def test_recording_reads_back_with_extra_timelines(tiny_map, tmp_path):
+    from rerun.chunk import RrdReader
+
+    world = load_map(tiny_map)
+    log, _ = simulate_run(world, StaticSchedule(HAND_TUNED), rng=np.random.default_rng(0), max_time_s=6)
+    extra = {
+        "utility/best": pd.Series(np.linspace(0, 1, len(log)), index=log["t"]),
+        "hidden": pd.Series(["h1"] + [""] * (len(log) - 2) + ["h2"], index=log["t"]),
+    }
+    path = record_run(log, world, tmp_path / "r.rrd", extra=extra)
+    reader = RrdReader(str(path))
+    assert [r.recording_id for r in reader.recordings()] == [str(log["run_id"].iloc[0])]
+    assert reader.blueprints()
+    paths = {str(ch.entity_path) for ch in reader.store().stream()}
+    for p in ("/world/map/walls", "/world/robot", "/world/scan", "/params/max_v", "/signals/v", "/events", "/extra/utility/best", "/extra/hidden"):
+        assert p in paths
+    rows = sum(ch.num_rows for ch in reader.store().stream() if str(ch.entity_path) == "/world/robot")
+    assert rows == len(log)
+
+
+def test_operator_judgement_and_bias():
+    base = dict(accel=0.0, v_towards_person=0.0, ttc=np.inf, front_clear=0.5, obstacle_dist=0.5, stopped_s=0.0, a_max=0.6)
+    assert judge(v=0.3, person_dist=0.3, **base) == "aggressive"  # fast in the intimate zone
+    assert judge(v=0.3, person_dist=2.0, **base) == "good"
+    assert judge(v=0.0, person_dist=3.0, **dict(base, stopped_s=3.0, front_clear=2.0)) == "shy"
+    assert judge(v=0.3, person_dist=2.0, **dict(base, ttc=1.0)) == "aggressive"
+    # reaction delay: the label lags the judgement; the clutter bias labels an acceleration good at once
+    op = OperatorModel(0.4, rng=np.random.default_rng(0), th=type(OPERATOR)(label_noise=0.0))
+    labels = [op.label("shy", accel=0.0, obstacle_dist=0.3) for _ in range(10)]
+    assert labels[-1] == "shy"
+    assert op.label("shy", accel=0.5, obstacle_dist=0.3) == "good"
+    op2 = OperatorModel(0.4, rng=np.random.default_rng(0), th=type(OPERATOR)(label_noise=0.0))
+    out = [op2.label(x, accel=0.0, obstacle_dist=3.0) for x in ["good", "good", "aggressive", "aggressive", "aggressive"]]
+    assert out == ["good", "good", "good", "good", "aggressive"]
+
+
+def test_time_to_collision():
+    t = time_to_collision(np.array([[2.0, 0.0], [2.0, 2.0], [0.1, 0.0]]), np.array([[-1.0, 0.0], [-1.0, 0.0], [1.0, 0.0]]), np.array([0.5, 0.5, 0.5]))
+    np.testing.assert_allclose(t, [1.5, np.inf, 0.0])
+
+
+def test_maps_folder_cli_refuses_unknown_schedule(tiny_map, tmp_path):
+    from dbnlab.errors import ParameterError
+
+    args = argparse.Namespace(maps=str(tiny_map.parent), runs=1, schedule="fastest", seed=0, out=str(tmp_path / "o"), n_jobs=1, record=False)
+    with pytest.raises(ParameterError, match="fastest"):
+        simulate_command(args)
+    assert not (tmp_path / "o").exists()
+    json.loads(tiny_map.read_text())

@@ -1,0 +1,107 @@
+"""Maps: validation before any run, clear errors naming the file, nothing written."""
+
+from __future__ import annotations
+
+import argparse
+import json
+
+import numpy as np
+import pytest
+
+from dbnlab.errors import MapError
+from dbnlab.navigation.cli import simulate_command
+from dbnlab.navigation.generator import generate_map
+from dbnlab.navigation.world import load_map, load_maps, parse_map
+
+
+def _write(tmp_path, doc, name="bad.json"):
+    p = tmp_path / name
+    p.write_text(doc if isinstance(doc, str) else json.dumps(doc))
+    return p
+
+
+def _doc(**over):
+    doc = {
+        "format": "dbnlab-map/1",
+        "name": "tiny",
+        "bounds": [0, 0, 8, 3],
+        "walls": [[0, 0, 8, 0], [8, 0, 8, 3], [8, 3, 0, 3], [0, 3, 0, 0]],
+        "obstacles": [{"circle": [3.5, 2.2, 0.3]}],
+        "start": [1.0, 1.5, 0.0],
+        "goal": [6.0, 1.5],
+        "time_limit_s": 40,
+    }
+    doc.update(over)
+    return doc
+
+
+corridor_doc = _doc
+
+
+@pytest.mark.parametrize(
+    "doc, match",
+    [
+        ("{not json", "not valid JSON"),
+        (corridor_doc(format="dbnlab-map/9"), "unknown format"),
+        ({k: v for k, v in corridor_doc().items() if k != "goal"}, "missing key 'goal'"),
+        (corridor_doc(start=[float("nan"), 1.5, 0.0]), r"start\[0\] is nan"),
+        (corridor_doc(obstacles=[{"circle": [3, 1, -0.2]}]), "radius -0.2 must be positive"),
+        (corridor_doc(people=[{"waypoints": [[2, 1]], "radius": -1}]), r"people\[0\].radius"),
+        (corridor_doc(start=[3.5, 2.2, 0.0]), "start .* inside or within the robot radius"),
+        (corridor_doc(goal=[9.5, 1.5]), "goal .* outside the bounds"),
+        (corridor_doc(start=[-3, 1.5, 0]), "start .* outside the bounds"),
+        (corridor_doc(walls=corridor_doc()["walls"] + [[4, 0, 4, 3]]), "unreachable"),
+        (corridor_doc(walls=[[0, 0, 1, 0]] * 100_000), "more than the limit"),
+        (corridor_doc(bounds=[0, 0, 1e5, 3]), "larger than"),
+        (corridor_doc(time_limit_s=-5), "time_limit_s"),
+        (corridor_doc(zones=[{"type": "lake", "box": [0, 0, 1, 1]}]), "zones.*unknown"),
+        (corridor_doc(colour="red"), "unknown key"),
+        ([1, 2, 3], "JSON object"),
+    ],
+)
+def test_malformed_maps_are_refused_naming_the_file(tmp_path, doc, match):
+    p = _write(tmp_path, doc)
+    with pytest.raises(MapError, match=match) as err:
+        load_map(p)
+    assert str(p) in str(err.value)
+
+
+def test_simulate_writes_nothing_when_one_map_is_bad(tmp_path):
+    maps = tmp_path / "maps"
+    maps.mkdir()
+    _write(maps, corridor_doc(), "a.json")
+    _write(maps, corridor_doc(name="b", obstacles=[{"circle": [3, 1, float("inf")]}]), "b.json")
+    out = tmp_path / "out"
+    args = argparse.Namespace(maps=str(maps), runs=1, schedule="random", seed=0, out=str(out), n_jobs=1, record=False)
+    with pytest.raises(MapError, match="b.json"):
+        simulate_command(args)
+    assert not out.exists()
+
+
+def test_duplicate_map_names_are_refused(tmp_path):
+    _write(tmp_path, corridor_doc(), "a.json")
+    _write(tmp_path, corridor_doc(), "b.json")
+    with pytest.raises(MapError, match="already used"):
+        load_maps(tmp_path)
+
+
+def test_generated_maps_are_valid_and_annotated():
+    for seed in range(3):
+        doc = generate_map(rng=np.random.default_rng(seed), name=f"g{seed}")
+        world = parse_map(doc)
+        kinds = {z.type for z in world.zones}
+        assert {"room", "corridor", "clutter", "crowd", "door"} <= kinds
+        assert world.planner.distance_to_goal(world.start[:2]) > 10
+        for dx, dy, w in ((z.box[0] + 0.6, (z.box[1] + z.box[3]) / 2, z.box[3] - z.box[1] - 0.4) for z in world.zones if z.type == "door"):
+            assert 1.0 - 1e-3 <= w <= 1.6 + 1e-3
+            standing = [p.waypoints[0] for p in world.people if len(p.waypoints) == 1]
+            assert all(np.hypot(s[0] - dx, s[1] - dy) > 1.0 for s in standing)
+
+
+def test_committed_maps_load():
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parents[2] / "data" / "maps"
+    train, test = load_maps(root / "train"), load_maps(root / "test")
+    assert len(train) + len(test) >= 12 and len(test) >= 4
+    assert not {w.name for w in train} & {w.name for w in test}
