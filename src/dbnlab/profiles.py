@@ -27,7 +27,7 @@ PROFILES: dict[str, dict[str, dict[str, Any]]] = {
     },
     "paper": {
         "common": {"seed": 2024, "data_subdir": "", "n_jobs": -1},
-        "01-simulate": {"n_runs": 160, "min_rows": 7000, "max_maps": None, "n_trajectories": 3},
+        "01-simulate": {"n_runs": 120, "min_rows": 7000, "max_maps": None, "n_trajectories": 3},
         "02-features": {},
         "03-structure": {"n_env": 4, "n_state": 5},
         "04-learning": {"variants": None, "n_env": [2, 4, 6], "n_state": [3, 5, 8],
