@@ -23,6 +23,7 @@ max_maps = None  # use only the first max_maps test maps (None: all)
 behaviors = None  # None: all of dbnlab.decision.behaviors.BEHAVIORS
 settings = {}  # dbnlab.decision.controller.DecisionSettings fields (n_belief, n_particles, horizon, ...)
 best_static_runs = 1  # runs per train map and combination in the best-static search
+search_best_static = False  # without a committed sweep table (docs/sweep*.csv): search all 432 static sets on the train maps (long) or leave best-static out
 max_time_s = None  # cap on every navigation (None: the map's time limit)
 
 # %% [markdown]
@@ -65,14 +66,22 @@ import math
 
 from dbnlab.navigation.world import map_files
 
+from dbnlab.decision.behaviors import BEHAVIORS, best_static_from_sweep
+
 test_maps = map_files(maps_root / "test")[:max_maps]
+chosen = list(behaviors) if behaviors else list(BEHAVIORS)
+sweep_best = best_static_from_sweep(sweeps[0]) if sweeps else None
+if "best-static" in chosen and sweep_best is None and not search_best_static:
+    chosen.remove("best-static")
+    print("best-static left out: no committed sweep table (docs/sweep*.csv) and search_best_static=False")
+print("best static set from the sweep:", sweep_best)
 runs_per_map = math.ceil(navigations / len(test_maps))
 print(f"{len(test_maps)} test maps x {runs_per_map} runs per behaviour")
 
 # %%
 table, runs = run_behaviors(
-    test_maps, runs=runs_per_map, seed=seed, out=out, behaviors=behaviors,
-    model=model_file, settings=settings, sweep=sweeps[0] if sweeps else None,
+    test_maps, runs=runs_per_map, seed=seed, out=out, behaviors=chosen,
+    model=model_file, settings=settings, best_static=sweep_best,
     train_maps=maps_root / "train", best_static_runs=best_static_runs, n_jobs=n_jobs,
     max_time_s=max_time_s,
 )

@@ -48,7 +48,7 @@ class DecisionSettings:
     n_particles: int = 100
     horizon: int = 30
     discount: float = DEFAULT_DISCOUNT
-    min_count: float = 5.0
+    min_count: float = 1.0
     thresholds: tuple[float, ...] = (0.9, 0.75, 0.5)
     fail_tolerance: float = 0.02
 

@@ -38,9 +38,11 @@ from dbnlab.errors import ModelError, ParameterError
 if TYPE_CHECKING:
     from dbnlab.model.dbn import DBN
 
-DEFAULT_MIN_COUNT = 5.0
+DEFAULT_MIN_COUNT = 1.0
 """A CPD row is *well learned* when its training count (sum of the row of
-``model.confidence_counts_``) reaches this."""
+``model.confidence_counts_``, the expected number of times learning used it) reaches this: by
+default, a row the training data reached at least once in expectation, i.e. not a pure
+pseudo-count prior."""
 
 
 def relevant_variables(model: DBN, targets: tuple[str, ...]) -> tuple[str, ...]:
