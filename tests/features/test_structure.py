@@ -67,7 +67,9 @@ def test_states_from_mapping_dataframe_and_errors():
 
     states = S.default_states()
     model = S.navigation_model("cause", states_from=states)
-    assert model.states("max_v") == ("0.25", "0.45", "0.65", "0.9")
+    from dbnlab.navigation.params import PARAMETERS
+
+    assert model.states("max_v") == tuple(f"{x:g}" for x in PARAMETERS["max_v"])
     frame = pd.DataFrame({n: [states[n][0], states[n][-1]] for n in V.OBSERVED})
     frame["valleys"] = ["10", "2"]
     got = S.observed_states(frame)
