@@ -58,6 +58,12 @@ print(f"{len(data)} rows in {data['run'].nunique()} runs; "
 
 # %% [markdown]
 # ## Structure variants and hidden cardinalities
+#
+# Held-out log-likelihood per step (nats, higher is better) and the one-step accuracy Table 1
+# scores (mean over the 14 non-parameter variables). The `summary` variant gets no accuracy:
+# its hidden environment variable has the environment at t as parents, so predicting slice t
+# from the past needs the joint of the unobserved environment at t, which exact `predict_next`
+# does not marginalise; the default is chosen among the structures it can score.
 
 # %%
 from dbnlab.features import structure
@@ -85,6 +91,9 @@ template = candidates[chosen["candidate"]]
 #
 # Both start from random CPDs drawn from the same seed. The exact log-likelihood of the learned
 # models is computed for both (particle EM's own history is its particle estimate).
+# `iter_to_99pct`: the iteration by which 99 % of the run's log-likelihood gain was made (when
+# the learning "stabilised", as the paper puts it); `iter_to_tol`: the first iteration gaining
+# less than `tol` nats per step.
 
 # %%
 history, em_summary, em_models = L.compare_em(
@@ -131,6 +140,8 @@ write_metrics("04-learning", {
     "particle_seconds_per_iter": float(by_method.loc["particle", "seconds_per_iter"]),
     "exact_iter_to_tol": by_method.loc["exact", "iter_to_tol"],
     "particle_iter_to_tol": by_method.loc["particle", "iter_to_tol"],
+    "exact_iter_to_99pct": by_method.loc["exact", "iter_to_99pct"],
+    "particle_iter_to_99pct": by_method.loc["particle", "iter_to_99pct"],
     "em": {m: {k: (None if pd.isna(v) else v) for k, v in row.items()}
            for m, row in by_method.to_dict(orient="index").items()},
     "final_n_iter": final_info["n_iter"],

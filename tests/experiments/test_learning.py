@@ -74,3 +74,12 @@ def test_dataset_paths(tmp_path, sticky_data):
     (proc / "discretisers.json").write_text('{"a": 1}')
     data, disc = L.load_dataset(tmp_path)
     assert len(data) == len(sticky_data) and disc == {"a": 1}
+
+
+def test_iteration_counts_from_a_history():
+    history = [-100.0, -60.0, -52.0, -50.5, -50.01, -50.0]
+    assert L.iterations_to_fraction(history, 0.99) == 3
+    assert L.iterations_to_fraction(history, 0.999) == 4
+    assert L.iterations_to_fraction(history, 0.5) == 1
+    assert L.iterations_to_tolerance(history, n_rows=10, tol=0.2) == 3
+    assert L.iterations_to_tolerance(history, n_rows=10, tol=1e-6) is None

@@ -149,7 +149,20 @@ def trace_fit(
         "history": [float(x) for x in model.log_likelihood_history_],
     }
     info["iter_to_tol"] = iterations_to_tolerance(info["history"], len(data), tol)
+    info["iter_to_99pct"] = iterations_to_fraction(info["history"], 0.99)
     return model, info
+
+
+def iterations_to_fraction(history: Sequence[float], fraction: float = 0.99) -> int | None:
+    """The first iteration whose log-likelihood has made ``fraction`` of the total gain of the
+    run (from the first to the best value of ``history``): when the learning "stabilised"."""
+    h = np.asarray(history, dtype=float)
+    if len(h) < 2:
+        return None
+    gain = h.max() - h[0]
+    if gain <= 0:
+        return 0
+    return int(np.flatnonzero(h - h[0] >= fraction * gain)[0])
 
 
 def iterations_to_tolerance(history: Sequence[float], n_rows: int, tol: float = DEFAULT_TOL) -> int | None:
@@ -218,6 +231,7 @@ def compare_em(
             "n_iter": info["n_iter"],
             "converged": info["converged"],
             "iter_to_tol": info["iter_to_tol"],
+            "iter_to_99pct": info["iter_to_99pct"],
             "seconds": info["seconds"],
             "seconds_per_iter": info["seconds_per_iter"],
             "train_ll_per_step": per_step_log_likelihood(model, train),

@@ -188,7 +188,7 @@ def plot_table1(table: pd.DataFrame, *, predictors: Sequence[str] | None = None)
     ax.set_ylabel("well-guessed one-step predictions (%)")
     low = float(np.nanmin(table[[f"{p}_pct" for p in predictors]].to_numpy(float)))
     ax.set_ylim(max(0.0, low - 15), 100)
-    ax.legend(fontsize=8, ncol=3, loc="lower left")
+    ax.legend(fontsize=8, ncol=4, loc="upper center", bbox_to_anchor=(0.5, -0.32), frameon=False)
     ax.set_title("Table 1: one-step prediction, cross-validated over runs")
     fig.tight_layout()
     return fig
