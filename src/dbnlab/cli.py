@@ -8,6 +8,7 @@ line and exit with code 2; ``--debug`` shows the traceback instead.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import importlib
 import sys
 from collections.abc import Callable, Sequence
@@ -45,6 +46,36 @@ def _seed(text: str) -> int:
     return value
 
 
+def _scheduler_option(p: argparse.ArgumentParser) -> None:
+    p.add_argument(
+        "--scheduler",
+        default=None,
+        metavar="ADDRESS",
+        help="run the parallel work on this Dask distributed scheduler (e.g. tcp://host:8786)",
+    )
+
+
+@contextlib.contextmanager
+def _backend(scheduler: str | None):
+    """Route joblib's parallel work to a Dask cluster while a command runs, when asked."""
+    if not scheduler:
+        yield
+        return
+    import joblib
+
+    try:
+        from distributed import Client
+
+        client = Client(scheduler, timeout="30s")
+    except (OSError, ValueError, TimeoutError) as err:
+        raise ParameterError(f"--scheduler {scheduler}: cannot connect ({err})") from None
+    try:
+        with joblib.parallel_config(backend="dask", wait_for_workers_timeout=60):
+            yield
+    finally:
+        client.close()
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="dbnlab",
@@ -61,6 +92,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", required=True, help="output folder (raw logs and runs.csv)")
     p.add_argument("--n-jobs", type=int, default=-1, help="parallel processes (-1: all cores)")
     p.add_argument("--record", action="store_true", help="also write a rerun recording per run")
+    _scheduler_option(p)
 
     p = sub.add_parser("dataset", help="raw logs -> features -> discrete navigation dataset")
     p.add_argument("--raw", required=True, help="folder written by `dbnlab simulate`")
@@ -83,6 +115,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--seed", type=_seed, default=0)
     p.add_argument("--out", required=True, help="output folder (table2.csv, runs.csv, recordings)")
     p.add_argument("--n-jobs", type=int, default=-1)
+    _scheduler_option(p)
 
     p = sub.add_parser("report", help="run every notebook through papermill into reports/")
     p.add_argument("--profile", default="paper", help="smoke | paper")
@@ -102,7 +135,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
     try:
-        code = _handler(args.command)(args)
+        with _backend(getattr(args, "scheduler", None)):
+            code = _handler(args.command)(args)
     except (InputError, ParameterError) as err:
         if args.debug:
             raise
