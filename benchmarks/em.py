@@ -232,12 +232,14 @@ def bench_em_scale(args: argparse.Namespace) -> dict:
 def bench_em_particle(args: argparse.Namespace) -> dict:
     """``em_particle``: seconds per particle EM iteration (E-step + M-step, ``n_particles`` per
     run, the default smoother E-step; ``paper_s``: the paper's Algorithms 2 + 3) on the
-    paper-scale DBN. Without ``--quick``, also particle EM against exact EM from the same start
+    paper-scale DBN: ``dbnlab_s`` the fastest of ``n_iter`` iterations (wall clock),
+    ``dbnlab_mean_s`` their mean, ``dbnlab_cpu_s`` their mean CPU time (what a loaded machine
+    does not inflate). Without ``--quick``, also particle EM against exact EM from the same start
     on the same data: the exact log-likelihood reached (train and held-out runs), the one-step
     predictive accuracy of the 14 non-root variables on the held-out runs (argmax of
     ``predict_next``), iterations and seconds per iteration."""
     from dbnlab.learning.em import fit_em
-    from dbnlab.learning.particle_em import ParticleEM
+    from dbnlab.learning.particle_em import ParticleEM, expected_counts, m_step
     from dbnlab.model.data import encode
 
     rng = np.random.default_rng(args.seed)
@@ -247,17 +249,30 @@ def bench_em_particle(args: argparse.Namespace) -> dict:
     start = paper_scale_model(rng=rng)
     n_particles = 1000
 
-    def per_iter(algorithm: str, n_iter: int) -> float:
-        est = ParticleEM(n_particles=n_particles, max_iter=n_iter + 1, tol=0.0,
-                         patience=n_iter + 1, init="model", algorithm=algorithm,
-                         rng=np.random.default_rng(args.seed))
-        est.fit(start.copy(), train)
-        return float(np.mean(est.iteration_seconds_[1:]))  # the first one warms up
+    def per_iter(algorithm: str, n_iter: int) -> tuple[float, float, float]:
+        """(fastest, mean) wall seconds and mean CPU seconds of one E-step + M-step."""
+        m = start.copy()
+        enc = encode(m, train)
+        run_rng = np.random.default_rng(args.seed)
+        wall, cpu = [], []
+        for _ in range(n_iter + 1):  # the first one warms up
+            t0, c0 = time.perf_counter(), time.process_time()
+            trans, init, _ = expected_counts(m, enc.values, enc.starts, enc.lengths,
+                                             n_particles=n_particles, rng=run_rng,
+                                             algorithm=algorithm)
+            m_step(m, trans, init, 1.0)
+            wall.append(time.perf_counter() - t0)
+            cpu.append(time.process_time() - c0)
+        return min(wall[1:]), float(np.mean(wall[1:])), float(np.mean(cpu[1:]))
 
     n_iter = 2 if args.quick else 4
-    out = {"benchmark": "em_particle", "dbnlab_s": round(per_iter("smoother", n_iter), 4),
-           "n_particles": n_particles, "paper_s": round(per_iter("paper", n_iter), 4),
-           "n_rows": len(train), "n_runs": int(train["run"].nunique()), "n_iter": n_iter}
+    fast, mean, cpu = per_iter("smoother", n_iter)
+    p_fast, p_mean, p_cpu = per_iter("paper", n_iter)
+    out = {"benchmark": "em_particle", "dbnlab_s": round(fast, 4), "n_particles": n_particles,
+           "dbnlab_mean_s": round(mean, 4), "dbnlab_cpu_s": round(cpu, 4),
+           "paper_s": round(p_fast, 4), "paper_mean_s": round(p_mean, 4),
+           "paper_cpu_s": round(p_cpu, 4), "n_rows": len(train),
+           "n_runs": int(train["run"].nunique()), "n_iter": n_iter}
     if args.quick:
         return out
     test = paper_scale_data(truth, rng=rng, n_runs=40, total=2000)
