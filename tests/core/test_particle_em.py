@@ -111,10 +111,10 @@ def test_estimator_manners_and_determinism():
     assert est.n_particles == 100 and est.algorithm == "smoother"
     m1 = truth.copy()
     assert est.fit(m1, enc) is est
-    assert est.model_ is m1 and len(est.log_likelihood_history_) <= 4
-    assert est.n_iter_ == len(est.log_likelihood_history_) - int(est.converged_)
+    assert est.model_ is m1 and len(est.log_likelihood_history_) <= 5
+    assert est.n_iter_ == len(est.log_likelihood_history_) - 1
     assert m1.n_iter_ == est.n_iter_ and m1.converged_ == est.converged_
-    assert len(est.iteration_seconds_) == len(est.log_likelihood_history_)
+    assert len(est.iteration_seconds_) == len(est.log_likelihood_history_) - (not est.converged_)
     for n in m1.names:
         assert m1.confidence_counts_[n].shape == m1.transition[n].shape
         assert m1.initial_confidence_counts_[n].shape == m1.initial[n].shape

@@ -509,9 +509,10 @@ class ParticleEM:
         A tqdm progress bar over iterations.
 
     Learned attributes (also set on the model): ``log_likelihood_history_`` (one estimate per
-    E-step, for the CPDs of that E-step), ``n_iter_`` (M-steps done), ``converged_``,
-    ``confidence_counts_`` / ``initial_confidence_counts_`` (expected counts of the last E-step,
-    without pseudo-counts), ``iteration_seconds_`` and ``model_``.
+    E-step, for the CPDs of that E-step; the last is for the returned CPDs), ``n_iter_``
+    (M-steps done), ``converged_``, ``confidence_counts_`` / ``initial_confidence_counts_``
+    (particle-smoothed expected counts under the returned CPDs, without pseudo-counts: §4.3),
+    ``iteration_seconds_`` (wall seconds of each E-step + M-step) and ``model_``.
     """
 
     def __init__(
@@ -601,10 +602,19 @@ class ParticleEM:
                 break
             m_step(model, trans, init, float(self.pseudo_count))
             seconds.append(time.perf_counter() - t0)
+        n_m_steps = len(history) - 1 if converged else len(history)
+        if not converged:
+            # one more E-step: the confidence counts (and the last history entry) are those of
+            # the returned CPDs, as for exact EM
+            trans, init, ll = expected_counts(
+                model, enc.values, enc.starts, enc.lengths, n_particles=self.n_particles,
+                rng=rng, algorithm=self.algorithm, lag=self.lag,  # type: ignore[arg-type]
+                resampling=self.resampling, ess_threshold=self.ess_threshold,
+            )
+            history.append(ll)
         if not np.isfinite(history[-1]):
             warnings.warn("particle EM: the log-likelihood estimate is -inf (an observation "
                           "impossible under the model)", RuntimeWarning, stacklevel=2)
-        n_m_steps = len(history) - 1 if converged else len(history)
         model.log_likelihood_history_ = list(history)
         model.n_iter_ = n_m_steps
         model.converged_ = converged
