@@ -35,9 +35,9 @@ ROBOT_RADIUS_M = 0.27
 """Radius of the simulated B21R (m)."""
 
 PARAMETERS: dict[str, tuple[float, ...]] = {
-    "size_growing": (0.0, 0.06, 0.12, 0.2),
+    "size_growing": (0.0, 0.08, 0.16, 0.25),
     "security_distance": (0.15, 0.35, 0.6),
-    "max_v": (0.25, 0.45, 0.65, 0.9),
+    "max_v": (0.3, 0.55, 0.9),
     "max_w": (0.5, 0.9, 1.4),
     "linearity": (0.5, 1.0, 2.5),
 }
@@ -57,9 +57,9 @@ UNITS: dict[str, str] = {
 N_COMBINATIONS: int = int(np.prod([len(v) for v in PARAMETERS.values()]))
 
 HAND_TUNED: dict[str, float] = {
-    "size_growing": 0.06,
+    "size_growing": 0.08,
     "security_distance": 0.35,
-    "max_v": 0.45,
+    "max_v": 0.55,
     "max_w": 0.9,
     "linearity": 1.0,
 }
