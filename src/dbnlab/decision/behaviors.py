@@ -155,6 +155,13 @@ def best_static_search(
 
 
 TIME_COLUMNS = ("mean_time_s", "mean_duration_s", "time_s", "duration_s")
+PROJECT = Path(__file__).resolve().parents[3]
+
+
+def project_sweep_table() -> Path | None:
+    """The simulator's committed static sweep of the train maps (``docs/sweep*.csv``), if any."""
+    found = sorted((PROJECT / "docs").glob("sweep*.csv"))
+    return found[0] if found else None
 
 
 def best_static_from_sweep(path: str | os.PathLike) -> dict[str, float] | None:
@@ -365,7 +372,7 @@ def run_behaviors(
         elif sweep is not None and best_static_from_sweep(sweep) is not None:
             static = best_static_from_sweep(sweep)
         else:
-            tm = Path(train_maps) if train_maps is not None else Path(__file__).resolve().parents[3] / "data" / "maps" / "train"
+            tm = Path(train_maps) if train_maps is not None else PROJECT / "data" / "maps" / "train"
             cache = (Path(out) if out is not None else Path(tempfile.gettempdir())) / "best_static.json"
             static = load_or_search_best_static(cache, tm, runs=best_static_runs, seed=seed,
                                                 n_jobs=n_jobs, progress=progress)

@@ -11,15 +11,25 @@ def behaviors_command(args: argparse.Namespace) -> int:
     [--n-jobs J]``: runs every behaviour on every map x run and writes ``table2.csv``,
     ``table2.md``, ``runs.csv``, ``behaviors.json`` and ``recordings/`` into ``--out``.
 
-    ``best-static`` is searched over every parameter combination on the project's train maps
-    (``data/maps/train``), once, and cached as ``<out>/best_static.json``.
+    ``best-static`` is the best row of the simulator's committed static sweep of the train maps
+    (``docs/sweep*.csv``). Without that table it is left out of the default set; asked for
+    explicitly, it is searched over every parameter combination on the project's train maps
+    (``data/maps/train``; long: 432 static sets x the train maps), once, and cached as
+    ``<out>/best_static.json``.
     """
-    from dbnlab.decision.behaviors import parse_behaviors, run_behaviors
+    import sys
 
-    names = parse_behaviors(args.behaviors)
+    from dbnlab.decision.behaviors import parse_behaviors, project_sweep_table, run_behaviors
+
+    names = list(parse_behaviors(args.behaviors))
+    sweep = project_sweep_table()
+    if args.behaviors is None and sweep is None and "best-static" in names:
+        names.remove("best-static")
+        print("best-static left out: no committed sweep table (docs/sweep*.csv); ask for it with "
+              "--behaviors to search all static sets on the train maps", file=sys.stderr)
     table, _ = run_behaviors(
         args.maps, runs=args.runs, seed=args.seed, out=args.out, behaviors=names,
-        model=args.model, n_jobs=args.n_jobs,
+        model=args.model, n_jobs=args.n_jobs, sweep=sweep,
     )
     cols = ["behavior", "runs", "success_pct", "success_lo", "success_hi", "mean_time_s",
             "std_time_s", "aggressive_s", "shy_s"]
