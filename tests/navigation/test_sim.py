@@ -64,7 +64,7 @@ def test_schedule_called_every_second_with_the_log_so_far(tiny_map):
     np.testing.assert_allclose(times, np.arange(len(times)))
     assert [c[1] for c in sched.calls[:4]] == [0, 3, 5, 8]  # rows at t < 0, 1, 2, 3 s
     assert set(rawlog.COLUMNS) <= set(sched.calls[1][2])
-    assert set(log["max_v"]) <= {0.45, 0.9}  # snapped to the levels
+    assert set(log["max_v"]) <= {0.55, 0.9}  # snapped to the levels
     assert set(log["size_growing"]) == {0.0}
     changed = log.index[log["event"].str.contains("params")]
     assert len(changed) == 1 and log.loc[changed[0], "t"] == pytest.approx(3.2)
