@@ -85,8 +85,12 @@ table, runs = run_behaviors(
     train_maps=maps_root / "train", best_static_runs=best_static_runs, n_jobs=n_jobs,
     max_time_s=max_time_s,
 )
+from dbnlab.navigation.params import HAND_TUNED
+
 best_static = json.loads((out / "behaviors.json").read_text())["best_static"]
-print("best static set (train maps):", best_static)
+same_as_hand_tuned = best_static is not None and all(
+    abs(best_static[k] - HAND_TUNED[k]) < 1e-9 for k in HAND_TUNED)
+print("best static set (train maps):", best_static, "- the hand-tuned set" if same_as_hand_tuned else "")
 
 # %% [markdown]
 # ## Table 2, with the paper's rows beside
@@ -154,6 +158,7 @@ write_metrics("06-table2", {
                for r in table.to_dict("records")},
     "paper": PAPER_TABLE2,
     "best_static": best_static,
+    "best_static_equals_hand_tuned": bool(same_as_hand_tuned),
     "checks": {k: (bool(v) if isinstance(v, (bool, np.bool_)) else float(v)) for k, v in checks.items()},
     "decision_s_mean": float(ddn["decision_s_mean"].mean()) if len(ddn) else None,
     "test_maps": sorted(runs["map"].unique().tolist()),

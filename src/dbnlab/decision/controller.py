@@ -171,30 +171,32 @@ class DDNSchedule:
         self.n_fed = 0
         self.current: int | None = None
         self.decisions: list[DecisionRecord] = []
-        names = model.names
-        self._observed = [n for n in model.observed if n in names]
+        self._observed = list(model.observed)
+        self._lookup = {n: {st: i for i, st in enumerate(model.states(n))} for n in self._observed}
+        self.n_unknown_values = 0
 
     # ------------------------------------------------------------------ observations
     def _encode(self, rows: pd.DataFrame) -> np.ndarray:
-        """int64 ``(K, n_vars)`` model state indices of discrete rows, -1 where missing/hidden."""
+        """int64 ``(K, n_vars)`` model state indices of discrete rows, -1 where missing/hidden.
+
+        A value that is not a state of the model's variable (a model and discretisers that do
+        not match) is treated as missing and counted in :attr:`n_unknown_values`; the model
+        marginalises it."""
         model = self.model
         out = np.full((len(rows), len(model.names)), -1, dtype=np.int64)
         for name in self._observed:
             if name not in rows.columns:
                 continue
-            states = model.states(name)
-            col = rows[name].astype(object).to_numpy()
-            lookup = {s: i for i, s in enumerate(states)}
+            lookup = self._lookup[name]
             j = model.index(name)
-            for k, v in enumerate(col):
-                if v is None or (isinstance(v, float) and np.isnan(v)) or v is pd.NA:
+            for k, v in enumerate(rows[name].astype(object).to_numpy()):
+                if v is None or v is pd.NA or (isinstance(v, float) and np.isnan(v)):
                     continue
-                if str(v) not in lookup:
-                    raise ModelError(
-                        f"online observation {name}={v!r} is not a state of the model's {name!r} "
-                        f"(states {list(states)})"
-                    )
-                out[k, j] = lookup[str(v)]
+                code = lookup.get(str(v))
+                if code is None:
+                    self.n_unknown_values += 1
+                    continue
+                out[k, j] = code
         return out
 
     def _feed(self, log_so_far: pd.DataFrame) -> None:
