@@ -135,13 +135,62 @@ def test_missing_parent_of_a_present_value_points_to_particles():
         model.log_likelihood(df)
 
 
-def test_predict_next_refuses_intra_slice_observed_parent():
+def _summary_model(rng):
+    """A hidden variable summarising a same-slice observed variable (X1 -> H1) and an observed
+    variable with a same-slice observed parent (X2 -> X3): both summed out by predict_next."""
+    from dbnlab import DBN, Variable
+
+    variables = [
+        Variable.with_cardinality("H1", int(rng.integers(2, 4)), hidden=True),
+        Variable.with_cardinality("H2", 2, hidden=True),
+        Variable.with_cardinality("U", 2),
+        Variable.with_cardinality("X1", 3),
+        Variable.with_cardinality("X2", 2),
+        Variable.with_cardinality("X3", 3),
+    ]
+    parents = {
+        "H1": [("H1", 1), ("X1", 0), ("U", 0)],
+        "H2": [("H2", 1), ("H1", 0)],
+        "X1": [("X1", 1), ("H2", 1)],
+        "X2": [("X2", 1), ("H1", 1), ("U", 0)],
+        "X3": [("X2", 0), ("H2", 0), ("X3", 1)],
+    }
+    return DBN.random(variables, parents, rng=rng)
+
+
+@pytest.mark.parametrize("seed", range(3))
+def test_predict_next_sums_out_same_slice_observed_parents(seed):
+    rng = np.random.default_rng(200 + seed)
+    model = _summary_model(rng)
+    runs = [_sample_values(model, int(rng.integers(2, 5)), rng) for _ in range(2)]
+    df = _frame(model, runs)
+    pred = model.predict_next(df)
+    row = 0
+    for v in runs:
+        ref = oracle.predict_next(model, v)
+        for x, r in ref.items():
+            np.testing.assert_allclose(pred[x][row : row + len(v)], r, atol=TOL, rtol=0)
+        row += len(v)
+    assert model.log_likelihood(df) == pytest.approx(
+        sum(oracle.log_likelihood(model, v) for v in runs), abs=TOL)
+
+
+def test_predict_next_refuses_what_it_cannot_sum_out():
+    from dbnlab import DBN
+
     rng = np.random.default_rng(5)
-    for _ in range(20):
-        model = oracle.random_tiny_model(rng, intra_observed=True)
-        if any(lag == 0 and p.startswith("X") for refs in model.parents.values()
-               for p, lag in refs):
-            break
+    base = _summary_model(rng)
+    # X1 now also a same-slice parent of X3: shared by two factors
+    parents = dict(base.parents)
+    parents["X3"] = parents["X3"] + (("X1", 0),)
+    model = DBN.random(base.variables, parents, rng=rng)
     df = _frame(model, [_sample_values(model, 3, rng)])
-    with pytest.raises(ModelError, match="predict_next"):
+    with pytest.raises(ModelError, match="'X1'.*both"):
+        model.predict_next(df)
+    # X2 with a hidden same-slice parent cannot be summed out for X3
+    parents = dict(base.parents)
+    parents["X2"] = parents["X2"] + (("H2", 0),)
+    model = DBN.random(base.variables, parents, rng=rng)
+    df = _frame(model, [_sample_values(model, 3, rng)])
+    with pytest.raises(ModelError, match="'X2'.*particle"):
         model.predict_next(df)

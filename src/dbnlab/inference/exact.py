@@ -666,62 +666,56 @@ def predict_next(model: DBN, data: Any, *, hidden_evidence: bool = False) -> dic
 
     Row t of ``out[X]`` is ``P(X_t | rows < t of its run, root variables at t)``; the first row
     of a run uses the initial slice. Root variables are given at t, so their rows are one-hot on
-    the given value (their CPD where the value is missing). Exact computation needs the hidden
-    variables and every non-root observed variable to have no non-root observed parent in the
-    same slice (otherwise :class:`ModelError`), and the parents it conditions on (roots at t,
-    observed variables at t-1) to be present (otherwise :class:`DataError`).
+    the given value (their CPD where the value is missing).
+
+    The other observed variables at t are unknown. When one of them, ``U``, is a same-slice
+    parent of a hidden variable or of another observed variable (e.g. a hidden variable that
+    summarises the environment variables of its slice), it is summed out exactly, provided
+    that ``U`` itself has no same-slice parent other than roots (so that, given the past, the
+    unknowns are independent) and is the same-slice parent of one variable only; otherwise
+    :class:`ModelError`. The values conditioned on (roots at t, observed variables at t-1) must
+    be present (otherwise :class:`DataError`).
     """
     lay = layout(model, data, hidden_evidence=hidden_evidence)
-    roots = set(model.roots)
-    for n in model.names:
-        if n in roots:
-            continue
-        for slice_, refs in (("transition", model.parents[n]), ("initial",
-                             [(p, 0) for p in model.initial_parents[n]])):
-            for p, lag in refs:
-                if lag == 0 and not model.variable(p).hidden and p not in roots:
-                    raise ModelError(
-                        f"exact predict_next needs every non-root variable's same-slice observed "
-                        f"parents to be roots; {n!r} has {p!r} in the {slice_} slice (the "
-                        "particle filter handles this structure)"
-                    )
-    T, R = lay.T, lay.R
-    pot = potentials(lay, model)
-    fw = forward(lay, pot)
+    owned = _prediction_plan(model)
+    T, R, K = lay.T, lay.R, lay.K
+    fw = forward(lay, potentials(lay, model))
     _impossible(lay, fw)
-    prior = potentials(lay, model, only_hidden=True)
-    tables = {n: (model.initial[n].ravel(), model.transition[n].ravel()) for n in model.names}
+    roots = set(model.roots)
+    probs = {(n, "initial"): model.initial[n].ravel() for n in model.names} | {
+        (n, "transition"): model.transition[n].ravel() for n in model.names}
+    res = {n: np.zeros((T, model.cardinality(n))) for n in model.observed if n not in roots}
+    for slice_ in ("initial", "transition"):
+        rows = lay.rows(slice_)
+        n_rows = rows.stop - rows.start
+        if n_rows == 0:
+            continue
+        facs = {f.var: f for f in lay.factors if f.slice == slice_}
+        hidden_f = [f for f in facs.values() if f.child_hidden]
+        target_f = [f for f in facs.values() if not f.child_hidden and f.var not in roots]
+        for f in target_f:
+            _check_parents_present(lay, f, model, skip=set(owned.get((slice_, f.var), ())))
+        pair = slice_ == "transition"
+        step = max(1, BLOCK_ENTRIES // (K * K if pair else K))
+        for lo in range(0, n_rows, step):
+            hi = min(n_rows, lo + step)
+            n = hi - lo
+            if pair:
+                W = np.repeat(fw.alpha[lay.tm_prev[lo:hi]][:, :, None], K, axis=2)
+            else:
+                W = np.ones((n, K))
+            full = (n,) + lay.cards + (lay.cards if pair else ())
+            for f in hidden_f:
+                V, psig, csig = _factor_values(lay, model, f, lo, hi, owned, probs, facs)
+                view = W.reshape(full)
+                view *= V.reshape([n] + (lay.bshape(psig) if pair else []) + lay.bshape(csig))
+            W /= W.sum(axis=tuple(range(1, W.ndim)), keepdims=True)
+            for f in target_f:
+                V, psig, csig = _factor_values(lay, model, f, lo, hi, owned, probs, facs)
+                wsub = lay.reduce_pair_to(W, psig, csig) if pair else lay.reduce_to(W, csig)
+                res[f.var][rows.start + lo : rows.start + hi] = np.einsum(
+                    "ns,nsc->nc", wsub, V.reshape(n, wsub.shape[1], -1))
     out: dict[str, np.ndarray] = {}
-    # Weights over h_0 (initial rows) and over (h_{t-1}, h_t) pairs (transition rows).
-    w0 = prior.B[:R] / prior.B[:R].sum(axis=1, keepdims=True)
-    obs_factors = [f for f in lay.factors if not f.child_hidden and f.var not in roots]
-    res = {f.var: np.zeros((T, model.cardinality(f.var))) for f in obs_factors}
-    for f in obs_factors:
-        if f.slice == "initial":
-            _check_parents_present(lay, f, model)
-            wsub = lay.reduce_to(w0, f.cur_sig)  # (R, n_sub)
-            cpd = _gather_child(tables[f.var][0], f, model.cardinality(f.var))
-            res[f.var][:R] = np.einsum("ns,nsc->nc", wsub, cpd)
-    for lo, hi in _row_chunks(lay):
-        P = _pair_rows(lay, prior, lo, hi)
-        prev = fw.alpha[lay.tm_prev[lo:hi]]
-        if prior.Bp is not None:
-            prev = prev * prior.Bp[lo:hi]
-        cur = prior.B[R + lo : R + hi]
-        if P is None:
-            W = prev[:, :, None] * cur[:, None, :]
-        else:
-            W = prev[:, :, None] * P * cur[:, None, :]
-        W /= W.sum(axis=(1, 2), keepdims=True)
-        for f in obs_factors:
-            if f.slice != "transition":
-                continue
-            wsub = lay.reduce_pair_to(W, f.prev_sig, f.cur_sig)
-            cpd = _gather_child(tables[f.var][1], f, model.cardinality(f.var), lo, hi)
-            res[f.var][R + lo : R + hi] = np.einsum("ns,nsc->nc", wsub, cpd)
-    for f in obs_factors:
-        if f.slice == "transition":
-            _check_parents_present(lay, f, model)
     for n in model.observed:
         if n in roots:
             card = model.cardinality(n)
@@ -735,7 +729,176 @@ def predict_next(model: DBN, data: Any, *, hidden_evidence: bool = False) -> dic
             out[n] = _untime(lay, r)
         else:
             out[n] = _untime(lay, res[n])
-    return {n: out[n] for n in model.observed}
+    return out
+
+
+def _prediction_plan(model: DBN) -> dict[tuple[str, str], list[str]]:
+    """``{(slice, variable): [unknown same-slice observed parents summed out in its factor]}``
+    (see :func:`predict_next`); :class:`ModelError` for structures it cannot handle."""
+    roots = set(model.roots)
+    owned: dict[tuple[str, str], list[str]] = {}
+    for slice_ in ("initial", "transition"):
+        def lag0(n: str, slice_: str = slice_) -> list[str]:
+            if slice_ == "initial":
+                return list(model.initial_parents[n])
+            return [p for p, lag in model.parents[n] if lag == 0]
+
+        owner: dict[str, str] = {}
+        for n in model.names:
+            if n in roots:
+                continue
+            us = [p for p in lag0(n) if not model.variable(p).hidden and p not in roots]
+            for u in us:
+                bad = [p for p in lag0(u) if p not in roots]
+                if bad:
+                    raise ModelError(
+                        f"exact predict_next cannot sum out {u!r} (a same-slice parent of {n!r} "
+                        f"in the {slice_} slice): it has same-slice parents {bad} other than "
+                        "roots (the particle filter handles this structure)"
+                    )
+                if u in owner:
+                    raise ModelError(
+                        f"exact predict_next cannot sum out {u!r}: it is a same-slice parent of "
+                        f"both {owner[u]!r} and {n!r} in the {slice_} slice (the particle "
+                        "filter handles this structure)"
+                    )
+                owner[u] = n
+            if us:
+                owned[(slice_, n)] = us
+    return owned
+
+
+def _factor_values(
+    lay: Layout, model: DBN, f: _Factor, lo: int, hi: int,
+    owned: dict[tuple[str, str], list[str]], probs: dict[tuple[str, str], np.ndarray],
+    facs: dict[str, _Factor],
+) -> tuple[np.ndarray, tuple[int, ...], tuple[int, ...]]:
+    """Probabilities of factor ``f`` on slice rows ``lo:hi`` for the prediction of row t:
+    ``(V (n, n_prev_sub, n_cur_sub[, card]), prev_sig, cur_sig)`` — the trailing ``card`` axis
+    (every value of the child) for observed children. Unknown same-slice observed parents
+    (``owned``) are summed out against their own one-step distributions."""
+    table = probs[(f.var, f.slice)]
+    n = hi - lo
+    card = model.cardinality(f.var)
+    us = owned.get((f.slice, f.var), [])
+    if not us:
+        if f.child_hidden:
+            idx = f.idx[lo:hi] if f.idx is not None else f.base[lo:hi, None] + f.off[None, :]
+            return table[idx], f.prev_sig, f.cur_sig
+        return _gather_child(table, f, card, lo, hi), f.prev_sig, f.cur_sig
+    if f.slice == "initial":
+        axes = [(p, 0) for p in model.initial_parents[f.var]] + [(f.var, 0)]
+        shape = model.initial_shape(f.var)
+    else:
+        axes = list(model.parents[f.var]) + [(f.var, 0)]
+        shape = model.transition_shape(f.var)
+    strides = np.ones(len(shape), dtype=np.int64)
+    for a in range(len(shape) - 2, -1, -1):
+        strides[a] = strides[a + 1] * shape[a + 1]
+    qf = [facs[u] for u in us]
+    usig = tuple(sorted(set(f.prev_sig).union(*(q.prev_sig for q in qf))))
+    csig = f.cur_sig
+    ccards = [lay.cards[i] for i in csig]
+    tm = lay.tm_rows[lay.rows(f.slice)][lo:hi]
+    vals = lay.enc.values
+    fsig = [s_ for s_ in usig if s_ in f.prev_sig]
+    fcards = [lay.cards[i] for i in fsig]
+    # Flat index of the known axes, then offsets of the hidden, child and unknown axes.
+    base = np.zeros(n, dtype=np.int64)
+    grid_h = np.indices(fcards + ccards).reshape(len(fcards) + len(ccards), -1)
+    off_h = np.zeros(grid_h.shape[1], dtype=np.int64)
+    ucfg = [model.cardinality(u) for u in us]
+    grid_u = np.indices(ucfg).reshape(len(us), -1)
+    off_u = np.zeros(grid_u.shape[1], dtype=np.int64)
+    observed_child = not f.child_hidden
+    for a, (p, lag) in enumerate(axes):
+        if model.variable(p).hidden:
+            pos = lay.hidden_pos[p]
+            g = grid_h[fsig.index(pos)] if lag else grid_h[len(fsig) + csig.index(pos)]
+            off_h += g * strides[a]
+        elif a == len(axes) - 1:
+            continue  # observed child: every value, last axis (stride 1)
+        elif lag == 0 and p in us:
+            off_u += grid_u[us.index(p)] * strides[a]
+        else:
+            v = vals[tm - lag, model.index(p)]
+            base += np.where(v >= 0, v, 0) * strides[a]
+    child = np.arange(card) if observed_child else np.zeros(1, dtype=np.int64)
+    # Rows share their result when the factor's known values and the unknowns' known parents
+    # agree: compute once per distinct configuration.
+    qbase = [qf_.base[lo:hi] - qf_.base[lo:hi] % model.cardinality(qf_.var) for qf_ in qf]
+    keys = np.stack([base] + qbase, axis=1)
+    _, first, inv = np.unique(keys, axis=0, return_index=True, return_inverse=True)
+    inv = inv.reshape(-1)
+    out = _sum_out_unknowns(lay, f, qf, probs, us, ucfg, usig, fsig, csig, base[first],
+                            [qb[first] for qb in qbase], off_h, off_u, child)
+    V = out[inv]
+    if not observed_child:
+        V = V[..., 0]
+    return V, usig, csig
+
+
+def _sum_out_unknowns(
+    lay: Layout, f: _Factor, qf: list[_Factor], probs: dict[tuple[str, str], np.ndarray],
+    us: list[str], ucfg: list[int], usig: tuple[int, ...], fsig: list[int],
+    csig: tuple[int, ...], base: np.ndarray, qbase: list[np.ndarray], off_h: np.ndarray,
+    off_u: np.ndarray, child: np.ndarray,
+) -> np.ndarray:
+    """``(m, n_usig_sub, n_cur_sub, n_child)``: factor ``f``'s table with its unknown parents
+    summed against their distributions ``q_i`` (which depend on hidden variables at t-1), for
+    ``m`` configurations. Per distinct value of the known axes the table is one matrix and the
+    first sum is one matrix product over all configurations; the next ones are multiply-sums."""
+    m = base.size
+    table = probs[(f.var, f.slice)]
+    qsig = tuple(sorted(set().union(*(q.prev_sig for q in qf))))
+    qcards = [lay.cards[i] for i in qsig]
+    nq = int(np.prod(qcards))
+    nh, nchild = off_h.size, child.size
+    nC = int(np.prod([lay.cards[i] for i in csig]))
+    nfp = nh // nC
+    # q_i for every configuration, on the qsig grid: (m, nq, c_i)
+    qs = []
+    for q, qb, cu in zip(qf, qbase, ucfg):
+        vals = probs[(q.var, f.slice)][qb[:, None, None] + q.off[None, :, None]
+                                       + np.arange(cu)[None, None, :]]
+        shape = [m] + [c if s_ in q.prev_sig else 1 for s_, c in zip(qsig, qcards)] + [cu]
+        qs.append(np.broadcast_to(vals.reshape(shape), [m] + qcards + [cu]).reshape(m, nq, cu))
+    order = sorted(range(len(us)), key=lambda i: -ucfg[i])  # biggest first: shrinks fastest
+    # Map (f's prev axes, qsig axes) onto the usig grid.
+    ug = np.indices([lay.cards[i] for i in usig]).reshape(len(usig), -1) if usig else np.zeros(
+        (0, 1), dtype=np.int64)
+    idx_f = np.zeros(ug.shape[1], dtype=np.int64)
+    for s_ in fsig:
+        idx_f = idx_f * lay.cards[s_] + ug[usig.index(s_)]
+    idx_q = np.zeros(ug.shape[1], dtype=np.int64)
+    for s_ in qsig:
+        idx_q = idx_q * lay.cards[s_] + ug[usig.index(s_)]
+    out = np.empty((m, ug.shape[1], nC, nchild))
+    bases, ginv = np.unique(base, return_inverse=True)
+    for g, b in enumerate(bases):
+        rows = np.flatnonzero(ginv.reshape(-1) == g)
+        tab = table[b + off_h[:, None, None] + child[None, :, None] + off_u[None, None, :]]
+        tab = tab.reshape([nh * nchild] + ucfg)
+        # move the contraction order to the last axes, first contracted last
+        perm = [0] + [1 + i for i in order[::-1]]
+        tab = tab.transpose(perm)
+        per = int(tab.size // ucfg[order[0]]) * nq
+        chunk = max(1, (1 << 22) // max(per, 1))
+        for c0 in range(0, rows.size, chunk):
+            r = rows[c0 : c0 + chunk]
+            k = r.size
+            A = None
+            for step, i in enumerate(order):
+                Q = qs[i][r]  # (k, nq, c_i)
+                if step == 0:
+                    A = tab.reshape(-1, ucfg[i]) @ Q.transpose(2, 0, 1).reshape(ucfg[i], k * nq)
+                else:
+                    A = A.reshape(-1, ucfg[i], k * nq)
+                    A = np.einsum("xck,ck->xk", A, Q.transpose(2, 0, 1).reshape(ucfg[i], k * nq))
+            assert A is not None
+            A = A.reshape(nfp, nC, nchild, k, nq).transpose(3, 0, 4, 1, 2)  # (k, nfp, nq, C, ch)
+            out[r] = A[:, idx_f, idx_q]
+    return out
 
 
 def _gather_child(
@@ -748,13 +911,13 @@ def _gather_child(
                  + np.arange(card)[None, None, :]]
 
 
-def _check_parents_present(lay: Layout, f: _Factor, model: DBN) -> None:
+def _check_parents_present(lay: Layout, f: _Factor, model: DBN, skip: set[str] | None = None) -> None:
     enc = lay.enc
     rows = lay.tm_rows[lay.rows(f.slice)]
     refs = ([(p, 0) for p in model.initial_parents[f.var]] if f.slice == "initial"
             else list(model.parents[f.var]))
     for p, lag in refs:
-        if model.variable(p).hidden:
+        if model.variable(p).hidden or (lag == 0 and p in (skip or ())):
             continue
         v = enc.values[rows - lag, model.index(p)]
         bad = np.flatnonzero(v < 0)
