@@ -5,6 +5,7 @@ import pandas as pd
 import pytest
 
 from dbnlab.errors import DataError, ModelError
+from dbnlab.inference import exact
 from dbnlab.model.data import encode
 
 from . import oracle
@@ -194,3 +195,27 @@ def test_predict_next_refuses_what_it_cannot_sum_out():
     df = _frame(model, [_sample_values(model, 3, rng)])
     with pytest.raises(ModelError, match="'X2'.*particle"):
         model.predict_next(df)
+
+
+def test_pairwise_marginals_match_enumeration():
+    rng = np.random.default_rng(21)
+    model = oracle.random_tiny_model(rng)
+    v = _sample_values(model, 4, rng)
+    df = _frame(model, [v])
+    pairs = exact.smooth_pairs(model, df)
+    joint = exact.smooth_joint(model, df)
+    np.testing.assert_array_equal(pairs[0], 0.0)
+    np.testing.assert_allclose(pairs[1:].sum(axis=2), joint[:-1], atol=1e-12)
+    np.testing.assert_allclose(pairs[1:].sum(axis=1), joint[1:], atol=1e-12)
+    # one pair by enumeration: P(H1_{t-1}, H1_t)
+    full = oracle.completions(model, v)
+    lp = oracle.joint_logprob(model, full)
+    w = np.exp(lp - lp.max())
+    w /= w.sum()
+    i, c1 = model.index("H1"), model.cardinality("H1")
+    for t in (1, 3):
+        ref = np.zeros((c1, c1))
+        np.add.at(ref, (full[:, t - 1, i], full[:, t, i]), w)
+        K = pairs.shape[1]
+        ours = pairs[t].reshape(c1, K // c1, c1, K // c1).sum(axis=(1, 3))
+        np.testing.assert_allclose(ours, ref, atol=TOL)

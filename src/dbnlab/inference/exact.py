@@ -601,6 +601,29 @@ def smooth_joint(model: DBN, data: Any, *, hidden_evidence: bool = False) -> np.
     return _untime(lay, posterior(lay, model).gamma)
 
 
+def smooth_pairs(model: DBN, data: Any, *, hidden_evidence: bool = False) -> np.ndarray:
+    """``(T, K, K)`` pairwise smoothed marginals of the joint hidden state, data row order:
+    row t (not the first of its run) is ``P(h_{t-1} = j, h_t = k | its whole run)``; the first
+    row of every run is zero. Materialises ``T K^2`` numbers: for moderate data sizes (EM uses
+    the same quantities by blocks, :func:`expected_counts`)."""
+    lay = layout(model, data, hidden_evidence=hidden_evidence)
+    pot = potentials(lay, model)
+    post = posterior(lay, model, pot)
+    R = lay.R
+    out = np.zeros((lay.T, lay.K, lay.K))
+    prevw = post.fw.alpha[lay.tm_prev]
+    if pot.Bp is not None:
+        prevw = prevw * pot.Bp
+    after = pot.B[R:] * post.beta[R:] / post.fw.norm[R:, None]
+    for lo, hi in _row_chunks(lay):
+        P = _pair_rows(lay, pot, lo, hi)
+        xi = prevw[lo:hi, :, None] * after[lo:hi, None, :]
+        if P is not None:
+            xi *= P
+        out[R + lo : R + hi] = xi
+    return _untime(lay, out)
+
+
 def viterbi_codes(model: DBN, data: Any, *, hidden_evidence: bool = False) -> tuple[np.ndarray, float]:
     """Most probable joint hidden trajectory: joint-state codes ``(T,)`` (data row order) and
     its log joint probability with the observed data (summed over runs)."""
