@@ -242,10 +242,20 @@ def bench_em_particle(args: argparse.Namespace) -> dict:
     from dbnlab.learning.particle_em import ParticleEM, expected_counts, m_step
     from dbnlab.model.data import encode
 
+    def runs_of(model: DBN, n_runs: int, length: int) -> pd.DataFrame:
+        """``n_runs`` runs of ``length`` rows, roots on the random schedule of
+        :func:`paper_scale_data`."""
+        total = n_runs * length
+        roots = {}
+        for r in model.roots:
+            change = rng.random(total) < 0.1
+            draws = rng.integers(0, model.cardinality(r), size=total)
+            roots[r] = draws[np.maximum.accumulate(np.where(change, np.arange(total), 0))]
+        return model.sample([length] * n_runs, rng=rng, roots=pd.DataFrame(roots))
+
     rng = np.random.default_rng(args.seed)
     truth = paper_scale_model(rng=rng)
-    train = (paper_scale_data(truth, rng=rng, n_runs=40, total=2000) if args.quick
-             else paper_scale_data(truth, rng=rng))
+    train = runs_of(truth, 40, 50) if args.quick else paper_scale_data(truth, rng=rng)
     start = paper_scale_model(rng=rng)
     n_particles = 1000
 
@@ -275,7 +285,7 @@ def bench_em_particle(args: argparse.Namespace) -> dict:
            "n_runs": int(train["run"].nunique()), "n_iter": n_iter}
     if args.quick:
         return out
-    test = paper_scale_data(truth, rng=rng, n_runs=40, total=2000)
+    test = runs_of(truth, 40, 50)
     enc = encode(truth, test)
     targets = [n for n in truth.observed if n not in truth.roots]
 
