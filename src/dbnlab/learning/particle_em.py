@@ -43,8 +43,10 @@ parameters tied over time; the initial slice learned from the first row of every
       paper's φ^i(Y_t) is a factor of X^i's own evidence, and the division by scale_{i,t} is
       Algorithm 3 line 3. A variable without children in the run (or at a run's last step
       with children only in the next slice) has β = φ^i / scale_{i,t} (the HMM base case
-      β_T = 1). If a β vector under- or overflows (beyond 1e±200) it is renormalised to max 1
-      — the one departure from the text, which never happens on runs of a few hundred steps;
+      β_T = 1). The scaling of Algorithm 3 does not keep β in range (each step divides by
+      scale_{i,t} but the average over |D^k| shrinks it): a β vector whose maximum leaves
+      [1e-200, 1e200] is renormalised to max 1 — the one departure from the text (on the
+      benchmark data, runs up to 310 steps, 15 of 147,000 β vectors needed it);
     - eq. 7: the expected count of (π, x) at t is α(π_t^i) γ(x|π) φ^i(x) β(X^i_t = x), normalised
       to sum to one per run and time step (the division by φ(Y_{1:T}|λ) of the text, which the
       scaling turns into this per-step normalisation); eq. 8 sums them over t.
