@@ -275,6 +275,8 @@ class DBN:
         if np.any(arr < 0):
             raise ModelError(f"{label} CPD of {name!r} has negative entries")
         sums = arr.sum(axis=-1)
+        if sums.ndim == 0 and abs(float(sums) - 1.0) > 1e-6:  # no parents: argwhere sees nothing
+            raise ModelError(f"{label} CPD of {name!r} does not sum to one (sum {float(sums):.6g})")
         bad = np.argwhere(np.abs(sums - 1.0) > 1e-6)
         if bad.size:
             where = tuple(int(i) for i in bad[0])
