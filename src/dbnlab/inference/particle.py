@@ -658,7 +658,7 @@ class ParticleFilter:
         self._compiled = compile_model(model)
         self._cards = [model.cardinality(nm) for nm in model.names]
         self._pos = np.arange(len(self._cards), dtype=np.int64)
-        self._dtype = _state_dtype(self._cards)
+        self._dtype = np.int64  # particles are handed out: no small-int overflow downstream
         self._plans: dict[tuple[bytes, bytes | None], Plan] = {}
         self._particles: np.ndarray | None = None
         self._log_w: np.ndarray | None = None
@@ -777,7 +777,7 @@ class ParticleFilter:
     # ---------------------------------------------------------------- state
     @property
     def particles(self) -> np.ndarray:
-        """``(N, n_vars)`` the current particles (int, ``model.names`` order)."""
+        """``(N, n_vars)`` int64, the current particles (``model.names`` order)."""
         if self._particles is None:
             raise ParameterError("the filter has not started; call start(first_row)")
         return self._particles
