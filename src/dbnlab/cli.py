@@ -46,6 +46,16 @@ def _seed(text: str) -> int:
     return value
 
 
+def _n_jobs(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a positive integer or -1 (all cores), got {text!r}") from None
+    if value == 0 or value < -1:
+        raise argparse.ArgumentTypeError(f"expected a positive integer or -1 (all cores), got {value}")
+    return value
+
+
 def _scheduler_option(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         "--scheduler",
@@ -90,7 +100,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--schedule", default="random", help="random | hand-tuned | static:<v1,..,v5>")
     p.add_argument("--seed", type=_seed, default=0)
     p.add_argument("--out", required=True, help="output folder (raw logs and runs.csv)")
-    p.add_argument("--n-jobs", type=int, default=-1, help="parallel processes (-1: all cores)")
+    p.add_argument("--n-jobs", type=_n_jobs, default=-1, help="parallel processes (-1: all cores)")
     p.add_argument("--record", action="store_true", help="also write a rerun recording per run")
     _scheduler_option(p)
 
@@ -114,7 +124,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--behaviors", default=None, help="comma-separated subset (default: all)")
     p.add_argument("--seed", type=_seed, default=0)
     p.add_argument("--out", required=True, help="output folder (table2.csv, runs.csv, recordings)")
-    p.add_argument("--n-jobs", type=int, default=-1)
+    p.add_argument("--n-jobs", type=_n_jobs, default=-1, help="parallel processes (-1: all cores)")
     _scheduler_option(p)
 
     p = sub.add_parser("report", help="run every notebook through papermill into reports/")
