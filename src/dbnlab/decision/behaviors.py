@@ -41,7 +41,7 @@ import numpy as np
 import pandas as pd
 
 from dbnlab.decision.controller import DDNSchedule, DecisionSettings
-from dbnlab.errors import ParameterError
+from dbnlab.errors import ModelError, ParameterError
 from dbnlab.rawlog import TICK_S
 
 DDN_BEHAVIORS: tuple[str, ...] = ("efficient", "friendly", "mixed", "efficient-no-confidence")
@@ -220,6 +220,8 @@ def _load_model(path: Any) -> Any:
 
     if isinstance(path, DBN):
         return path
+    if not os.path.isfile(path):
+        raise ModelError(f"{path}: no such model file")
     key = (os.path.abspath(path), os.path.getmtime(path))
     if key not in _MODELS:
         _MODELS.clear()
@@ -362,7 +364,9 @@ def run_behaviors(
         from dbnlab.model.dbn import DBN
 
         model_path = model if isinstance(model, DBN) else str(model)
-        _load_model(model_path)  # fail early on a bad model file
+        if "discretisers" not in _load_model(model_path).metadata:  # fail early on a bad model file
+            raise ModelError(f"{model_path}: the model has no metadata['discretisers'] (learn it with "
+                             "`dbnlab learn`); the online features need them")
     static = None
     if "best-static" in names:
         if best_static is not None:
