@@ -144,3 +144,21 @@ def test_counting_mle_matches_frequencies():
     with pytest.raises(ModelError, match="hidden"):
         fit_counts(oracle.random_tiny_model(rng), df)
     del rng
+
+
+def test_em_with_interior_missing_values_is_monotone():
+    rng = np.random.default_rng(8)
+    truth = oracle.random_tiny_model(rng)
+    df = truth.sample([12, 10], rng=rng)
+    df["U"] = df["U"].astype(object)
+    df.loc[[3, 15], "U"] = None
+    df["X1"] = df["X1"].astype(object)
+    df.loc[[5], "X1"] = None
+    model = oracle.random_tiny_model(np.random.default_rng(8))
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        model.fit(df, max_iter=6, tol=0.0, rng=np.random.default_rng(1), pseudo_count=0.0)
+    h = np.array(model.log_likelihood_history_)
+    assert np.all(np.diff(h) >= -1e-9 * np.abs(h[1:]))
+    assert model.log_likelihood(df) == pytest.approx(h[-1], abs=1e-9)
+    assert not model.hidden or set(model.hidden) == {"H1", "H2"}

@@ -126,13 +126,42 @@ def test_hidden_evidence_clamps_the_state():
     np.testing.assert_allclose(sm["H1"], oracle.smooth_marginals(model, vv)["H1"], atol=TOL)
 
 
-def test_missing_parent_of_a_present_value_points_to_particles():
+@pytest.mark.parametrize("seed", range(4))
+def test_interior_missing_values_match_enumeration(seed):
+    """Missing values that present ones depend on (a root, an observed parent at t-1) are summed
+    out exactly (their variables are promoted to clamped hidden variables)."""
+    rng = np.random.default_rng(300 + seed)
+    model = oracle.random_tiny_model(rng)
+    runs = [_sample_values(model, 4, rng), _sample_values(model, 3, rng)]
+    runs[0][1, model.index("U")] = -1  # U is a parent of H1 at t
+    obs = [n for n in model.observed if n != "U"]
+    runs[1][int(rng.integers(0, 2)), model.index(obs[seed % len(obs)])] = -1
+    df = _frame(model, runs)
+    assert model.log_likelihood(df) == pytest.approx(
+        sum(oracle.log_likelihood(model, v) for v in runs), abs=TOL)
+    filt, smooth, pred = model.filter(df), model.smooth(df), model.predict_next(df)
+    assert set(filt) == set(model.hidden)
+    row = 0
+    for v in runs:
+        sl = slice(row, row + len(v))
+        f_ref, s_ref = oracle.filter_marginals(model, v), oracle.smooth_marginals(model, v)
+        for h in model.hidden:
+            np.testing.assert_allclose(filt[h][sl], f_ref[h], atol=TOL, rtol=0)
+            np.testing.assert_allclose(smooth[h][sl], s_ref[h], atol=TOL, rtol=0)
+        for x, ref in oracle.predict_next(model, v).items():
+            np.testing.assert_allclose(pred[x][sl], ref, atol=TOL, rtol=0)
+        row += len(v)
+    assert list(model.viterbi(df).columns) == list(model.hidden)
+
+
+def test_missing_values_beyond_the_exact_limit_point_to_particles(monkeypatch):
     rng = np.random.default_rng(3)
     model = oracle.random_tiny_model(rng)
     v = _sample_values(model, 4, rng)
-    v[1, model.index("U")] = -1  # U is a parent of H1 at t: never barren
+    v[1, model.index("U")] = -1
     df = _frame(model, [v])
-    with pytest.raises(DataError, match=r"'U'.*particle"):
+    monkeypatch.setattr(exact, "MAX_JOINT_STATES", 4)
+    with pytest.raises(DataError, match=r"'U'.*row 1.*particle"):
         model.log_likelihood(df)
 
 

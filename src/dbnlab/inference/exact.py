@@ -20,10 +20,13 @@ still going is processed together ("time-major" layout).
 Forward messages are scaled (each row's potentials are shifted by their maximum in log space,
 each filtered vector is normalised), so nothing underflows at T = 10^6.
 
-Missing values (``-1`` in the encoded data) are marginalised exactly when they are *barren*: no
-present value depends on them (e.g. trailing rows, or a variable without children). A missing
-value that a present value depends on (a parent at t or t-1) raises :class:`DataError` naming
-column, row and run, and points to the particle filter, which handles any pattern.
+Missing values (``-1`` in the encoded data) are summed out exactly. A missing value nothing
+present depends on (trailing rows, a variable without children) simply drops its factor. When
+present values depend on it (a parent at t or t-1), its variable is *promoted* for that data
+set: treated as a hidden variable clamped to its values where present, which is exact
+conditioning and multiplies the joint state by its cardinality (:func:`layout`). If that would
+exceed :data:`MAX_JOINT_STATES`, :class:`DataError` names column, row and run and points to the
+particle filter, which handles any pattern.
 
 Hidden-variable columns given as evidence (``hidden_evidence=True`` in
 :func:`dbnlab.model.data.encode`) clamp the joint state at their rows.
@@ -80,6 +83,7 @@ class Layout:
     def __init__(self, model: DBN, enc: Encoded, *, check_missing: bool = True) -> None:
         self.model = model
         self.enc = enc
+        self.promoted: tuple[str, ...] = ()
         self.hidden = model.hidden
         self.hidden_pos = {h: i for i, h in enumerate(self.hidden)}
         self.cards = tuple(model.cardinality(h) for h in self.hidden)
@@ -251,11 +255,76 @@ class Layout:
 
 
 def layout(model: DBN, data: Any, *, hidden_evidence: bool = False, min_length: int = 1) -> Layout:
-    """Validate and encode ``data`` (DataFrame or :class:`Encoded`) and build its :class:`Layout`."""
+    """Validate and encode ``data`` (DataFrame or :class:`Encoded`) and build its :class:`Layout`.
+
+    Observed variables with a missing value that a present value depends on are *promoted*:
+    treated as hidden variables clamped to their values where present (exact conditioning), so
+    the joint state grows by their cardinality. ``lay.model`` is then a view of ``model`` with
+    those variables hidden (same CPD tensors); ``lay.promoted`` names them.
+    """
     if isinstance(data, Layout):
         return data
     enc = encode(model, data, hidden_evidence=hidden_evidence, min_length=min_length)
-    return Layout(model, enc)
+    promoted = _promotion_set(model, enc)
+    if not promoted:
+        return Layout(model, enc)
+    view = _with_hidden(model, promoted)
+    K = int(np.prod([view.cardinality(h) for h in view.hidden]))
+    if K > MAX_JOINT_STATES:
+        name = promoted[0]
+        col = enc.values[:, model.index(name)]
+        row = int(np.flatnonzero(col < 0)[0])
+        run = enc.runs[int(np.searchsorted(enc.starts, row, side="right") - 1)]
+        raise DataError(
+            f"column {name!r} is missing at row {enc.index[row]!r} of run {run!r} (and "
+            f"{list(promoted)} elsewhere) where present values depend on it; summing these out "
+            f"exactly needs {K} joint states (limit {MAX_JOINT_STATES}) — use the particle "
+            "filter (fit(method='particle')) or impute"
+        )
+    lay = Layout(view, enc)
+    lay.promoted = tuple(promoted)
+    return lay
+
+
+def _promotion_set(model: DBN, enc: Encoded) -> list[str]:
+    """Observed variables with a missing value some present (or hidden) value depends on,
+    closed under the same rule once they count as hidden."""
+    vals = enc.values
+    is_start = np.zeros(enc.n_rows, dtype=bool)
+    is_start[enc.starts] = True
+    trans = np.flatnonzero(~is_start)
+    starts = enc.starts
+    promoted: list[str] = []
+    while True:
+        new: list[str] = []
+        for n in model.names:
+            j = model.index(n)
+            always = model.variable(n).hidden or n in promoted
+            for rows, refs in ((starts, [(p, 0) for p in model.initial_parents[n]]),
+                               (trans, list(model.parents[n]))):
+                if not refs or rows.size == 0:
+                    continue
+                need = np.ones(rows.size, dtype=bool) if always else vals[rows, j] >= 0
+                for p, lag in refs:
+                    if model.variable(p).hidden or p in promoted or p in new:
+                        continue
+                    if np.any(need & (vals[rows - lag, model.index(p)] < 0)):
+                        new.append(p)
+        if not new:
+            return promoted
+        promoted += [p for p in dict.fromkeys(new)]
+
+
+def _with_hidden(model: DBN, names: list[str]) -> DBN:
+    """A view of ``model`` (same CPD dicts) in which ``names`` are hidden variables."""
+    from dbnlab.model.dbn import DBN, Variable
+
+    view = DBN.__new__(DBN)
+    view.__dict__.update(model.__dict__)
+    view.variables = tuple(Variable(v.name, v.states, v.hidden or v.name in names)
+                           for v in model.variables)
+    view._by_name = {v.name: v for v in view.variables}
+    return view
 
 
 # ---------------------------------------------------------------------------- potentials
@@ -553,8 +622,10 @@ def _untime(lay: Layout, arr: np.ndarray) -> np.ndarray:
 
 
 def _marginals(lay: Layout, joint: np.ndarray) -> dict[str, np.ndarray]:
+    """Marginals of the model's own hidden variables (not of promoted observed ones)."""
     rows = _untime(lay, joint)
-    return {h: lay.reduce_to(rows, (i,)) for i, h in enumerate(lay.hidden)}
+    return {h: lay.reduce_to(rows, (i,)) for i, h in enumerate(lay.hidden)
+            if h not in lay.promoted}
 
 
 # ---------------------------------------------------------------------------- public API
@@ -670,7 +741,9 @@ def viterbi_codes(model: DBN, data: Any, *, hidden_evidence: bool = False) -> tu
 
 def viterbi(model: DBN, data: Any, *, hidden_evidence: bool = False) -> pd.DataFrame:
     """DataFrame aligned with the data (same index), one column per hidden variable, the state
-    names of the most probable joint hidden trajectory of each run."""
+    names of the most probable joint hidden trajectory of each run. Missing observed values
+    that present ones depend on are maximised over jointly with the hidden trajectory (other
+    missing values are summed out)."""
     lay = layout(model, data, hidden_evidence=hidden_evidence)
     codes, score = viterbi_codes(model, lay)
     if not np.isfinite(score):
@@ -679,7 +752,7 @@ def viterbi(model: DBN, data: Any, *, hidden_evidence: bool = False) -> pd.DataF
     comps = np.unravel_index(codes, lay.cards) if lay.cards else ()
     out = {
         h: pd.Categorical.from_codes(comps[i], categories=list(model.states(h)))
-        for i, h in enumerate(lay.hidden)
+        for i, h in enumerate(lay.hidden) if h not in lay.promoted
     }
     return pd.DataFrame(out, index=lay.enc.index)
 
@@ -700,11 +773,14 @@ def predict_next(model: DBN, data: Any, *, hidden_evidence: bool = False) -> dic
     be present (otherwise :class:`DataError`).
     """
     lay = layout(model, data, hidden_evidence=hidden_evidence)
-    owned = _prediction_plan(model)
+    vm = lay.model  # promoted observed variables (see :func:`layout`) are hidden here
+    owned = _prediction_plan(vm)
     T, R, K = lay.T, lay.R, lay.K
     fw = forward(lay, potentials(lay, model))
     _impossible(lay, fw)
     roots = set(model.roots)
+    given = [(lay.hidden_pos[r], model.index(r)) for r in lay.promoted if r in roots]
+    predicted = [(lay.hidden_pos[x], x) for x in lay.promoted if x not in roots]
     probs = {(n, "initial"): model.initial[n].ravel() for n in model.names} | {
         (n, "transition"): model.transition[n].ravel() for n in model.names}
     res = {n: np.zeros((T, model.cardinality(n))) for n in model.observed if n not in roots}
@@ -717,7 +793,7 @@ def predict_next(model: DBN, data: Any, *, hidden_evidence: bool = False) -> dic
         hidden_f = [f for f in facs.values() if f.child_hidden]
         target_f = [f for f in facs.values() if not f.child_hidden and f.var not in roots]
         for f in target_f:
-            _check_parents_present(lay, f, model, skip=set(owned.get((slice_, f.var), ())))
+            _check_parents_present(lay, f, vm, skip=set(owned.get((slice_, f.var), ())))
         pair = slice_ == "transition"
         step = max(1, BLOCK_ENTRIES // (K * K if pair else K))
         for lo in range(0, n_rows, step):
@@ -729,12 +805,21 @@ def predict_next(model: DBN, data: Any, *, hidden_evidence: bool = False) -> dic
                 W = np.ones((n, K))
             full = (n,) + lay.cards + (lay.cards if pair else ())
             for f in hidden_f:
-                V, psig, csig = _factor_values(lay, model, f, lo, hi, owned, probs, facs)
+                V, psig, csig = _factor_values(lay, vm, f, lo, hi, owned, probs, facs)
                 view = W.reshape(full)
                 view *= V.reshape([n] + (lay.bshape(psig) if pair else []) + lay.bshape(csig))
+            tm = lay.tm_rows[rows][lo:hi]
+            for hpos, j in given:  # promoted roots: given at t where present
+                v = lay.enc.values[tm, j]
+                ok = (v[:, None] < 0) | (lay.hstates[None, :, hpos] == v[:, None])  # (n, K)
+                W *= ok[:, None, :] if pair else ok
             W /= W.sum(axis=tuple(range(1, W.ndim)), keepdims=True)
+            if predicted:
+                wk = W.sum(axis=1) if pair else W
+                for hpos, x in predicted:
+                    res[x][rows.start + lo : rows.start + hi] = lay.reduce_to(wk, (hpos,))
             for f in target_f:
-                V, psig, csig = _factor_values(lay, model, f, lo, hi, owned, probs, facs)
+                V, psig, csig = _factor_values(lay, vm, f, lo, hi, owned, probs, facs)
                 wsub = lay.reduce_pair_to(W, psig, csig) if pair else lay.reduce_to(W, csig)
                 res[f.var][rows.start + lo : rows.start + hi] = np.einsum(
                     "ns,nsc->nc", wsub, V.reshape(n, wsub.shape[1], -1))

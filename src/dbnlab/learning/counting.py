@@ -3,8 +3,9 @@
 The no-hidden baseline: every CPD entry's count is the number of rows (times t >= 1 for the
 transition slice, t = 0 for the initial slice) where the variable and its parents took those
 values. Same M-step, learned attributes and confidence counts as EM
-(:mod:`dbnlab.learning.em`); missing values follow the rules of
-:mod:`dbnlab.inference.exact` (barren ones are skipped).
+(:mod:`dbnlab.learning.em`). Missing values follow :mod:`dbnlab.inference.exact`: barren ones
+are skipped; those present values depend on make the counts expectations under the model's
+current CPDs (one EM step — use ``fit(method="exact")`` to iterate).
 """
 
 from __future__ import annotations
