@@ -235,6 +235,10 @@ def validate_runs_table(df: pd.DataFrame, where: str = "runs.csv") -> None:
     missing = [c for c in RUNS_COLUMNS if c not in df.columns]
     if missing:
         raise _fail(where, f"missing column(s) {missing}")
+    dup = df["run_id"].astype(str).duplicated()
+    if dup.any():
+        i = _first_bad(dup.to_numpy())
+        raise _fail(where, f"column 'run_id': {str(df['run_id'].iloc[i])!r} listed again at row {i}")
     status = df["status"].astype(str).to_numpy()
     bad = ~np.isin(status, ("end", "fail"))
     if bad.any():
@@ -293,7 +297,10 @@ def read_runs_table(path: str | os.PathLike) -> pd.DataFrame:
     path = Path(path)
     if not path.exists():
         raise DataError(f"{path}: no runs table")
-    df = pd.read_csv(path, dtype={"fail_cause": str, "map": str, "run_id": str, "schedule": str})
+    try:
+        df = pd.read_csv(path, dtype={"fail_cause": str, "map": str, "run_id": str, "schedule": str})
+    except (ValueError, UnicodeDecodeError) as err:  # empty, binary or ragged file
+        raise DataError(f"{path}: not a readable runs table ({type(err).__name__}: {err})") from None
     df["fail_cause"] = df["fail_cause"].fillna("")
     validate_runs_table(df, where=str(path))
     return df

@@ -80,10 +80,18 @@ def dataset_paths(data_dir: str | os.PathLike) -> tuple[Path, Path | None]:
 def load_dataset(data_dir: str | os.PathLike) -> tuple[pd.DataFrame, dict[str, Any] | None]:
     """The discrete navigation dataset and its discretisers (JSON object, or ``None``)."""
     parquet, disc = dataset_paths(data_dir)
-    data = pd.read_parquet(parquet)
+    try:
+        data = pd.read_parquet(parquet)
+    except Exception as err:  # pyarrow raises several types for a corrupt file
+        raise DataError(f"{str(parquet)!r}: not a readable parquet file ({err})") from None
     if RUN_COLUMN not in data.columns:
         raise DataError(f"{str(parquet)!r} has no {RUN_COLUMN!r} column")
-    discretisers = json.loads(disc.read_text(encoding="utf-8")) if disc is not None else None
+    if len(data) == 0:
+        raise DataError(f"{str(parquet)!r} has no rows")
+    try:
+        discretisers = json.loads(disc.read_text(encoding="utf-8")) if disc is not None else None
+    except (ValueError, UnicodeDecodeError) as err:
+        raise DataError(f"{str(disc)!r}: not valid JSON ({err})") from None
     return data, discretisers
 
 
