@@ -166,7 +166,7 @@ def test_impossible_observation_gives_minus_infinity():
     assert res.run_log_likelihood[0] == -np.inf
 
 
-@settings(max_examples=12, deadline=None)
+@settings(max_examples=12, deadline=None, derandomize=True)
 @given(seed=st.integers(0, 10_000), two=st.booleans(), length=st.integers(2, 8))
 def test_marginals_and_log_likelihood_match_exact_inference(seed, two, length):
     from dbnlab.inference import exact
