@@ -556,14 +556,34 @@ def forward(lay: Layout, pot: Potentials) -> Forward:
     with np.errstate(divide="ignore", invalid="ignore"):
         alpha[:R] = a0 / norm[:R, None]
         tail = _single_tail(lay, pot)
-        for s, a, b, P in _steps(lay, pot, stop=tail):
-            prev = alpha[lay.off[s - 1] : lay.off[s - 1] + (b - a)]
-            if pot.Bp is not None:
-                prev = prev * pot.Bp[a:b]
-            new = _propagate(prev, P) * pot.B[R + a : R + b]
-            z = new.sum(axis=1)
-            norm[R + a : R + b] = z
-            alpha[R + a : R + b] = new / z[:, None]
+        if pot.P_u is not None:  # in-memory pair potentials: the plain loop (hot path of EM)
+            off, nst, cfg, Pu, B, Bp = lay.off, lay.n_step, lay.cfg, pot.P_u, pot.B, pot.Bp
+            shared = Pu[0] if lay.C == 1 else None
+            for s in range(1, tail):
+                n = int(nst[s])
+                i0 = int(off[s])
+                a = i0 - R
+                p0 = int(off[s - 1])
+                prev = alpha[p0 : p0 + n]
+                if Bp is not None:
+                    prev = prev * Bp[a : a + n]
+                if shared is not None:
+                    new = prev @ shared
+                else:
+                    new = np.matmul(prev[:, None, :], Pu[cfg[a : a + n]])[:, 0, :]
+                new *= B[i0 : i0 + n]
+                z = new.sum(axis=1)
+                norm[i0 : i0 + n] = z
+                np.divide(new, z[:, None], out=alpha[i0 : i0 + n])
+        else:
+            for s, a, b, P in _steps(lay, pot, stop=tail):
+                prev = alpha[lay.off[s - 1] : lay.off[s - 1] + (b - a)]
+                if pot.Bp is not None:
+                    prev = prev * pot.Bp[a:b]
+                new = _propagate(prev, P) * pot.B[R + a : R + b]
+                z = new.sum(axis=1)
+                norm[R + a : R + b] = z
+                alpha[R + a : R + b] = new / z[:, None]
         if tail < lay.L:  # one run left: 1-D loop, same arithmetic
             B, Bp, cfg, Pu = pot.B, pot.Bp, lay.cfg, pot.P_u
             prev = alpha[lay.off[tail - 1]]
@@ -596,6 +616,23 @@ def backward(lay: Layout, pot: Potentials, fw: Forward) -> np.ndarray:
                 v = v * Bp[a]
             nxt = v / norm[i]
             beta[i - 1 if i > lay.off[tail] else lay.off[tail - 1]] = nxt
+    if pot.P_u is not None:  # in-memory pair potentials: the plain loop (hot path of EM)
+        off, nst, cfg, Pu, B, Bp, norm = lay.off, lay.n_step, lay.cfg, pot.P_u, pot.B, pot.Bp, fw.norm
+        shared_t = Pu[0].T if lay.C == 1 else None
+        for s in range(tail - 1, 0, -1):
+            n = int(nst[s])
+            i0 = int(off[s])
+            a = i0 - R
+            v = beta[i0 : i0 + n] * B[i0 : i0 + n]
+            if shared_t is not None:
+                back = v @ shared_t
+            else:
+                back = np.matmul(Pu[cfg[a : a + n]], v[:, :, None])[:, :, 0]
+            if Bp is not None:
+                back *= Bp[a : a + n]
+            p0 = int(off[s - 1])
+            np.divide(back, norm[i0 : i0 + n, None], out=beta[p0 : p0 + n])
+        return beta
     for s, a, b, P in _steps(lay, pot, reverse=True, stop=tail):
         rows = slice(R + a, R + b)
         back = _propagate_back(beta[rows] * pot.B[rows], P)
