@@ -127,6 +127,25 @@ def choose_hand_tuned(per: pd.DataFrame) -> pd.Series:
     return top.sort_values(["mean_time_s", "aggressive_pct"]).iloc[0]
 
 
+def validate_candidates(per: pd.DataFrame, maps: str | os.PathLike, *, k: int = 6, runs: int = 3, seed: int = 1,
+                        n_jobs: int = 1, min_success: float = 100.0) -> pd.DataFrame:
+    """The second stage of the hand tuning, still on train maps only: the ``k`` fastest
+    combinations of the sweep with success >= ``min_success`` are run ``runs`` more times on
+    every train map (new seeds); per-candidate success, mean time and aggressive share."""
+    cand = per[per["success_pct"] >= min_success - 1e-9].sort_values(["mean_time_s", "aggressive_pct"]).head(k)
+    worlds = load_maps(maps)
+    rows = []
+    for _, c in cand.iterrows():
+        params = {n: float(c[n]) for n in PARAMETER_NAMES}
+        from dbnlab.navigation.schedules import static_factory
+
+        r, _ = simulate_many(worlds, runs, static_factory(params), seed, n_jobs=n_jobs, progress=False)
+        s = summarize(r).iloc[0]
+        rows.append({**params, "sweep_success_pct": c["success_pct"], "success_pct": s["success_pct"],
+                     "mean_time_s": s["mean_time_s"], "aggressive_pct": s["aggressive_pct"], "runs": int(s["runs"])})
+    return pd.DataFrame(rows)
+
+
 def plot_sweep(per: pd.DataFrame, path: str | os.PathLike, hand_tuned: dict[str, float] | None = None) -> None:
     import matplotlib
 

@@ -33,20 +33,23 @@ class OperatorThresholds:
     """Hall's intimate zone (surface to surface)."""
     personal_m: float = 1.2
     """Hall's personal zone."""
-    intimate_max_v: float = 0.1
+    intimate_max_v: float = 0.15
     """Moving faster than this inside someone's intimate zone is aggressive (m/s)."""
-    personal_max_v: float = 0.45
-    """Faster than this inside someone's personal zone is aggressive (m/s)."""
+    personal_v_near: float = 0.3
+    personal_v_far: float = 0.8
+    """Inside someone's personal zone the acceptable speed grows linearly with the distance,
+    from personal_v_near at the intimate boundary to personal_v_far at the personal boundary
+    (m/s); faster is aggressive."""
     approach_max_v: float = 0.5
     """Robot speed towards a person within ``approach_range_m`` above this is aggressive."""
     approach_range_m: float = 2.0
     accel_frac: float = 0.6
     """|dv/dt| above this fraction of the robot's acceleration limit near people is aggressive."""
-    accel_range_m: float = 2.0
-    ttc_aggressive_s: float = 2.0
+    accel_range_m: float = 1.2
+    ttc_aggressive_s: float = 1.5
     """Time to collision with a person below this is aggressive."""
-    brush_m: float = 0.2
-    brush_v: float = 0.5
+    brush_m: float = 0.15
+    brush_v: float = 0.6
     """Passing within ``brush_m`` of an obstacle faster than ``brush_v`` is aggressive."""
     stopped_v: float = 0.08
     stopped_clear_m: float = 1.0
@@ -106,6 +109,11 @@ def time_to_collision(rel_pos: np.ndarray, rel_vel: np.ndarray, radii: np.ndarra
     return np.where(c <= 0, 0.0, t)
 
 
+def _personal_speed(d: float, th: OperatorThresholds) -> float:
+    f = min(max((d - th.intimate_m) / (th.personal_m - th.intimate_m), 0.0), 1.0)
+    return th.personal_v_near + f * (th.personal_v_far - th.personal_v_near)
+
+
 def judge(
     *,
     v: float,
@@ -123,7 +131,7 @@ def judge(
     surface (m, ``inf`` when nobody is around), speeds m/s, ``accel`` m/s^2."""
     aggressive = (
         (person_dist < th.intimate_m and v > th.intimate_max_v)
-        or (person_dist < th.personal_m and v > th.personal_max_v)
+        or (person_dist < th.personal_m and v > _personal_speed(person_dist, th))
         or (person_dist < th.approach_range_m and v_towards_person > th.approach_max_v)
         or (person_dist < th.accel_range_m and abs(accel) > th.accel_frac * a_max)
         or ttc < th.ttc_aggressive_s

@@ -19,7 +19,7 @@ from __future__ import annotations
 
 import math
 import os
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
@@ -387,7 +387,7 @@ def _static_clearance(p: np.ndarray, segs: np.ndarray, circles: np.ndarray) -> f
 # ----------------------------------------------------------------------------- many runs
 
 
-def _run_task(world: World, run: int, seed_seq: np.random.SeedSequence, factory: ScheduleFactory,
+def _run_task(world: World, seed_seq: np.random.SeedSequence, factory: ScheduleFactory,
               raw_dir: str | None, rec_dir: str | None, run_id: str) -> tuple[dict[str, Any], pd.DataFrame | None]:
     rng = np.random.default_rng(seed_seq)
     r_sched, r_run = rng.spawn(2)
@@ -448,7 +448,7 @@ def simulate_many(
     for i, wld in enumerate(worlds):
         for r in range(n_runs):
             run_id = f"{wld.name}-{r:03d}"
-            tasks.append(delayed(_run_task)(wld, r, children[i * n_runs + r], factory, raw_dir, rec_dir, run_id))
+            tasks.append(delayed(_run_task)(wld, children[i * n_runs + r], factory, raw_dir, rec_dir, run_id))
             meta.append({"map": wld.name, "run": r, "run_id": run_id, "seed": seed, "schedule": name})
     if n_jobs == 1:
         results = [fn(*a, **kw) for fn, a, kw in tqdm(tasks, desc="simulate", disable=not progress)]
@@ -485,5 +485,3 @@ def summarize(runs: pd.DataFrame, by: str | Sequence[str] = "schedule") -> pd.Da
         out[f"fail_{cause}"] = g.apply(lambda d, c=cause: int((d["fail_cause"] == c).sum()), include_groups=False)
     return out.reset_index()
 
-
-ExtraHook = Callable[[Any], None] | Mapping[str, Any]
