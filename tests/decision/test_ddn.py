@@ -14,11 +14,14 @@ from dbnlab.errors import ParameterError
 from .conftest import normal_state, race_model
 
 
-def _proj(utility, confidence, p_fail):
+def _proj(utility, confidence, p_fail, levels=None, levels_se=None):
     c = len(utility)
     z = np.zeros(c)
-    return Projection(np.asarray(utility, float), z, np.asarray(confidence, float),
-                      np.asarray(p_fail, float), z, z, 10, 5)
+    u = np.asarray(utility, float)
+    lv = u[None, :] if levels is None else np.asarray(levels, float)
+    se = np.zeros_like(lv) if levels_se is None else np.asarray(levels_se, float)
+    return Projection(u, z, lv, se, np.asarray(confidence, float), np.asarray(p_fail, float),
+                      z, z, 10, 5)
 
 
 def test_confidence_classes_are_ordered():
@@ -50,6 +53,18 @@ def test_ties_prefer_low_failure_then_the_current_candidate():
     p = _proj([0.0, 0.0, 0.0, 0.0], [1, 1, 1, 1], [0.2, 0.1, 0.1, 0.1])
     assert choose(p, classes=ConfidenceClasses(), current=3)[0] == 3
     assert choose(p, classes=ConfidenceClasses(), current=0)[0] == 1
+
+
+def test_priority_levels_compare_within_monte_carlo_error():
+    # level 0 (success): 0 and 1 equal within their errors, 2 clearly worse; level 1 decides
+    levels = [[1e6, 0.99e6, 0.5e6], [-5.0, 3.0, 9.0]]
+    se = [[2e4, 2e4, 2e4], [1.0, 1.0, 1.0]]
+    total = np.sum(levels, axis=0)
+    p = _proj(total, [1, 1, 1], [0, 0, 0], levels, se)
+    assert choose(p, classes=ConfidenceClasses())[0] == 1
+    # with no error, the strict sum wins
+    p = _proj(total, [1, 1, 1], [0, 0, 0], levels, np.zeros((2, 3)))
+    assert choose(p, classes=ConfidenceClasses())[0] == 0
 
 
 def test_decision_prefers_the_obviously_better_candidate(rng):

@@ -19,7 +19,8 @@ from dbnlab.errors import ParameterError
 
 from .conftest import normal_state, race_model
 
-FIELDS = ("utility", "utility_se", "confidence", "p_fail", "p_end", "mean_steps")
+FIELDS = ("utility", "utility_se", "utility_levels", "utility_levels_se", "confidence", "p_fail", "p_end",
+          "mean_steps")
 
 
 @pytest.fixture(scope="module")
@@ -100,3 +101,13 @@ def test_bad_inputs(nav):
         project(cm, bad, horizon=3, rng=np.random.default_rng(0))
     with pytest.raises(ParameterError, match="candidates"):
         CompiledModel(nav, preset("efficient"), candidates=np.zeros((2, 3), dtype=int))
+
+
+def test_priority_levels_sum_to_the_utility(nav):
+    cm = CompiledModel(nav, preset("mixed"), candidates=all_candidates((4, 3, 4, 3, 3))[:5])
+    res = project(cm, belief_particles(nav, 40, rng=np.random.default_rng(1)), horizon=15,
+                  rng=np.random.default_rng(2))
+    assert res.utility_levels.shape == (2, 5)
+    np.testing.assert_allclose(res.utility_levels.sum(axis=0), res.utility)
+    # level 0 is the success reward: 10^6 times a discounted success probability
+    assert np.all(res.utility_levels[0] <= 1e6 * res.p_end + 1e-6)

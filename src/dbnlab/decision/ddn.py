@@ -14,9 +14,12 @@ them under every candidate (:func:`dbnlab.decision.projection.project`) and choo
    projected failure probability is within ``fail_tolerance`` of the lowest, and among them the
    highest utility.
 
-Remaining ties (equal utility, e.g. no particle reaches any reward within the horizon) go to the
-lower failure probability, then to the parameters in force (no needless switching), then to the
-lower candidate index. ``use_confidence=False`` (the ablation) skips steps 1-4 and takes the
+With rewards in several priority levels (the ``mixed`` behaviour), "highest utility" is
+lexicographic: the candidates whose level-0 utility is within ``tie_z`` standard errors of the
+best one's are kept, then the same on level 1, and so on; the last level decides. Remaining ties
+(equal utility, e.g. no particle reaches any reward within the horizon) go to the lower failure
+probability, then to the parameters in force (no needless switching), then to the lower
+candidate index. ``use_confidence=False`` (the ablation) skips steps 1-4 and takes the
 highest utility over all candidates with the same tie rules.
 """
 
@@ -80,6 +83,7 @@ def choose(
     classes: ConfidenceClasses | None,
     fail_tolerance: float = 0.02,
     current: int | None = None,
+    tie_z: float = 1.0,
 ) -> tuple[int, str, int, np.ndarray]:
     """``(index, rule, chosen class, classes (C,))`` by the rules of the module docstring.
     ``classes=None`` chooses by utility alone."""
@@ -104,8 +108,17 @@ def choose(
             rule = "avoid-failure"
             pf = p_fail[members]
             members = members[pf <= pf.min() + fail_tolerance]
+    levels = projection.utility_levels
+    key = util
+    if levels.shape[0] > 1:
+        se = projection.utility_levels_se
+        for lv in range(levels.shape[0] - 1):
+            u, e = levels[lv, members], se[lv, members]
+            b = int(np.argmax(u))
+            members = members[u >= u[b] - tie_z * np.sqrt(e * e + e[b] * e[b])]
+        key = levels[-1]
     # lexsort: last key primary -> -utility, then p_fail, then prefer current, then index
-    order = np.lexsort((members, prefer[members], p_fail[members], -util[members]))
+    order = np.lexsort((members, prefer[members], p_fail[members], -key[members]))
     return int(members[order[0]]), rule, best_class, cls
 
 
@@ -124,6 +137,8 @@ class DecisionMaker:
         Projection steps at most (a particle stops earlier when it dies).
     classes, min_count, fail_tolerance
         The confidence mechanism (§4.3); see :class:`ConfidenceClasses`.
+    tie_z
+        Standard errors within which utilities of a higher priority level count as equal.
     use_confidence
         ``False``: choose by utility alone (the ablation).
     candidates
@@ -140,6 +155,7 @@ class DecisionMaker:
         classes: ConfidenceClasses | None = None,
         min_count: float = DEFAULT_MIN_COUNT,
         fail_tolerance: float = 0.02,
+        tie_z: float = 1.0,
         use_confidence: bool = True,
         controls: Sequence[str] | None = None,
         candidates: np.ndarray | None = None,
@@ -159,6 +175,7 @@ class DecisionMaker:
         self.horizon = int(horizon)
         self.classes = (classes or ConfidenceClasses()) if use_confidence else None
         self.fail_tolerance = float(fail_tolerance)
+        self.tie_z = float(tie_z)
         self.use_confidence = bool(use_confidence)
         self.compiled = CompiledModel(
             model, objective, controls=None if controls is None else tuple(controls),
@@ -199,6 +216,7 @@ class DecisionMaker:
             pick = r_pick.choice(belief.shape[0], size=self.n_particles, p=w / w.sum())
         proj = project(self.compiled, belief[pick], horizon=self.horizon, rng=r_proj)
         idx, rule, best_class, cls = choose(
-            proj, classes=self.classes, fail_tolerance=self.fail_tolerance, current=current
+            proj, classes=self.classes, fail_tolerance=self.fail_tolerance, current=current,
+            tie_z=self.tie_z,
         )
         return Decision(idx, self.compiled.candidate_states(idx), rule, best_class, cls, proj)

@@ -200,13 +200,16 @@ class Projection:
     """Per-candidate results of one projection; every array is ``(C,)``.
 
     ``utility``: mean discounted utility over the N particles; ``utility_se`` its standard
-    error; ``confidence``: share of the sampled CPD rows, over all particles, steps and sampled
+    error; ``utility_levels`` / ``utility_levels_se``: ``(n_levels, C)``, the same per priority
+    level of the rewards (they sum to ``utility``); ``confidence``: share of the sampled CPD rows, over all particles, steps and sampled
     variables, that were well learned; ``p_fail`` / ``p_end``: share of particles that died in
     failure / success within the horizon; ``mean_steps``: mean number of projected steps.
     """
 
     utility: np.ndarray
     utility_se: np.ndarray
+    utility_levels: np.ndarray
+    utility_levels_se: np.ndarray
     confidence: np.ndarray
     p_fail: np.ndarray
     p_end: np.ndarray
@@ -281,12 +284,12 @@ def project(
     new[control_rows] = cm.candidates.T.astype(np.intp)[:, cand]
     spare = new.copy()
     size = c * n
-    util = np.zeros(size)
+    util = np.zeros((comp.n_levels, size))
     ok_sum = np.zeros(size, dtype=np.intp)
     steps = np.zeros(size, dtype=np.intp)
     alive = np.ones(size, dtype=bool)
     n_alive = size
-    acc = _Accumulator(c)
+    acc = _Accumulator(c, comp.n_levels)
     weight = 1.0
     status = comp.status_index
     tmp = np.empty(size, dtype=np.intp)
@@ -324,13 +327,13 @@ def project(
         weight *= comp.discount
         steps += 1
         if k == horizon - 1:
-            acc.add(cand[alive], util[alive], ok_sum[alive], steps[alive], new[status][alive],
+            acc.add(cand[alive], util[:, alive], ok_sum[alive], steps[alive], new[status][alive],
                     comp.failure, comp.terminal)
             break
         dying = comp.terminal.take(new[status]) & alive
         n_dying = int(np.count_nonzero(dying))
         if n_dying:
-            acc.add(cand[dying], util[dying], ok_sum[dying], steps[dying], new[status][dying],
+            acc.add(cand[dying], util[:, dying], ok_sum[dying], steps[dying], new[status][dying],
                     comp.failure, comp.terminal)
             alive &= ~dying
             n_alive -= n_dying
@@ -338,7 +341,7 @@ def project(
                 break
             if n_alive < 0.8 * alive.size:
                 keep = np.flatnonzero(alive)
-                cand, pid, util, ok_sum, steps = cand[keep], pid[keep], util[keep], ok_sum[keep], steps[keep]
+                cand, pid, util, ok_sum, steps = cand[keep], pid[keep], util[:, keep], ok_sum[keep], steps[keep]
                 new = new[:, keep]
                 spare = new.copy()
                 prev = new.copy()
@@ -355,10 +358,11 @@ def project(
 
 
 class _Accumulator:
-    def __init__(self, c: int) -> None:
+    def __init__(self, c: int, n_levels: int = 1) -> None:
         self.c = c
-        self.u = np.zeros(c)
-        self.u2 = np.zeros(c)
+        self.u = np.zeros((n_levels, c))
+        self.u2 = np.zeros((n_levels, c))
+        self.t2 = np.zeros(c)
         self.ok = np.zeros(c)
         self.steps = np.zeros(c)
         self.fail = np.zeros(c)
@@ -366,8 +370,11 @@ class _Accumulator:
 
     def add(self, cand, util, ok, steps, status, failure, terminal) -> None:
         c = self.c
-        self.u += np.bincount(cand, weights=util, minlength=c)
-        self.u2 += np.bincount(cand, weights=util * util, minlength=c)
+        for lv in range(self.u.shape[0]):
+            self.u[lv] += np.bincount(cand, weights=util[lv], minlength=c)
+            self.u2[lv] += np.bincount(cand, weights=util[lv] * util[lv], minlength=c)
+        total = util.sum(axis=0)
+        self.t2 += np.bincount(cand, weights=total * total, minlength=c)
         self.ok += np.bincount(cand, weights=ok, minlength=c)
         self.steps += np.bincount(cand, weights=steps, minlength=c)
         is_fail = status == failure
@@ -375,12 +382,14 @@ class _Accumulator:
         self.end += np.bincount(cand, weights=terminal[status] & ~is_fail, minlength=c)
 
     def result(self, n: int, horizon: int, n_sampled: int) -> Projection:
-        mean = self.u / n
-        var = np.maximum(self.u2 / n - mean * mean, 0.0)
-        se = np.sqrt(var / max(n - 1, 1))
+        levels = self.u / n
+        se_levels = np.sqrt(np.maximum(self.u2 / n - levels * levels, 0.0) / max(n - 1, 1))
+        mean = levels.sum(axis=0)
+        se = np.sqrt(np.maximum(self.t2 / n - mean * mean, 0.0) / max(n - 1, 1))
         conf = self.ok / np.maximum(self.steps * max(n_sampled, 1), 1)
         return Projection(
-            utility=mean, utility_se=se, confidence=conf, p_fail=self.fail / n, p_end=self.end / n,
+            utility=mean, utility_se=se, utility_levels=levels, utility_levels_se=se_levels,
+            confidence=conf, p_fail=self.fail / n, p_end=self.end / n,
             mean_steps=self.steps / n, n_particles=n, horizon=horizon,
         )
 
@@ -402,14 +411,14 @@ def project_reference(
     counts = model.confidence_counts_
     sampled = [(model.index(s), s) for s in cm.sampled_names]
     parent_idx = {s: [(model.index(q), lag) for q, lag in model.parents[s]] for s in cm.sampled_names}
-    acc = _Accumulator(c)
+    acc = _Accumulator(c, comp.n_levels)
     for ci in range(c):
         for i in range(n):
             prev = [int(v) for v in p[i]]
             cur = list(prev)
             for pos, vi in enumerate(cm.control_indices):
                 cur[vi] = int(cm.candidates[ci, pos])
-            util = 0.0
+            util = np.zeros(comp.n_levels)
             ok = 0
             weight = 1.0
             k_done = 0
@@ -422,9 +431,9 @@ def project_reference(
                     cur[vi] = x
                     if counts is not None and name in counts and float(np.sum(counts[name][key])) >= cm.min_count:
                         ok += 1
-                r = 0.0
-                for vi, vt, et in zip(comp.indices, comp.value_tables, comp.enter_tables):
-                    r += vt[cur[vi]] + (et[cur[vi]] if cur[vi] != prev[vi] else 0.0)
+                r = np.zeros(comp.n_levels)
+                for vi, lv, vt, et in zip(comp.indices, comp.levels, comp.value_tables, comp.enter_tables):
+                    r[lv] += vt[cur[vi]] + (et[cur[vi]] if cur[vi] != prev[vi] else 0.0)
                 util += weight * r
                 weight *= comp.discount
                 k_done = k + 1
@@ -433,7 +442,7 @@ def project_reference(
                 prev = list(cur)
             status = cur[comp.status_index]
             acc.add(
-                np.array([ci]), np.array([util]), np.array([ok]), np.array([k_done]),
+                np.array([ci]), util[:, None], np.array([ok]), np.array([k_done]),
                 np.array([status]), comp.failure, comp.terminal,
             )
     return acc.result(n, horizon, len(cm.tables))

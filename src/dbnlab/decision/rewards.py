@@ -22,7 +22,9 @@ The behaviour presets of Table 2 (:func:`preset`):
 - ``friendly``: the same reward (+1) on success and on every step with ``adequacy = good``, the
   opposite (-1) on every step with ``adequacy = aggressive``.
 - ``mixed``: +10^6 once on success, +1 per step ``good``, -1 per step ``aggressive`` or ``shy``:
-  success incommensurably above comfort, a two-level criterion by plain summation.
+  success incommensurably above comfort, a two-level criterion by plain summation; the success
+  reward is level 0 and the comfort rewards level 1, so that Monte Carlo noise on the 10^6 term
+  (far larger than any comfort difference) cannot drown the second level.
 """
 
 from __future__ import annotations
@@ -55,24 +57,34 @@ ON_KINDS = ("value", "enter")
 @dataclasses.dataclass(frozen=True)
 class Reward:
     """``value`` paid when ``variable`` is in ``state`` (``on="value"``, every step) or enters it
-    from another state (``on="enter"``)."""
+    from another state (``on="enter"``). ``level``: priority class of the reward (0 first, see
+    :class:`Objective`)."""
 
     variable: str
     state: str
     value: float
     on: str = "value"
+    level: int = 0
 
     def __post_init__(self) -> None:
         if self.on not in ON_KINDS:
             raise ParameterError(f"reward on {self.variable}={self.state}: on must be one of {ON_KINDS}, got {self.on!r}")
         if not np.isfinite(self.value):
             raise ParameterError(f"reward on {self.variable}={self.state}: value {self.value!r} is not finite")
+        if int(self.level) != self.level or self.level < 0:
+            raise ParameterError(f"reward on {self.variable}={self.state}: level must be a non-negative integer")
 
 
 @dataclasses.dataclass(frozen=True)
 class Objective:
     """Rewards, a per-step discount in (0, 1], and the variable whose terminal states end a
-    projected particle."""
+    projected particle.
+
+    Rewards of several ``level`` values make *priority classes* (§5.2: a success reward
+    "incommensurably higher" than the comfort rewards): the utility is still their plain sum,
+    and the decision compares candidates level by level, treating level-0 utilities that differ
+    by less than their Monte Carlo error as equal (see :func:`dbnlab.decision.ddn.choose`).
+    """
 
     name: str
     rewards: tuple[Reward, ...]
@@ -90,6 +102,10 @@ class Objective:
                 f"objective {self.name!r}: failure state {self.failure_state!r} is not among the "
                 f"terminal states {list(self.terminal_states)}"
             )
+
+    @property
+    def n_levels(self) -> int:
+        return 1 + max((int(r.level) for r in self.rewards), default=0)
 
     @property
     def variables(self) -> tuple[str, ...]:
@@ -116,10 +132,11 @@ class Objective:
                     f"objective {self.name!r}: variable {var!r} is not in the model "
                     f"(variables {list(model.names)})"
                 )
-        value_tables = [np.zeros(model.cardinality(v)) for v in names]
-        enter_tables = [np.zeros(model.cardinality(v)) for v in names]
+        keys = list(dict.fromkeys((r.variable, int(r.level)) for r in self.rewards))
+        value_tables = [np.zeros(model.cardinality(v)) for v, _ in keys]
+        enter_tables = [np.zeros(model.cardinality(v)) for v, _ in keys]
         for r in self.rewards:
-            k = names.index(r.variable)
+            k = keys.index((r.variable, int(r.level)))
             table = value_tables[k] if r.on == "value" else enter_tables[k]
             table[state_index(r.variable, r.state, "reward")] += float(r.value)
         terminal = np.zeros(model.cardinality(self.status_variable), dtype=bool)
@@ -128,7 +145,9 @@ class Objective:
         failure = state_index(self.status_variable, self.failure_state, "failure")
         return CompiledObjective(
             objective=self,
-            indices=tuple(model.index(v) for v in names),
+            indices=tuple(model.index(v) for v, _ in keys),
+            levels=tuple(lv for _, lv in keys),
+            n_levels=self.n_levels,
             value_tables=tuple(value_tables),
             enter_tables=tuple(enter_tables),
             status_index=model.index(self.status_variable),
@@ -140,10 +159,13 @@ class Objective:
 @dataclasses.dataclass(frozen=True)
 class CompiledObjective:
     """An :class:`Objective` bound to a model: ``value_tables[i][s]``, ``enter_tables[i][s]``
-    for the reward variable ``indices[i]``; ``terminal[s]`` for the status variable."""
+    for the reward variable ``indices[i]`` at priority ``levels[i]``; ``terminal[s]`` for the
+    status variable."""
 
     objective: Objective
     indices: tuple[int, ...]
+    levels: tuple[int, ...]
+    n_levels: int
     value_tables: tuple[np.ndarray, ...]
     enter_tables: tuple[np.ndarray, ...]
     status_index: int
@@ -155,13 +177,14 @@ class CompiledObjective:
         return float(self.objective.discount)
 
     def step_reward(self, new: np.ndarray, old: np.ndarray) -> np.ndarray:
-        """Reward of the transitions ``old -> new``; both ``(n_vars, M)`` state indices;
-        returns ``(M,)``."""
-        out = np.zeros(new.shape[1])
-        for i, vt, et in zip(self.indices, self.value_tables, self.enter_tables):
-            out += vt[new[i]]
+        """Reward of the transitions ``old -> new`` per priority level; both ``(n_vars, M)``
+        state indices; returns ``(n_levels, M)``."""
+        out = np.zeros((self.n_levels, new.shape[1]))
+        for i, lv, vt, et in zip(self.indices, self.levels, self.value_tables, self.enter_tables):
+            if vt.any():
+                out[lv] += vt[new[i]]
             if et.any():
-                out += et[new[i]] * (new[i] != old[i])
+                out[lv] += et[new[i]] * (new[i] != old[i])
         return out
 
 
@@ -178,7 +201,7 @@ def trajectory_utility(model: DBN, objective: Objective, trajectory: np.ndarray)
     for k in range(1, traj.shape[0]):
         new = traj[k][:, None]
         old = traj[k - 1][:, None]
-        total += weight * float(comp.step_reward(new, old)[0])
+        total += weight * float(comp.step_reward(new, old)[:, 0].sum())
         weight *= comp.discount
         if comp.terminal[traj[k, comp.status_index]]:
             break
@@ -199,10 +222,10 @@ def preset(name: str, *, discount: float = DEFAULT_DISCOUNT) -> Objective:
             Reward(a, "aggressive", -1.0),
         ),
         "mixed": (
-            Reward(s, SUCCESS_STATE, 1e6, on="enter"),
-            Reward(a, "good", 1.0),
-            Reward(a, "aggressive", -1.0),
-            Reward(a, "shy", -1.0),
+            Reward(s, SUCCESS_STATE, 1e6, on="enter", level=0),
+            Reward(a, "good", 1.0, level=1),
+            Reward(a, "aggressive", -1.0, level=1),
+            Reward(a, "shy", -1.0, level=1),
         ),
     }
     if name not in table:
