@@ -263,7 +263,7 @@ def write_report(out: str | os.PathLike) -> Path:
         "",
         _md_table(best[["zone", *PARAMETER_NAMES, "progress_rate_mps", "aggressive_pct", "time_s"]]),
         "",
-        f"The hand-tuned set (`params.HAND_TUNED`) follows the rule of `choose_hand_tuned` on these train-map results: {_params_str(ht)} "
+        f"Fastest of the combinations with the highest sweep success: {_params_str(ht)} "
         f"— success {ht['success_pct']:.1f} %, mean time {ht['mean_time_s']:.1f} s, aggressive {ht['aggressive_pct']:.1f} %.",
         "",
         "Top 15 combinations by success then time:",
@@ -273,6 +273,20 @@ def write_report(out: str | os.PathLike) -> Path:
         "The full table: `docs/sweep.csv` (per combination) and `docs/sweep_zones.csv` (per combination and zone).",
         "",
     ]
+    tpath = out / "tune.csv"
+    if tpath.exists():
+        tuned = pd.read_csv(tpath)
+        lines += [
+            "## Hand tuning (train maps only)",
+            "",
+            "The fastest sweep combinations with 100 % sweep success were run again, 3 runs on every train map with new seeds",
+            "(`python -m dbnlab.navigation.evaluate tune`); `params.HAND_TUNED` is the fastest of them with the highest success:",
+            "",
+            _md_table(tuned),
+            "",
+            f"`HAND_TUNED` = {_params_str(HAND_TUNED)}.",
+            "",
+        ]
     cpath = out / "compare.csv"
     if cpath.exists():
         cmp_runs = pd.read_csv(cpath, dtype={"fail_cause": str}).fillna({"fail_cause": ""})
@@ -303,7 +317,7 @@ def _params_str(row) -> str:
 
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(prog="python -m dbnlab.navigation.evaluate", description=__doc__.split("\n\n")[0])
-    p.add_argument("what", choices=["sweep", "compare", "report", "all"])
+    p.add_argument("what", choices=["sweep", "tune", "compare", "report", "all"])
     p.add_argument("--train", default="data/maps/train")
     p.add_argument("--test", default="data/maps/test")
     p.add_argument("--runs", type=int, default=10, help="runs per test map for compare")
@@ -325,12 +339,17 @@ def main(argv=None) -> int:
             cmd += f" --sweep-maps {a.sweep_maps}"
         (out / "sweep_meta.json").write_text(json.dumps({"command": cmd, "maps": int(runs["map"].nunique()), "runs": a.sweep_runs}))
         plot_sweep(per, out / "figures" / "sweep.png", HAND_TUNED)
+    if a.what in ("tune", "all"):
+        per = pd.read_csv(out / "sweep.csv")
+        tuned = validate_candidates(per, a.train, n_jobs=a.n_jobs, seed=a.seed + 1)
+        tuned.to_csv(out / "tune.csv", index=False, float_format="%.4g")
+        print(tuned.to_string())
     if a.what in ("compare", "all"):
         runs = compare(a.test, runs=a.runs, seed=a.seed, n_jobs=a.n_jobs)
         runs.to_csv(out / "compare.csv", index=False, float_format="%.4g")
         cmd = f"python -m dbnlab.navigation.evaluate compare --test {a.test} --runs {a.runs} --seed {a.seed}"
         (out / "compare_meta.json").write_text(json.dumps({"command": cmd, "maps": int(runs["map"].nunique()), "runs": a.runs}))
-    if a.what in ("report", "all", "sweep", "compare") and (out / "sweep.csv").exists():
+    if (out / "sweep.csv").exists():
         print(write_report(out))
     return 0
 

@@ -33,7 +33,8 @@ from dbnlab.navigation.nd import NDState, nd_step, path_clearance, wrap
 from dbnlab.navigation.operator import MONITOR, OPERATOR, OperatorModel, judge, time_to_collision
 from dbnlab.navigation.params import PARAMETER_NAMES, ROBOT_RADIUS_M, snap
 from dbnlab.navigation.people import Crowd
-from dbnlab.navigation.schedules import CALL_PERIOD_S, Schedule, ScheduleFactory, schedule_factory
+from dbnlab.navigation.schedules import CALL_PERIOD_S, Schedule, ScheduleFactory
+from dbnlab.navigation.schedules import schedule_factory as _named_factory
 from dbnlab.navigation.world import World, load_map, point_segment_distance
 
 DT_S = 0.1
@@ -403,7 +404,7 @@ def _run_task(world: World, seed_seq: np.random.SeedSequence, factory: ScheduleF
 def simulate_many(
     maps: Sequence[World | str | os.PathLike] | str | os.PathLike,
     n_runs: int,
-    schedule_factory_: ScheduleFactory | str,
+    schedule_factory: ScheduleFactory | str,
     seed: int,
     n_jobs: int = 1,
     out: str | os.PathLike | None = None,
@@ -415,8 +416,9 @@ def simulate_many(
     """``n_runs`` runs on each map, in parallel over runs (joblib).
 
     Each run's random stream is spawned from ``SeedSequence(seed)`` by its position (map order,
-    then run index), so results do not depend on ``n_jobs``. ``schedule_factory_`` is a
-    factory ``(world, rng) -> schedule`` or a name for :func:`schedule_factory`. All maps are
+    then run index), so results do not depend on ``n_jobs``. ``schedule_factory`` is a
+    factory ``(world, rng) -> schedule`` or a name for
+    :func:`dbnlab.navigation.schedules.schedule_factory`. All maps are
     loaded and validated before any run. With ``out``, writes ``out/raw/<run_id>.parquet``,
     ``out/runs.csv`` (and ``out/runs/<run_id>.rrd`` with ``record``) and returns ``(runs,
     None)``; without, returns ``(runs, logs)`` in memory.
@@ -432,7 +434,7 @@ def simulate_many(
         worlds = load_maps(maps)
     else:
         worlds = [_as_world(m) for m in maps]
-    factory = schedule_factory(schedule_factory_) if isinstance(schedule_factory_, str) else schedule_factory_
+    factory = _named_factory(schedule_factory) if isinstance(schedule_factory, str) else schedule_factory
     name = schedule_name or getattr(factory, "name", None) or getattr(factory, "__name__", "custom")
     raw_dir = rec_dir = None
     if out is not None:
