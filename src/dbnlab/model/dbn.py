@@ -353,7 +353,8 @@ class DBN:
         """Natural log of P(all observed columns | model), summed over runs (exact).
 
         The CPDs of observed root variables are included. ``data``: a DataFrame as described
-        in :mod:`dbnlab.model.data` (or an :class:`~dbnlab.model.data.Encoded`).
+        in :mod:`dbnlab.model.data` (or an :class:`~dbnlab.model.data.Encoded`). Missing values
+        are summed out exactly (see :mod:`dbnlab.inference.exact`).
         """
         from dbnlab.inference import exact
 
@@ -380,7 +381,9 @@ class DBN:
 
     def predict_next(self, data: Any, *, hidden_evidence: bool = False) -> dict[str, np.ndarray]:
         """``{observed name: (T, cardinality)}``: row t the distribution of the variable at t given
-        the rows before t of its run and the root variables at t (first row: initial slice)."""
+        the rows before t of its run and the root variables at t (first row: initial slice).
+        Roots are one-hot on their given value. See :func:`dbnlab.inference.exact.predict_next`
+        for the structures it sums out exactly."""
         from dbnlab.inference import exact
 
         return exact.predict_next(self, data, hidden_evidence=hidden_evidence)
