@@ -66,12 +66,16 @@ def normalise_log_weights(log_w: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         ``(...)`` ``log(sum(exp(log_w)))`` (``-inf`` for such rows).
     """
     log_w = np.asarray(log_w, dtype=float)
-    log_total = log_sum_exp(log_w, axis=-1)
-    finite = np.isfinite(log_total)
-    shift = np.where(finite, log_total, 0.0)[..., None]
-    w = np.exp(log_w - shift)
+    m = np.max(log_w, axis=-1, keepdims=True)
+    finite = np.isfinite(m)
+    e = np.exp(log_w - np.where(finite, m, 0.0))  # one exp pass
+    total = e.sum(axis=-1, keepdims=True)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        w = e / total
+        log_total = np.squeeze(np.log(total) + m, axis=-1)
     if not np.all(finite):
-        w = np.where(finite[..., None], w, 1.0 / log_w.shape[-1])
+        w = np.where(finite, w, 1.0 / log_w.shape[-1])
+        log_total = np.where(np.squeeze(finite, axis=-1), log_total, -np.inf)
     return w, log_total
 
 
