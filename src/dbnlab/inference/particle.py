@@ -359,9 +359,10 @@ def propagate(
             draw = np.zeros(p, dtype=np.int64)
             for cum in cpd.cum_cols:
                 draw += cum[cfg] <= u
-            y = obs[:, cpd.col][run]
-            clamped = y >= 0
-            if clamped.any():
+            y_runs = obs[:, cpd.col]
+            if (y_runs >= 0).any():  # observed in some runs: clamp there
+                y = y_runs[run]
+                clamped = y >= 0
                 val = np.where(clamped, y, draw)
                 lp = cpd.flat_log[cfg * cpd.card + np.maximum(y, 0)]
                 log_g += np.where(clamped, lp, 0.0)
@@ -513,10 +514,14 @@ def run_filter(
         dead = ~np.isfinite(log_total)
         if dead.any():  # every particle impossible: uniform weights (log-likelihood -inf)
             log_w[dead] = -np.log(n)
-        anc = np.broadcast_to(np.arange(n), (k, n)).copy()
-        if need.any():
-            anc[need] = scheme(w[need], n, rng=rng)
-            log_w[need] = -np.log(n)
+        if need.all():
+            anc = scheme(w, n, rng=rng)
+            log_w[:] = -np.log(n)
+        else:
+            anc = np.broadcast_to(np.arange(n), (k, n)).copy()
+            if need.any():
+                anc[need] = scheme(w[need], n, rng=rng)
+                log_w[need] = -np.log(n)
         flat_anc = (anc + (np.arange(k) * n)[:, None]).reshape(-1)
         view.ancestors = flat_anc
         if hook is not None:
