@@ -10,8 +10,10 @@ from __future__ import annotations
 import argparse
 import contextlib
 import importlib
+import os
 import sys
 from collections.abc import Callable, Sequence
+from pathlib import Path
 
 from dbnlab.errors import InputError, ParameterError
 
@@ -135,6 +137,25 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def _check_out(args: argparse.Namespace) -> None:
+    """Refuse an ``--out`` that cannot be written, before any work is done. ``learn`` writes a
+    model file there, the other commands a folder."""
+    out = getattr(args, "out", None)
+    if out is None:
+        return
+    path, want_file = Path(out), args.command == "learn"
+    if path.exists() and path.is_dir() == want_file:
+        raise ParameterError(f"--out {out}: is {'a folder' if want_file else 'a file'}; expected "
+                             f"{'a model file' if want_file else 'a folder'} path")
+    for parent in path.parents:
+        if parent.exists():
+            if not parent.is_dir():
+                raise ParameterError(f"--out {out}: {parent} is a file, not a folder")
+            if not os.access(parent, os.W_OK):
+                raise ParameterError(f"--out {out}: cannot write into {parent}")
+            break
+
+
 def _handler(command: str) -> Callable[[argparse.Namespace], int | None]:
     module_name, _, func_name = HANDLERS[command].partition(":")
     module = importlib.import_module(module_name)
@@ -145,6 +166,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
     try:
+        _check_out(args)
         with _backend(getattr(args, "scheduler", None)):
             code = _handler(args.command)(args)
     except (InputError, ParameterError) as err:

@@ -323,6 +323,18 @@ CASES = {
     "param: unknown EM method": (
         lambda b, t, out: ["learn", "--data", b["data"], "--method", "magic", "--out", out / "m.dbn"],
         ["--method", "'magic'"]),
+    "param: --out is a file (simulate)": (
+        lambda b, t, out: ["simulate", "--maps", b["maps"], "--out", _text(t, "out.txt", "") / "sub"],
+        ["out.txt is a file, not a folder"]),
+    "param: --out is a file (dataset)": (
+        lambda b, t, out: ["dataset", "--raw", b["raw"], "--out", _text(t, "out.txt", "")],
+        ["out.txt", "is a file"]),
+    "param: --out is a folder (learn)": (
+        lambda b, t, out: ["learn", "--data", b["data"], "--out", _mkdir(t / "models")],
+        ["models", "is a folder"]),
+    "param: --out under a file (behaviors)": (
+        lambda b, t, out: ["behaviors", "--model", b["model"], "--maps", b["maps"], "--behaviors", "random",
+                           "--out", _text(t, "out.txt", "") / "b"], ["out.txt is a file"]),
     "param: zero EM iterations": (
         lambda b, t, out: ["learn", "--data", b["data"], "--max-iter", "0", "--out", out / "m.dbn"],
         ["--max-iter", "0"]),
