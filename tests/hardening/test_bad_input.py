@@ -432,3 +432,32 @@ def test_missing_values_in_the_data_are_marginalised_by_learn(base, tmp_path):
     code, _, err = run_cli(["learn", "--data", data, "--out", tmp_path / "m.dbn", "--max-iter", "1"])
     assert code == 0, err
     assert (tmp_path / "m.dbn").is_file()
+
+
+def _notebook_calls(base, tmp_path):
+    from dbnlab.decision.behaviors import parse_behaviors, run_behaviors
+    from dbnlab.navigation.schedules import schedule_factory
+    from dbnlab.navigation.sim import simulate_many
+    from dbnlab.report import run_report
+
+    maps = str(base["maps"])
+    return {
+        "n_runs": lambda: simulate_many(maps, -1, "random", 0, out=tmp_path / "out"),
+        "runs": lambda: run_behaviors(maps, runs=0, seed=0, behaviors="random", out=tmp_path / "out"),
+        "fastest": lambda: schedule_factory("fastest"),
+        "sneaky": lambda: parse_behaviors("sneaky"),
+        "profile 'fast'": lambda: run_report("fast", out_dir=tmp_path / "out"),
+        "99-nope": lambda: run_report("smoke", only=["99-nope"], out_dir=tmp_path / "out"),
+    }
+
+
+@pytest.mark.parametrize("culprit", ["n_runs", "runs", "fastest", "sneaky", "profile 'fast'", "99-nope"])
+def test_notebook_parameters_out_of_domain_are_refused_by_name(culprit, base, tmp_path):
+    """What the notebooks call with their parameters: a ParameterError naming the parameter or
+    value, raised before anything is written."""
+    from dbnlab.errors import ParameterError
+
+    with pytest.raises(ParameterError) as info:
+        _notebook_calls(base, tmp_path)[culprit]()
+    assert culprit in str(info.value) and "\n" not in str(info.value)
+    assert not (tmp_path / "out").exists()
