@@ -66,7 +66,6 @@ class _Factor:
     base: np.ndarray  # (n,) flat CPD index with every hidden axis at state 0
     off: np.ndarray  # (n_prev_sub * n_cur_sub,) offsets of the hidden sub-states, C order
     present: np.ndarray | None  # (n,) bool: child value present (None: always)
-    child_stride: int  # 1: the child is the CPD's last axis
     child_hidden: bool
     idx: np.ndarray | None = None  # (n, n_sub) base + off, kept when small
 
@@ -80,7 +79,7 @@ class Layout:
     ``s - 1``. Positions ``0:R`` are the initial slice, ``R:T`` the transitions.
     """
 
-    def __init__(self, model: DBN, enc: Encoded, *, check_missing: bool = True) -> None:
+    def __init__(self, model: DBN, enc: Encoded) -> None:
         self.model = model
         self.enc = enc
         self.promoted: tuple[str, ...] = ()
@@ -104,7 +103,6 @@ class Layout:
         self.off = np.concatenate([[0], np.cumsum(self.n_step)]).astype(np.int64)
         step = np.repeat(np.arange(self.L), self.n_step)
         within = np.arange(T) - self.off[step]
-        self.step = step
         self.run_pos = self.order[within]  # run position (0..R-1) of each time-major row
         self.tm_rows = enc.starts[self.run_pos] + step
         self.tm_prev = (self.off[step[R:] - 1] + within[R:]).astype(np.int64)  # (T-R,)
@@ -112,10 +110,10 @@ class Layout:
         prev_vals = enc.values[self.tm_rows[R:] - 1]
         self.factors: list[_Factor] = []
         for name in model.names:
-            self.factors.append(self._factor(name, "initial", vals[:R], None, check_missing))
+            self.factors.append(self._factor(name, "initial", vals[:R], None))
             if T > R:
                 self.factors.append(
-                    self._factor(name, "transition", vals[R:], prev_vals, check_missing)
+                    self._factor(name, "transition", vals[R:], prev_vals)
                 )
         kept = 0
         for f in self.factors:  # precomputed gathers, within a total memory budget
@@ -171,8 +169,7 @@ class Layout:
         return f"row {self.enc.index[row]!r} of run {self.enc.runs[self.run_pos[i]]!r}"
 
     def _factor(
-        self, name: str, slice_: str, vals: np.ndarray, prev_vals: np.ndarray | None,
-        check_missing: bool,
+        self, name: str, slice_: str, vals: np.ndarray, prev_vals: np.ndarray | None
     ) -> _Factor:
         model = self.model
         if slice_ == "initial":
@@ -203,7 +200,7 @@ class Layout:
             miss = v < 0
             if a < len(axes) - 1 and miss.any():
                 bad = np.flatnonzero(miss if present is None else miss & present)
-                if bad.size and check_missing:
+                if bad.size:  # not reached through layout(), which promotes such variables
                     lab = f"{p}[t-1]" if lag else p
                     raise DataError(
                         f"column {p!r} is missing at {'the row before ' if lag else ''}"
@@ -224,7 +221,7 @@ class Layout:
                 off += g * st
         return _Factor(
             name, slice_, tuple(i for i, _ in prev_sig), tuple(i for i, _ in cur_sig), base, off,
-            present, int(strides[-1]), child_hidden,
+            present, child_hidden,
         )
 
     # -------------------------------------------------------------- helpers on sub-states
