@@ -60,3 +60,30 @@ def test_runner_outputs_and_n_jobs_determinism(navigation_setup, tmp_path):
     assert len(recs) == 2 and all(p.stat().st_size > 0 for p in recs)
     with pytest.raises(ParameterError, match="need --model"):
         run_behaviors(folder, runs=1, seed=0, behaviors="efficient", progress=False)
+
+
+def test_cli_passes_its_arguments(monkeypatch, tmp_path, capsys):
+    from dbnlab import cli
+    from dbnlab.decision import behaviors as B
+
+    seen = {}
+
+    def fake(maps, **kw):
+        seen.update(kw, maps=maps)
+        runs = pd.DataFrame({"behavior": ["random"], "status": ["end"], "fail_cause": [""],
+                             "duration_s": [30.0], "aggressive_s": [1.0], "shy_s": [0.0],
+                             "min_person_distance_m": [0.5]})
+        return table2(runs), runs
+
+    monkeypatch.setattr(B, "run_behaviors", fake)
+    monkeypatch.setattr(B, "project_sweep_table", lambda: None)
+    code = cli.main(["behaviors", "--model", "m.dbn", "--maps", "maps", "--runs", "3", "--seed", "4",
+                     "--out", str(tmp_path), "--n-jobs", "1"])
+    assert code == 0
+    assert seen["maps"] == "maps" and seen["runs"] == 3 and seen["seed"] == 4 and seen["model"] == "m.dbn"
+    assert "best-static" not in seen["behaviors"] and "efficient" in seen["behaviors"]
+    assert "random" in capsys.readouterr().out
+    cli.main(["behaviors", "--model", "m.dbn", "--maps", "maps", "--behaviors", "best-static,mixed",
+              "--out", str(tmp_path)])
+    assert seen["behaviors"] == ["best-static", "mixed"]
+    assert cli.main(["behaviors", "--model", "m", "--maps", "x", "--behaviors", "lazy", "--out", "o"]) == 2
