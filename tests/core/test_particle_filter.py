@@ -183,3 +183,26 @@ def test_marginals_and_log_likelihood_match_exact_inference(seed, two, length):
     for h in model.hidden:
         np.testing.assert_allclose(res.marginals[h], want[h], atol=0.08)
     assert abs(res.log_likelihood - exact.log_likelihood(model, enc)) < 0.3
+
+
+def test_model_filter_particle_method_matches_exact():
+    """``model.filter(method="particle")`` estimates what ``model.filter()`` computes exactly."""
+    import numpy as np
+
+    from dbnlab import DBN, Variable
+    from dbnlab.errors import ParameterError
+
+    u = Variable("u", ("a", "b"))
+    h = Variable("h", ("0", "1", "2"), hidden=True)
+    y = Variable("y", ("lo", "hi"))
+    model = DBN.random([u, h, y], {"h": [("h", 1), "u"], "y": ["h", ("y", 1)]},
+                       rng=np.random.default_rng(3))
+    data = model.sample([20, 15], rng=np.random.default_rng(4))
+    exact = model.filter(data)
+    approx = model.filter(data, method="particle", n_particles=20000, rng=np.random.default_rng(5))
+    assert approx["h"].shape == exact["h"].shape
+    assert np.abs(approx["h"] - exact["h"]).max() < 0.05
+    with pytest.raises(ParameterError, match="rng"):
+        model.filter(data, method="particle")
+    with pytest.raises(ParameterError, match="method"):
+        model.filter(data, method="magic")

@@ -360,11 +360,38 @@ class DBN:
 
         return exact.log_likelihood(self, data, hidden_evidence=hidden_evidence)
 
-    def filter(self, data: Any, *, hidden_evidence: bool = False) -> dict[str, np.ndarray]:
-        """``{hidden name: (T, cardinality)}``: row t the marginal given the rows up to t of its run."""
-        from dbnlab.inference import exact
+    def filter(
+        self,
+        data: Any,
+        *,
+        hidden_evidence: bool = False,
+        method: str = "exact",
+        n_particles: int = 1000,
+        rng: np.random.Generator | None = None,
+    ) -> dict[str, np.ndarray]:
+        """``{hidden name: (T, cardinality)}``: row t the marginal given the rows up to t of its run.
 
-        return exact.filter_marginals(self, data, hidden_evidence=hidden_evidence)
+        ``method="exact"`` (default) works over the joint hidden state; ``method="particle"``
+        estimates the marginals with ``n_particles`` particles drawn from ``rng``
+        (:func:`dbnlab.inference.particle.filter_marginals`), for joint states too large for
+        exact inference.
+        """
+        if method == "exact":
+            from dbnlab.inference import exact
+
+            return exact.filter_marginals(self, data, hidden_evidence=hidden_evidence)
+        if method == "particle":
+            from dbnlab.errors import ParameterError
+            from dbnlab.inference import particle
+
+            if rng is None:
+                raise ParameterError("filter(method='particle') needs rng=np.random.Generator")
+            return particle.filter_marginals(
+                self, data, n_particles=n_particles, rng=rng, hidden_evidence=hidden_evidence
+            )
+        from dbnlab.errors import ParameterError
+
+        raise ParameterError(f"method must be 'exact' or 'particle', got {method!r}")
 
     def smooth(self, data: Any, *, hidden_evidence: bool = False) -> dict[str, np.ndarray]:
         """``{hidden name: (T, cardinality)}``: row t the marginal given the whole of its run."""
@@ -425,7 +452,7 @@ class DBN:
 
             return particle_em.fit_particle_em(
                 self, data, n_particles=n_particles, max_iter=max_iter, tol=tol,
-                pseudo_count=pseudo_count, rng=rng, progress=progress,
+                pseudo_count=pseudo_count, rng=rng, progress=progress, init=init,
             )
         raise ParameterError(f"method must be 'exact' or 'particle', got {method!r}")
 
