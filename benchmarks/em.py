@@ -64,10 +64,12 @@ def paper_scale_data(model: DBN, *, rng: np.random.Generator, n_runs: int = 120,
                      total: int = 7000) -> pd.DataFrame:
     """``n_runs`` runs of random lengths summing to ``total``, sampled from ``model``; the
     roots change value at random times (as the paper's random parameter schedule)."""
-    cuts = np.sort(rng.choice(np.arange(1, total), size=n_runs - 1, replace=False))
-    lengths = np.diff(np.concatenate([[0], cuts, [total]]))
-    lengths = np.maximum(lengths, 2)
-    lengths[-1] += total - lengths.sum()
+    if total < 2 * n_runs:
+        raise ValueError(f"total={total} rows cannot hold {n_runs} runs of at least 2 rows")
+    # Every run gets 2 rows, the rest is split at random: lengths >= 2 summing to ``total``.
+    spare = total - 2 * n_runs
+    cuts = np.sort(rng.integers(0, spare + 1, size=n_runs - 1))
+    lengths = 2 + np.diff(np.concatenate([[0], cuts, [spare]]))
     roots = {}
     for r in model.roots:
         card = model.cardinality(r)
