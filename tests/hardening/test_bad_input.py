@@ -259,6 +259,9 @@ CASES = {
     "data: discretisers not JSON": (
         _learn(lambda b, t: _write_into(copy_tree(b["data"], t / "data"), "discretisers.json", "{oops")),
         ["discretisers.json", "not valid JSON"]),
+    "data: discretisers of another format": (
+        _learn(lambda b, t: _write_into(copy_tree(b["data"], t / "data"), "discretisers.json", "{}")),
+        ["discretisers.json", "expected format 'dbnlab-discretisers/1'"]),
     # maps (dbnlab simulate)
     "map: not JSON": (_simulate("{oops"), ["m.json", "not valid JSON"]),
     "map: unknown format": (_simulate(_map(format="dbnlab-map/9")), ["m.json", "unknown format 'dbnlab-map/9'"]),
@@ -286,6 +289,12 @@ CASES = {
     "model: object array inside (pickle)": (_behaviors(_object_array), ["object.dbn", "allow_pickle=False"]),
     "model: no discretisers": (
         _behaviors(lambda b, t: _edit_doc(b, t, _no_discretisers)), ["edited.dbn", "discretisers"]),
+    "model: unusable discretisers": (
+        _behaviors(lambda b, t: _edit_doc(b, t, lambda d: d["metadata"].update(discretisers="nonsense"))),
+        ["edited.dbn", "discretisers", "not JSON"]),
+    "model: bad map given to behaviors": (
+        lambda b, t, out: ["behaviors", "--model", b["model"], "--maps", write_map(t / "maps", "{").parent,
+                           "--out", out], ["m.json", "not valid JSON"]),
     # structures inside a model file
     "structure: cycle": (_behaviors(lambda b, t: _edit_doc(b, t, _cycle)), ["edited.dbn", "cycle"]),
     "structure: unknown parent": (

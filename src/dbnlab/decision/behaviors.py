@@ -41,7 +41,7 @@ import numpy as np
 import pandas as pd
 
 from dbnlab.decision.controller import DDNSchedule, DecisionSettings
-from dbnlab.errors import ModelError, ParameterError
+from dbnlab.errors import DataError, ModelError, ParameterError
 from dbnlab.rawlog import TICK_S
 
 DDN_BEHAVIORS: tuple[str, ...] = ("efficient", "friendly", "mixed", "efficient-no-confidence")
@@ -364,9 +364,16 @@ def run_behaviors(
         from dbnlab.model.dbn import DBN
 
         model_path = model if isinstance(model, DBN) else str(model)
-        if "discretisers" not in _load_model(model_path).metadata:  # fail early on a bad model file
+        meta = _load_model(model_path).metadata.get("discretisers")  # fail early on a bad model file
+        if meta is None:
             raise ModelError(f"{model_path}: the model has no metadata['discretisers'] (learn it with "
                              "`dbnlab learn`); the online features need them")
+        from dbnlab.features.discretise import Discretisers
+
+        try:
+            Discretisers.from_json(meta)
+        except (DataError, KeyError, TypeError, ValueError) as err:
+            raise ModelError(f"{model_path}: metadata['discretisers'] unusable ({err})") from None
     static = None
     if "best-static" in names:
         if best_static is not None:

@@ -26,6 +26,15 @@ def learn_command(args: argparse.Namespace) -> int:
     )
 
     data, discretisers = load_dataset(args.data)
+    if discretisers is not None:  # they go into the model: refuse them here, not in `behaviors`
+        from dbnlab.errors import DataError
+        from dbnlab.experiments.learning import dataset_paths
+        from dbnlab.features.discretise import Discretisers
+
+        try:
+            Discretisers.from_json(discretisers)
+        except (DataError, KeyError, TypeError, ValueError) as err:
+            raise DataError(f"{dataset_paths(args.data)[1]}: unusable discretisers ({err})") from None
     seeds = np.random.SeedSequence(args.seed).spawn(2)
     template = default_template(args.variant, states_from=discretisers if discretisers else data,
                                 rng=np.random.default_rng(seeds[0]))
