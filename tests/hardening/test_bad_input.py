@@ -318,6 +318,9 @@ CASES = {
     "param: static schedule with 2 values": (
         lambda b, t, out: ["simulate", "--maps", b["maps"], "--schedule", "static:1,2", "--out", out],
         ["static", "expected 5 values"]),
+    "param: static schedule value outside the levels": (
+        lambda b, t, out: ["simulate", "--maps", b["maps"], "--schedule", "static:9,0.35,0.55,0.9,1", "--out", out],
+        ["size_growing=9", "outside its levels"]),
     "param: unknown behaviour": (
         lambda b, t, out: ["behaviors", "--model", b["model"], "--maps", b["maps"], "--behaviors", "sneaky",
                            "--out", out], ["'sneaky'"]),

@@ -100,6 +100,16 @@ def snap(params: Mapping[str, float], *, where: str = "schedule") -> dict[str, f
     return out
 
 
+def _within_levels(raw: Mapping[str, float], where: str) -> Mapping[str, float]:
+    """``raw`` unchanged, or :class:`ParameterError` for a value outside its levels' range (a
+    typo such as size_growing=9 would otherwise snap silently to the largest level)."""
+    for name, value in raw.items():
+        lv = PARAMETERS.get(name)
+        if lv is not None and np.isfinite(value) and not lv[0] - 1e-9 <= value <= lv[-1] + 1e-9:
+            raise ParameterError(f"{where}: {name}={value:g} outside its levels [{lv[0]:g}, {lv[-1]:g}]")
+    return raw
+
+
 def parse_static(text: str) -> dict[str, float]:
     """Parse ``"v1,v2,v3,v4,v5"`` (values in :data:`PARAMETER_NAMES` order) or
     ``"name=value,..."`` into a snapped parameter set."""
@@ -112,7 +122,7 @@ def parse_static(text: str) -> dict[str, float]:
                 raw[key.strip()] = float(val)
             except ValueError:
                 raise ParameterError(f"static schedule: {key.strip()}={val!r} is not a number") from None
-        return snap(raw, where="static schedule")
+        return snap(_within_levels(raw, "static schedule"), where="static schedule")
     if len(parts) != len(PARAMETER_NAMES):
         raise ParameterError(
             f"static schedule {text!r}: expected {len(PARAMETER_NAMES)} values "
@@ -122,4 +132,5 @@ def parse_static(text: str) -> dict[str, float]:
         values = [float(p) for p in parts]
     except ValueError:
         raise ParameterError(f"static schedule {text!r}: values must be numbers") from None
-    return snap(dict(zip(PARAMETER_NAMES, values)), where="static schedule")
+    return snap(_within_levels(dict(zip(PARAMETER_NAMES, values)), f"static schedule {text!r}"),
+                where="static schedule")
