@@ -222,6 +222,9 @@ CASES = {
     "raw: runs.csv not a table": (
         _dataset(lambda b, t: _write_into(copy_tree(b["raw"], t / "raw"), "runs.csv", "")),
         ["runs.csv", "not a readable runs table"]),
+    "raw: a log holding another run": (
+        _dataset(lambda b, t: _edit_raw(b, t, lambda df: df.assign(run_id="other"))),
+        ["tiny-000.parquet", "'run_id' holds ['other']", "expected 'tiny-000'"]),
     "raw: folder absent": (
         lambda b, t, out: ["dataset", "--raw", t / "nowhere", "--out", out],
         ["nowhere", "no runs table"]),
@@ -235,6 +238,9 @@ CASES = {
     "data: NaN run label": (
         _learn(lambda b, t: _edit_data(b, t, lambda df: _set(df, "run", 5, None))),
         ["'run'", "missing at row 5"]),
+    "data: state index out of range": (
+        _learn(lambda b, t: _edit_data(b, t, lambda df: df.assign(**{OBS: 7}))),
+        [f"'{OBS}'", "state index 7", "outside 0..1"]),
     "data: wrong dtype (float)": (
         _learn(lambda b, t: _edit_data(b, t, lambda df: df.assign(**{OBS: 0.5}))),
         [f"'{OBS}'", "non-integer numeric value 0.5"]),
@@ -321,6 +327,9 @@ CASES = {
     "param: static schedule value outside the levels": (
         lambda b, t, out: ["simulate", "--maps", b["maps"], "--schedule", "static:9,0.35,0.55,0.9,1", "--out", out],
         ["size_growing=9", "outside its levels"]),
+    "param: static schedule not numbers": (
+        lambda b, t, out: ["simulate", "--maps", b["maps"], "--schedule", "static:a,b,c,d,e", "--out", out],
+        ["'a,b,c,d,e'", "must be numbers"]),
     "param: unknown behaviour": (
         lambda b, t, out: ["behaviors", "--model", b["model"], "--maps", b["maps"], "--behaviors", "sneaky",
                            "--out", out], ["'sneaky'"]),
