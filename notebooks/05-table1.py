@@ -72,10 +72,23 @@ table[["variable", "same_as_before_pct", "dbn_pct", "improvement", "improvement_
        "paper_same_as_before_pct", "paper_dbn_pct", "paper_improvement"]].round(1)
 
 # %% [markdown]
+# ## Where persistence cannot help
+#
+# Same-as-before is right whenever a value does not change; the steps where it changes are
+# where a model must earn its keep. Per variable: the share of such steps, each predictor's
+# accuracy on them, and the mean negative log-probability (nats per step) that the predictors
+# with distributions gave to the value that came.
+
+# %%
+changes = T1.change_table(cv)
+write_table(changes, "table1_changes", reports_dir)
+changes.round(2)
+
+# %% [markdown]
 # ## What the table says, plainly
 
 # %%
-lines = T1.verdict(table)
+lines = T1.verdict(table, changes=changes)
 for line in lines:
     print(line)
 
@@ -99,8 +112,9 @@ profiles
 # %%
 if timeline_run is None:
     if zones is not None and zones.notna().any():
-        changes = zones.groupby(data["run"], sort=False).agg(lambda z: int((z != z.shift()).sum()))
-        timeline_run = changes.idxmax()
+        zone_changes = zones.groupby(data["run"], sort=False).agg(
+            lambda z: int((z != z.shift()).sum()))
+        timeline_run = zone_changes.idxmax()
     else:
         timeline_run = data.groupby("run", sort=False).size().idxmax()
 mask = (data["run"] == timeline_run).to_numpy()
@@ -116,7 +130,7 @@ recording = E.record_viterbi(model, run_rows, path.loc[mask], run=timeline_run,
 print(recording or "no raw log / map for this run: the Viterbi path is not recorded")
 
 # %%
-m = T1.metrics(table, cv)
+m = T1.metrics(table, cv, changes)
 m.update({
     "verdict": lines,
     "same_as_before_two_ways_agree": True,

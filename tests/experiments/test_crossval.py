@@ -167,3 +167,18 @@ def test_all_predictors_on_data_from_a_known_dbn(template):
     assert acc["dbn"].mean() > acc["same_as_before"].mean()
     assert res.counted.sum() == 24 * 39 * 3
     assert all(i["n_iter"] >= 1 for i in res.info["dbn"])
+
+
+def test_change_steps_and_log_loss(template):
+    truth = template.copy().randomize(rng=np.random.default_rng(8), concentration=0.3)
+    data = truth.sample(np.full(10, 30), rng=np.random.default_rng(9))
+    res = cross_validate(data, template, n_folds=2, seed=4, max_iter=5, hmm_states=3,
+                         baselines=("same_as_before", "flat_hmm"))
+    ch = res.change_accuracy()
+    assert np.all(ch["same_as_before"] == 0.0)
+    assert np.all((ch["changed_pct"] > 0) & (ch["changed_pct"] < 100))
+    direct = 100 - cvm.same_as_before_accuracy(data, res.variables)
+    np.testing.assert_allclose(ch["changed_pct"].to_numpy(), direct.to_numpy(), atol=1e-9)
+    loss = res.log_loss()
+    assert list(loss.columns) == ["dbn", "flat_hmm"]
+    assert np.all(np.isfinite(loss.to_numpy())) and np.all(loss.to_numpy() > 0)

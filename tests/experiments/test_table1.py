@@ -70,6 +70,7 @@ def test_intervals_contain_point_estimates(cv):
 def test_verdict_names_where_baselines_win(cv):
     table = build_table1(cv, rng=np.random.default_rng(2), n_boot=200)
     lines = verdict(table)
+    assert len(verdict(table, changes=None)) == len(lines)
     text = "\n".join(lines)
     assert "adequacy" in text and "does not beat same-as-before" in text
     assert "On strategy, classifier per variable beats the DBN" in text
@@ -88,3 +89,23 @@ def test_plot(cv):
     table = build_table1(cv, rng=np.random.default_rng(2), n_boot=100)
     fig = plot_table1(table)
     assert len(fig.axes) == 1
+
+
+def test_change_table_has_a_mean_row(cv):
+    v = len(PAPER_TABLE1)
+    cv.changed_counted = np.maximum(cv.counted // 5, 1)
+    cv.changed_correct = {p: np.minimum(c, cv.changed_counted) // 2 for p, c in cv.correct.items()}
+    cv.changed_correct["same_as_before"][:] = 0
+    cv.log_prob = {"dbn": -0.5 * cv.counted.astype(float)}
+    from dbnlab.experiments.table1 import change_table
+
+    table = change_table(cv)
+    assert table["variable"].tolist() == [*PAPER_TABLE1, MEAN_ROW]
+    assert np.all(table["same_as_before_change_pct"] == 0)
+    np.testing.assert_allclose(table["dbn_nats"], 0.5)
+    assert table.iloc[-1]["changed_pct"] == pytest.approx(table.iloc[:v]["changed_pct"].mean())
+    m = metrics(build_table1(cv, rng=np.random.default_rng(0), n_boot=50), cv, table)
+    assert m["mean_nats_per_step"] == {"dbn": pytest.approx(0.5)}
+    text = "\n".join(verdict(build_table1(cv, rng=np.random.default_rng(0), n_boot=50),
+                             changes=table))
+    assert "same-as-before is always wrong" in text and "nats per step" in text

@@ -164,9 +164,13 @@ def core_tol(method: str, tol: float, n_rows: int) -> float:
     return tol * n_rows if method == "exact" else tol / 10.0
 
 
-def _argmax_predictions(model: DBN, test: pd.DataFrame, targets: Sequence[str]) -> dict[str, np.ndarray]:
+def _distributions(model: DBN, test: pd.DataFrame, targets: Sequence[str]) -> dict[str, np.ndarray]:
     dist = model.predict_next(observed_frame(model, test))
-    return {v: np.asarray(dist[v]).argmax(axis=1).astype(np.int64) for v in targets}
+    return {v: np.asarray(dist[v]) for v in targets}
+
+
+def _argmax(dist: Mapping[str, np.ndarray]) -> dict[str, np.ndarray]:
+    return {v: d.argmax(axis=1).astype(np.int64) for v, d in dist.items()}
 
 
 class DBNPredictor:
@@ -211,8 +215,12 @@ class DBNPredictor:
         self.model_ = model.fit(observed_frame(model, train), **kwargs)
         return self
 
+    def predict_distribution(self, test: pd.DataFrame) -> dict[str, np.ndarray]:
+        """``{target: (T, cardinality)}`` one-step-ahead distributions (``predict_next``)."""
+        return _distributions(self.model_, test, target_variables(self.template))
+
     def predict(self, test: pd.DataFrame) -> dict[str, np.ndarray]:
-        return _argmax_predictions(self.model_, test, target_variables(self.template))
+        return _argmax(self.predict_distribution(test))
 
 
 def no_hidden_model(template: DBN) -> DBN:
@@ -259,8 +267,12 @@ class NoHiddenDBN:
         self.model_ = fit_counts(model, observed_frame(model, train), pseudo_count=self.pseudo_count)
         return self
 
+    def predict_distribution(self, test: pd.DataFrame) -> dict[str, np.ndarray]:
+        """``{target: (T, cardinality)}`` one-step-ahead distributions (``predict_next``)."""
+        return _distributions(self.model_, test, target_variables(self.template))
+
     def predict(self, test: pd.DataFrame) -> dict[str, np.ndarray]:
-        return _argmax_predictions(self.model_, test, target_variables(self.template))
+        return _argmax(self.predict_distribution(test))
 
 
 def flat_hmm_model(template: DBN, n_states: int = 20) -> DBN:
@@ -287,8 +299,8 @@ class FlatHMM(DBNPredictor):
                          max_iter=max_iter, tol=tol, pseudo_count=pseudo_count)
         self.targets = target_variables(template)
 
-    def predict(self, test: pd.DataFrame) -> dict[str, np.ndarray]:
-        return _argmax_predictions(self.model_, test, self.targets)
+    def predict_distribution(self, test: pd.DataFrame) -> dict[str, np.ndarray]:
+        return _distributions(self.model_, test, self.targets)
 
 
 class ClassifierPredictor:
@@ -382,6 +394,36 @@ def score_predictions(
     return correct, counted
 
 
+def change_steps(actual: np.ndarray, starts: np.ndarray) -> np.ndarray:
+    """bool ``(T, V)``: steps whose value differs from the known value at t-1 of the same run
+    (where same-as-before is wrong by construction)."""
+    prev = previous_codes(actual, starts)
+    return (actual != MISSING) & (prev != MISSING) & (actual != prev)
+
+
+def log_probability(
+    dist: np.ndarray, actual: np.ndarray, starts: np.ndarray, lengths: np.ndarray
+) -> np.ndarray:
+    """Per-run sum over scored steps of ``log P(actual)`` under one-step distributions.
+
+    ``dist``: ``(T, V, K)`` (padded over K) or a list of ``V`` arrays ``(T, K_v)``; ``actual``
+    int ``(T, V)``. Steps scored as in :func:`score_predictions`. Returns float ``(R, V)``;
+    probabilities are floored at 1e-300.
+    """
+    scored = actual != MISSING
+    scored[starts] = False
+    n_rows, n_vars = actual.shape
+    logp = np.zeros((n_rows, n_vars))
+    for j in range(n_vars):
+        d = np.asarray(dist[j])
+        rows = np.flatnonzero(scored[:, j])
+        logp[rows, j] = np.log(np.maximum(d[rows, actual[rows, j]], 1e-300))
+    run_of_row = np.repeat(np.arange(len(starts)), lengths)
+    out = np.zeros((len(starts), n_vars))
+    np.add.at(out, run_of_row, logp)
+    return out
+
+
 @dataclasses.dataclass
 class CVResult:
     """Outcome of :func:`cross_validate`.
@@ -402,6 +444,13 @@ class CVResult:
         ``{predictor: (n_folds,)}`` fit + predict wall time per fold.
     info
         ``{predictor: [per-fold dict]}`` e.g. EM iterations.
+    changed_correct
+        ``{predictor: int (R, V)}`` correct predictions at steps where the value changed.
+    changed_counted
+        int ``(R, V)`` scored steps where the value changed.
+    log_prob
+        ``{predictor: float (R, V)}`` summed ``log P(actual)`` for the predictors that give
+        distributions (the DBN-based ones).
     """
 
     variables: tuple[str, ...]
@@ -411,6 +460,9 @@ class CVResult:
     counted: np.ndarray
     seconds: dict[str, np.ndarray]
     info: dict[str, list[dict[str, Any]]]
+    changed_correct: dict[str, np.ndarray] = dataclasses.field(default_factory=dict)
+    changed_counted: np.ndarray | None = None
+    log_prob: dict[str, np.ndarray] = dataclasses.field(default_factory=dict)
 
     @property
     def predictors(self) -> tuple[str, ...]:
@@ -421,6 +473,25 @@ class CVResult:
         pooled)."""
         counted = self.counted.sum(axis=0)
         data = {p: 100.0 * c.sum(axis=0) / np.maximum(counted, 1) for p, c in self.correct.items()}
+        return pd.DataFrame(data, index=pd.Index(self.variables, name="variable"))
+
+    def change_accuracy(self) -> pd.DataFrame:
+        """Per variable: ``changed_pct`` (share of scored steps whose value changed) and every
+        predictor's accuracy (%) on those steps (same-as-before: 0 by construction)."""
+        if self.changed_counted is None:
+            raise ValueError("this cross-validation kept no change-step counts")
+        counted = self.counted.sum(axis=0)
+        changed = self.changed_counted.sum(axis=0)
+        data = {"changed_pct": 100.0 * changed / np.maximum(counted, 1)}
+        for p, c in self.changed_correct.items():
+            data[p] = 100.0 * c.sum(axis=0) / np.maximum(changed, 1)
+        return pd.DataFrame(data, index=pd.Index(self.variables, name="variable"))
+
+    def log_loss(self) -> pd.DataFrame:
+        """Mean negative log-probability (nats per step) of the actual values, per variable,
+        for the predictors that give distributions (lower is better)."""
+        counted = np.maximum(self.counted.sum(axis=0), 1)
+        data = {p: -lp.sum(axis=0) / counted for p, lp in self.log_prob.items()}
         return pd.DataFrame(data, index=pd.Index(self.variables, name="variable"))
 
 
@@ -466,12 +537,19 @@ def _run_fold(
     targets = target_variables(template)
     enc = encode(template, observed_frame(template, test))
     actual = enc.values[:, [template.index(v) for v in targets]]
-    out: dict[str, Any] = {"runs": enc.runs, "correct": {}, "seconds": {}, "info": {}}
+    out: dict[str, Any] = {"runs": enc.runs, "correct": {}, "seconds": {}, "info": {},
+                           "changed_correct": {}, "log_prob": {}}
+    changed = change_steps(actual, enc.starts)
     rngs = [np.random.default_rng(s) for s in seed_seq.spawn(len(predictors))]
     for (name, factory), rng in zip(predictors.items(), rngs):
         t0 = time.perf_counter()
         predictor = factory().fit(train, rng=rng)
-        pred = predictor.predict(test)
+        dist = None
+        if hasattr(predictor, "predict_distribution"):
+            dist = predictor.predict_distribution(test)
+            pred = _argmax(dist)
+        else:
+            pred = predictor.predict(test)
         predicted = np.stack([np.asarray(pred[v], dtype=np.int64) for v in targets], axis=1)
         if predicted.shape != actual.shape:
             raise DataError(
@@ -481,6 +559,12 @@ def _run_fold(
         correct, counted = score_predictions(actual, predicted, enc.starts, enc.lengths)
         out["correct"][name] = correct
         out["counted"] = counted
+        masked = np.where(changed, actual, MISSING)
+        out["changed_correct"][name], out["changed_counted"] = score_predictions(
+            masked, predicted, enc.starts, enc.lengths)
+        if dist is not None:
+            out["log_prob"][name] = log_probability([dist[v] for v in targets], actual,
+                                                    enc.starts, enc.lengths)
         out["seconds"][name] = time.perf_counter() - t0
         model = getattr(predictor, "model_", None)
         info: dict[str, Any] = {}
@@ -549,17 +633,26 @@ def cross_validate(
     fold = np.full(len(runs), -1, dtype=np.int64)
     seconds = {p: np.zeros(n_folds) for p in names}
     info: dict[str, list[dict[str, Any]]] = {p: [] for p in names}
+    changed_correct = {p: np.zeros_like(counted) for p in names}
+    changed_counted = np.zeros_like(counted)
+    with_dist = sorted({p for res in results for p in res["log_prob"]}, key=names.index)
+    log_prob = {p: np.zeros(counted.shape) for p in with_dist}
     for k, res in enumerate(results):
         rows = np.array([position[r] for r in res["runs"].tolist()], dtype=np.int64)
         if np.any(fold[rows] >= 0):
             raise DataError("a run was tested in two folds")  # guarded by make_folds
         fold[rows] = k
         counted[rows] = res["counted"]
+        changed_counted[rows] = res["changed_counted"]
         for p in names:
             correct[p][rows] = res["correct"][p]
+            changed_correct[p][rows] = res["changed_correct"][p]
+            if p in log_prob:
+                log_prob[p][rows] = res["log_prob"][p]
             seconds[p][k] = res["seconds"][p]
             info[p].append(res["info"][p])
-    return CVResult(targets, runs, fold, correct, counted, seconds, info)
+    return CVResult(targets, runs, fold, correct, counted, seconds, info, changed_correct,
+                    changed_counted, log_prob)
 
 
 # ------------------------------------------------------------------------------------ intervals

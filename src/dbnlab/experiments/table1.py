@@ -120,9 +120,33 @@ def build_table1(
     return table
 
 
-def verdict(table: pd.DataFrame, *, model_label: str = "the DBN") -> list[str]:
+def change_table(cv: CVResult, *, paper: Mapping[str, Any] = PAPER_TABLE1) -> pd.DataFrame:
+    """Beyond Table 1: how each predictor does where persistence cannot.
+
+    One row per variable (the paper's order) plus ``mean``: ``changed_pct`` (share of scored
+    steps whose value differs from the step before), ``<predictor>_change_pct`` (accuracy on
+    those steps; same-as-before is 0 there by construction) and, for the predictors that give
+    distributions, ``<predictor>_nats`` (mean negative log-probability of the actual value per
+    step, lower is better).
+    """
+    order = [v for v in paper if v in cv.variables] + [v for v in cv.variables if v not in paper]
+    change = cv.change_accuracy().loc[order]
+    loss = cv.log_loss().loc[order] if cv.log_prob else pd.DataFrame(index=order)
+    table = pd.DataFrame({"variable": order})
+    table["changed_pct"] = change["changed_pct"].to_numpy()
+    for p in cv.correct:
+        table[f"{p}_change_pct"] = change[p].to_numpy()
+    for p in loss.columns:
+        table[f"{p}_nats"] = loss[p].to_numpy()
+    mean = {"variable": MEAN_ROW, **{c: float(table[c].mean()) for c in table.columns[1:]}}
+    return pd.concat([table, pd.DataFrame([mean])], ignore_index=True)
+
+
+def verdict(table: pd.DataFrame, *, model_label: str = "the DBN",
+            changes: pd.DataFrame | None = None) -> list[str]:
     """Plain statements about the table: the mean against the paper, every variable where the
-    DBN does not beat same-as-before, and every variable where a baseline beats the DBN."""
+    DBN does not beat same-as-before, and every variable where a baseline beats the DBN; with
+    ``changes`` (:func:`change_table`), how often values change and who predicts the changes."""
     lines = []
     mean = table.loc[table["variable"] == MEAN_ROW].iloc[0]
     lines.append(
@@ -150,6 +174,24 @@ def verdict(table: pd.DataFrame, *, model_label: str = "the DBN") -> list[str]:
         )
     if beaten.empty:
         lines.append(f"No baseline beats {model_label} on any variable.")
+    if changes is not None:
+        last = changes.loc[changes["variable"] == MEAN_ROW].iloc[0]
+        parts = [f"{PREDICTOR_LABELS.get(c[:-11], c[:-11])} {last[c]:.1f} %"
+                 for c in changes.columns if c.endswith("_change_pct")
+                 and not c.startswith("same_as_before")]
+        lines.append(
+            f"Values change at {last['changed_pct']:.1f} % of the steps (mean over variables); "
+            f"on those steps same-as-before is always wrong, and the others are right: "
+            + ", ".join(parts) + "."
+        )
+        nats = {c[:-5]: last[c] for c in changes.columns if c.endswith("_nats")}
+        if nats:
+            best = min(nats, key=nats.get)
+            lines.append(
+                "Mean negative log-probability of the value that came (nats per step, lower is "
+                "better): " + ", ".join(f"{PREDICTOR_LABELS.get(p, p)} {v:.3f}" for p, v in nats.items())
+                + f"; best: {PREDICTOR_LABELS.get(best, best)}."
+            )
     return lines
 
 
@@ -194,7 +236,7 @@ def plot_table1(table: pd.DataFrame, *, predictors: Sequence[str] | None = None)
     return fig
 
 
-def metrics(table: pd.DataFrame, cv: CVResult) -> dict[str, Any]:
+def metrics(table: pd.DataFrame, cv: CVResult, changes: pd.DataFrame | None = None) -> dict[str, Any]:
     """The numbers notebook 05 reports: per-variable accuracies of every predictor, the mean
     improvement beside the paper's, where baselines win, fold counts and timings."""
     body = table.loc[table["variable"] != MEAN_ROW]
@@ -220,4 +262,14 @@ def metrics(table: pd.DataFrame, cv: CVResult) -> dict[str, Any]:
     for p in predictor_columns(table):
         out[f"{p}_pct"] = {r["variable"]: float(r[f"{p}_pct"]) for _, r in table.iterrows()}
     out["improvement"] = {r["variable"]: float(r["improvement"]) for _, r in body.iterrows()}
+    if changes is not None:
+        last = changes.loc[changes["variable"] == MEAN_ROW].iloc[0]
+        out["mean_changed_pct"] = float(last["changed_pct"])
+        out["mean_change_accuracy_pct"] = {
+            c[: -len("_change_pct")]: float(last[c]) for c in changes.columns
+            if c.endswith("_change_pct")
+        }
+        out["mean_nats_per_step"] = {
+            c[: -len("_nats")]: float(last[c]) for c in changes.columns if c.endswith("_nats")
+        }
     return out
