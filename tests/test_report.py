@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import json
-import textwrap
 from pathlib import Path
 
 import pytest
@@ -138,8 +137,15 @@ def test_write_helpers_merge_and_escape(tmp_path):
 
 
 def test_study_notebooks_have_parameters_cell_first():
-    """Every committed notebook starts with a papermill parameters cell."""
+    """Every committed notebook's first code cell is papermill's parameters cell, and the
+    notebooks are committed without outputs."""
+    import jupytext
+
     root = Path(__file__).resolve().parents[1] / "notebooks"
-    for path in find_notebooks(root):
-        first_cell = textwrap.dedent(path.read_text()).lstrip().splitlines()[0]
-        assert first_cell.startswith('# %% tags=["parameters"]'), path.name
+    paths = find_notebooks(root)
+    assert paths, "no study notebook in notebooks/"
+    for path in paths:
+        nb = jupytext.read(path)
+        code = [c for c in nb.cells if c.cell_type == "code"]
+        assert code and "parameters" in code[0].metadata.get("tags", []), path.name
+        assert all(not c.get("outputs") for c in code), f"{path.name} has outputs"
