@@ -139,3 +139,19 @@ def test_metadata_must_be_json(tmp_path):
     with pytest.raises(ModelError, match="JSON"):
         model.save(tmp_path / "m.dbn")
     assert not list(tmp_path.iterdir())
+
+
+def test_same_model_gives_same_bytes(tmp_path):
+    """Saving is deterministic: the same model written twice (a second apart) is byte-identical."""
+    import time
+
+    import numpy as np
+
+    from dbnlab import DBN, Variable
+
+    model = DBN.random([Variable("a", ("x", "y")), Variable.with_cardinality("h", 2, hidden=True)],
+                       {"h": [("h", 1), "a"]}, rng=np.random.default_rng(0))
+    model.save(tmp_path / "one.dbn")
+    time.sleep(1.1)  # zip timestamps have a 2 s resolution; cross at least one boundary sometimes
+    model.save(tmp_path / "two.dbn")
+    assert (tmp_path / "one.dbn").read_bytes() == (tmp_path / "two.dbn").read_bytes()

@@ -37,6 +37,8 @@ if TYPE_CHECKING:
 FORMAT = "dbnlab-model"
 VERSION = 1
 
+_ZIP_EPOCH = (1980, 1, 1, 0, 0, 0)
+
 
 def _npy(arr: np.ndarray) -> bytes:
     buf = io.BytesIO()
@@ -88,9 +90,11 @@ def save(model: DBN, path: str | os.PathLike) -> None:
     fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
     try:
         with os.fdopen(fd, "wb") as fh, zipfile.ZipFile(fh, "w", zipfile.ZIP_DEFLATED) as zf:
-            zf.writestr("model.json", text)
-            for fname, data in files.items():
-                zf.writestr(fname, data)
+            # Fixed member timestamps: the same model gives the same bytes.
+            for fname, data in [("model.json", text), *files.items()]:
+                info = zipfile.ZipInfo(fname, date_time=_ZIP_EPOCH)
+                info.compress_type = zipfile.ZIP_DEFLATED
+                zf.writestr(info, data)
         os.replace(tmp, path)
     except BaseException:
         if os.path.exists(tmp):
