@@ -152,6 +152,6 @@ def test_same_model_gives_same_bytes(tmp_path):
     model = DBN.random([Variable("a", ("x", "y")), Variable.with_cardinality("h", 2, hidden=True)],
                        {"h": [("h", 1), "a"]}, rng=np.random.default_rng(0))
     model.save(tmp_path / "one.dbn")
-    time.sleep(1.1)  # zip timestamps have a 2 s resolution; cross at least one boundary sometimes
+    time.sleep(2.1)  # zip timestamps have a 2 s resolution: the clock has moved on
     model.save(tmp_path / "two.dbn")
     assert (tmp_path / "one.dbn").read_bytes() == (tmp_path / "two.dbn").read_bytes()
