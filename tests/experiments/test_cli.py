@@ -5,6 +5,7 @@ from __future__ import annotations
 import numpy as np
 
 from dbnlab import cli
+from dbnlab.experiments import learning as L
 from dbnlab.features.structure import navigation_model
 from dbnlab.model.dbn import DBN
 
@@ -20,6 +21,8 @@ def test_learn_command_writes_a_loadable_model(tmp_path, capsys):
     assert code == 0
     model = DBN.load(out)
     assert set(model.observed) == set(truth.observed) and len(model.hidden) == 2
+    assert model.metadata["variant"] == L.DEFAULT_VARIANT
+    assert model.cardinality("hidden_state") == L.DEFAULT_N_STATE
     assert model.metadata["learning"]["method"] == "exact"
     assert model.metadata["learning"]["n_rows"] == len(data)
     assert model.confidence_counts_ is not None
