@@ -308,7 +308,7 @@ class ClassifierPredictor:
 
     Features of step t: the one-hot encoded observed row at t-1 (every observed variable, the
     roots included) and the one-hot root variables at t. Default classifier: multinomial logistic
-    regression. ``make_classifier`` builds a fresh estimator per target.
+    regression (L2, C = 1). ``make_classifier`` builds a fresh estimator per target.
     """
 
     name = "classifier"
@@ -361,7 +361,9 @@ class ClassifierPredictor:
 def _default_classifier() -> Any:
     from sklearn.linear_model import LogisticRegression
 
-    return LogisticRegression(C=1.0, max_iter=500)
+    # newton-cholesky: the same accuracy as lbfgs on the navigation data, ~4x faster (few
+    # one-hot features, many rows)
+    return LogisticRegression(C=1.0, solver="newton-cholesky", max_iter=100)
 
 
 def _one_hot(codes: np.ndarray, card: int) -> np.ndarray:
