@@ -25,6 +25,7 @@ settings = {}  # dbnlab.decision.controller.DecisionSettings fields (n_belief, n
 best_static_runs = 1  # runs per train map and combination in the best-static search
 search_best_static = False  # without a committed sweep table (docs/sweep*.csv): search all 432 static sets on the train maps (long) or leave best-static out
 max_time_s = None  # cap on every navigation (None: the map's time limit)
+reuse = True  # read the results of an identical earlier run from data_dir/table2 instead of running again
 
 # %% [markdown]
 # # 06 — Table 2: the learned model as a dynamic decision network (paper §4, §5.2)
@@ -83,7 +84,7 @@ table, runs = run_behaviors(
     test_maps, runs=runs_per_map, seed=seed, out=out, behaviors=chosen,
     model=model_file, settings=settings, best_static=sweep_best,
     train_maps=maps_root / "train", best_static_runs=best_static_runs, n_jobs=n_jobs,
-    max_time_s=max_time_s,
+    max_time_s=max_time_s, reuse=reuse,
 )
 from dbnlab.navigation.params import HAND_TUNED
 

@@ -45,7 +45,8 @@ def test_parse_behaviors():
 
 def test_runner_outputs_and_n_jobs_determinism(navigation_setup, tmp_path):
     folder, _, _, model = navigation_setup
-    kw = dict(runs=2, seed=3, behaviors="random,hand-tuned,efficient", model=model,
+    model.save(tmp_path / "model.dbn")
+    kw = dict(runs=2, seed=3, behaviors="random,hand-tuned,efficient", model=tmp_path / "model.dbn",
               settings={"n_belief": 64, "n_particles": 8, "horizon": 8}, max_time_s=6.0, progress=False)
     t1, r1 = run_behaviors(folder, out=tmp_path / "a", n_jobs=1, **kw)
     t2, r2 = run_behaviors(folder, out=tmp_path / "b", n_jobs=2, record=False, **kw)
@@ -58,6 +59,19 @@ def test_runner_outputs_and_n_jobs_determinism(navigation_setup, tmp_path):
     assert (r1.loc[r1.behavior == "random", "n_decisions"] == 0).all()
     recs = list((tmp_path / "a" / "recordings" / "efficient").glob("*.rrd"))
     assert len(recs) == 2 and all(p.stat().st_size > 0 for p in recs)
+    # an identical call reads the results back instead of running
+    import dbnlab.decision.behaviors as B
+
+    def boom(task):
+        raise AssertionError("ran again")
+
+    original = B._run_one
+    B._run_one = boom
+    try:
+        t3, r3 = run_behaviors(folder, out=tmp_path / "b", n_jobs=1, record=False, reuse=True, **kw)
+    finally:
+        B._run_one = original
+    pd.testing.assert_frame_equal(r3[cols], r2[cols], check_dtype=False)
     with pytest.raises(ParameterError, match="need --model"):
         run_behaviors(folder, runs=1, seed=0, behaviors="efficient", progress=False)
 

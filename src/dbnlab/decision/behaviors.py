@@ -79,7 +79,8 @@ def wilson_interval(successes: int, n: int, z: float = 1.959963984540054) -> tup
     den = 1 + z * z / n
     center = (p + z * z / (2 * n)) / den
     half = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / den
-    return (100 * max(0.0, center - half), 100 * min(1.0, center + half))
+    # the interval always holds p (rounding could leave 30/30 a hair below 100 %)
+    return (100 * min(p, max(0.0, center - half)), 100 * max(p, min(1.0, center + half)))
 
 
 def table2(runs: pd.DataFrame) -> pd.DataFrame:
@@ -326,6 +327,7 @@ def run_behaviors(
     n_jobs: int = 1,
     record: bool = True,
     max_time_s: float | None = None,
+    reuse: bool = False,
     progress: bool = True,
 ) -> tuple[pd.DataFrame, pd.DataFrame]:
     """Run the behaviours (module docstring) on ``maps`` (a folder of map files or a list of
@@ -337,7 +339,10 @@ def run_behaviors(
     given, the best row of ``sweep`` (a static sweep table of the train maps, e.g. the
     simulator's), else searched on ``train_maps`` (default ``data/maps/train`` of the project)
     and cached in ``out``. ``max_time_s`` caps every
-    navigation below its map's time limit (quick checks).
+    navigation below its map's time limit (quick checks). ``reuse``: when ``out`` already
+    holds the results of a call with the same maps (file contents), model file (contents),
+    behaviours, runs, seed, settings, best-static set and time cap, read them instead of running
+    again.
     """
     from joblib import Parallel, delayed
     from tqdm.auto import tqdm
@@ -387,9 +392,14 @@ def run_behaviors(
             cache = (Path(out) if out is not None else Path(tempfile.gettempdir())) / "best_static.json"
             static = load_or_search_best_static(cache, tm, runs=best_static_runs, seed=seed,
                                                 n_jobs=n_jobs, progress=progress)
+    key = run_key(worlds, paths, model_path, names, runs, seed, settings, static, max_time_s, record)
     record_dir = None
     if out is not None:
         out = Path(out)
+        if reuse and (model_path is None or isinstance(model_path, str)):
+            cached = _cached(out, key)
+            if cached is not None:
+                return table2(cached), cached
         out.mkdir(parents=True, exist_ok=True)
         if record:
             record_dir = str(out / "recordings")
@@ -423,9 +433,42 @@ def run_behaviors(
         write_table(table, "table2", out)
         meta = {"seed": int(seed), "runs_per_map": int(runs), "maps": [w.name for w in worlds],
                 "behaviors": list(names), "settings": dataclasses.asdict(settings),
-                "best_static": static, "model": model_path if model_path is None or isinstance(model_path, str) else "in memory"}
+                "best_static": static, "model": model_path if model_path is None or isinstance(model_path, str) else "in memory",
+                "key": key}
         _atomic_text(out / "behaviors.json", json.dumps(meta, indent=1, sort_keys=True))
     return table, runs_df
+
+
+def run_key(worlds, paths, model_path, names, runs, seed, settings, static, max_time_s, record) -> dict[str, Any]:
+    """What identifies a :func:`run_behaviors` call's results (kept in ``behaviors.json``)."""
+    return {
+        "maps": [[w.name, _sha256(p)] for w, p in zip(worlds, paths)],
+        "model": _sha256(model_path) if isinstance(model_path, str) else None,
+        "behaviors": list(names), "runs": int(runs), "seed": int(seed),
+        "settings": dataclasses.asdict(settings), "best_static": static,
+        "max_time_s": max_time_s, "record": bool(record),
+    }
+
+
+def _sha256(path: str | os.PathLike) -> str:
+    import hashlib
+
+    return hashlib.sha256(Path(path).read_bytes()).hexdigest()
+
+
+def _cached(out: Path, key: Mapping[str, Any]) -> pd.DataFrame | None:
+    """``runs.csv`` of ``out`` when its ``behaviors.json`` was written with the same key."""
+    meta_path, runs_path = out / "behaviors.json", out / "runs.csv"
+    if not (meta_path.is_file() and runs_path.is_file()):
+        return None
+    try:
+        meta = json.loads(meta_path.read_text())
+    except json.JSONDecodeError:
+        return None
+    if meta.get("key") != json.loads(json.dumps(key)):
+        return None
+    return pd.read_csv(runs_path, keep_default_na=False, na_values=[""],
+                       dtype={"fail_cause": str, "run_id": str, "map": str})
 
 
 def _atomic_parquet(df: pd.DataFrame, path: Path) -> None:

@@ -20,7 +20,8 @@ def plot_table2(table: pd.DataFrame) -> Any:
     x = np.arange(len(table))
     names = list(table["behavior"])
     s = table["success_pct"].to_numpy(float)
-    err = np.vstack([s - table["success_lo"].to_numpy(float), table["success_hi"].to_numpy(float) - s])
+    err = np.clip(np.vstack([s - table["success_lo"].to_numpy(float),
+                             table["success_hi"].to_numpy(float) - s]), 0.0, None)
     a1.bar(x, s, color="tab:gray", alpha=0.7)
     a1.errorbar(x, s, yerr=err, fmt="none", ecolor="k", capsize=4)
     a1.plot(x, table["paper_success_pct"], "kD", label="paper")
