@@ -14,11 +14,12 @@ them under every candidate (:func:`dbnlab.decision.projection.project`) and choo
    projected failure probability is within ``fail_tolerance`` of the lowest, and among them the
    highest utility.
 
-With rewards in several priority levels (the ``mixed`` behaviour), "highest utility" is
-lexicographic: the candidates whose level-0 utility is within ``tie_z`` standard errors of the
-best one's are kept, then the same on level 1, and so on; the last level decides. Remaining ties
-(equal utility, e.g. no particle reaches any reward within the horizon) go to the lower failure
-probability, then to the parameters in force (no needless switching), then to the lower
+"Highest utility" allows for the Monte Carlo error of the estimates: the candidates whose
+utility is within ``tie_z`` standard errors (of the difference) of the best one's are equal. With
+rewards in several priority levels (the ``mixed`` behaviour) this is lexicographic: level 0
+first, then level 1 among the level-0 equals, and so on. Among the equals, failure is avoided
+first (projected failure probability within ``fail_tolerance`` of the lowest), then the
+parameters in force are kept (no switching on noise), then the highest utility, then the lower
 candidate index. ``use_confidence=False`` (the ablation) skips steps 1-4 and takes the
 highest utility over all candidates with the same tie rules.
 """
@@ -90,9 +91,6 @@ def choose(
     util = projection.utility
     p_fail = projection.p_fail
     c = util.shape[0]
-    prefer = np.zeros(c)
-    if current is not None and 0 <= current < c:
-        prefer[current] = -1.0
     if classes is None:
         cls = np.zeros(c, dtype=np.int64)
         members = np.arange(c)
@@ -109,16 +107,21 @@ def choose(
             pf = p_fail[members]
             members = members[pf <= pf.min() + fail_tolerance]
     levels = projection.utility_levels
-    key = util
-    if levels.shape[0] > 1:
-        se = projection.utility_levels_se
-        for lv in range(levels.shape[0] - 1):
-            u, e = levels[lv, members], se[lv, members]
-            b = int(np.argmax(u))
-            members = members[u >= u[b] - tie_z * np.sqrt(e * e + e[b] * e[b])]
-        key = levels[-1]
-    # lexsort: last key primary -> -utility, then p_fail, then prefer current, then index
-    order = np.lexsort((members, prefer[members], p_fail[members], -key[members]))
+    se = projection.utility_levels_se
+    # priority levels and the last one alike: utilities within tie_z standard errors of the best
+    # are equal (Monte Carlo noise, not the decision, would separate them)
+    for lv in range(levels.shape[0]):
+        u, e = levels[lv, members], se[lv, members]
+        b = int(np.argmax(u))
+        members = members[u >= u[b] - tie_z * np.sqrt(e * e + e[b] * e[b])]
+    key = levels[-1]
+    # among equals: failure first (within fail_tolerance), then the candidate in force, then utility
+    pf = p_fail[members]
+    members = members[pf <= pf.min() + fail_tolerance]
+    if current is not None and current in set(members.tolist()):
+        return int(current), rule, best_class, cls
+    # lexsort: last key primary -> -utility, then p_fail, then index
+    order = np.lexsort((members, p_fail[members], -key[members]))
     return int(members[order[0]]), rule, best_class, cls
 
 
