@@ -40,13 +40,15 @@ class DecisionSettings:
     """How the controller decides (the same for every behaviour of a comparison).
 
     ``n_belief``: particles of the belief filter; ``n_particles``: particles per candidate in a
-    projection; ``horizon``: projection steps (0.4 s each) at most; ``discount`` per step;
+    projection; ``horizon``: projection steps (0.4 s each) at most -- 75 steps (30 s) lets most
+    particles die (end or fail) first, the paper's preferred time limit, so that a fast but
+    risky candidate pays for its failures; ``discount`` per step;
     ``min_count``, ``thresholds``, ``fail_tolerance``: the confidence mechanism.
     """
 
     n_belief: int = 300
     n_particles: int = 100
-    horizon: int = 30
+    horizon: int = 75
     discount: float = DEFAULT_DISCOUNT
     min_count: float = 1.0
     thresholds: tuple[float, ...] = (0.9, 0.75, 0.5)
