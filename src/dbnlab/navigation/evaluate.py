@@ -27,7 +27,7 @@ import pandas as pd
 
 from dbnlab import rawlog
 from dbnlab.navigation.params import HAND_TUNED, PARAMETER_NAMES, all_combinations
-from dbnlab.navigation.schedules import StaticSchedule, schedule_factory
+from dbnlab.navigation.schedules import LOOKAHEAD_M, StaticSchedule, schedule_factory
 from dbnlab.navigation.sim import simulate_many, simulate_run, summarize
 from dbnlab.navigation.world import World, load_maps
 
@@ -59,12 +59,14 @@ def _sweep_task(world: World, combo_index: int, params: dict[str, float], seed_s
 
 
 def sweep(maps: str | os.PathLike, *, seed: int = 0, n_jobs: int = 1, runs: int = 1, n_maps: int | None = None,
-          progress: bool = True) -> pd.DataFrame:
+          skip: set[tuple[float, ...]] | None = None, progress: bool = True) -> pd.DataFrame:
     """Every combination on every map (``runs`` each): one row per run with per-zone stats.
 
     The run of map m, combination c, repetition r uses the same seed for every combination
     (common random numbers: the world's people and noise differ only through the robot).
-    ``n_maps`` keeps the first maps (in file order) only."""
+    ``n_maps`` keeps the first maps (in file order) only; combinations in ``skip`` (tuples in
+    :data:`PARAMETER_NAMES` order) are not run (a sweep extended after adding a level: the
+    seeds depend on the map only, so old and new results are comparable)."""
     from joblib import Parallel, delayed
     from tqdm.auto import tqdm
 
@@ -73,6 +75,8 @@ def sweep(maps: str | os.PathLike, *, seed: int = 0, n_jobs: int = 1, runs: int 
     seeds = np.random.SeedSequence(seed).spawn(len(worlds) * runs)
     tasks = []
     for ci, row in enumerate(combos):
+        if skip and tuple(map(float, row)) in skip:
+            continue
         params = dict(zip(PARAMETER_NAMES, map(float, row)))
         for wi, w in enumerate(worlds):
             for r in range(runs):
@@ -80,6 +84,14 @@ def sweep(maps: str | os.PathLike, *, seed: int = 0, n_jobs: int = 1, runs: int 
     gen = Parallel(n_jobs=n_jobs, return_as="generator", batch_size=8)(tasks)
     rows = list(tqdm(gen, total=len(tasks), desc="sweep", disable=not progress))
     return pd.DataFrame(rows)
+
+
+def _renumber(df: pd.DataFrame) -> pd.DataFrame:
+    """Set ``combo`` to the index of the row's parameters in :func:`all_combinations`."""
+    index = {tuple(map(float, r)): i for i, r in enumerate(all_combinations())}
+    df = df.copy()
+    df["combo"] = [index[tuple(float(x) for x in r)] for r in df[list(PARAMETER_NAMES)].to_numpy()]
+    return df
 
 
 def sweep_tables(runs: pd.DataFrame) -> tuple[pd.DataFrame, pd.DataFrame]:
@@ -120,6 +132,20 @@ def best_per_zone(zones: pd.DataFrame) -> pd.DataFrame:
     return pd.DataFrame(out).reset_index(drop=True)
 
 
+def oracle_table(zones: pd.DataFrame, per: pd.DataFrame, *, min_success: float = 75.0) -> dict[str, dict[str, float]]:
+    """The zone oracle's parameters: per zone type, the combination with the highest progress
+    rate there among those with no failure ending in that zone and a whole-map sweep success of
+    at least ``min_success`` % (so that the set is not pathological on the way in or out)."""
+    good = set(per.loc[per["success_pct"] >= min_success - 1e-9, "combo"])
+    out = {}
+    for z, d in zones.groupby("zone", sort=False):
+        d = d[(d["fails"] == 0) & d["combo"].isin(good)]
+        if len(d):
+            best = d.sort_values(["progress_rate_mps", "aggressive_pct"], ascending=[False, True]).iloc[0]
+            out[str(z)] = {n: float(best[n]) for n in PARAMETER_NAMES}
+    return out
+
+
 def choose_hand_tuned(per: pd.DataFrame) -> pd.Series:
     """The hand-tuned rule: among the combinations with the highest success rate on the train
     maps, the fastest (mean time of successful runs), ties to the lower aggressive share."""
@@ -127,7 +153,7 @@ def choose_hand_tuned(per: pd.DataFrame) -> pd.Series:
     return top.sort_values(["mean_time_s", "aggressive_pct"]).iloc[0]
 
 
-def validate_candidates(per: pd.DataFrame, maps: str | os.PathLike, *, k: int = 6, runs: int = 3, seed: int = 1,
+def validate_candidates(per: pd.DataFrame, maps: str | os.PathLike, *, k: int = 12, runs: int = 3, seed: int = 1,
                         n_jobs: int = 1, min_success: float = 100.0) -> pd.DataFrame:
     """The second stage of the hand tuning, still on train maps only: the ``k`` fastest
     combinations of the sweep with success >= ``min_success`` are run ``runs`` more times on
@@ -155,10 +181,15 @@ def plot_sweep(per: pd.DataFrame, path: str | os.PathLike, hand_tuned: dict[str,
     fig, axes = plt.subplots(1, 3, figsize=(15, 4.5))
     ax = axes[0]
     sc = ax.scatter(per["mean_time_s"], per["success_pct"], c=per["aggressive_pct"], cmap="coolwarm", s=14)
+    none = per["mean_time_s"].isna()
+    if none.any():
+        right = float(np.nanmax(per["mean_time_s"])) + 5
+        ax.scatter(np.full(int(none.sum()), right), per.loc[none, "success_pct"], marker="x", c="k", s=14,
+                   label=f"no success ({int(none.sum())})")
     if hand_tuned is not None:
         m = np.all([np.isclose(per[k], v) for k, v in hand_tuned.items()], axis=0)
         ax.scatter(per.loc[m, "mean_time_s"], per.loc[m, "success_pct"], marker="*", s=200, c="k", label="hand-tuned")
-        ax.legend(loc="lower right")
+    ax.legend(loc="lower left")
     fig.colorbar(sc, ax=ax, label="aggressive share (%)")
     ax.set_xlabel("mean time of successful runs (s)")
     ax.set_ylabel("success (%)")
@@ -279,8 +310,9 @@ def write_report(out: str | os.PathLike) -> Path:
         lines += [
             "## Hand tuning (train maps only)",
             "",
-            "The fastest sweep combinations with 100 % sweep success were run again, 3 runs on every train map with new seeds",
-            "(`python -m dbnlab.navigation.evaluate tune`); `params.HAND_TUNED` is the fastest of them with the highest success:",
+            "The 12 fastest sweep combinations with 100 % sweep success were run again, 3 runs on every train map with new seeds",
+            "(`python -m dbnlab.navigation.evaluate tune`); `params.HAND_TUNED` is the one with the highest success there, the",
+            "fastest among equals:",
             "",
             _md_table(tuned),
             "",
@@ -302,7 +334,7 @@ def write_report(out: str | os.PathLike) -> Path:
             _md_table(s),
             "",
             "`random`: uniform over all combinations, redrawn every U(2, 10) s; `hand-tuned`: the static set above;",
-            "`oracle`: switches by the zone type under (and 1.2 m ahead of) the robot using the map's annotations",
+            f"`oracle`: switches by the zone type under (and {LOOKAHEAD_M} m ahead of) the robot using the map's annotations",
             "(`schedules.ORACLE_TABLE`, from the per-zone sweep above) — an upper reference showing that adaptation has room.",
             "",
         ]
@@ -323,6 +355,7 @@ def main(argv=None) -> int:
     p.add_argument("--runs", type=int, default=10, help="runs per test map for compare")
     p.add_argument("--sweep-runs", type=int, default=1)
     p.add_argument("--sweep-maps", type=int, default=None, help="sweep the first N train maps only")
+    p.add_argument("--extend", action="store_true", help="keep the combinations already in OUT/sweep.csv, run the others")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--n-jobs", type=int, default=2)
     p.add_argument("--out", default="docs")
@@ -330,15 +363,23 @@ def main(argv=None) -> int:
     out = Path(a.out)
     out.mkdir(parents=True, exist_ok=True)
     if a.what in ("sweep", "all"):
-        runs = sweep(a.train, seed=a.seed, n_jobs=a.n_jobs, runs=a.sweep_runs, n_maps=a.sweep_maps)
+        skip = None
+        if a.extend and (out / "sweep.csv").exists():
+            old_per, old_zones = pd.read_csv(out / "sweep.csv"), pd.read_csv(out / "sweep_zones.csv")
+            skip = {tuple(map(float, r)) for r in old_per[list(PARAMETER_NAMES)].to_numpy()}
+        runs = sweep(a.train, seed=a.seed, n_jobs=a.n_jobs, runs=a.sweep_runs, n_maps=a.sweep_maps, skip=skip)
         per, zones = sweep_tables(runs)
+        if skip:
+            per = pd.concat([old_per, per], ignore_index=True)
+            zones = pd.concat([old_zones, zones], ignore_index=True)
+        per = _renumber(per).sort_values("combo").reset_index(drop=True)
+        zones = _renumber(zones).sort_values(["zone", "combo"]).reset_index(drop=True)
         per.to_csv(out / "sweep.csv", index=False, float_format="%.4g")
         zones.to_csv(out / "sweep_zones.csv", index=False, float_format="%.4g")
         cmd = f"python -m dbnlab.navigation.evaluate sweep --train {a.train} --sweep-runs {a.sweep_runs} --seed {a.seed}"
         if a.sweep_maps:
             cmd += f" --sweep-maps {a.sweep_maps}"
         (out / "sweep_meta.json").write_text(json.dumps({"command": cmd, "maps": int(runs["map"].nunique()), "runs": a.sweep_runs}))
-        plot_sweep(per, out / "figures" / "sweep.png", HAND_TUNED)
     if a.what in ("tune", "all"):
         per = pd.read_csv(out / "sweep.csv")
         tuned = validate_candidates(per, a.train, n_jobs=a.n_jobs, seed=a.seed + 1)
@@ -350,6 +391,7 @@ def main(argv=None) -> int:
         cmd = f"python -m dbnlab.navigation.evaluate compare --test {a.test} --runs {a.runs} --seed {a.seed}"
         (out / "compare_meta.json").write_text(json.dumps({"command": cmd, "maps": int(runs["map"].nunique()), "runs": a.runs}))
     if (out / "sweep.csv").exists():
+        plot_sweep(pd.read_csv(out / "sweep.csv"), out / "figures" / "sweep.png", HAND_TUNED)
         print(write_report(out))
     return 0
 

@@ -16,10 +16,11 @@ parameter              unit    where it acts
 ``linearity``          1       exponent k of the motion generator v = v_max c cos(err)^k
 =====================  ======  =============================================================
 
-:data:`HAND_TUNED` was chosen on the train maps only (``python -m dbnlab.navigation.evaluate
-sweep`` over ``data/maps/train``): among the combinations with the highest success rate the one
-with the shortest mean time, ties broken towards the lower aggressive share (see
-``docs/sweep.md``).
+:data:`HAND_TUNED` was chosen on the train maps only, in two stages (``python -m
+dbnlab.navigation.evaluate sweep`` then ``tune``, see ``docs/sweep.md``): the sweep of all
+combinations; then the 12 fastest combinations with 100 % sweep success run 3 more times on
+every train map with new seeds; the set with the highest success there, the fastest among
+equals.
 """
 
 from __future__ import annotations
@@ -36,8 +37,8 @@ ROBOT_RADIUS_M = 0.27
 
 PARAMETERS: dict[str, tuple[float, ...]] = {
     "size_growing": (0.0, 0.08, 0.16, 0.25),
-    "security_distance": (0.15, 0.35, 0.6),
-    "max_v": (0.3, 0.55, 0.9),
+    "security_distance": (0.05, 0.15, 0.35, 0.6),
+    "max_v": (0.3, 0.55, 0.9, 1.2),
     "max_w": (0.5, 0.9, 1.4),
     "linearity": (0.5, 1.0, 2.5),
 }
@@ -57,11 +58,11 @@ UNITS: dict[str, str] = {
 N_COMBINATIONS: int = int(np.prod([len(v) for v in PARAMETERS.values()]))
 
 HAND_TUNED: dict[str, float] = {
-    "size_growing": 0.08,
-    "security_distance": 0.35,
+    "size_growing": 0.0,
+    "security_distance": 0.15,
     "max_v": 0.55,
-    "max_w": 0.9,
-    "linearity": 1.0,
+    "max_w": 1.4,
+    "linearity": 2.5,
 }
 """The static hand-tuned set (tuned on the train maps only, see the module docstring)."""
 

@@ -74,16 +74,19 @@ class RandomSchedule:
 
 
 ORACLE_TABLE: dict[str, dict[str, float]] = {
-    # the fastest combination without failures per zone type in the train-map sweep
-    # (docs/sweep.md, "best per zone"), made no more aggressive than needed near doors
-    "room": {"size_growing": 0.06, "security_distance": 0.35, "max_v": 0.9, "max_w": 1.4, "linearity": 1.0},
-    "corridor": {"size_growing": 0.06, "security_distance": 0.35, "max_v": 0.65, "max_w": 0.9, "linearity": 1.0},
-    "door": {"size_growing": 0.0, "security_distance": 0.35, "max_v": 0.45, "max_w": 0.9, "linearity": 1.0},
-    "clutter": {"size_growing": 0.0, "security_distance": 0.35, "max_v": 0.45, "max_w": 1.4, "linearity": 1.0},
-    "crowd": {"size_growing": 0.06, "security_distance": 0.6, "max_v": 0.45, "max_w": 0.9, "linearity": 1.0},
+    # from the train-map sweep (docs/sweep.md): the fast set that is safe in open zones, and
+    # slower sets where the fast one e-stopped (doors, clutter)
+    "room": {"size_growing": 0.0, "security_distance": 0.6, "max_v": 0.9, "max_w": 1.4, "linearity": 2.5},
+    "corridor": {"size_growing": 0.0, "security_distance": 0.6, "max_v": 0.9, "max_w": 1.4, "linearity": 2.5},
+    "crowd": {"size_growing": 0.0, "security_distance": 0.6, "max_v": 0.9, "max_w": 1.4, "linearity": 2.5},
+    "door": {"size_growing": 0.0, "security_distance": 0.6, "max_v": 0.55, "max_w": 0.9, "linearity": 1.0},
+    "clutter": {"size_growing": 0.0, "security_distance": 0.35, "max_v": 0.55, "max_w": 0.9, "linearity": 1.0},
     "": dict(HAND_TUNED),
 }
 """Parameters the zone oracle uses in each zone type ("" = unannotated)."""
+
+
+LOOKAHEAD_M = 0.7
 
 
 class ZoneOracle:
@@ -95,7 +98,7 @@ class ZoneOracle:
     log_rows = 1
     name = "oracle"
 
-    def __init__(self, world: World, table: Mapping[str, Mapping[str, float]] | None = None, lookahead_m: float = 1.2):
+    def __init__(self, world: World, table: Mapping[str, Mapping[str, float]] | None = None, lookahead_m: float = LOOKAHEAD_M):
         self.world = world
         self.table = {k: snap(v, where=f"oracle zone {k!r}") for k, v in (table or ORACLE_TABLE).items()}
         self.lookahead = lookahead_m
