@@ -39,19 +39,29 @@ import matplotlib
 matplotlib.use("Agg")
 import pandas as pd
 
+import dbnlab.navigation
 from dbnlab.features.dataset import default_maps_dir, simulate_training_runs
 from dbnlab.features.plots import plot_maps
 from dbnlab.navigation.world import load_maps
-from dbnlab.rawlog import read_raw_log
+from dbnlab.rawlog import read_raw_log, read_runs_table
 from dbnlab.report import save_figure, write_metrics, write_table
+from dbnlab.stages import run_stage
 
 maps_root = Path(maps_dir) if maps_dir else default_maps_dir()
 train_maps = maps_root / "train"
 raw_train = Path(data_dir) / "raw" / "train"
-runs = simulate_training_runs(train_maps, raw_train, n_runs=n_runs, seed=seed, min_rows=min_rows,
-                              max_maps=max_maps, n_jobs=n_jobs)
+# A stage: rebuilt atomically, and reused while its parameters, the maps and the simulator's
+# code are unchanged (the result does not depend on n_jobs).
+_, reused = run_stage(
+    raw_train,
+    lambda folder: simulate_training_runs(train_maps, folder, n_runs=n_runs, seed=seed,
+                                          min_rows=min_rows, max_maps=max_maps, n_jobs=n_jobs),
+    params={"n_runs": n_runs, "seed": seed, "min_rows": min_rows, "max_maps": max_maps},
+    inputs=[train_maps, Path(dbnlab.navigation.__file__).parent],
+)
+runs = read_runs_table(raw_train / "runs.csv")
 print(f"{len(runs)} runs on {runs['map'].nunique()} maps, {int(runs['n_rows'].sum())} rows "
-      f"-> {raw_train}")
+      f"-> {raw_train}{' (reused: inputs unchanged)' if reused else ''}")
 
 # %% [markdown]
 # ## The train maps and a few trajectories (green: goal reached, red: failed)
@@ -105,6 +115,7 @@ if sweep_doc.exists():
 
 # %%
 write_metrics("01-simulate", {
+    "reused": bool(reused),
     "runs": int(len(runs)),
     "maps": int(runs["map"].nunique()),
     "rows": int(runs["n_rows"].sum()),

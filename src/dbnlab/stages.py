@@ -35,7 +35,10 @@ def stage_key(params: Mapping[str, Any], inputs: Iterable[str | os.PathLike] = (
         if not root.exists():
             h.update(f"missing:{root}".encode())
             continue
-        files = [root] if root.is_file() else sorted(p for p in root.rglob("*") if p.is_file() and p.name != STAMP)
+        files = [root] if root.is_file() else sorted(
+            p for p in root.rglob("*")
+            if p.is_file() and p.name != STAMP and "__pycache__" not in p.parts and p.suffix != ".pyc"
+        )
         for f in files:
             h.update(str(f.relative_to(root) if root.is_dir() else f.name).encode())
             _file_digest(f, h)
