@@ -120,30 +120,19 @@ def sweep_tables(runs: pd.DataFrame) -> tuple[pd.DataFrame, pd.DataFrame]:
     return per.reset_index(), pd.concat(zrows, ignore_index=True)
 
 
-def best_per_zone(zones: pd.DataFrame) -> pd.DataFrame:
-    """For each zone type, the combination with the highest progress rate among those with
-    no failure ending in that zone."""
+def best_per_zone(zones: pd.DataFrame, per: pd.DataFrame, *, min_success: float = 75.0) -> pd.DataFrame:
+    """For each zone type, the combination with the highest progress rate there among those
+    with no failure ending in that zone and a whole-map success of at least ``min_success`` %
+    (a combination that fails early never reaches the later zones, which would make it look
+    safe there)."""
+    good = set(per.loc[per["success_pct"] >= min_success - 1e-9, "combo"])
     out = []
     for _, d in zones.groupby("zone", sort=False):
-        safe = d[d["fails"] == 0]
+        safe = d[(d["fails"] == 0) & d["combo"].isin(good)]
         if len(safe) == 0:
             continue
         out.append(safe.sort_values(["progress_rate_mps", "aggressive_pct"], ascending=[False, True]).iloc[0])
     return pd.DataFrame(out).reset_index(drop=True)
-
-
-def oracle_table(zones: pd.DataFrame, per: pd.DataFrame, *, min_success: float = 75.0) -> dict[str, dict[str, float]]:
-    """The zone oracle's parameters: per zone type, the combination with the highest progress
-    rate there among those with no failure ending in that zone and a whole-map sweep success of
-    at least ``min_success`` % (so that the set is not pathological on the way in or out)."""
-    good = set(per.loc[per["success_pct"] >= min_success - 1e-9, "combo"])
-    out = {}
-    for z, d in zones.groupby("zone", sort=False):
-        d = d[(d["fails"] == 0) & d["combo"].isin(good)]
-        if len(d):
-            best = d.sort_values(["progress_rate_mps", "aggressive_pct"], ascending=[False, True]).iloc[0]
-            out[str(z)] = {n: float(best[n]) for n in PARAMETER_NAMES}
-    return out
 
 
 def choose_hand_tuned(per: pd.DataFrame) -> pd.Series:
@@ -153,7 +142,7 @@ def choose_hand_tuned(per: pd.DataFrame) -> pd.Series:
     return top.sort_values(["mean_time_s", "aggressive_pct"]).iloc[0]
 
 
-def validate_candidates(per: pd.DataFrame, maps: str | os.PathLike, *, k: int = 12, runs: int = 3, seed: int = 1,
+def validate_candidates(per: pd.DataFrame, maps: str | os.PathLike, *, k: int = 24, runs: int = 3, seed: int = 1,
                         n_jobs: int = 1, min_success: float = 100.0) -> pd.DataFrame:
     """The second stage of the hand tuning, still on train maps only: the ``k`` fastest
     combinations of the sweep with success >= ``min_success`` are run ``runs`` more times on
@@ -238,6 +227,8 @@ def _md_table(df: pd.DataFrame, floatfmt: str = ".1f") -> str:
                     cells.append("")
                 elif c in PARAMETER_NAMES or c == "level":
                     cells.append(f"{v:g}")
+                elif (c.startswith("fail_") or c in ("runs", "fails")) and float(v).is_integer():
+                    cells.append(str(int(v)))
                 else:
                     cells.append(format(v, floatfmt))
             else:
@@ -253,7 +244,7 @@ def write_report(out: str | os.PathLike) -> Path:
     zones = pd.read_csv(out / "sweep_zones.csv")
     meta = json.loads((out / "sweep_meta.json").read_text())
     ht = choose_hand_tuned(per)
-    best = best_per_zone(zones)
+    best = best_per_zone(zones, per)
     ok = per[per["success_pct"] >= 95]
     fastest = ok.sort_values("mean_time_s").iloc[0] if len(ok) else None
     friendliest = ok.sort_values("aggressive_pct").iloc[0] if len(ok) else None
@@ -290,7 +281,8 @@ def write_report(out: str | os.PathLike) -> Path:
             "",
         ]
     lines += [
-        "Best combination per zone type (highest progress rate towards the goal among those with no failure ending in that zone):",
+        "Best combination per zone type (highest progress rate towards the goal in that zone among the combinations with no failure",
+        "ending there and ≥ 75 % success overall):",
         "",
         _md_table(best[["zone", *PARAMETER_NAMES, "progress_rate_mps", "aggressive_pct", "time_s"]]),
         "",
@@ -310,7 +302,7 @@ def write_report(out: str | os.PathLike) -> Path:
         lines += [
             "## Hand tuning (train maps only)",
             "",
-            "The 12 fastest sweep combinations with 100 % sweep success were run again, 3 runs on every train map with new seeds",
+            "The 24 fastest sweep combinations with 100 % sweep success were run again, 3 runs on every train map with new seeds",
             "(`python -m dbnlab.navigation.evaluate tune`); `params.HAND_TUNED` is the one with the highest success there, the",
             "fastest among equals:",
             "",
@@ -335,7 +327,10 @@ def write_report(out: str | os.PathLike) -> Path:
             "",
             "`random`: uniform over all combinations, redrawn every U(2, 10) s; `hand-tuned`: the static set above;",
             f"`oracle`: switches by the zone type under (and {LOOKAHEAD_M} m ahead of) the robot using the map's annotations",
-            "(`schedules.ORACLE_TABLE`, from the per-zone sweep above) — an upper reference showing that adaptation has room.",
+            "(`schedules.ORACLE_TABLE`) — an upper reference showing that adaptation has room. Its table was written from the",
+            "train-map results: the fastest validated set (size_growing=0, security_distance=0.6, max_v=0.9, linearity=2.5) in",
+            "rooms, corridors and crowds, where it never failed, and max_v=0.55 sets at doors and in clutter, where its e-stops",
+            "happened in the tuning runs.",
             "",
         ]
     path = out / "sweep.md"

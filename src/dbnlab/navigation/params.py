@@ -18,7 +18,7 @@ parameter              unit    where it acts
 
 :data:`HAND_TUNED` was chosen on the train maps only, in two stages (``python -m
 dbnlab.navigation.evaluate sweep`` then ``tune``, see ``docs/sweep.md``): the sweep of all
-combinations; then the 12 fastest combinations with 100 % sweep success run 3 more times on
+combinations; then the 24 fastest combinations with 100 % sweep success run 3 more times on
 every train map with new seeds; the set with the highest success there, the fastest among
 equals.
 """
@@ -42,7 +42,10 @@ PARAMETERS: dict[str, tuple[float, ...]] = {
     "max_w": (0.5, 0.9, 1.4),
     "linearity": (0.5, 1.0, 2.5),
 }
-"""Levels of each parameter, increasing, in physical units."""
+"""Levels of each parameter, increasing, in physical units. The extremes are meant to fail
+somewhere: size growing 0.25 m closes doors narrower than 1.04 m and most clutter gaps, a
+security distance of 0.05 m and 1.2 m/s give e-stops; the random schedule draws them as often
+as the others (the paper's random behaviour failed 60 % of its runs)."""
 
 PARAMETER_NAMES: tuple[str, ...] = tuple(PARAMETERS)
 """The five parameter names in log-column order."""
