@@ -17,12 +17,13 @@ reports_dir = "reports"
 data_dir = "data"
 n_jobs = 1
 example_run = None  # run drawn over time (None: the longest run)
+window = 1  # feature window in 2.5 Hz ticks (causal); 1: every tick's own measurement
 
 # %% [markdown]
 # # 02 — Features and the discrete navigation dataset (paper §2.2)
 #
 # Every raw log of `data_dir/raw/train` becomes one row per 2.5 Hz tick of 19 features over
-# causal 2-s windows (`dbnlab.features.extract`); each scalar is discretised by 1-D k-means into
+# causal windows of `window` ticks (`dbnlab.features.extract`); each scalar is discretised by 1-D k-means into
 # 3–6 ordered states, the parameters keep their levels, the categorical variables their fixed
 # states (`dbnlab.features.discretise`). The result, `data_dir/processed/navigation.parquet`,
 # with its discretisers and data card, is what the learning notebooks read.
@@ -40,7 +41,8 @@ from dbnlab.features.plots import plot_cluster_boundaries, plot_feature_timeline
 from dbnlab.report import save_figure, write_metrics, write_table
 
 start = time.perf_counter()
-built = build_dataset(Path(data_dir) / "raw" / "train", Path(data_dir) / "processed", seed=seed)
+built = build_dataset(Path(data_dir) / "raw" / "train", Path(data_dir) / "processed", seed=seed,
+                      window=window)
 build_s = time.perf_counter() - start
 card = built.card
 print(f"{card['rows']} rows, {card['runs']} runs in {build_s:.1f} s -> {built.paths['dataset']}")

@@ -20,8 +20,8 @@ from dbnlab.features.structure import navigation_model
 
 
 def test_build_dataset_writes_dataset_card_and_is_deterministic(raw_folder, tmp_path):
-    a = build_dataset(raw_folder, tmp_path / "a", seed=3, progress=False)
-    b = build_dataset(raw_folder, tmp_path / "b", seed=3, progress=False)
+    a = build_dataset(raw_folder, tmp_path / "a", seed=3, window=5, progress=False)
+    b = build_dataset(raw_folder, tmp_path / "b", seed=3, window=5, progress=False)
     for key, path in a.paths.items():
         assert path.read_bytes() == b.paths[key].read_bytes(), key
     data, ds = read_dataset(tmp_path / "a")

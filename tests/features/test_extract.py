@@ -83,13 +83,20 @@ def test_segments_open_wall_and_gap():
     assert count_segments(r, ANGLES, RANGE_MAX) == 2
 
 
+W = 5  # a window long enough to tell means, maxima and modes apart
+
+
+def test_default_window_is_one_tick():
+    assert WINDOW == 1
+
+
 def test_v_is_window_mean_and_dv_window_max():
     n = 12
     v = np.array([0.0, 0.1, 0.3, 0.3, 0.2, 0.6, 0.6, 0.6, 0.6, 0.6, 0.1, 0.1])
     raw = make_raw(n, v=v, w=np.zeros(n))
-    f = compute_features(raw)
+    f = compute_features(raw, window=W)
     for i in range(n):
-        lo = max(0, i - WINDOW + 1)
+        lo = max(0, i - W + 1)
         assert f["v"].iloc[i] == pytest.approx(v[lo:i + 1].mean())
         prev = np.r_[0.0, v][lo:i + 1]  # the run starts from rest
         assert f["dv"].iloc[i] == pytest.approx(np.max(np.abs(v[lo:i + 1] - prev)) / 0.4)
@@ -111,7 +118,7 @@ def test_windows_are_causal_and_do_not_cross_runs():
 
 def test_mission_achieved_is_monotone_fraction():
     path = np.array([10, 9, 8, 9.5, 6, 4, 2, 3, 0.5, 0.0])
-    f = compute_features(make_raw(len(path), path=path))
+    f = compute_features(make_raw(len(path), path=path), window=W)
     m = f["mission_achieved"].to_numpy()
     assert m[0] == 0 and m[-1] == 1.0
     assert (np.diff(m) >= 0).all()
@@ -132,9 +139,9 @@ def test_nan_bursts_become_missing_not_filled():
     raw.loc[3, "range_090"] = np.nan
     raw.loc[15, "max_v"] = np.nan
     raw.loc[16, "adequacy"] = None
-    f = compute_features(raw)
-    assert f["v"].iloc[5:5 + WINDOW - 1].notna().all()  # older ticks of the window remain
-    assert f["v"].iloc[5 + WINDOW - 1:13].isna().all()
+    f = compute_features(raw, window=W)
+    assert f["v"].iloc[5:5 + W - 1].notna().all()  # older ticks of the window remain
+    assert f["v"].iloc[5 + W - 1:13].isna().all()
     assert f["v"].iloc[13:].notna().all()
     assert np.isnan(f["max_v"].iloc[15]) and f["max_v"].drop(index=15).notna().all()
     assert pd.isna(f["adequacy"].iloc[16])
@@ -163,7 +170,7 @@ def test_bad_raw_logs_raise_clear_errors(mutate, match):
 
 def test_run_shorter_than_window_gets_expanding_windows():
     raw = make_raw(2, v=[0.2, 0.4])
-    f = compute_features(raw)
+    f = compute_features(raw, window=W)
     assert len(f) == 2
     assert f["v"].tolist() == pytest.approx([0.2, 0.3])
     assert f["dv"].tolist() == pytest.approx([0.5, 0.5])

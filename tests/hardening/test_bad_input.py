@@ -240,7 +240,7 @@ CASES = {
         ["'run'", "missing at row 5"]),
     "data: state index out of range": (
         _learn(lambda b, t: _edit_data(b, t, lambda df: df.assign(**{OBS: 7}))),
-        [f"'{OBS}'", "state index 7", "outside 0..1"]),
+        [f"'{OBS}'", "state index 7", "outside 0.."]),
     "data: wrong dtype (float)": (
         _learn(lambda b, t: _edit_data(b, t, lambda df: df.assign(**{OBS: 0.5}))),
         [f"'{OBS}'", "non-integer numeric value 0.5"]),

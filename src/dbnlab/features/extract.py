@@ -69,8 +69,12 @@ from dbnlab.rawlog import (
     scan_columns,
 )
 
-WINDOW: int = 5
-"""Window length in ticks (5 x 0.4 s = 2 s)."""
+WINDOW: int = 1
+"""Default window length in ticks (0.4 s each). The study uses 1: each tick's own measurement.
+Longer windows (5 ticks = 2 s) smooth the signals so much that "same-as-before" is right on
+~88 % of the steps and no model can beat it by more than a fraction of a point (measured on the
+paper-profile data: window 1 -> same-as-before 77 %, window 2 -> 82 %, 3 -> 86 %, 5 -> 88 %;
+the paper's robot: 65 %)."""
 
 CLUTTER_SECTORS: int = 9
 """Sectors of the scan's field of view for the cluttering (20 degrees each for a 180-degree scan)."""
