@@ -9,11 +9,12 @@ files; the next call with the same key reuses the folder instead of recomputing 
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import json
 import os
 import shutil
-from collections.abc import Callable, Iterable, Mapping
+from collections.abc import Callable, Iterable, Iterator, Mapping
 from pathlib import Path
 from typing import Any
 
@@ -90,3 +91,38 @@ def run_stage(
     os.replace(tmp, out)
     shutil.rmtree(old, ignore_errors=True)
     return out, False
+
+
+@contextlib.contextmanager
+def staged_output(out_dir: str | os.PathLike) -> Iterator[Path]:
+    """Write a command's outputs into a temporary sibling folder, then move them into ``out_dir``.
+
+    Yields the temporary folder. When the block ends normally, each top-level entry written there
+    replaces the entry of the same name in ``out_dir`` by renames (other entries of ``out_dir`` are
+    kept); on an exception or an interrupt the temporary folder is removed and ``out_dir`` is left
+    exactly as it was.
+    """
+    out = Path(out_dir).resolve()
+    out.parent.mkdir(parents=True, exist_ok=True)
+    for stale in out.parent.glob(f".{out.name}.staged-*"):
+        shutil.rmtree(stale, ignore_errors=True)
+    tmp = out.with_name(f".{out.name}.staged-{os.getpid()}")
+    tmp.mkdir()
+    try:
+        yield tmp
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
+    out.mkdir(parents=True, exist_ok=True)
+    entries = sorted(tmp.iterdir(), key=lambda p: p.suffix in (".csv", ".json"))  # tables last
+    for entry in entries:
+        target = out / entry.name
+        old = out / f".{entry.name}.old-{os.getpid()}"
+        if target.exists():
+            os.replace(target, old)
+        os.replace(entry, target)
+        if old.is_dir():
+            shutil.rmtree(old, ignore_errors=True)
+        elif old.exists():
+            old.unlink()
+    tmp.rmdir()

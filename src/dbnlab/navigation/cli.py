@@ -10,6 +10,7 @@ from dbnlab.errors import ParameterError
 from dbnlab.navigation.schedules import schedule_factory
 from dbnlab.navigation.sim import simulate_many, summarize
 from dbnlab.navigation.world import load_maps
+from dbnlab.stages import staged_output
 
 
 def simulate_command(args: argparse.Namespace) -> int:
@@ -24,9 +25,11 @@ def simulate_command(args: argparse.Namespace) -> int:
         raise ParameterError(f"--n-jobs {n_jobs}: expected a positive number or -1 (all cores)")
     if n_jobs == -1:
         n_jobs = os.cpu_count() or 1
-    runs, _ = simulate_many(
-        worlds, args.runs, factory, args.seed, n_jobs=n_jobs, out=args.out, record=bool(getattr(args, "record", False)),
-    )
+    with staged_output(args.out) as staging:  # an error or a kill leaves --out as it was
+        runs, _ = simulate_many(
+            worlds, args.runs, factory, args.seed, n_jobs=n_jobs, out=staging,
+            record=bool(getattr(args, "record", False)),
+        )
     s = summarize(runs).iloc[0]
     causes = ", ".join(f"{c[5:]} {int(s[c])}" for c in s.index if c.startswith("fail_") and int(s[c]))
     print(
