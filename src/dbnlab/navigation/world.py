@@ -96,7 +96,6 @@ class Planner:
     dist: np.ndarray  # (ny*nx,) metres to goal, inf where blocked/unreachable
     nxt: list[int]  # successor cell towards the goal (-1 at the goal or blocked)
     nearest: np.ndarray  # (ny*nx,) index of the nearest cell with finite dist
-    free: np.ndarray  # (ny, nx) bool, free of (non-inflated) static obstacles
     sight: np.ndarray  # (ny, nx) bool, clearance >= LINE_OF_SIGHT_CLEARANCE_M
 
     def cell(self, xy: np.ndarray) -> int:
@@ -507,5 +506,5 @@ def build_planner(world: World, res: float = GRID_RES_M) -> Planner:
     nearest = (inds[0] * nx + inds[1]).ravel()
     return Planner(
         origin=origin, shape=(ny, nx), res=res, dist=dist, nxt=pred.astype(int).tolist(),
-        nearest=nearest, free=~occ, sight=clearance >= LINE_OF_SIGHT_CLEARANCE_M,
+        nearest=nearest, sight=clearance >= LINE_OF_SIGHT_CLEARANCE_M,
     )
