@@ -103,19 +103,13 @@ def test_learn_same_seed_same_model(base, tmp_path):
     assert model_content(tmp_path / "c.dbn") != models[0]
 
 
-WALL_CLOCK = {"runs.csv": ["decision_s_mean", "decision_s_max"], "decisions.parquet": ["seconds"]}
-"""Columns of ``dbnlab behaviors`` outputs that hold measured wall-clock time (decision latency)."""
+WALL_CLOCK = ("timings.csv",)
+"""The one ``dbnlab behaviors`` output that holds measured wall-clock time (decision latency)."""
 
 
 def behaviors_outputs(out: Path) -> dict[str, object]:
-    """Bytes of every output but the two holding wall-clock columns, which are compared as
-    frames without those columns (to the last bit: ``check_exact``)."""
-    import pandas as pd
-
-    got: dict[str, object] = {k: v for k, v in digest(out).items() if k not in WALL_CLOCK}
-    got["runs.csv"] = pd.read_csv(out / "runs.csv").drop(columns=WALL_CLOCK["runs.csv"])
-    got["decisions.parquet"] = pd.read_parquet(out / "decisions.parquet").drop(columns=WALL_CLOCK["decisions.parquet"])
-    return got
+    """Bytes of every output but the wall-clock timings."""
+    return {k: v for k, v in digest(out).items() if k not in WALL_CLOCK}
 
 
 def assert_same_outputs(a: dict[str, object], b: dict[str, object]) -> None:

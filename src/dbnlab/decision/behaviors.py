@@ -213,6 +213,8 @@ TRACK_COLUMNS: tuple[str, ...] = (
     "linearity", "nd_situation", "status", "adequacy", "truth_nearest_person_m",
 )
 """Columns of ``tracks.parquet``: the trajectory (ground truth, for plots only) and signals."""
+WALL_CLOCK_COLUMNS: tuple[str, ...] = ("decision_s_mean", "decision_s_max")
+"""Columns of a navigation's row that are measured time, written to ``timings.csv`` only."""
 _MODELS: dict[tuple[str, float], Any] = {}
 
 
@@ -422,12 +424,17 @@ def run_behaviors(
     if static is not None:
         table.attrs["best_static"] = static
     if out is not None:
-        _atomic_text(out / "runs.csv", runs_df.to_csv(index=False))
+        # Measured wall-clock times go to timings.csv, apart: every other file is a function of
+        # the seed and the inputs alone (byte-identical across runs and n_jobs).
+        _atomic_text(out / "runs.csv", runs_df.drop(columns=list(WALL_CLOCK_COLUMNS)).to_csv(index=False))
+        _atomic_text(out / "timings.csv",
+                     runs_df[["behavior", "run_id", *WALL_CLOCK_COLUMNS]].to_csv(index=False))
         tracks = pd.concat([r["track"] for r in results], ignore_index=True)
         _atomic_parquet(tracks, out / "tracks.parquet")
         decs = [r["decisions"] for r in results if r["decisions"] is not None]
         if decs:
-            _atomic_parquet(pd.concat(decs, ignore_index=True), out / "decisions.parquet")
+            _atomic_parquet(pd.concat(decs, ignore_index=True).drop(columns=["seconds"]),
+                            out / "decisions.parquet")
         from dbnlab.report import write_table
 
         write_table(table, "table2", out)
@@ -467,8 +474,13 @@ def _cached(out: Path, key: Mapping[str, Any]) -> pd.DataFrame | None:
         return None
     if meta.get("key") != json.loads(json.dumps(key)):
         return None
-    return pd.read_csv(runs_path, keep_default_na=False, na_values=[""],
+    runs = pd.read_csv(runs_path, keep_default_na=False, na_values=[""],
                        dtype={"fail_cause": str, "run_id": str, "map": str})
+    timings_path = out / "timings.csv"
+    if timings_path.is_file():
+        timings = pd.read_csv(timings_path, dtype={"run_id": str})
+        runs = runs.merge(timings, on=["behavior", "run_id"], how="left")
+    return runs
 
 
 def _atomic_parquet(df: pd.DataFrame, path: Path) -> None:

@@ -379,7 +379,6 @@ def learn_navigation(
         "max_iter": int(max_iter),
         "n_iter": info["n_iter"],
         "converged": info["converged"],
-        "seconds": round(info["seconds"], 3),
         "n_runs": int(len(run_labels(data))),
         "n_rows": int(len(data)),
         "log_likelihood_per_step": per_step_log_likelihood(model, data),
