@@ -337,6 +337,8 @@ def run_report(
                 cwd=str(project),
                 progress_bar=False,
                 log_output=False,
+                # the kernel's own start-up warnings (transport) would interleave with progress
+                extra_arguments=["--IPKernelApp.log_level=40"],
             )
         except PapermillExecutionError as err:
             if progress:
