@@ -14,7 +14,7 @@ PROFILES: dict[str, dict[str, dict[str, Any]]] = {
     "smoke": {
         "common": {"seed": 7, "data_subdir": "smoke", "n_jobs": 2},
         "01-simulate": {"n_runs": 4, "min_rows": 0, "max_maps": 2, "n_trajectories": 2},
-        "02-features": {"window": 1},
+        "02-features": {"window": 5},
         "03-structure": {"n_env": 3, "n_state": 4},
         "04-learning": {"variants": ["cause"], "n_env": [2], "n_state": [3],
                         "holdout_fraction": 0.3, "max_iter": 5, "particle_max_iter": 2,
@@ -28,7 +28,7 @@ PROFILES: dict[str, dict[str, dict[str, Any]]] = {
     "paper": {
         "common": {"seed": 2024, "data_subdir": "", "n_jobs": -1},
         "01-simulate": {"n_runs": 120, "min_rows": 7000, "max_maps": None, "n_trajectories": 3},
-        "02-features": {"window": 1},
+        "02-features": {"window": 5},
         "03-structure": {"n_env": 4, "n_state": 5},
         "04-learning": {"variants": None, "n_env": [2, 4, 6], "n_state": [3, 5, 8],
                         "holdout_fraction": 0.2, "max_iter": 40, "particle_max_iter": 10,

@@ -86,8 +86,8 @@ def test_segments_open_wall_and_gap():
 W = 5  # a window long enough to tell means, maxima and modes apart
 
 
-def test_default_window_is_one_tick():
-    assert WINDOW == 1
+def test_default_window_is_two_seconds():
+    assert WINDOW == 5  # 5 ticks of 0.4 s
 
 
 def test_v_is_window_mean_and_dv_window_max():

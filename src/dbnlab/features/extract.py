@@ -69,12 +69,13 @@ from dbnlab.rawlog import (
     scan_columns,
 )
 
-WINDOW: int = 1
-"""Default window length in ticks (0.4 s each). The study uses 1: each tick's own measurement.
-Longer windows (5 ticks = 2 s) smooth the signals so much that "same-as-before" is right on
-~88 % of the steps and no model can beat it by more than a fraction of a point (measured on the
-paper-profile data: window 1 -> same-as-before 77 %, window 2 -> 82 %, 3 -> 86 %, 5 -> 88 %;
-the paper's robot: 65 %)."""
+WINDOW: int = 5
+"""Default window length in ticks (5 x 0.4 s = 2 s), causal. Measured on the paper-profile data
+(120 random-schedule runs): the window sets how smooth the discrete signals are — same-as-before
+is right on 77 % of the steps with a 1-tick window, 82 % with 2, 86 % with 3 and 88 % with 5 (the
+paper's robot: 65 %). The one-step gain of the learned DBN over same-as-before stays below one
+point either way (+0.6 with 1 tick, +0.0 with 5), while the decision layer does better with the
+2-s window (efficient behaviour 80 % success against 60 % with 1 tick), hence the default."""
 
 CLUTTER_SECTORS: int = 9
 """Sectors of the scan's field of view for the cluttering (20 degrees each for a 180-degree scan)."""
