@@ -16,7 +16,6 @@ from __future__ import annotations
 
 import os
 import re
-import tempfile
 from collections.abc import Iterable
 from pathlib import Path
 
@@ -24,6 +23,7 @@ import numpy as np
 import pandas as pd
 
 from dbnlab.errors import DataError
+from dbnlab.fileio import atomic_write
 
 TICK_S: float = 0.4
 """Log period (s): 2.5 Hz."""
@@ -251,24 +251,13 @@ def validate_runs_table(df: pd.DataFrame, where: str = "runs.csv") -> None:
         raise _fail(where, f"column 'fail_cause': {cause[i]!r} at row {i} for a failed run; allowed {list(FAIL_CAUSES)}")
 
 
-def _atomic_write(path: Path, write) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    os.close(fd)
-    try:
-        write(tmp)
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
 
 
 def write_raw_log(df: pd.DataFrame, path: str | os.PathLike) -> None:
     """Validate ``df`` and write it atomically as parquet."""
     path = Path(path)
     validate_raw_log(df, where=str(path))
-    _atomic_write(path, lambda tmp: df.to_parquet(tmp, index=False))
+    atomic_write(path, lambda tmp: df.to_parquet(tmp, index=False))
 
 
 def read_raw_log(path: str | os.PathLike, *, validate: bool = True) -> pd.DataFrame:
@@ -289,7 +278,7 @@ def write_runs_table(df: pd.DataFrame, path: str | os.PathLike) -> None:
     """Validate and write ``runs.csv`` atomically."""
     path = Path(path)
     validate_runs_table(df, where=str(path))
-    _atomic_write(path, lambda tmp: df.to_csv(tmp, index=False))
+    atomic_write(path, lambda tmp: df.to_csv(tmp, index=False))
 
 
 def read_runs_table(path: str | os.PathLike) -> pd.DataFrame:

@@ -29,6 +29,7 @@ from pathlib import Path
 from typing import Any
 
 from dbnlab.errors import ParameterError
+from dbnlab.fileio import atomic_write_text
 from dbnlab.profiles import PROFILES
 
 NOTEBOOK_PATTERN = re.compile(r"^\d\d-[\w-]+\.(py|ipynb)$")
@@ -45,13 +46,6 @@ class NotebookFailed(RuntimeError):
 
 
 # ---------------------------------------------------------------------------------- helpers
-def _atomic_write_text(path: Path, text: str) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
-    tmp.write_text(text, encoding="utf-8")
-    os.replace(tmp, path)
-
-
 def _json_default(obj: Any) -> Any:
     try:
         import numpy as np
@@ -93,8 +87,8 @@ def write_table(df: Any, name: str, reports_dir: str | os.PathLike, *, float_for
     """Write a DataFrame as ``reports_dir/<name>.csv`` and ``<name>.md``; returns both paths."""
     root = Path(reports_dir)
     csv_path, md_path = root / f"{name}.csv", root / f"{name}.md"
-    _atomic_write_text(csv_path, df.to_csv(index=index, float_format=float_format, lineterminator="\n"))
-    _atomic_write_text(md_path, _markdown_table(df, float_format, index) + "\n")
+    atomic_write_text(csv_path, df.to_csv(index=index, float_format=float_format, lineterminator="\n"))
+    atomic_write_text(md_path, _markdown_table(df, float_format, index) + "\n")
     return csv_path, md_path
 
 
@@ -119,7 +113,7 @@ def write_metrics(section: str, values: Mapping[str, Any], reports_dir: str | os
     if path.exists():
         current = json.loads(path.read_text(encoding="utf-8"))
     current.update(json.loads(json.dumps(dict(values), default=_json_default)))
-    _atomic_write_text(path, json.dumps(_clean_json(current), indent=2, sort_keys=True))
+    atomic_write_text(path, json.dumps(_clean_json(current), indent=2, sort_keys=True))
     return path
 
 
@@ -172,7 +166,7 @@ def _render_html(ipynb: Path) -> Path:
     nb = nbformat.read(ipynb, as_version=4)
     body, _ = HTMLExporter().from_notebook_node(nb)
     out = ipynb.with_suffix(".html")
-    _atomic_write_text(out, body)
+    atomic_write_text(out, body)
     return out
 
 
@@ -183,7 +177,7 @@ def _merge_metrics(build: Path, extra: Mapping[str, Any]) -> dict[str, Any]:
         for f in sorted(folder.glob("*.json")):
             merged[f.stem] = json.loads(f.read_text(encoding="utf-8"))
     merged["report"] = dict(extra)
-    _atomic_write_text(build / "metrics.json", json.dumps(_clean_json(merged), indent=2, sort_keys=True))
+    atomic_write_text(build / "metrics.json", json.dumps(_clean_json(merged), indent=2, sort_keys=True))
     return merged
 
 
@@ -230,7 +224,7 @@ Recordings open with <code>.venv/bin/rerun FILE.rrd</code>; metrics of every not
 </body></html>
 """
     path = build / "index.html"
-    _atomic_write_text(path, page)
+    atomic_write_text(path, page)
     return path
 
 

@@ -42,6 +42,7 @@ import pandas as pd
 
 from dbnlab.decision.controller import DDNSchedule, DecisionSettings
 from dbnlab.errors import DataError, ModelError, ParameterError
+from dbnlab.fileio import atomic_write, atomic_write_text
 from dbnlab.rawlog import TICK_S
 
 DDN_BEHAVIORS: tuple[str, ...] = ("efficient", "friendly", "mixed", "efficient-no-confidence")
@@ -202,8 +203,8 @@ def load_or_search_best_static(
             return {k: float(v) for k, v in data["params"].items()}
     params, sweep = best_static_search(train_maps, runs=runs, seed=seed, n_jobs=n_jobs, progress=progress)
     cache.parent.mkdir(parents=True, exist_ok=True)
-    _atomic_text(cache.with_suffix(".csv"), sweep.to_csv(index=False))
-    _atomic_text(cache, json.dumps({"key": key, "params": params}, indent=1, sort_keys=True))
+    atomic_write_text(cache.with_suffix(".csv"), sweep.to_csv(index=False))
+    atomic_write_text(cache, json.dumps({"key": key, "params": params}, indent=1, sort_keys=True))
     return params
 
 
@@ -426,15 +427,15 @@ def run_behaviors(
     if out is not None:
         # Measured wall-clock times go to timings.csv, apart: every other file is a function of
         # the seed and the inputs alone (byte-identical across runs and n_jobs).
-        _atomic_text(out / "runs.csv", runs_df.drop(columns=list(WALL_CLOCK_COLUMNS)).to_csv(index=False))
-        _atomic_text(out / "timings.csv",
+        atomic_write_text(out / "runs.csv", runs_df.drop(columns=list(WALL_CLOCK_COLUMNS)).to_csv(index=False))
+        atomic_write_text(out / "timings.csv",
                      runs_df[["behavior", "run_id", *WALL_CLOCK_COLUMNS]].to_csv(index=False))
         tracks = pd.concat([r["track"] for r in results], ignore_index=True)
-        _atomic_parquet(tracks, out / "tracks.parquet")
+        atomic_write(out / "tracks.parquet", lambda tmp: tracks.to_parquet(tmp, index=False))
         decs = [r["decisions"] for r in results if r["decisions"] is not None]
         if decs:
-            _atomic_parquet(pd.concat(decs, ignore_index=True).drop(columns=["seconds"]),
-                            out / "decisions.parquet")
+            decisions = pd.concat(decs, ignore_index=True).drop(columns=["seconds"])
+            atomic_write(out / "decisions.parquet", lambda tmp: decisions.to_parquet(tmp, index=False))
         from dbnlab.report import write_table
 
         write_table(table, "table2", out)
@@ -442,7 +443,7 @@ def run_behaviors(
                 "behaviors": list(names), "settings": dataclasses.asdict(settings),
                 "best_static": static, "model": model_path if model_path is None or isinstance(model_path, str) else "in memory",
                 "key": key}
-        _atomic_text(out / "behaviors.json", json.dumps(meta, indent=1, sort_keys=True))
+        atomic_write_text(out / "behaviors.json", json.dumps(meta, indent=1, sort_keys=True))
     return table, runs_df
 
 
@@ -483,25 +484,3 @@ def _cached(out: Path, key: Mapping[str, Any]) -> pd.DataFrame | None:
     return runs
 
 
-def _atomic_parquet(df: pd.DataFrame, path: Path) -> None:
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    os.close(fd)
-    try:
-        df.to_parquet(tmp, index=False)
-        os.replace(tmp, path)
-    finally:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-
-
-def _atomic_text(path: Path, text: str) -> None:
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "w") as fh:
-            fh.write(text)
-        os.replace(tmp, path)
-    finally:
-        if os.path.exists(tmp):
-            os.unlink(tmp)

@@ -29,7 +29,6 @@ import dataclasses
 import json
 import math
 import os
-import tempfile
 from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
@@ -41,6 +40,7 @@ from dbnlab.errors import DataError
 from dbnlab.features import variables as V
 from dbnlab.features.discretise import Discretisers
 from dbnlab.features.extract import WINDOW, compute_features, tick_features, window_features
+from dbnlab.fileio import atomic_write, atomic_write_text
 from dbnlab.rawlog import TICK_S, observable_columns, read_raw_log, read_runs_table
 
 MIN_RUN_ROWS: int = 2
@@ -66,25 +66,6 @@ class Dataset:
     paths: dict[str, Path]
 
 
-def _atomic(path: Path, write) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    os.close(fd)
-    try:
-        write(tmp)
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
-
-
-def _write_text(path: Path, text: str) -> None:
-    def w(tmp: str) -> None:
-        with open(tmp, "w", encoding="utf-8") as fh:
-            fh.write(text)
-
-    _atomic(path, w)
 
 
 def read_dataset(folder: str | os.PathLike) -> tuple[pd.DataFrame, Discretisers]:
@@ -242,11 +223,11 @@ def build_dataset(
         "datacard": out_dir / DATACARD_FILE,
         "datacard_md": out_dir / "datacard.md",
     }
-    _atomic(paths["dataset"], lambda tmp: data.to_parquet(tmp, index=False))
-    _atomic(paths["features"], lambda tmp: features.to_parquet(tmp, index=False))
-    _write_text(paths["discretisers"], ds.to_json() + "\n")
-    _write_text(paths["datacard"], json.dumps(card, indent=1) + "\n")
-    _write_text(paths["datacard_md"], datacard_markdown(card))
+    atomic_write(paths["dataset"], lambda tmp: data.to_parquet(tmp, index=False))
+    atomic_write(paths["features"], lambda tmp: features.to_parquet(tmp, index=False))
+    atomic_write_text(paths["discretisers"], ds.to_json() + "\n")
+    atomic_write_text(paths["datacard"], json.dumps(card, indent=1) + "\n")
+    atomic_write_text(paths["datacard_md"], datacard_markdown(card))
     return Dataset(data, features, ds, card, paths)
 
 
