@@ -27,10 +27,13 @@ def behaviors_command(args: argparse.Namespace) -> int:
         names.remove("best-static")
         print("best-static left out: no committed sweep table (docs/sweep*.csv); ask for it with "
               "--behaviors to search all static sets on the train maps", file=sys.stderr)
-    table, _ = run_behaviors(
-        args.maps, runs=args.runs, seed=args.seed, out=args.out, behaviors=names,
-        model=args.model, n_jobs=args.n_jobs, sweep=sweep,
-    )
+    from dbnlab.stages import staged_output
+
+    with staged_output(args.out) as staging:  # an error or a kill leaves --out as it was
+        table, _ = run_behaviors(
+            args.maps, runs=args.runs, seed=args.seed, out=staging, behaviors=names,
+            model=args.model, n_jobs=args.n_jobs, sweep=sweep,
+        )
     cols = ["behavior", "runs", "success_pct", "success_lo", "success_hi", "mean_time_s",
             "std_time_s", "aggressive_s", "shy_s"]
     print(table[cols].to_string(index=False, float_format=lambda x: f"{x:.1f}"))
