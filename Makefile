@@ -37,7 +37,7 @@ test-all: $(STAMP)
 ## make lab — JupyterLab on 127.0.0.1 with the project's environment (token printed at start)
 lab: $(STAMP)
 	$(BIN)/python -m ipykernel install --sys-prefix --name dbnlab --display-name "dbnlab (.venv)" >/dev/null
-	$(BIN)/jupyter lab --ip 127.0.0.1 --no-browser --notebook-dir notebooks
+	$(BIN)/jupyter lab --ip 127.0.0.1 --no-browser --notebook-dir notebooks $(if $(filter 0,$(shell id -u)),--allow-root,)
 
 ## make bench — benchmarks, one JSON object per line
 bench: $(STAMP)
