@@ -17,7 +17,7 @@ reports_dir = "reports"
 data_dir = "data"
 n_jobs = 1
 example_run = None  # run drawn over time (None: the longest run)
-window = 5  # feature window in 2.5 Hz ticks (causal): 5 ticks = 2 s (see dbnlab.features.extract.WINDOW)
+window = 5  # feature window in 2.5 Hz ticks, causal (5 ticks: 2 s)
 
 # %% [markdown]
 # # 02 — Features and the discrete navigation dataset (paper §2.2)

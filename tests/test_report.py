@@ -149,3 +149,12 @@ def test_study_notebooks_have_parameters_cell_first():
         code = [c for c in nb.cells if c.cell_type == "code"]
         assert code and "parameters" in code[0].metadata.get("tags", []), path.name
         assert all(not c.get("outputs") for c in code), f"{path.name} has outputs"
+
+
+def test_unknown_notebook_parameter_is_refused_before_anything_runs(tmp_path):
+    nbs = _notebooks(tmp_path, bad=False)
+    out = tmp_path / "reports"
+    with pytest.raises(ParameterError, match=r"01-good.py has no parameter\(s\) \['windw'\]"):
+        run_report("smoke", notebooks_dir=nbs, out_dir=out, data_dir=tmp_path / "data",
+                   overrides={"01-good": {"windw": 3}}, progress=False)
+    assert not out.exists() and not list(tmp_path.glob(".reports.build-*"))

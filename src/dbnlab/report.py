@@ -159,6 +159,22 @@ def _read_notebook(path: Path) -> Any:
     return nb
 
 
+def _declared_parameters(nb: Any) -> set[str]:
+    """Names assigned in the notebook's cell tagged ``parameters``."""
+    import ast
+
+    for cell in nb.cells:
+        if cell.cell_type == "code" and "parameters" in cell.metadata.get("tags", []):
+            tree = ast.parse(cell.source)
+            return {
+                t.id
+                for node in tree.body if isinstance(node, ast.Assign | ast.AnnAssign)
+                for t in (node.targets if isinstance(node, ast.Assign) else [node.target])
+                if isinstance(t, ast.Name)
+            }
+    return set()
+
+
 def _render_html(ipynb: Path) -> Path:
     import nbformat
     from nbconvert import HTMLExporter
@@ -291,6 +307,26 @@ def run_report(
     project = Path(notebooks_dir).resolve().parent
     overrides = {k: dict(v) for k, v in (overrides or {}).items()}
 
+    # Every notebook is read and its parameters checked before anything runs or is written.
+    common = dict(PROFILES[profile].get("common", {}))
+    common.update(overrides.get("common", {}))
+    if seed is not None:
+        common["seed"] = seed
+    plan = []
+    for path in notebooks:
+        params = profile_parameters(profile, path.stem)
+        params.update(common)
+        params.update(overrides.get(path.stem, {}))
+        params.pop("data_subdir", None)
+        params["profile"] = profile
+        nb = _read_notebook(path)
+        unknown = sorted(set(params) - {"reports_dir", "data_dir"} - _declared_parameters(nb))
+        if unknown:
+            raise ParameterError(
+                f"notebook {path.name} has no parameter(s) {unknown} in its parameters cell"
+            )
+        plan.append((path, nb, params))
+
     for stale in _stale_builds(out):
         shutil.rmtree(stale, ignore_errors=True)
     build = out.with_name(f".{out.name}.build-{os.getpid()}")
@@ -298,10 +334,6 @@ def run_report(
     (build / "figures").mkdir()
     (build / "runs").mkdir()
 
-    common = dict(PROFILES[profile].get("common", {}))
-    common.update(overrides.get("common", {}))
-    if seed is not None:
-        common["seed"] = seed
     if data_dir is None:
         data_root = project / "data" / str(common.get("data_subdir", ""))
     else:
@@ -312,19 +344,15 @@ def run_report(
     started = time.perf_counter()
     timings: dict[str, float] = {}
     n = len(notebooks)
-    for k, path in enumerate(notebooks, 1):
-        params = profile_parameters(profile, path.stem)
-        params.update(common)
-        params.update(overrides.get(path.stem, {}))
-        params.pop("data_subdir", None)
-        params.update(profile=profile, reports_dir=str(build), data_dir=str(data_root))
+    for k, (path, nb, params) in enumerate(plan, 1):
+        params.update(reports_dir=str(build), data_dir=str(data_root))
         target = build / f"{path.stem}.ipynb"
         if progress:
             print(f"[{k}/{n}] {path.name} ...", end="", flush=True, file=sys.stderr)
         t0 = time.perf_counter()
         try:
             papermill.execute_notebook(
-                _read_notebook(path),
+                nb,
                 str(target),
                 parameters=params,
                 kernel_name="python3",
