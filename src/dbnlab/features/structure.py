@@ -28,6 +28,16 @@ below build the alternatives:
 ``cause-lag``
     as ``cause``, and ``hidden_state`` also takes ``hidden_env[t-1]``: the environment at both
     steps explicitly (Figure 2a's "value or change of value").
+``cause-links``
+    as ``cause-lag``, plus direct links between observed variables, each a physical dependence
+    that the hidden state would otherwise have to carry (Figure 2b and the robot's kinematics):
+    ``v[t] <- max_v[t]`` and ``w[t] <- max_w[t]`` (the caps in force), ``dv[t] <- v[t-1]``,
+    ``dw[t] <- w[t-1]`` (how much a speed can still change), ``goal_delta[t] <- v[t-1]`` (the
+    progress over a tick follows the speed at its start), ``mission_status[t] <-
+    mission_achieved[t-1], max_v[t], strategy[t-1]`` (arrival comes in the last quarter of the
+    path; an emergency stop comes with a high speed cap in a low-safety ND situation) and
+    ``adequacy[t] <- v[t-1]`` (the operator judges the speed). On the paper-profile data each of
+    these is the best single extra parent of its child by cross-validated counting.
 ``flat`` (:data:`FLAT`, not in :data:`VARIANTS`)
     no hidden variable, the links (a)-(d) as they are: only for the table sizes (§5.3), too large
     to build.
@@ -70,6 +80,8 @@ class Variant:
     env_role: str | None
     state_env_lags: tuple[int, ...]
     description: str
+    links: tuple[tuple[str, str, int], ...] = ()
+    """Extra observed parents ``(child, parent, lag)`` on top of the hidden-variable links."""
 
     @property
     def hidden(self) -> bool:
@@ -80,6 +92,15 @@ VARIANTS: dict[str, Variant] = {
     "cause": Variant("cause", "cause", (0,), "hidden environment causes the 5 environment variables"),
     "summary": Variant("summary", "summary", (0,), "hidden environment summarises the 5 environment variables"),
     "cause-lag": Variant("cause-lag", "cause", (0, 1), "as cause; hidden state also reads hidden_env[t-1]"),
+    "cause-links": Variant("cause-links", "cause", (0, 1),
+                           "as cause-lag, plus direct observed links (speed caps, progress, operator)",
+                           links=tuple((c, p, lag) for c, refs in
+                                       {"v": [("max_v", 0)], "w": [("max_w", 0)],
+                                        "dv": [("v", 1)], "dw": [("w", 1)],
+                                        "goal_delta": [("v", 1)],
+                                        "mission_status": [("mission_achieved", 1), ("max_v", 0),
+                                                           ("strategy", 1)],
+                                        "adequacy": [("v", 1)]}.items() for p, lag in refs)),
 }
 """The structure variants that can be built and learned, by name."""
 
@@ -124,6 +145,8 @@ def parents(name: str = DEFAULT_VARIANT) -> dict[str, list[tuple[str, int]]]:
     pa[H_S] = [(H_S, 1)] + [(H_E, lag) for lag in var.state_env_lags] + [(p, 0) for p in P]
     for x in (*R, *M):
         pa[x] = [(H_S, 0), (x, 1)]
+    for child, parent, lag in var.links:
+        pa[child].append((parent, lag))
     return pa
 
 
