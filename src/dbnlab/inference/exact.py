@@ -20,6 +20,11 @@ still going is processed together ("time-major" layout).
 Forward messages are scaled (each row's potentials are shifted by their maximum in log space,
 each filtered vector is normalised), so nothing underflows at T = 10^6.
 
+Cost per row does not grow with T: gathers, posteriors and expected counts go through the rows
+by fixed-size chunks (:data:`CHUNK_ENTRIES`, :data:`PAIR_BLOCK_ENTRIES`), and the E-step keeps
+its few ``(T, K)`` arrays (potentials, forward and backward messages) with the layout, reused by
+the next EM iteration (:meth:`Layout.buffer`) rather than allocated afresh each time.
+
 Missing values (``-1`` in the encoded data) are summed out exactly. A missing value nothing
 present depends on (trailing rows, a variable without children) simply drops its factor. When
 present values depend on it (a parent at t or t-1), its variable is *promoted* for that data
@@ -46,8 +51,16 @@ from dbnlab.model.data import Encoded, encode
 if TYPE_CHECKING:
     from dbnlab.model.dbn import DBN
 
-#: Largest number of float64 entries of one block of (rows, K, K) pair potentials.
+#: Largest number of float64 entries of the in-memory pair potentials ``(C, K, K)`` of all
+#: configurations (beyond it they are built by blocks of rows).
 BLOCK_ENTRIES = 1 << 23
+#: Largest number of float64 entries of one block of ``(rows, K, K)`` pair potentials built
+#: from the configurations (block mode and the E-step's pairwise posteriors).
+PAIR_BLOCK_ENTRIES = 1 << 18
+#: Float64 entries of one chunk of ``(rows, K)`` working arrays: gathers, posteriors and
+#: expected counts go through the rows by chunks of ``CHUNK_ENTRIES // K`` rows, so that no
+#: temporary grows with T (fresh ``(T, K)`` temporaries cost page faults on every call).
+CHUNK_ENTRIES = 1 << 18
 #: Largest joint hidden state exact inference accepts.
 MAX_JOINT_STATES = 4096
 #: Largest total number of precomputed gather indices kept by a layout.
@@ -159,6 +172,25 @@ class Layout:
             self.hstates = np.stack(np.unravel_index(np.arange(self.K), self.cards), axis=1)
         else:
             self.hstates = np.zeros((1, 0), dtype=np.int64)
+        self._work: dict[str, np.ndarray] = {}
+
+    def buffer(self, name: str, shape: tuple[int, ...], fill: float | None = None) -> np.ndarray:
+        """A float64 working array kept with the layout between calls (filled with ``fill``
+        when given): EM's iterations reuse their ``(T, K)`` messages and potentials instead of
+        allocating fresh memory (whose first touch costs page faults) at every E-step. Arrays
+        from one call are overwritten by the next call that reuses them."""
+        a = self._work.get(name)
+        if a is None or a.shape != shape:
+            a = self._work[name] = np.empty(shape)
+        if fill is not None:
+            a.fill(fill)
+        return a
+
+    def _array(self, reuse: bool, name: str, shape: tuple[int, ...], fill: float | None = None
+               ) -> np.ndarray:
+        if reuse:
+            return self.buffer(name, shape, fill)
+        return np.empty(shape) if fill is None else np.full(shape, fill)
 
     def rows(self, slice_: str) -> slice:
         return slice(0, self.R) if slice_ == "initial" else slice(self.R, self.T)
@@ -352,25 +384,36 @@ class Potentials(NamedTuple):
     shift: np.ndarray
 
 
-def _gather(table: np.ndarray, f: _Factor) -> np.ndarray:
-    idx = f.idx if f.idx is not None else f.base[:, None] + f.off[None, :]
+def _gather(table: np.ndarray, f: _Factor, lo: int = 0, hi: int | None = None) -> np.ndarray:
+    """``(hi-lo, n_sub)`` values of ``table`` for factor ``f`` on its slice rows ``lo:hi``."""
+    idx = f.idx[lo:hi] if f.idx is not None else f.base[lo:hi, None] + f.off[None, :]
     g = table[idx]
     if f.present is not None:
-        g = np.where(f.present[:, None], g, 0.0)
+        g = np.where(f.present[lo:hi, None], g, 0.0)
     return g
 
 
-def potentials(lay: Layout, model: DBN, *, only_hidden: bool = False) -> Potentials:
+def _chunks(n: int, K: int) -> list[tuple[int, int]]:
+    """Consecutive row ranges ``[lo, hi)`` covering ``n`` rows, ``CHUNK_ENTRIES // K`` each."""
+    size = max(1, CHUNK_ENTRIES // max(K, 1))
+    return [(lo, min(n, lo + size)) for lo in range(0, n, size)]
+
+
+def potentials(
+    lay: Layout, model: DBN, *, only_hidden: bool = False, reuse: bool = False
+) -> Potentials:
     """Gather every factor of ``model`` on ``lay``'s rows (see :class:`Potentials`).
 
     ``only_hidden``: keep the hidden CPDs only (the prior dynamics used by ``predict_next``).
+    Factors are gathered by chunks of rows (:data:`CHUNK_ENTRIES`) straight into the ``(T, K)``
+    potentials. ``reuse``: write them into the layout's working arrays (:meth:`Layout.buffer`;
+    the result is valid until the next such call).
     """
     tables = _log_tables(model)
     T, R, K = lay.T, lay.R, lay.K
-    log_cur = np.zeros((T, K))
-    log_prev = np.zeros((T - R, K)) if T > R else None
-    const = np.zeros(T)
-    groups: dict[tuple[str, tuple[int, ...], tuple[int, ...]], np.ndarray] = {}
+    log_cur = lay._array(reuse, "log_cur", (T, K), 0.0)
+    const = lay._array(reuse, "shift", (T,), 0.0)
+    groups: dict[tuple[str, tuple[int, ...], tuple[int, ...]], list[_Factor]] = {}
     pair_groups: dict[tuple[tuple[int, ...], tuple[int, ...]], np.ndarray] = {}
     for i, f in enumerate(lay.factors):
         if only_hidden and not f.child_hidden:
@@ -382,21 +425,25 @@ def potentials(lay: Layout, model: DBN, *, only_hidden: bool = False) -> Potenti
             k2 = (f.prev_sig, f.cur_sig)
             pair_groups[k2] = pair_groups[k2] + g if k2 in pair_groups else g
             continue
-        g = _gather(tables[(f.var, f.slice)], f)
-        key3 = (f.slice, f.prev_sig, f.cur_sig)
-        groups[key3] = groups[key3] + g if key3 in groups else g
-    for (slice_, prev_sig, cur_sig), g in groups.items():
+        groups.setdefault((f.slice, f.prev_sig, f.cur_sig), []).append(f)
+    has_prev = T > R and any(k[1] for k in groups)
+    log_prev = lay._array(reuse, "log_prev", (T - R, K), 0.0) if has_prev else None
+    for (slice_, prev_sig, cur_sig), fs in groups.items():
         rows = lay.rows(slice_)
-        n = g.shape[0]
-        if not prev_sig and not cur_sig:
-            const[rows] += g[:, 0]
-        elif not prev_sig:
-            view = log_cur[rows].reshape((n,) + lay.cards)
-            view += g.reshape([n] + lay.bshape(cur_sig))
-        else:
-            assert log_prev is not None and not cur_sig
-            view = log_prev.reshape((n,) + lay.cards)
-            view += g.reshape([n] + lay.bshape(prev_sig))
+        for lo, hi in _chunks(rows.stop - rows.start, K):
+            n = hi - lo
+            g = _gather(tables[(fs[0].var, fs[0].slice)], fs[0], lo, hi)
+            for f in fs[1:]:
+                g += _gather(tables[(f.var, f.slice)], f, lo, hi)
+            if not prev_sig and not cur_sig:
+                const[rows.start + lo : rows.start + hi] += g[:, 0]
+            elif not prev_sig:
+                view = log_cur[rows.start + lo : rows.start + hi].reshape((n,) + lay.cards)
+                view += g.reshape([n] + lay.bshape(cur_sig))
+            else:
+                assert log_prev is not None and not cur_sig
+                view = log_prev[lo:hi].reshape((n,) + lay.cards)
+                view += g.reshape([n] + lay.bshape(prev_sig))
     if not only_hidden:
         for rows, hpos, val in lay.evidence:
             bad = lay.hstates[None, :, hpos] != val[:, None]
@@ -413,7 +460,7 @@ def potentials(lay: Layout, model: DBN, *, only_hidden: bool = False) -> Potenti
         shift[R:] += pm[lay.cfg]
     B = _shift_exp(log_cur, shift)
     Bp = None
-    if log_prev is not None and np.any(log_prev != 0):
+    if log_prev is not None:
         Bp = _shift_exp(log_prev, shift[R:])
     P_u = None
     if pair and lay.C * K * K <= BLOCK_ENTRIES:
@@ -449,7 +496,7 @@ def _step_blocks(lay: Layout, pot: Potentials) -> list[tuple[int, int]]:
     """Consecutive transition steps ``[s0, s1)`` whose rows fit one pair block."""
     if pot.P_u is not None or not pot.pair:
         return [(1, lay.L)] if lay.L > 1 else []
-    budget = max(1, BLOCK_ENTRIES // (lay.K * lay.K))
+    budget = max(1, _pair_block_entries() // (lay.K * lay.K))
     blocks = []
     s = 1
     while s < lay.L:
@@ -522,8 +569,12 @@ def _propagate_back(v: np.ndarray, P: np.ndarray | None) -> np.ndarray:
 def _row_chunks(lay: Layout) -> list[tuple[int, int]]:
     """Chunks ``[lo, hi)`` of transition rows whose ``(rows, K, K)`` arrays fit one block."""
     n = lay.T - lay.R
-    size = max(1, BLOCK_ENTRIES // (lay.K * lay.K))
+    size = max(1, _pair_block_entries() // (lay.K * lay.K))
     return [(lo, min(n, lo + size)) for lo in range(0, n, size)]
+
+
+def _pair_block_entries() -> int:
+    return min(BLOCK_ENTRIES, PAIR_BLOCK_ENTRIES)
 
 
 def _pair_rows(lay: Layout, pot: Potentials, lo: int, hi: int) -> np.ndarray | None:
@@ -543,11 +594,12 @@ class Forward(NamedTuple):
     ll_runs: np.ndarray  # (R,) log-likelihood of every run (run positions)
 
 
-def forward(lay: Layout, pot: Potentials) -> Forward:
-    """Scaled forward pass: filtered joint-state marginals and log-likelihoods."""
+def forward(lay: Layout, pot: Potentials, *, reuse: bool = False) -> Forward:
+    """Scaled forward pass: filtered joint-state marginals and log-likelihoods (``reuse``: into
+    the layout's working arrays, see :func:`potentials`)."""
     T, R = lay.T, lay.R
-    alpha = np.empty((T, lay.K))
-    norm = np.empty(T)
+    alpha = lay._array(reuse, "alpha", (T, lay.K))
+    norm = lay._array(reuse, "norm", (T,))
     a0 = pot.B[:R]
     norm[:R] = a0.sum(axis=1)
     with np.errstate(divide="ignore", invalid="ignore"):
@@ -597,10 +649,11 @@ def forward(lay: Layout, pot: Potentials) -> Forward:
     return Forward(alpha, log_norm, norm, ll_runs)
 
 
-def backward(lay: Layout, pot: Potentials, fw: Forward) -> np.ndarray:
-    """Scaled backward messages ``beta (T, K)`` (time-major), so that alpha * beta = smoothed."""
+def backward(lay: Layout, pot: Potentials, fw: Forward, *, reuse: bool = False) -> np.ndarray:
+    """Scaled backward messages ``beta (T, K)`` (time-major), so that alpha * beta = smoothed
+    (``reuse``: into the layout's working arrays, see :func:`potentials`)."""
     R = lay.R
-    beta = np.ones((lay.T, lay.K))
+    beta = lay._array(reuse, "beta", (lay.T, lay.K), 1.0)
     tail = _single_tail(lay, pot)
     if tail < lay.L:  # one run left: 1-D loop, same arithmetic
         B, Bp, cfg, Pu, norm = pot.B, pot.Bp, lay.cfg, pot.P_u, fw.norm
@@ -1087,62 +1140,96 @@ class Counts(NamedTuple):
 
 
 def expected_counts(lay: Layout, model: DBN) -> Counts:
-    """E-step: expected counts of every CPD entry, hidden parents at t and t-1 included."""
-    R = lay.R
-    pot = potentials(lay, model)
-    fw = forward(lay, pot)
+    """E-step: expected counts of every CPD entry, hidden parents at t and t-1 included.
+
+    Smoothed and pairwise posteriors are formed and counted by chunks of rows
+    (:data:`CHUNK_ENTRIES`, pairs by :data:`PAIR_BLOCK_ENTRIES`): beyond the forward and
+    backward messages and the potentials, no working array grows with the number of rows, and
+    those are kept with the layout for the next E-step (:meth:`Layout.buffer`)."""
+    R, K = lay.R, lay.K
+    pot = potentials(lay, model, reuse=True)
+    fw = forward(lay, pot, reuse=True)
     _impossible(lay, fw)
-    beta = backward(lay, pot, fw)
-    gamma = fw.alpha * beta
+    beta = backward(lay, pot, fw, reuse=True)
+    alpha = fw.alpha
     sizes = {
         (n, "transition"): int(np.prod(model.transition_shape(n))) for n in model.names
     } | {(n, "initial"): int(np.prod(model.initial_shape(n))) for n in model.names}
     acc = {k: np.zeros(v) for k, v in sizes.items()}
-    cache: dict[tuple[str, str, tuple[int, ...]], np.ndarray] = {}
 
-    def add(f: _Factor, w: np.ndarray, lo: int = 0, hi: int | None = None) -> None:
+    def add(f: _Factor, w: np.ndarray, lo: int, hi: int) -> None:
+        """Add weights ``w (hi-lo, n_sub)`` of factor ``f``'s slice rows ``lo:hi``."""
         if f.present is not None:
             w = w * f.present[lo:hi, None]
         if f.idx is not None:
             idx = f.idx[lo:hi].ravel()
         else:
             idx = (f.base[lo:hi, None] + f.off[None, :]).ravel()
-        acc[(f.var, f.slice)] += np.bincount(idx, weights=w.ravel(), minlength=acc[(f.var, f.slice)].size)
+        a = acc[(f.var, f.slice)]
+        a += np.bincount(idx, weights=w.ravel(), minlength=a.size)
 
-    pair_factors = []
-    for f in lay.factors:
-        rows = lay.rows(f.slice)
-        if f.prev_sig and f.cur_sig:
-            pair_factors.append(f)
+    pair_factors = [f for f in lay.factors if f.prev_sig and f.cur_sig]
+    for slice_ in ("initial", "transition"):
+        rows = lay.rows(slice_)
+        fs = [f for f in lay.factors if f.slice == slice_ and not (f.prev_sig and f.cur_sig)]
+        if not fs:
             continue
-        if not f.prev_sig and not f.cur_sig:
-            w = np.ones((rows.stop - rows.start, 1))
-        elif not f.prev_sig:
-            key = (f.slice, "cur", f.cur_sig)
-            if key not in cache:
-                cache[key] = lay.reduce_to(gamma[rows], f.cur_sig)
-            w = cache[key]
-        else:
-            key = (f.slice, "prev", f.prev_sig)
-            if key not in cache:
-                cache[key] = lay.reduce_to(gamma[lay.tm_prev], f.prev_sig)
-            w = cache[key]
-        add(f, w)
+        for lo, hi in _chunks(rows.stop - rows.start, K):
+            cache: dict[tuple[str, tuple[int, ...]], np.ndarray] = {}
+            gamma = None
+            for f in fs:
+                if not f.prev_sig and not f.cur_sig:
+                    w = np.ones((hi - lo, 1))
+                elif not f.prev_sig:
+                    key = ("cur", f.cur_sig)
+                    if key not in cache:
+                        if gamma is None:
+                            a, b = rows.start + lo, rows.start + hi
+                            gamma = alpha[a:b] * beta[a:b]
+                        cache[key] = lay.reduce_to(gamma, f.cur_sig)
+                    w = cache[key]
+                else:
+                    key = ("prev", f.prev_sig)
+                    if key not in cache:
+                        tp = lay.tm_prev[lo:hi]
+                        cache[key] = lay.reduce_to(alpha[tp] * beta[tp], f.prev_sig)
+                    w = cache[key]
+                add(f, w, lo, hi)
     if pair_factors:
-        prevw = fw.alpha[lay.tm_prev]
-        if pot.Bp is not None:
-            prevw = prevw * pot.Bp
-        after = pot.B[R:] * beta[R:] / fw.norm[R:, None]
-        if pot.P_u is not None and max(64, (lay.T - R) // 8) >= lay.C:
-            # Few configurations: sum the outer products per configuration (one matmul each,
-            # rows sorted by configuration), then weight by the pair potentials.
-            srt = lay.cfg_sort
-            pw, af = prevw[srt], after[srt]
-            bounds = np.searchsorted(lay.cfg[srt], np.arange(lay.C + 1))
-            outer = np.empty((lay.C, lay.K, lay.K))
-            for c in range(lay.C):
-                np.matmul(pw[bounds[c] : bounds[c + 1]].T, af[bounds[c] : bounds[c + 1]],
-                          out=outer[c])
+        n_tr = lay.T - R
+        few = pot.P_u is not None and max(64, n_tr // 8) >= lay.C
+        outer = np.zeros((lay.C, K, K)) if few else None
+        for lo, hi in _chunks(n_tr, K):
+            prevw = alpha[lay.tm_prev[lo:hi]]
+            if pot.Bp is not None:
+                prevw *= pot.Bp[lo:hi]
+            after = pot.B[R + lo : R + hi] * beta[R + lo : R + hi]
+            after /= fw.norm[R + lo : R + hi, None]
+            if outer is not None:
+                # Few configurations: sum the outer products per configuration (one matmul each,
+                # rows sorted by configuration), then weight by the pair potentials.
+                cfg = lay.cfg[lo:hi]
+                srt = np.argsort(cfg, kind="stable")
+                pw, af, cs = prevw[srt], after[srt], cfg[srt]
+                present = np.flatnonzero(np.diff(cs, prepend=-1))
+                bounds = np.append(present, cs.size)
+                for j, c in enumerate(cs[present]):
+                    outer[c] += pw[bounds[j] : bounds[j + 1]].T @ af[bounds[j] : bounds[j + 1]]
+                continue
+            step = max(1, _pair_block_entries() // (K * K))
+            for a in range(lo, hi, step):
+                b = min(hi, a + step)
+                P = _pair_rows(lay, pot, a, b)
+                assert P is not None
+                P *= prevw[a - lo : b - lo, :, None]
+                P *= after[a - lo : b - lo, None, :]
+                xi_cache: dict[tuple[tuple[int, ...], tuple[int, ...]], np.ndarray] = {}
+                for f in pair_factors:
+                    key2 = (f.prev_sig, f.cur_sig)
+                    if key2 not in xi_cache:
+                        xi_cache[key2] = lay.reduce_pair_to(P, f.prev_sig, f.cur_sig)
+                    add(f, xi_cache[key2], a, b)
+        if outer is not None:
             outer *= pot.P_u
             xi_u: dict[tuple[tuple[int, ...], tuple[int, ...]], np.ndarray] = {}
             for f in pair_factors:
@@ -1152,20 +1239,8 @@ def expected_counts(lay: Layout, model: DBN) -> Counts:
                 keys = lay.cfg_keys[:, lay.pair_pos[lay.factors.index(f)]]
                 ok = keys >= 0
                 idx2 = (keys[ok][:, None] + f.off[None, :]).ravel()
-                acc[(f.var, f.slice)] += np.bincount(
-                    idx2, weights=xi_u[key2][ok].ravel(), minlength=acc[(f.var, f.slice)].size)
-        else:
-            for lo, hi in _row_chunks(lay):
-                P = _pair_rows(lay, pot, lo, hi)
-                assert P is not None
-                P *= prevw[lo:hi, :, None]
-                P *= after[lo:hi, None, :]
-                xi_cache: dict[tuple[tuple[int, ...], tuple[int, ...]], np.ndarray] = {}
-                for f in pair_factors:
-                    key2 = (f.prev_sig, f.cur_sig)
-                    if key2 not in xi_cache:
-                        xi_cache[key2] = lay.reduce_pair_to(P, f.prev_sig, f.cur_sig)
-                    add(f, xi_cache[key2], lo, hi)
+                a_ = acc[(f.var, f.slice)]
+                a_ += np.bincount(idx2, weights=xi_u[key2][ok].ravel(), minlength=a_.size)
     trans = {n: acc[(n, "transition")].reshape(model.transition_shape(n)) for n in model.names}
     init = {n: acc[(n, "initial")].reshape(model.initial_shape(n)) for n in model.names}
     return Counts(trans, init, float(fw.ll_runs.sum()))
