@@ -66,6 +66,28 @@ model = structure.navigation_model(structure.DEFAULT_VARIANT, n_env=n_env, n_sta
                                    states_from=discretisers)
 print(model.summary())
 
+# %% [markdown]
+# ## Where persistence can be beaten at all: a screen of single extra parents
+#
+# Table 1 scores one-step predictions against "same as before", which is beaten only where, in
+# some context, a change is more likely than no change. Before any hidden variable or EM, the
+# data say where such contexts exist: each variable predicted by cross-validated counting
+# (5 folds over runs) from its previous value and one more parent — any other observed variable
+# at t-1, or a controller parameter at t (`dbnlab.experiments.screen`). The best links of the
+# robot and mission variables are those the `cause-links` variant adds; where even the best
+# link gains nothing, a model can beat persistence only through longer memory.
+
+# %%
+from dbnlab.experiments.screen import parent_screen
+
+screen = parent_screen(data, model, n_folds=5, seed=seed)
+write_table(screen, "03_parent_screen", reports_dir, float_format="%.1f")
+flat_gain = screen[screen["gain"] <= 0.5]["variable"].tolist()
+print(f"no single link gains more than 0.5 points over persistence for: {', '.join(flat_gain) or 'none'}")
+print("links of cause-links:", ", ".join(f"{c} <- {p}[{'t' if lag == 0 else 't-1'}]"
+                                        for c, p, lag in structure.VARIANTS["cause-links"].links))
+screen.round(1)
+
 # %%
 flat = sizes.set_index("variant").loc["flat"]
 write_metrics("03-structure", {
@@ -75,4 +97,5 @@ write_metrics("03-structure", {
     "cpd_entries": {r["variant"]: int(r["cpd_entries"]) for _, r in sizes.iterrows()},
     "flat_float64_gib": float(flat["float64_bytes"]) / 2**30,
     "default_free_parameters": int(model.n_parameters),
+    "screen_gain_points": {r["variable"]: round(float(r["gain"]), 2) for _, r in screen.iterrows()},
 }, reports_dir)
