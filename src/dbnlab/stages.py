@@ -100,12 +100,15 @@ def staged_output(out_dir: str | os.PathLike) -> Iterator[Path]:
     Yields the temporary folder. When the block ends normally, each top-level entry written there
     replaces the entry of the same name in ``out_dir`` by renames (other entries of ``out_dir`` are
     kept); on an exception or an interrupt the temporary folder is removed and ``out_dir`` is left
-    exactly as it was.
+    exactly as it was. An error or an interrupt among the final renames rolls them back (the
+    previous entries are put back). Leftovers of a process killed outright (a staging folder,
+    an entry moved aside) are cleaned up, or put back, by the next call on ``out_dir``.
     """
     out = Path(out_dir).resolve()
     out.parent.mkdir(parents=True, exist_ok=True)
     for stale in out.parent.glob(f".{out.name}.staged-*"):
         shutil.rmtree(stale, ignore_errors=True)
+    _recover_moved_aside(out)
     tmp = out.with_name(f".{out.name}.staged-{os.getpid()}")
     tmp.mkdir()
     try:
@@ -113,16 +116,59 @@ def staged_output(out_dir: str | os.PathLike) -> Iterator[Path]:
     except BaseException:
         shutil.rmtree(tmp, ignore_errors=True)
         raise
+    _commit(tmp, out)
+
+
+_ASIDE = ".old-"
+
+
+def _remove(path: Path) -> None:
+    if path.is_dir() and not path.is_symlink():
+        shutil.rmtree(path, ignore_errors=True)
+    elif path.exists() or path.is_symlink():
+        path.unlink()
+
+
+def _recover_moved_aside(out: Path) -> None:
+    """Entries ``.NAME.old-PID`` left in ``out`` by a killed commit: put back where ``NAME`` is
+    missing (the kill came between its two renames), removed otherwise."""
+    if not out.is_dir():
+        return
+    for aside in out.glob(f".*{_ASIDE}*"):
+        name, pid = aside.name[1:].rsplit(_ASIDE, 1)
+        if not pid.isdigit():
+            continue
+        target = out / name
+        if target.exists() or target.is_symlink():
+            _remove(aside)
+        else:
+            os.replace(aside, target)
+
+
+def _commit(tmp: Path, out: Path) -> None:
+    """Move every entry of ``tmp`` into ``out`` (tables last); all or nothing."""
     out.mkdir(parents=True, exist_ok=True)
     entries = sorted(tmp.iterdir(), key=lambda p: p.suffix in (".csv", ".json"))  # tables last
-    for entry in entries:
-        target = out / entry.name
-        old = out / f".{entry.name}.old-{os.getpid()}"
-        if target.exists():
-            os.replace(target, old)
-        os.replace(entry, target)
-        if old.is_dir():
-            shutil.rmtree(old, ignore_errors=True)
-        elif old.exists():
-            old.unlink()
+    done: list[tuple[Path, Path | None, bool]] = []  # (target, moved-aside previous, new in place)
+    try:
+        for entry in entries:
+            target = out / entry.name
+            old = None
+            if target.exists() or target.is_symlink():
+                old = out / f".{entry.name}{_ASIDE}{os.getpid()}"
+                os.replace(target, old)
+            done.append((target, old, False))
+            os.replace(entry, target)
+            done[-1] = (target, old, True)
+    except BaseException:
+        for target, old, placed in reversed(done):
+            if placed:
+                _remove(target)
+            if old is not None:
+                os.replace(old, target)
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
+    for _, old, _ in done:
+        if old is not None:
+            _remove(old)
     tmp.rmdir()

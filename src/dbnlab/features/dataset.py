@@ -15,8 +15,10 @@ given ones), and writes into ``out_dir``:
 
 Runs with fewer than :data:`MIN_RUN_ROWS` rows (no transition to learn from) are left out and
 listed in the data card; runs shorter than the feature window are kept (expanding windows, see
-:mod:`dbnlab.features.extract`) and counted. Every file is written atomically; the same inputs
-and seed give byte-identical files.
+:mod:`dbnlab.features.extract`) and counted. The five files are built in a staging folder beside
+``out_dir`` and moved in together at the end (:func:`dbnlab.stages.staged_output`): an error or
+an interrupt leaves the previous dataset untouched; the same inputs and seed give byte-identical
+files.
 
 The online path, for the decision layer: :func:`online_observations` (or the incremental
 :class:`OnlineObserver`) turns the raw-log rows of one run so far into its discrete observation
@@ -40,8 +42,8 @@ from dbnlab.errors import DataError
 from dbnlab.features import variables as V
 from dbnlab.features.discretise import Discretisers
 from dbnlab.features.extract import WINDOW, compute_features, tick_features, window_features
-from dbnlab.fileio import atomic_write, atomic_write_text
 from dbnlab.rawlog import TICK_S, observable_columns, read_raw_log, read_runs_table
+from dbnlab.stages import staged_output
 
 MIN_RUN_ROWS: int = 2
 """Runs with fewer rows are left out of the dataset (listed in the data card)."""
@@ -223,12 +225,19 @@ def build_dataset(
         "datacard": out_dir / DATACARD_FILE,
         "datacard_md": out_dir / "datacard.md",
     }
-    atomic_write(paths["dataset"], lambda tmp: data.to_parquet(tmp, index=False))
-    atomic_write(paths["features"], lambda tmp: features.to_parquet(tmp, index=False))
-    atomic_write_text(paths["discretisers"], ds.to_json() + "\n")
-    atomic_write_text(paths["datacard"], json.dumps(card, indent=1) + "\n")
-    atomic_write_text(paths["datacard_md"], datacard_markdown(card))
+    # All five files are written into a sibling staging folder and moved in together at the end:
+    # an error or an interrupt leaves the previous dataset of out_dir as it was.
+    with staged_output(out_dir) as staging:
+        data.to_parquet(staging / DATASET_FILE, index=False)
+        features.to_parquet(staging / FEATURES_FILE, index=False)
+        _write_text(staging / DISCRETISERS_FILE, ds.to_json() + "\n")
+        _write_text(staging / DATACARD_FILE, json.dumps(card, indent=1) + "\n")
+        _write_text(staging / "datacard.md", datacard_markdown(card))
     return Dataset(data, features, ds, card, paths)
+
+
+def _write_text(path: Path, text: str) -> None:
+    path.write_text(text, encoding="utf-8")
 
 
 # ---------------------------------------------------------------------------------- online
