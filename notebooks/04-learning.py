@@ -25,6 +25,7 @@ tol = 1e-3  # EM stops when an iteration gains less than this (nats per step)
 n_init = 1
 particle_max_iter = 10
 n_particles = 500
+reuse = True  # read the results of identical earlier runs (same data, parameters, code) from data_dir/interim/stages
 
 # %% [markdown]
 # # 04 — Learning the navigation DBN (paper §3)
@@ -37,6 +38,8 @@ n_particles = 500
 # iteration, iterations to convergence, time per iteration. Finally the chosen structure is
 # learned on all runs and saved, with its discretisers and confidence counts, to
 # `data/models/navigation.dbn` — the model Table 1 cross-validates and the decision layer loads.
+# The three are stages: their results are kept in `data/interim/stages/` and read back while the
+# dataset, the parameters and the code are unchanged.
 
 # %%
 from pathlib import Path
@@ -48,6 +51,7 @@ import numpy as np
 import pandas as pd
 
 from dbnlab.experiments import learning as L
+from dbnlab.experiments.reuse import stage_dir
 from dbnlab.model.dbn import DBN
 from dbnlab.report import save_figure, write_metrics, write_table
 
@@ -73,9 +77,11 @@ variant_list = list(variants) if variants is not None else list(structure.BUILDA
 states_from = discretisers if discretisers is not None else data
 candidates = L.navigation_candidates(variant_list, n_env, n_state, states_from=states_from,
                                      rng=np.random.default_rng(seeds[0]))
-comparison = L.compare_structures(candidates, train, heldout,
-                                  seed=int(seeds[1].generate_state(1)[0]), max_iter=max_iter,
-                                  tol=tol, n_init=n_init, n_jobs=n_jobs)
+comparison, reused_structures = L.compare_structures_stage(
+    stage_dir(data_dir, "04-structures"), candidates, train, heldout,
+    seed=int(seeds[1].generate_state(1)[0]), max_iter=max_iter, tol=tol, n_init=n_init,
+    n_jobs=n_jobs, force=not reuse)
+print("structure comparison reused (inputs unchanged)" if reused_structures else "structures learned")
 chosen = L.choose_structure(comparison)
 write_table(comparison, "learning_structures", reports_dir, float_format="%.4f")
 save_figure(L.plot_structures(comparison), "learning_structures", reports_dir)
@@ -96,9 +102,11 @@ template = candidates[chosen["candidate"]]
 # less than `tol` nats per step.
 
 # %%
-history, em_summary, em_models = L.compare_em(
-    template, train, heldout, seed=int(seeds[2].generate_state(1)[0]),
+history, em_summary, em_models, reused_em = L.compare_em_stage(
+    stage_dir(data_dir, "04-em"), template, train, heldout,
+    seed=int(seeds[2].generate_state(1)[0]),
     max_iter={"exact": max_iter, "particle": particle_max_iter}, tol=tol, n_particles=n_particles,
+    force=not reuse,
 )
 write_table(em_summary, "learning_em", reports_dir, float_format="%.4f")
 save_figure(L.plot_em_history(history, em_summary), "learning_em_history", reports_dir)
@@ -108,9 +116,10 @@ em_summary
 # ## The model everything downstream uses
 
 # %%
-final, final_info = L.learn_navigation(
-    template, data, method="exact", seed=int(seeds[3].generate_state(1)[0]), max_iter=max_iter,
-    tol=tol, n_init=n_init, discretisers=discretisers,
+final, final_info, reused_final = L.learn_navigation_stage(
+    stage_dir(data_dir, "04-final"), template, data, method="exact",
+    seed=int(seeds[3].generate_state(1)[0]), max_iter=max_iter, tol=tol, n_init=n_init,
+    discretisers=discretisers, force=not reuse,
 )
 model_path = L.save_navigation_model(final, Path(data_dir) / L.MODEL_FILE)
 reloaded = DBN.load(model_path)
@@ -123,7 +132,8 @@ assert same, "the saved model does not reproduce the learned model's predictions
 assert reloaded.confidence_counts_ is not None, "confidence counts were not saved"
 print(final.summary())
 print(f"saved to {model_path}: {final_info['n_iter']} EM iterations, "
-      f"converged={final_info['converged']}, {final_info['seconds_per_iter']:.2f} s/iteration")
+      f"converged={final_info['converged']}, {final_info['seconds_per_iter']:.2f} s/iteration"
+      f"{' (reused: inputs unchanged)' if reused_final else ''}")
 
 # %%
 by_method = em_summary.set_index("method")
@@ -150,4 +160,6 @@ write_metrics("04-learning", {
     "final_ll_per_step": final.metadata["learning"]["log_likelihood_per_step"],
     "model_path": str(model_path),
     "saved_model_reproduces_predictions": bool(same),
+    "stages_reused": {"structures": bool(reused_structures), "em": bool(reused_em),
+                      "final": bool(reused_final)},
 }, reports_dir)

@@ -22,6 +22,7 @@ tol = 1e-3  # EM stops when an iteration gains less than this (nats per step)
 hmm_states = 20
 n_boot = 1000
 timeline_run = None  # run drawn on the Viterbi timeline (None: the run with most zone changes)
+reuse = True  # read the folds of an identical earlier run (same data, model, parameters, code) from data_dir/interim/stages
 
 # %% [markdown]
 # # 05 — Table 1: the learned model predicts the robot's behaviour (paper §5.1)
@@ -47,6 +48,7 @@ from dbnlab.experiments import crossval as C
 from dbnlab.experiments import explain as E
 from dbnlab.experiments import learning as L
 from dbnlab.experiments import table1 as T1
+from dbnlab.experiments.reuse import stage_dir
 from dbnlab.model.dbn import DBN
 from dbnlab.report import save_figure, write_metrics, write_table
 
@@ -57,10 +59,16 @@ print(f"{len(data)} rows, {data['run'].nunique()} runs, {n_folds} folds")
 
 # %% [markdown]
 # ## Cross-validation
+#
+# A stage: the per-run counts of every fold are kept in `data/interim/stages/05-crossval/` and
+# read back while the dataset, the model, the parameters and the code are unchanged.
 
 # %%
-cv = C.cross_validate(data, model, n_folds=n_folds, seed=seed, n_jobs=n_jobs, max_iter=max_iter,
-                      tol=tol, hmm_states=hmm_states)
+cv, reused_cv = C.cross_validate_stage(stage_dir(data_dir, "05-crossval"), data, model,
+                                       n_folds=n_folds, seed=seed, n_jobs=n_jobs,
+                                       max_iter=max_iter, tol=tol, hmm_states=hmm_states,
+                                       force=not reuse)
+print("cross-validation reused (inputs unchanged)" if reused_cv else "cross-validation run")
 direct = C.same_as_before_accuracy(data, cv.variables)
 np.testing.assert_allclose(cv.accuracy()["same_as_before"].to_numpy(),
                            direct.loc[list(cv.variables)].to_numpy(), atol=1e-9)
@@ -139,5 +147,6 @@ m.update({
     "timeline_run": str(timeline_run),
     "recording": None if recording is None else str(Path(recording).relative_to(reports_dir)),
     "fold_n_iter": {p: [i.get("n_iter") for i in cv.info[p]] for p in ("dbn", "flat_hmm")},
+    "stages_reused": {"crossval": bool(reused_cv)},
 })
 write_metrics("05-table1", m, reports_dir)

@@ -16,9 +16,10 @@ import os
 import shutil
 from collections.abc import Callable, Iterable, Iterator, Mapping
 from pathlib import Path
-from typing import Any
+from typing import Any, TypeVar
 
 STAMP = ".stage.json"
+T = TypeVar("T")
 
 
 def _file_digest(path: Path, h: Any) -> None:
@@ -91,6 +92,23 @@ def run_stage(
     os.replace(tmp, out)
     shutil.rmtree(old, ignore_errors=True)
     return out, False
+
+
+def reuse_or_build(
+    out_dir: str | os.PathLike,
+    build: Callable[[Path], Any],
+    load: Callable[[Path], T],
+    *,
+    params: Mapping[str, Any],
+    inputs: Iterable[str | os.PathLike] = (),
+    force: bool = False,
+) -> tuple[T, bool]:
+    """:func:`run_stage`, then ``load(out_dir)``: ``(result, reused)``.
+
+    The result is always read back from the stage's files, whether they were just built or
+    reused, so a reused stage and a recomputed one hand the same objects to what follows."""
+    out, reused = run_stage(out_dir, build, params=params, inputs=inputs, force=force)
+    return load(out), reused
 
 
 @contextlib.contextmanager

@@ -30,8 +30,11 @@ runs; :func:`bootstrap_accuracy` resamples runs for intervals.
 from __future__ import annotations
 
 import dataclasses
+import json
+import os
 import time
 from collections.abc import Callable, Mapping, Sequence
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -496,6 +499,73 @@ class CVResult:
         data = {p: -lp.sum(axis=0) / counted for p, lp in self.log_prob.items()}
         return pd.DataFrame(data, index=pd.Index(self.variables, name="variable"))
 
+    # -------------------------------------------------------------- files
+    def save(self, folder: str | os.PathLike) -> Path:
+        """Write ``cv.json`` (variables, run labels, predictors, per-fold info) and ``cv.npz``
+        (every array; ``allow_pickle=False``) into ``folder``, each atomically; returns it."""
+        from dbnlab.experiments.reuse import jsonable
+        from dbnlab.fileio import atomic_write, atomic_write_text
+
+        folder = Path(folder)
+        names = list(self.correct)
+        with_dist = list(self.log_prob)
+        arrays: dict[str, np.ndarray] = {"fold": self.fold, "counted": self.counted}
+        if self.changed_counted is not None:
+            arrays["changed_counted"] = self.changed_counted
+        for i, p in enumerate(names):
+            arrays[f"correct_{i}"] = self.correct[p]
+            arrays[f"seconds_{i}"] = np.asarray(self.seconds[p], dtype=float)
+            if p in self.changed_correct:
+                arrays[f"changed_correct_{i}"] = self.changed_correct[p]
+            if p in self.log_prob:
+                arrays[f"log_prob_{i}"] = self.log_prob[p]
+        runs = [r.item() if isinstance(r, np.generic) else r for r in self.runs.tolist()]
+        meta = {"format": CV_FORMAT, "variables": list(self.variables), "runs": runs,
+                "predictors": names, "with_distributions": with_dist,
+                "changed": sorted(self.changed_correct, key=names.index),
+                "info": {p: [jsonable(i) for i in self.info[p]] for p in names}}
+
+        def write_npz(tmp: str) -> None:
+            with open(tmp, "wb") as fh:
+                np.savez(fh, **arrays)
+
+        folder.mkdir(parents=True, exist_ok=True)
+        atomic_write(folder / CV_ARRAYS, write_npz)
+        atomic_write_text(folder / CV_META, json.dumps(meta, indent=1) + "\n")
+        return folder
+
+    @classmethod
+    def load(cls, folder: str | os.PathLike) -> CVResult:
+        """The :class:`CVResult` written by :meth:`save` into ``folder``."""
+        folder = Path(folder)
+        try:
+            meta = json.loads((folder / CV_META).read_text(encoding="utf-8"))
+            with np.load(folder / CV_ARRAYS, allow_pickle=False) as npz:
+                arrays = {k: npz[k] for k in npz.files}
+        except (OSError, ValueError) as err:
+            raise DataError(f"{str(folder)!r}: no readable cross-validation result ({err})") from None
+        if meta.get("format") != CV_FORMAT:
+            raise DataError(f"{str(folder / CV_META)!r}: not a {CV_FORMAT} file")
+        names = meta["predictors"]
+        pos = {p: i for i, p in enumerate(names)}
+        runs = np.empty(len(meta["runs"]), dtype=object)
+        runs[:] = meta["runs"]
+        return cls(
+            variables=tuple(meta["variables"]), runs=runs, fold=arrays["fold"],
+            correct={p: arrays[f"correct_{pos[p]}"] for p in names},
+            counted=arrays["counted"],
+            seconds={p: arrays[f"seconds_{pos[p]}"] for p in names},
+            info={p: list(meta["info"][p]) for p in names},
+            changed_correct={p: arrays[f"changed_correct_{pos[p]}"] for p in meta["changed"]},
+            changed_counted=arrays.get("changed_counted"),
+            log_prob={p: arrays[f"log_prob_{pos[p]}"] for p in meta["with_distributions"]},
+        )
+
+
+CV_FORMAT = "dbnlab-cv/1"
+CV_META = "cv.json"
+CV_ARRAYS = "cv.npz"
+
 
 def default_predictors(
     template: DBN,
@@ -655,6 +725,43 @@ def cross_validate(
             info[p].append(res["info"][p])
     return CVResult(targets, runs, fold, correct, counted, seconds, info, changed_correct,
                     changed_counted, log_prob)
+
+
+def cross_validate_stage(
+    stage_dir: str | os.PathLike,
+    data: pd.DataFrame,
+    template: DBN,
+    *,
+    n_folds: int = 10,
+    seed: int,
+    n_jobs: int = 1,
+    progress: bool = False,
+    force: bool = False,
+    **predictor_options: Any,
+) -> tuple[CVResult, bool]:
+    """:func:`cross_validate` with the default predictors, run as a reusable stage:
+    ``(result, reused)``.
+
+    The result is saved in ``stage_dir`` (:meth:`CVResult.save`) under a key made of the data,
+    the template (:func:`dbnlab.experiments.reuse.model_digest`), ``n_folds``, ``seed``, the
+    predictor options and the package code; an identical later call reads it back instead of
+    running the folds (``force``: run them anyway). The result is always the one read back from
+    the stage files, so reusing and recomputing give the same tables (wall-clock ``seconds``
+    apart, which are those of the run that computed them)."""
+    from dbnlab.experiments.reuse import code_inputs, frame_digest, jsonable, model_digest
+    from dbnlab.stages import reuse_or_build
+
+    frame = observed_frame(template, data)
+    params = {"stage": "cross_validate", "data": frame_digest(frame),
+              "template": model_digest(template), "n_folds": int(n_folds), "seed": int(seed),
+              "options": jsonable(dict(predictor_options))}
+
+    def build(folder: Path) -> None:
+        cross_validate(frame, template, n_folds=n_folds, seed=seed, n_jobs=n_jobs,
+                       progress=progress, **predictor_options).save(folder)
+
+    return reuse_or_build(stage_dir, build, CVResult.load, params=params, inputs=code_inputs(),
+                          force=force)
 
 
 # ------------------------------------------------------------------------------------ intervals

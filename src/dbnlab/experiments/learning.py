@@ -8,6 +8,9 @@
 - :func:`compare_structures` learns every candidate structure (variant x hidden cardinalities)
   on the training runs and scores it on the held-out runs (log-likelihood per step and one-step
   accuracy); :func:`choose_structure` picks the best held-out log-likelihood.
+- :func:`compare_structures_stage`, :func:`compare_em_stage`, :func:`learn_navigation_stage`:
+  the same, as reusable stages (results saved as parquet, JSON and ``.dbn`` files, read back
+  by an identical later call instead of being computed again; :mod:`dbnlab.experiments.reuse`).
 - :func:`learn_navigation` learns the chosen structure on all runs and
   :func:`save_navigation_model` writes it, with its discretisers in
   ``model.metadata["discretisers"]`` and its confidence counts, atomically to
@@ -37,8 +40,10 @@ from dbnlab.experiments.crossval import (
     select_runs,
     target_variables,
 )
+from dbnlab.experiments.reuse import code_inputs, frame_digest, jsonable, model_digest
 from dbnlab.model.data import RUN_COLUMN, encode
 from dbnlab.model.dbn import DBN
+from dbnlab.stages import reuse_or_build
 
 DATASET_FILE = "navigation.parquet"
 """Name of the discrete navigation dataset in ``<data_dir>/processed/``."""
@@ -347,6 +352,87 @@ def choose_structure(comparison: pd.DataFrame) -> pd.Series:
     return ranked.iloc[0]
 
 
+def compare_structures_stage(
+    stage_dir: str | os.PathLike,
+    candidates: Mapping[str, DBN],
+    train: pd.DataFrame,
+    heldout: pd.DataFrame,
+    *,
+    seed: int,
+    max_iter: int = 30,
+    tol: float = DEFAULT_TOL,
+    n_init: int = 1,
+    n_jobs: int = 1,
+    progress: bool = False,
+    force: bool = False,
+) -> tuple[pd.DataFrame, bool]:
+    """:func:`compare_structures` as a reusable stage: ``(comparison, reused)``.
+
+    Saved as ``structures.parquet`` in ``stage_dir``, keyed by the candidates (labels and
+    :func:`~dbnlab.experiments.reuse.model_digest`), both data parts, the EM settings and the
+    package code (:mod:`dbnlab.experiments.reuse`); an identical later call reads it back
+    (``force``: recompute). The table returned is always the one read back."""
+    params = {"stage": "compare_structures",
+              "candidates": [[label, model_digest(m)] for label, m in candidates.items()],
+              "train": frame_digest(train), "heldout": frame_digest(heldout), "seed": int(seed),
+              "max_iter": int(max_iter), "tol": float(tol), "n_init": int(n_init)}
+
+    def build(folder: Path) -> None:
+        table = compare_structures(candidates, train, heldout, seed=seed, max_iter=max_iter,
+                                   tol=tol, n_init=n_init, n_jobs=n_jobs, progress=progress)
+        table.to_parquet(folder / "structures.parquet", index=False)
+
+    return reuse_or_build(stage_dir, build, lambda d: pd.read_parquet(d / "structures.parquet"),
+                          params=params, inputs=code_inputs(), force=force)
+
+
+def compare_em_stage(
+    stage_dir: str | os.PathLike,
+    template: DBN,
+    train: pd.DataFrame,
+    heldout: pd.DataFrame,
+    *,
+    seed: int,
+    methods: Sequence[str] = ("exact", "particle"),
+    max_iter: int | Mapping[str, int] = 30,
+    tol: float = DEFAULT_TOL,
+    n_particles: int = 500,
+    progress: bool = False,
+    force: bool = False,
+) -> tuple[pd.DataFrame, pd.DataFrame, dict[str, DBN], bool]:
+    """:func:`compare_em` as a reusable stage: ``(history, summary, models, reused)``.
+
+    Saved in ``stage_dir`` as ``history.parquet``, ``summary.parquet`` and one ``.dbn`` file
+    per method (``em.json`` lists them), keyed as :func:`compare_structures_stage`."""
+    methods = list(methods)
+    params = {"stage": "compare_em", "template": model_digest(template),
+              "train": frame_digest(train), "heldout": frame_digest(heldout), "seed": int(seed),
+              "methods": methods, "max_iter": jsonable(max_iter), "tol": float(tol),
+              "n_particles": int(n_particles)}
+
+    def build(folder: Path) -> None:
+        history, summary, models = compare_em(template, train, heldout, seed=seed, methods=methods,
+                                              max_iter=max_iter, tol=tol, n_particles=n_particles,
+                                              progress=progress)
+        history.to_parquet(folder / "history.parquet", index=False)
+        summary.to_parquet(folder / "summary.parquet", index=False)
+        files = {}
+        for i, (method, model) in enumerate(models.items()):
+            files[method] = f"model-{i}.dbn"
+            model.save(folder / files[method])
+        (folder / "em.json").write_text(json.dumps({"models": files}, indent=1) + "\n")
+
+    def load(folder: Path) -> tuple[pd.DataFrame, pd.DataFrame, dict[str, DBN]]:
+        files = json.loads((folder / "em.json").read_text())["models"]
+        return (pd.read_parquet(folder / "history.parquet"),
+                pd.read_parquet(folder / "summary.parquet"),
+                {m: DBN.load(folder / f) for m, f in files.items()})
+
+    (history, summary, models), reused = reuse_or_build(
+        stage_dir, build, load, params=params, inputs=code_inputs(), force=force)
+    return history, summary, models, reused
+
+
 # ------------------------------------------------------------------------------------ final model
 def learn_navigation(
     template: DBN,
@@ -384,6 +470,48 @@ def learn_navigation(
         "log_likelihood_per_step": per_step_log_likelihood(model, data),
     }
     return model, info
+
+
+def learn_navigation_stage(
+    stage_dir: str | os.PathLike,
+    template: DBN,
+    data: pd.DataFrame,
+    *,
+    method: str = "exact",
+    seed: int,
+    max_iter: int = 30,
+    tol: float = DEFAULT_TOL,
+    n_init: int = 1,
+    n_particles: int = 500,
+    discretisers: Mapping[str, Any] | None = None,
+    progress: bool = False,
+    force: bool = False,
+) -> tuple[DBN, dict[str, Any], bool]:
+    """:func:`learn_navigation` as a reusable stage: ``(model, info, reused)``.
+
+    Saved in ``stage_dir`` as ``model.dbn`` and ``info.json``, keyed by the template, the data,
+    the settings, the discretisers and the package code (as :func:`compare_structures_stage`);
+    the model returned is always the one read back from ``model.dbn``, so the model file saved
+    from it is the same whether the stage was reused or recomputed."""
+    params = {"stage": "learn_navigation", "template": model_digest(template),
+              "data": frame_digest(data), "method": method, "seed": int(seed),
+              "max_iter": int(max_iter), "tol": float(tol), "n_init": int(n_init),
+              "n_particles": int(n_particles), "discretisers": jsonable(discretisers)}
+
+    def build(folder: Path) -> None:
+        model, info = learn_navigation(template, data, method=method, seed=seed,
+                                       max_iter=max_iter, tol=tol, n_init=n_init,
+                                       n_particles=n_particles, discretisers=discretisers,
+                                       progress=progress)
+        model.save(folder / "model.dbn")
+        (folder / "info.json").write_text(json.dumps(jsonable(info), indent=1) + "\n")
+
+    def load(folder: Path) -> tuple[DBN, dict[str, Any]]:
+        return DBN.load(folder / "model.dbn"), json.loads((folder / "info.json").read_text())
+
+    (model, info), reused = reuse_or_build(stage_dir, build, load, params=params,
+                                           inputs=code_inputs(), force=force)
+    return model, info, reused
 
 
 def save_navigation_model(model: DBN, path: str | os.PathLike) -> Path:
