@@ -83,7 +83,8 @@ comparison, reused_structures = L.compare_structures_stage(
     n_jobs=n_jobs, force=not reuse)
 print("structure comparison reused (inputs unchanged)" if reused_structures else "structures learned")
 chosen = L.choose_structure(comparison)
-write_table(comparison, "learning_structures", reports_dir, float_format="%.4f")
+write_table(comparison.drop(columns=list(L.WALL_CLOCK), errors="ignore"), "learning_structures",
+            reports_dir, float_format="%.4f")
 save_figure(L.plot_structures(comparison), "learning_structures", reports_dir)
 comparison
 
@@ -108,8 +109,9 @@ history, em_summary, em_models, reused_em = L.compare_em_stage(
     max_iter={"exact": max_iter, "particle": particle_max_iter}, tol=tol, n_particles=n_particles,
     force=not reuse,
 )
-write_table(em_summary, "learning_em", reports_dir, float_format="%.4f")
-save_figure(L.plot_em_history(history, em_summary), "learning_em_history", reports_dir)
+write_table(em_summary.drop(columns=list(L.WALL_CLOCK)), "learning_em", reports_dir,
+            float_format="%.4f")
+save_figure(L.plot_em_history(history), "learning_em_history", reports_dir)
 em_summary
 
 # %% [markdown]
@@ -134,6 +136,10 @@ print(final.summary())
 print(f"saved to {model_path}: {final_info['n_iter']} EM iterations, "
       f"converged={final_info['converged']}, {final_info['seconds_per_iter']:.2f} s/iteration"
       f"{' (reused: inputs unchanged)' if reused_final else ''}")
+# Wall-clock times apart: every other table and figure is a function of the data and the seed.
+timings = L.timings_table(comparison, em_summary, final_info)
+write_table(timings, "learning_timings", reports_dir, float_format="%.4f")
+timings
 
 # %%
 by_method = em_summary.set_index("method")

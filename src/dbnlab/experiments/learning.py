@@ -571,6 +571,30 @@ def heldout_split(data: pd.DataFrame, holdout_fraction: float, *, seed: int) -> 
     return select_runs(data, train_runs), select_runs(data, test_runs)
 
 
+WALL_CLOCK: tuple[str, ...] = ("seconds", "seconds_per_iter")
+"""Columns of measured wall-clock time in the comparison tables (notebook 04 writes them apart,
+in ``learning_timings``, so that its other tables are functions of the data and the seed)."""
+
+
+def timings_table(comparison: pd.DataFrame, em_summary: pd.DataFrame,
+                  final_info: Mapping[str, Any] | None = None) -> pd.DataFrame:
+    """Wall-clock seconds (in all and per EM iteration) of every structure candidate
+    (:func:`compare_structures`), every EM of :func:`compare_em` and the final model: one row
+    each, ``step, n_iter, seconds, seconds_per_iter``."""
+    rows = [{"step": f"structure {r['candidate']}", "n_iter": int(r["n_iter"]),
+             "seconds": float(r["seconds"]),
+             "seconds_per_iter": float(r["seconds"]) / max(int(r["n_iter"]), 1)}
+            for r in comparison.to_dict(orient="records")]
+    rows += [{"step": f"{r['method']} EM", "n_iter": int(r["n_iter"]),
+              "seconds": float(r["seconds"]), "seconds_per_iter": float(r["seconds_per_iter"])}
+             for r in em_summary.to_dict(orient="records")]
+    if final_info is not None:
+        rows.append({"step": "final model", "n_iter": int(final_info["n_iter"]),
+                     "seconds": float(final_info["seconds"]),
+                     "seconds_per_iter": float(final_info["seconds_per_iter"])})
+    return pd.DataFrame(rows, columns=["step", "n_iter", "seconds", "seconds_per_iter"])
+
+
 def plot_em_history(history: pd.DataFrame, summary: pd.DataFrame | None = None) -> Any:
     """Log-likelihood per step against the EM iteration, one line per method."""
     import matplotlib.pyplot as plt
