@@ -10,5 +10,7 @@
   notebook ``05-table1``.
 - :mod:`dbnlab.experiments.explain` -- Viterbi hidden trajectories, profiles of hidden states,
   the path logged into a run's recording.
+- :mod:`dbnlab.experiments.reuse` -- what keys the learning and cross-validation stages that
+  notebooks 04 and 05 reuse (``data/interim/stages/``) while their inputs are unchanged.
 - :mod:`dbnlab.experiments.cli` -- ``dbnlab learn``.
 """
