@@ -80,7 +80,7 @@ print(model.summary())
 # %%
 from dbnlab.experiments.screen import parent_screen
 
-screen = parent_screen(data, model, n_folds=5, seed=seed)
+screen = parent_screen(data, model, n_folds=min(5, data["run"].nunique()), seed=seed)
 write_table(screen, "03_parent_screen", reports_dir, float_format="%.1f")
 flat_gain = screen[screen["gain"] <= 0.5]["variable"].tolist()
 print(f"no single link gains more than 0.5 points over persistence for: {', '.join(flat_gain) or 'none'}")

@@ -62,7 +62,7 @@ def test_categorical_and_steps():
         d.codes(["good", "bogus"])
     m = Discretiser.fit("mission_achieved", [0.0, 1.0], seed=0)
     assert m.states == V.MISSION_STATES
-    assert m.codes([0.0, 0.2499, 0.25, 0.6, 1.0]).tolist() == [0, 0, 1, 2, 3]
+    assert m.codes([0.0, 0.0999, 0.1, 0.65, 1.0]).tolist() == [0, 0, 1, 6, 9]
 
 
 def test_json_round_trip_of_all_variables():

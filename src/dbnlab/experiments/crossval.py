@@ -156,6 +156,20 @@ class SameAsBefore:
         return {v: prev[:, self.template.index(v)] for v in target_variables(self.template)}
 
 
+DEFAULT_PRIOR: str = "backoff"
+"""Dirichlet prior of the navigation models learned by exact EM or counting (the DBN and
+no-hidden predictors, notebook 04, ``dbnlab learn``): :func:`dbnlab.learning.em.backoff_weights`.
+A CPD row that the training data never reached then predicts the variable's own persistence
+instead of a uniform guess. On the paper-profile data (5-fold cross-validation) the uniform
+prior left such rows guessing the first state: ``mission_status``, with its mission-progress,
+speed-cap and ND-situation parents, fell 1.9 points below same-as-before; with this prior it
+ties it, and the other variables keep their accuracy."""
+
+DEFAULT_PSEUDO_COUNT: float = 0.25
+"""Dirichlet weight per CPD entry (on average) of :data:`DEFAULT_PRIOR`: a total of ``0.25 K``
+per row of a variable with K states. With 1.0 the persistence pull of the back-off prior cost
+the DBN its gain on ``goal_delta`` (rows split by the hidden state are sparse)."""
+
 DEFAULT_TOL: float = 1e-3
 """EM stops when an iteration gains less than this (see :func:`core_tol`)."""
 
@@ -192,10 +206,12 @@ class DBNPredictor:
         max_iter: int = 30,
         tol: float = DEFAULT_TOL,
         n_init: int = 1,
-        pseudo_count: float = 1.0,
+        pseudo_count: float = DEFAULT_PSEUDO_COUNT,
+        prior: str | None = None,
         n_particles: int = 500,
     ) -> None:
         self.template = template
+        self.prior = prior
         self.name = name
         self.method = method
         self.max_iter = max_iter
@@ -211,6 +227,8 @@ class DBNPredictor:
             tol=core_tol(self.method, self.tol, len(train)),
             pseudo_count=self.pseudo_count, rng=rng,
         )
+        if self.method == "exact":
+            kwargs["prior"] = self.prior or DEFAULT_PRIOR
         if self.method == "particle":
             kwargs["n_particles"] = self.n_particles
         else:
@@ -259,15 +277,18 @@ class NoHiddenDBN:
 
     name = "no_hidden"
 
-    def __init__(self, template: DBN, *, pseudo_count: float = 1.0) -> None:
+    def __init__(self, template: DBN, *, pseudo_count: float = DEFAULT_PSEUDO_COUNT,
+                 prior: str | None = None) -> None:
         self.template = template
         self.pseudo_count = pseudo_count
+        self.prior = prior or DEFAULT_PRIOR
 
     def fit(self, train: pd.DataFrame, *, rng: np.random.Generator) -> NoHiddenDBN:
         from dbnlab.learning.counting import fit_counts
 
         model = no_hidden_model(self.template)
-        self.model_ = fit_counts(model, observed_frame(model, train), pseudo_count=self.pseudo_count)
+        self.model_ = fit_counts(model, observed_frame(model, train), pseudo_count=self.pseudo_count,
+                                 prior=self.prior)
         return self
 
     def predict_distribution(self, test: pd.DataFrame) -> dict[str, np.ndarray]:

@@ -32,6 +32,8 @@ import pandas as pd
 
 from dbnlab.errors import DataError, ModelError, ParameterError
 from dbnlab.experiments.crossval import (
+    DEFAULT_PRIOR,
+    DEFAULT_PSEUDO_COUNT,
     DEFAULT_TOL,
     core_tol,
     observed_frame,
@@ -129,7 +131,8 @@ def trace_fit(
     tol: float = DEFAULT_TOL,
     n_init: int = 1,
     n_particles: int = 500,
-    pseudo_count: float = 1.0,
+    pseudo_count: float = DEFAULT_PSEUDO_COUNT,
+    prior: str = DEFAULT_PRIOR,
     progress: bool = False,
 ) -> tuple[DBN, dict[str, Any]]:
     """Learn a copy of ``template`` (random initial CPDs from ``rng``) and time it.
@@ -149,7 +152,7 @@ def trace_fit(
     if method == "particle":
         kwargs["n_particles"] = n_particles
     elif method == "exact":
-        kwargs.update(n_init=n_init, init="random")
+        kwargs.update(n_init=n_init, init="random", prior=prior)
     else:
         raise ParameterError(f"method must be 'exact' or 'particle', got {method!r}")
     t0 = time.perf_counter()

@@ -37,7 +37,7 @@ Then over the window:
 - ``goal_delta``: window mean of the change of ``path_remaining_m`` per second (0 at a run's first
   tick), negative while approaching the goal;
 - ``mission_achieved``: 1 - path_remaining / path_remaining at the run's first tick, clipped to
-  [0, 1], as a running maximum (it only grows, so its four steps change at most three times);
+  [0, 1], as a running maximum (it only grows, so its ten steps change at most nine times);
 - ``strategy``: window mode of ``nd_situation`` (ties: the most recent);
 - ``mission_status``, ``adequacy`` and the five parameters: their values at the tick.
 

@@ -32,8 +32,9 @@ below build the alternatives:
     as ``cause-lag``, plus direct links between observed variables, each a physical dependence
     that the hidden state would otherwise have to carry (Figure 2b and the robot's kinematics):
     ``v[t] <- max_v[t]`` and ``w[t] <- max_w[t]`` (the caps in force), ``dv[t] <- v[t-1]``,
-    ``dw[t] <- w[t-1]`` (how much a speed can still change), ``goal_delta[t] <- v[t-1]`` (the
-    progress over a tick follows the speed at its start), ``mission_status[t] <-
+    ``dw[t] <- w[t-1]`` (how much a speed can still change), ``goal_delta[t] <- v[t-1]`` and
+    ``mission_achieved[t] <- v[t-1]`` (the progress over a tick follows the speed at its
+    start), ``mission_status[t] <-
     mission_achieved[t-1], max_v[t], strategy[t-1]`` (arrival comes in the last quarter of the
     path; an emergency stop comes with a high speed cap in a low-safety ND situation) and
     ``adequacy[t] <- v[t-1]`` (the operator judges the speed). On the paper-profile data each of
@@ -96,8 +97,9 @@ VARIANTS: dict[str, Variant] = {
                            "as cause-lag, plus direct observed links (speed caps, progress, operator)",
                            links=tuple((c, p, lag) for c, refs in
                                        {"v": [("max_v", 0)], "w": [("max_w", 0)],
-                                        "dv": [("v", 1)], "dw": [("w", 1)],
+                                        "dw": [("w", 1)],
                                         "goal_delta": [("v", 1)],
+                                        "mission_achieved": [("v", 1)],
                                         "mission_status": [("mission_achieved", 1), ("max_v", 0),
                                                            ("strategy", 1)],
                                         "adequacy": [("v", 1)]}.items() for p, lag in refs)),

@@ -14,15 +14,17 @@ from typing import TYPE_CHECKING, Any
 
 from dbnlab.errors import ModelError
 from dbnlab.inference import exact
-from dbnlab.learning.em import check_params, maximise
+from dbnlab.learning.em import backoff_weights, check_params, check_prior, maximise
 
 if TYPE_CHECKING:
     from dbnlab.model.dbn import DBN
 
 
-def fit_counts(model: DBN, data: Any, *, pseudo_count: float = 1.0) -> DBN:
-    """Set ``model``'s CPDs to the (pseudo-count smoothed) frequencies in ``data``; returns it."""
+def fit_counts(model: DBN, data: Any, *, pseudo_count: float = 1.0, prior: str = "uniform") -> DBN:
+    """Set ``model``'s CPDs to the (pseudo-count smoothed) frequencies in ``data``; returns it.
+    ``prior``: as in :func:`dbnlab.learning.em.fit_em`."""
     check_params(1, 0.0, 1, "model", pseudo_count)
+    check_prior(prior)
     if model.hidden:
         raise ModelError(
             f"counting MLE needs a fully observed model; {list(model.hidden)} are hidden "
@@ -30,7 +32,8 @@ def fit_counts(model: DBN, data: Any, *, pseudo_count: float = 1.0) -> DBN:
         )
     lay = exact.layout(model, data)
     counts = exact.expected_counts(lay, model)
-    trans, init = maximise(model, counts, pseudo_count)
+    weights = backoff_weights(model, data, pseudo_count) if prior == "backoff" else None
+    trans, init = maximise(model, counts, pseudo_count, weights)
     model.transition.update(trans)
     model.initial.update(init)
     after = exact.expected_counts(lay, model)

@@ -49,16 +49,72 @@ def check_params(max_iter: Any, tol: Any, n_init: Any, init: Any, pseudo_count: 
         raise ParameterError(f"pseudo_count must be a finite number >= 0, got {pseudo_count!r}")
 
 
+PRIORS: tuple[str, ...] = ("uniform", "backoff")
+"""Dirichlet priors of the M-step: ``"uniform"``: ``pseudo_count`` on every entry;
+``"backoff"``: the same total pseudo-count per row, spread as the variable's own persistence
+(see :func:`backoff_weights`)."""
+
+
+def backoff_weights(model: DBN, data: Any, pseudo_count: float) -> dict[str, np.ndarray]:
+    """Pseudo-counts of the ``"backoff"`` prior, ``{variable: array broadcastable to its
+    transition CPD}``, fixed from the data before EM starts (so EM still maximises one
+    log-posterior and never lowers it).
+
+    For an observed variable with its own previous value among its parents, every row of its
+    transition CPD gets ``pseudo_count * K * P(x[t] | x[t-1])`` (the frequencies of the data,
+    add-one smoothed) instead of ``pseudo_count`` on each of its ``K`` entries; an observed
+    variable without that parent gets ``pseudo_count * K * P(x)``. Hidden variables keep the
+    uniform ``pseudo_count``. A row that the data never reached then predicts what the variable
+    does on average from the same previous value, instead of a uniform guess; rows with data
+    are pulled towards it by the same total weight as the uniform prior.
+    """
+    from dbnlab.model.data import encode
+
+    enc = data if hasattr(data, "values") and hasattr(data, "starts") else encode(model, data)
+    out: dict[str, np.ndarray] = {}
+    hidden = set(model.hidden)
+    for n in model.names:
+        if n in hidden or n not in model.transition:
+            continue
+        k = model.cardinality(n)
+        col = enc.values[:, model.names.index(n)]
+        prev = np.empty_like(col)
+        prev[1:] = col[:-1]
+        prev[enc.starts] = -1
+        refs = list(model.parents[n])
+        shape = [1] * len(refs) + [k]
+        if (n, 1) in refs:
+            ok = (col >= 0) & (prev >= 0)
+            cnt = np.ones((k, k))
+            np.add.at(cnt, (prev[ok], col[ok]), 1.0)
+            base = cnt / cnt.sum(axis=1, keepdims=True)
+            shape[refs.index((n, 1))] = k
+        else:
+            cnt = np.ones(k) + np.bincount(col[col >= 0], minlength=k)
+            base = cnt / cnt.sum()
+        out[n] = float(pseudo_count) * k * base.reshape(shape)
+    return out
+
+
+def check_prior(prior: Any) -> None:
+    if prior not in PRIORS:
+        raise ParameterError(f"prior must be one of {list(PRIORS)}, got {prior!r}")
+
+
 def maximise(
-    model: DBN, counts: exact.Counts, pseudo_count: float
+    model: DBN, counts: exact.Counts, pseudo_count: float,
+    weights: dict[str, np.ndarray] | None = None,
 ) -> tuple[dict[str, np.ndarray], dict[str, np.ndarray]]:
-    """M-step: new transition and initial CPDs from expected counts (see module docstring)."""
+    """M-step: new transition and initial CPDs from expected counts (see module docstring).
+    ``weights``: per-variable transition pseudo-counts (:func:`backoff_weights`) in place of
+    the scalar ``pseudo_count``."""
     out = []
-    for table, cnt in ((model.transition, counts.transition), (model.initial, counts.initial)):
+    for table, cnt, w in ((model.transition, counts.transition, weights or {}),
+                          (model.initial, counts.initial, {})):
         new = {}
         for n, c in cnt.items():
             cur = table[n]
-            num = c + pseudo_count * (cur > 0)
+            num = c + w.get(n, pseudo_count) * (cur > 0)
             tot = num.sum(axis=-1, keepdims=True)
             with np.errstate(invalid="ignore", divide="ignore"):
                 new[n] = np.where(tot > 0, num / np.where(tot > 0, tot, 1.0), cur)
@@ -66,21 +122,22 @@ def maximise(
     return out[0], out[1]
 
 
-def log_prior(model: DBN, pseudo_count: float) -> float:
+def log_prior(model: DBN, pseudo_count: float, weights: dict[str, np.ndarray] | None = None) -> float:
     """Dirichlet log-prior (up to a constant) of the model's CPDs, structural zeros excluded."""
     if pseudo_count == 0:
         return 0.0
     total = 0.0
-    for table in (model.transition, model.initial):
-        for cpd in table.values():
+    for table, w in ((model.transition, weights or {}), (model.initial, {})):
+        for n, cpd in table.items():
             pos = cpd > 0
-            total += float(pseudo_count * np.log(cpd[pos]).sum())
+            alpha = np.broadcast_to(np.asarray(w.get(n, pseudo_count), dtype=float), cpd.shape)
+            total += float((alpha[pos] * np.log(cpd[pos])).sum())
     return total
 
 
 def _run_em(
     model: DBN, lay: exact.Layout, *, max_iter: int, tol: float, pseudo_count: float,
-    progress: bool, label: str,
+    progress: bool, label: str, weights: dict[str, np.ndarray] | None = None,
 ) -> tuple[list[float], int, bool, exact.Counts]:
     """EM in place on ``model``: (history, n_iter, converged, counts of the final model)."""
     from tqdm.auto import tqdm
@@ -93,7 +150,7 @@ def _run_em(
     counts = exact.expected_counts(lay, model)
     while True:
         history.append(counts.log_likelihood)
-        objective.append(counts.log_likelihood + log_prior(model, pseudo_count))
+        objective.append(counts.log_likelihood + log_prior(model, pseudo_count, weights))
         if len(objective) >= 2:
             gain = objective[-1] - objective[-2]
             if gain < -1e-8 * max(1.0, abs(objective[-1])):
@@ -108,7 +165,7 @@ def _run_em(
                 break
         if n_iter >= max_iter:
             break
-        trans, init = maximise(model, counts, pseudo_count)
+        trans, init = maximise(model, counts, pseudo_count, weights)
         model.transition.update(trans)
         model.initial.update(init)
         n_iter += 1
@@ -128,6 +185,7 @@ def fit_em(
     n_init: int = 1,
     init: str = "random",
     pseudo_count: float = 1.0,
+    prior: str = "uniform",
     rng: np.random.Generator | None = None,
     progress: bool = False,
 ) -> DBN:
@@ -147,12 +205,16 @@ def fit_em(
         is needed (restarts use ``rng.spawn``).
     pseudo_count
         Dirichlet pseudo-count added to every non-structural-zero entry at each M-step.
+    prior
+        ``"uniform"`` (``pseudo_count`` on every entry) or ``"backoff"`` (the same weight per
+        row spread as each observed variable's own persistence: :func:`backoff_weights`).
     """
     check_params(max_iter, tol, n_init, init, pseudo_count)
+    check_prior(prior)
     if not model.hidden:
         from dbnlab.learning.counting import fit_counts
 
-        return fit_counts(model, data, pseudo_count=pseudo_count)
+        return fit_counts(model, data, pseudo_count=pseudo_count, prior=prior)
     needs_rng = init == "random" or n_init > 1
     if needs_rng and not isinstance(rng, np.random.Generator):
         raise ParameterError(
@@ -160,6 +222,7 @@ def fit_em(
             f"(init={init!r}, n_init={n_init}); got {rng!r}"
         )
     lay = exact.layout(model, data, min_length=2)
+    weights = backoff_weights(model, data, pseudo_count) if prior == "backoff" else None
     children = rng.spawn(n_init) if needs_rng else [None] * n_init
     best: tuple[float, DBN, list[float], int, bool, exact.Counts] | None = None
     for i, child in enumerate(children):
@@ -168,7 +231,7 @@ def fit_em(
             start.randomize(rng=child)
         hist, n_iter, conv, counts = _run_em(
             start, lay, max_iter=max_iter, tol=tol, pseudo_count=pseudo_count,
-            progress=progress, label=f"EM restart {i + 1}/{n_init}",
+            progress=progress, label=f"EM restart {i + 1}/{n_init}", weights=weights,
         )
         if best is None or hist[-1] > best[0]:
             best = (hist[-1], start, hist, n_iter, conv, counts)

@@ -426,6 +426,7 @@ class DBN:
         n_init: int = 1,
         init: str = "random",
         pseudo_count: float = 1.0,
+        prior: str = "uniform",
         rng: np.random.Generator | None = None,
         n_particles: int = 1000,
         progress: bool = False,
@@ -436,6 +437,8 @@ class DBN:
         counting MLE when the model has no hidden variable. ``method="particle"``: the paper's
         particle EM (:mod:`dbnlab.learning.particle_em`). ``init="random"`` draws the starting
         CPDs from ``rng``; ``init="model"`` starts the first restart from the current CPDs.
+        ``prior``: ``"uniform"`` or ``"backoff"`` Dirichlet pseudo-counts
+        (:func:`dbnlab.learning.em.backoff_weights`; exact EM and counting only).
         Sets ``log_likelihood_history_``, ``n_iter_``, ``converged_``, ``confidence_counts_``.
         """
         from dbnlab.errors import ParameterError
@@ -445,11 +448,13 @@ class DBN:
 
             return em.fit_em(
                 self, data, max_iter=max_iter, tol=tol, n_init=n_init, init=init,
-                pseudo_count=pseudo_count, rng=rng, progress=progress,
+                pseudo_count=pseudo_count, prior=prior, rng=rng, progress=progress,
             )
         if method == "particle":
             from dbnlab.learning import particle_em
 
+            if prior != "uniform":
+                raise ParameterError(f"prior={prior!r} is available for method='exact' only; particle EM uses 'uniform'")
             return particle_em.fit_particle_em(
                 self, data, n_particles=n_particles, max_iter=max_iter, tol=tol,
                 pseudo_count=pseudo_count, rng=rng, progress=progress, init=init,
