@@ -14,14 +14,14 @@ from dbnlab.errors import ParameterError
 from .conftest import normal_state, race_model
 
 
-def _proj(utility, confidence, p_fail, levels=None, levels_se=None):
+def _proj(utility, confidence, p_fail, levels=None, levels_se=None, n_particles=10**6):
     c = len(utility)
     z = np.zeros(c)
     u = np.asarray(utility, float)
     lv = u[None, :] if levels is None else np.asarray(levels, float)
     se = np.zeros_like(lv) if levels_se is None else np.asarray(levels_se, float)
     return Projection(u, z, lv, se, np.asarray(confidence, float), np.asarray(p_fail, float),
-                      z, z, 10, 5)
+                      z, z, n_particles, 5)
 
 
 def test_confidence_classes_are_ordered():
@@ -52,6 +52,17 @@ def test_avoid_failure_first_without_a_confident_class():
 def test_ties_prefer_low_failure_then_the_current_candidate():
     p = _proj([0.0, 0.0, 0.0, 0.0], [1, 1, 1, 1], [0.2, 0.1, 0.1, 0.1])
     assert choose(p, classes=ConfidenceClasses(), current=3)[0] == 3
+    assert choose(p, classes=ConfidenceClasses(), current=0)[0] == 1
+
+
+def test_failure_ties_allow_for_monte_carlo_error():
+    # 32 particles: 2/32 and 1/32 failures are not told apart, the candidate in force is kept
+    p = _proj([0.0, 0.0, 0.0], [1, 1, 1], [2 / 32, 1 / 32, 12 / 32], n_particles=32)
+    assert choose(p, classes=ConfidenceClasses(), current=0)[0] == 0
+    # 12/32 is clearly worse than 1/32: leaving it is right
+    assert choose(p, classes=ConfidenceClasses(), current=2)[0] == 1
+    # with many particles the same shares are different
+    p = _proj([0.0, 0.0, 0.0], [1, 1, 1], [2 / 32, 1 / 32, 12 / 32], n_particles=10**6)
     assert choose(p, classes=ConfidenceClasses(), current=0)[0] == 1
 
 

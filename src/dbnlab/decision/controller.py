@@ -43,7 +43,9 @@ class DecisionSettings:
     projection; ``horizon``: projection steps (0.4 s each) at most -- 75 steps (30 s) lets most
     particles die (end or fail) first, the paper's preferred time limit, so that a fast but
     risky candidate pays for its failures; ``discount`` per step;
-    ``min_count``, ``thresholds``, ``fail_tolerance``: the confidence mechanism.
+    ``min_count``, ``thresholds``, ``fail_tolerance``: the confidence mechanism; ``tie_z``:
+    estimates within this many Monte Carlo standard errors of the best are equal
+    (:func:`dbnlab.decision.ddn.choose`).
     """
 
     n_belief: int = 300
@@ -53,6 +55,7 @@ class DecisionSettings:
     min_count: float = 1.0
     thresholds: tuple[float, ...] = (0.9, 0.75, 0.5)
     fail_tolerance: float = 0.02
+    tie_z: float = 1.0
 
     @classmethod
     def from_mapping(cls, values: Mapping[str, Any] | None) -> DecisionSettings:
@@ -155,7 +158,7 @@ class DDNSchedule:
         self.maker = decision_maker or DecisionMaker(
             model, objective, n_particles=s.n_particles, horizon=s.horizon,
             classes=ConfidenceClasses(s.thresholds), min_count=s.min_count,
-            fail_tolerance=s.fail_tolerance, use_confidence=use_conf,
+            fail_tolerance=s.fail_tolerance, use_confidence=use_conf, tie_z=s.tie_z,
         )
         self.values = control_values(model, self.maker.controls)
         if observer is None:

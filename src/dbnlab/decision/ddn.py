@@ -11,15 +11,16 @@ them under every candidate (:func:`dbnlab.decision.projection.project`) and choo
 3. if the best non-empty class is *confident enough* (class 0), the candidate of highest expected
    utility in it is chosen;
 4. otherwise failure is avoided first: among the best non-empty class, the candidates whose
-   projected failure probability is within ``fail_tolerance`` of the lowest, and among them the
+   projected failure probability is within ``fail_tolerance`` of the lowest (or within
+   ``tie_z`` standard errors of the difference, whichever is larger), and among them the
    highest utility.
 
 "Highest utility" allows for the Monte Carlo error of the estimates: the candidates whose
 utility is within ``tie_z`` standard errors (of the difference) of the best one's are equal. With
 rewards in several priority levels (the ``mixed`` behaviour) this is lexicographic: level 0
 first, then level 1 among the level-0 equals, and so on. Among the equals, failure is avoided
-first (projected failure probability within ``fail_tolerance`` of the lowest), then the
-parameters in force are kept (no switching on noise), then the highest utility, then the lower
+first (projected failure probability within ``fail_tolerance`` or ``tie_z`` standard errors of
+the lowest), then the parameters in force are kept (no switching on noise), then the highest utility, then the lower
 candidate index. ``use_confidence=False`` (the ablation) skips steps 1-4 and takes the
 highest utility over all candidates with the same tie rules.
 """
@@ -78,6 +79,18 @@ class Decision:
     projection: Projection
 
 
+def _least_failing(p_fail: np.ndarray, members: np.ndarray, n: int, tolerance: float,
+                   z: float) -> np.ndarray:
+    """The ``members`` whose failure probability is not clearly above the lowest one's: within
+    ``max(tolerance, z * SE of the difference)``, the binomial standard errors of ``n``
+    projected particles. Without the error term, the lowest of many noisy estimates (576
+    candidates of 32 particles) would single out a different candidate at every decision."""
+    pf = p_fail[members]
+    b = int(np.argmin(pf))
+    se = np.sqrt(pf * (1.0 - pf) / max(int(n), 1))
+    return members[pf <= pf[b] + np.maximum(tolerance, z * np.sqrt(se * se + se[b] * se[b]))]
+
+
 def choose(
     projection: Projection,
     *,
@@ -104,8 +117,7 @@ def choose(
             rule = "utility"
         else:
             rule = "avoid-failure"
-            pf = p_fail[members]
-            members = members[pf <= pf.min() + fail_tolerance]
+            members = _least_failing(p_fail, members, projection.n_particles, fail_tolerance, tie_z)
     levels = projection.utility_levels
     se = projection.utility_levels_se
     # priority levels and the last one alike: utilities within tie_z standard errors of the best
@@ -115,9 +127,9 @@ def choose(
         b = int(np.argmax(u))
         members = members[u >= u[b] - tie_z * np.sqrt(e * e + e[b] * e[b])]
     key = levels[-1]
-    # among equals: failure first (within fail_tolerance), then the candidate in force, then utility
-    pf = p_fail[members]
-    members = members[pf <= pf.min() + fail_tolerance]
+    # among equals: failure first (within fail_tolerance or its Monte Carlo error), then the
+    # candidate in force, then utility
+    members = _least_failing(p_fail, members, projection.n_particles, fail_tolerance, tie_z)
     if current is not None and current in set(members.tolist()):
         return int(current), rule, best_class, cls
     # lexsort: last key primary -> -utility, then p_fail, then index

@@ -53,17 +53,16 @@ DATASET_FILE = "navigation.parquet"
 MODEL_FILE = Path("models") / "navigation.dbn"
 """Where the learned model goes, relative to the data folder."""
 
-DEFAULT_VARIANT: str | None = "cause-lag"
+DEFAULT_VARIANT: str | None = "cause-links"
 """Structure variant ``dbnlab learn`` learns by default: the best held-out log-likelihood of
-notebook 04's grid (3 variants x n_env {2, 4, 6} x n_state {3, 5, 8}) on the paper-profile
-dataset (120 runs, 12337 steps, seed 2024): ``cause-lag``, 4 x 8, -11.109 nats per step held
-out; the spread over the grid was only 0.13 nats per step. Notebook 04 chooses again at every
+notebook 04's grid (4 variants x n_env {2, 4, 6} x n_state {3, 5, 8}) on the paper-profile
+dataset (120 runs, seed 2024): ``cause-links``, 4 x 3. Notebook 04 chooses again at every
 report. ``None`` falls back to :data:`dbnlab.features.structure.DEFAULT_VARIANT`."""
 
 DEFAULT_N_ENV: int | None = 4
 """Cardinality of the hidden environment variable by default (``None``: the structure's)."""
 
-DEFAULT_N_STATE: int | None = 8
+DEFAULT_N_STATE: int | None = 3
 """Cardinality of the hidden state variable by default (``None``: the structure's)."""
 
 

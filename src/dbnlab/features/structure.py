@@ -31,14 +31,17 @@ below build the alternatives:
 ``cause-links``
     as ``cause-lag``, plus direct links between observed variables, each a physical dependence
     that the hidden state would otherwise have to carry (Figure 2b and the robot's kinematics):
-    ``v[t] <- max_v[t]`` and ``w[t] <- max_w[t]`` (the caps in force), ``dv[t] <- v[t-1]``,
-    ``dw[t] <- w[t-1]`` (how much a speed can still change), ``goal_delta[t] <- v[t-1]`` and
+    ``v[t] <- max_v[t]`` and ``w[t] <- max_w[t]`` (the caps in force); ``dw[t] <- w[t-1]``
+    (how much the turn rate can still change); ``goal_delta[t] <- v[t-1]`` and
     ``mission_achieved[t] <- v[t-1]`` (the progress over a tick follows the speed at its
-    start), ``mission_status[t] <-
-    mission_achieved[t-1], max_v[t], strategy[t-1]`` (arrival comes in the last quarter of the
-    path; an emergency stop comes with a high speed cap in a low-safety ND situation) and
-    ``adequacy[t] <- v[t-1]`` (the operator judges the speed). On the paper-profile data each of
-    these is the best single extra parent of its child by cross-validated counting.
+    start); ``mission_status[t] <- mission_achieved[t-1], max_v[t], strategy[t-1],
+    security_distance[t]`` (arrival comes at the end of the path; an emergency stop comes with a
+    high speed cap, in a low-safety ND situation, with a small security distance: the braking
+    that ND leaves itself); ``adequacy[t] <- v[t-1]`` (the operator judges the speed). The
+    links were chosen with :func:`dbnlab.experiments.screen.parent_screen` and held-out
+    log-likelihoods of counting models on the paper-profile data: for the robot, progress and
+    operator variables each is the best single extra parent; for ``mission_status`` the set
+    that best predicts its rare ``end`` and ``fail`` transitions.
 ``flat`` (:data:`FLAT`, not in :data:`VARIANTS`)
     no hidden variable, the links (a)-(d) as they are: only for the table sizes (§5.3), too large
     to build.
@@ -101,7 +104,7 @@ VARIANTS: dict[str, Variant] = {
                                         "goal_delta": [("v", 1)],
                                         "mission_achieved": [("v", 1)],
                                         "mission_status": [("mission_achieved", 1), ("max_v", 0),
-                                                           ("strategy", 1)],
+                                                           ("strategy", 1), ("security_distance", 0)],
                                         "adequacy": [("v", 1)]}.items() for p, lag in refs)),
 }
 """The structure variants that can be built and learned, by name."""
