@@ -22,6 +22,7 @@ tol = 1e-3  # EM stops when an iteration gains less than this (nats per step)
 hmm_states = 20
 n_boot = 1000
 timeline_run = None  # run drawn on the Viterbi timeline (None: the run with most zone changes)
+window_sensitivity = 1  # also run Table 1 on features with this window (ticks); None: skip
 reuse = True  # read the folds of an identical earlier run (same data, model, parameters, code) from data_dir/interim/stages
 
 # %% [markdown]
@@ -101,6 +102,39 @@ for line in lines:
     print(line)
 
 # %% [markdown]
+# ## Sensitivity: how smooth the features are
+#
+# The feature window (notebook 02) sets how often a discretised value changes, hence how hard
+# same-as-before is to beat. The same table on features over a shorter window, from the same
+# raw logs, with the same structure and hidden cardinalities and the same folds (the flat HMM
+# left out for time): the regime nearer the paper's, where same-as-before is right less often.
+
+# %%
+if window_sensitivity:
+    from dbnlab.features.dataset import build_dataset
+
+    alt = build_dataset(Path(data_dir) / "raw" / "train",
+                        Path(data_dir) / "interim" / f"window{window_sensitivity}", seed=seed,
+                        window=int(window_sensitivity), progress=False)
+    meta = model.metadata
+    alt_template = L.default_template(meta.get("variant"), meta.get("n_env"), meta.get("n_state"),
+                                      states_from=alt.discretisers,
+                                      rng=np.random.default_rng(seed))
+    cv_w, _ = C.cross_validate_stage(
+        stage_dir(data_dir, f"05-crossval-window{window_sensitivity}"), alt.data, alt_template,
+        n_folds=n_folds, seed=seed, n_jobs=n_jobs, max_iter=max_iter, tol=tol, force=not reuse,
+        baselines=("same_as_before", "no_hidden", "classifier"))
+    table_w = T1.build_table1(cv_w, rng=np.random.default_rng(seed), n_boot=n_boot)
+    write_table(table_w, f"table1_window{window_sensitivity}", reports_dir)
+    mean_w = table_w.set_index("variable").loc[T1.MEAN_ROW]
+    wins_w = int((table_w["improvement"].iloc[:-1] > 0).sum())
+    print(f"window {window_sensitivity} tick(s): same-as-before {mean_w['same_as_before_pct']:.1f} %, "
+          f"DBN {mean_w['dbn_pct']:.1f} % ({mean_w['improvement']:+.1f} points; the DBN is ahead on "
+          f"{wins_w} of {len(table_w) - 1} variables)")
+    table_w[["variable", "same_as_before_pct", "dbn_pct", "improvement", "no_hidden_pct",
+             "classifier_pct", "paper_same_as_before_pct", "paper_dbn_pct"]].round(1)
+
+# %% [markdown]
 # ## Explanation: what the hidden variables discovered
 #
 # The Viterbi trajectory of the saved model (learned on all runs in notebook 04) over every run;
@@ -149,4 +183,14 @@ m.update({
     "fold_n_iter": {p: [i.get("n_iter") for i in cv.info[p]] for p in ("dbn", "flat_hmm")},
     "stages_reused": {"crossval": bool(reused_cv)},
 })
+if window_sensitivity:
+    m["window_sensitivity"] = {
+        "window_ticks": int(window_sensitivity),
+        "same_as_before_pct": round(float(mean_w["same_as_before_pct"]), 2),
+        "dbn_pct": round(float(mean_w["dbn_pct"]), 2),
+        "improvement": round(float(mean_w["improvement"]), 2),
+        "dbn_ahead_on": wins_w,
+        "per_variable_improvement": {r["variable"]: round(float(r["improvement"]), 2)
+                                     for _, r in table_w.iloc[:-1].iterrows()},
+    }
 write_metrics("05-table1", m, reports_dir)

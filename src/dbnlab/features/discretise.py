@@ -16,7 +16,7 @@ One :class:`Discretiser` per observed variable, of one of four kinds (see
   distinct values is kept as ``levels`` instead.
 - ``levels``: the distinct training values are the states (named by their shortest repr, e.g.
   ``"0.06"``), a new value goes to the nearest level. The control parameters.
-- ``steps``: fixed bins (``mission_achieved``: quarters of the path).
+- ``steps``: fixed bins (``mission_achieved``: tenths of the path).
 - ``categorical``: a fixed state set; an unknown value is an error.
 
 Every discretiser has ``states`` (ordered low -> high for the numeric kinds) and, for the
