@@ -77,6 +77,10 @@ class _VarTables:
     offset: np.ndarray  # (C,) intp: row offset of the candidate's controls (both lags)
     offset_first: np.ndarray  # (C,) intp: row offset of the lag-0 controls only (first step)
     lookup: np.ndarray  # (n_rows * QUANT_BINS,) int8: inverse-CDF lookup (see _lookup_table)
+    ok_q: np.ndarray = dataclasses.field(init=False, repr=False)  # ok repeated per lookup bin
+
+    def __post_init__(self) -> None:
+        self.ok_q = np.repeat(self.ok, QUANT_BINS)
 
 
 class CompiledModel:
@@ -321,8 +325,7 @@ def project(
                 for j in range(tab.card - 1):
                     xb += ub >= tab.cdf[j].take(rb)
                 row[bad] = xb
-            np.floor_divide(r, q, out=tmp)
-            ok_sum += tab.ok.take(tmp, mode="clip")
+            ok_sum += tab.ok_q.take(tmp, mode="clip")  # tmp = row * q + bin: the row's flag
         util += weight * comp.step_reward(new, prev)
         weight *= comp.discount
         steps += 1
