@@ -110,10 +110,14 @@ for line in lines:
 # left out for time): the regime nearer the paper's, where same-as-before is right less often.
 
 # %%
-if window_sensitivity:
+train_raw = Path(data_dir) / "raw" / "train"  # written by notebook 01
+sensitivity = bool(window_sensitivity) and (train_raw / "runs.csv").is_file()
+if window_sensitivity and not sensitivity:
+    print(f"no raw training logs in {train_raw}: the window sensitivity is skipped")
+if sensitivity:
     from dbnlab.features.dataset import build_dataset
 
-    alt = build_dataset(Path(data_dir) / "raw" / "train",
+    alt = build_dataset(train_raw,
                         Path(data_dir) / "interim" / f"window{window_sensitivity}", seed=seed,
                         window=int(window_sensitivity), progress=False)
     meta = model.metadata
@@ -183,7 +187,7 @@ m.update({
     "fold_n_iter": {p: [i.get("n_iter") for i in cv.info[p]] for p in ("dbn", "flat_hmm")},
     "stages_reused": {"crossval": bool(reused_cv)},
 })
-if window_sensitivity:
+if sensitivity:
     m["window_sensitivity"] = {
         "window_ticks": int(window_sensitivity),
         "same_as_before_pct": round(float(mean_w["same_as_before_pct"]), 2),
