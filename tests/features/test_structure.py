@@ -30,8 +30,11 @@ def test_every_variant_builds_a_valid_dbn(name):
     # the robot and mission variables hang off the hidden state (Figure 3b)
     for x in (*V.ROBOT, *V.MISSION):
         assert (V.HIDDEN_STATE, 0) in model.parents[x]
-    # the parameters act through the hidden state (Figure 2b)
-    assert all((p, 0) in model.parents[V.HIDDEN_STATE] for p in V.PARAMETERS)
+    if S.VARIANTS[name].state_params:  # the parameters act through the hidden state (Figure 2b)
+        assert all((p, 0) in model.parents[V.HIDDEN_STATE] for p in V.PARAMETERS)
+    else:  # every parameter still acts on an observed variable directly
+        assert not any(p in V.PARAMETERS for p, _ in model.parents[V.HIDDEN_STATE])
+        assert {p for x in V.OBSERVED for p, _ in model.parents[x]} >= set(V.PARAMETERS)
     assert model.table_size == sum(S.table_sizes(name, n_env=3, n_state=4).values())
     for n in model.names:
         np.testing.assert_allclose(model.transition[n].sum(axis=-1), 1.0)

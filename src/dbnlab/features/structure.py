@@ -42,6 +42,15 @@ below build the alternatives:
     log-likelihoods of counting models on the paper-profile data: for the robot, progress and
     operator variables each is the best single extra parent; for ``mission_status`` the set
     that best predicts its rare ``end`` and ``fail`` transitions.
+``direct``
+    as ``cause-links``, but ``hidden_state[t] <- hidden_state[t-1], hidden_env[t],
+    hidden_env[t-1]`` only: the parameters act through direct links, with two more so that each
+    of the five acts on something (``v[t] <- linearity[t]``: ND's speed law
+    ``v = v_max c cos(θ)^k``; ``mission_achieved[t] <- size_growing[t]``: the robot's grown size
+    decides which passages it takes). With the five parameters among its parents,
+    ``hidden_state``'s transition table has 576 parameter configurations per row of hidden
+    states; 120 runs cannot learn it, its rows stay near the prior, and the hidden state
+    forgets between steps. Without them it carries memory.
 ``flat`` (:data:`FLAT`, not in :data:`VARIANTS`)
     no hidden variable, the links (a)-(d) as they are: only for the table sizes (§5.3), too large
     to build.
@@ -86,11 +95,23 @@ class Variant:
     description: str
     links: tuple[tuple[str, str, int], ...] = ()
     """Extra observed parents ``(child, parent, lag)`` on top of the hidden-variable links."""
+    state_params: bool = True
+    """Whether ``hidden_state`` takes the five parameters as parents (``False``: they act
+    through ``links`` only)."""
 
     @property
     def hidden(self) -> bool:
         return self.env_role is not None
 
+
+_CAUSE_LINKS: tuple[tuple[str, str, int], ...] = tuple(
+    (c, p, lag) for c, refs in {
+        "v": [("max_v", 0)], "w": [("max_w", 0)], "dw": [("w", 1)],
+        "goal_delta": [("v", 1)], "mission_achieved": [("v", 1)],
+        "mission_status": [("mission_achieved", 1), ("max_v", 0), ("strategy", 1),
+                           ("security_distance", 0)],
+        "adequacy": [("v", 1)],
+    }.items() for p, lag in refs)
 
 VARIANTS: dict[str, Variant] = {
     "cause": Variant("cause", "cause", (0,), "hidden environment causes the 5 environment variables"),
@@ -98,14 +119,11 @@ VARIANTS: dict[str, Variant] = {
     "cause-lag": Variant("cause-lag", "cause", (0, 1), "as cause; hidden state also reads hidden_env[t-1]"),
     "cause-links": Variant("cause-links", "cause", (0, 1),
                            "as cause-lag, plus direct observed links (speed caps, progress, operator)",
-                           links=tuple((c, p, lag) for c, refs in
-                                       {"v": [("max_v", 0)], "w": [("max_w", 0)],
-                                        "dw": [("w", 1)],
-                                        "goal_delta": [("v", 1)],
-                                        "mission_achieved": [("v", 1)],
-                                        "mission_status": [("mission_achieved", 1), ("max_v", 0),
-                                                           ("strategy", 1), ("security_distance", 0)],
-                                        "adequacy": [("v", 1)]}.items() for p, lag in refs)),
+                           links=_CAUSE_LINKS),
+    "direct": Variant("direct", "cause", (0, 1),
+                      "as cause-links, but the parameters act through direct links only",
+                      links=(*_CAUSE_LINKS, ("v", "linearity", 0), ("mission_achieved", "size_growing", 0)),
+                      state_params=False),
 }
 """The structure variants that can be built and learned, by name."""
 
@@ -147,7 +165,8 @@ def parents(name: str = DEFAULT_VARIANT) -> dict[str, list[tuple[str, int]]]:
         pa[H_E] = [(e, 0) for e in E] + [(H_E, 1)]
         for e in E:
             pa[e] = [(e, 1), (H_S, 1)]
-    pa[H_S] = [(H_S, 1)] + [(H_E, lag) for lag in var.state_env_lags] + [(p, 0) for p in P]
+    pa[H_S] = ([(H_S, 1)] + [(H_E, lag) for lag in var.state_env_lags]
+               + ([(p, 0) for p in P] if var.state_params else []))
     for x in (*R, *M):
         pa[x] = [(H_S, 0), (x, 1)]
     for child, parent, lag in var.links:
