@@ -41,7 +41,7 @@ import numpy as np
 import pandas as pd
 
 from dbnlab.errors import DataError, ParameterError
-from dbnlab.model.data import MISSING, RUN_COLUMN, encode
+from dbnlab.model.data import MISSING, RUN_COLUMN, encode, previous_codes
 from dbnlab.model.dbn import DBN, Variable
 from dbnlab.parallel import parallel_map
 
@@ -103,17 +103,6 @@ def observed_frame(model: DBN, data: pd.DataFrame) -> pd.DataFrame:
         raise DataError(f"the data has no column(s) {missing} for observed variables of the model")
     cols = ([RUN_COLUMN] if RUN_COLUMN in data.columns else []) + list(model.observed)
     return data[cols]
-
-
-def previous_codes(codes: np.ndarray, starts: np.ndarray) -> np.ndarray:
-    """``codes`` shifted one step down within each run: row t holds row t-1, ``-1`` at run starts.
-
-    ``codes``: ``(T, ...)``; ``starts``: ``(R,)`` first row of each run.
-    """
-    prev = np.empty_like(codes)
-    prev[1:] = codes[:-1]
-    prev[starts] = MISSING
-    return prev
 
 
 def same_as_before_accuracy(data: pd.DataFrame, variables: Sequence[str]) -> pd.Series:

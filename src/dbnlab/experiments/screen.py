@@ -26,8 +26,8 @@ import numpy as np
 import pandas as pd
 
 from dbnlab.errors import DataError
-from dbnlab.experiments.crossval import make_folds, previous_codes, run_labels
-from dbnlab.model.data import MISSING, RUN_COLUMN, encode
+from dbnlab.experiments.crossval import make_folds, run_labels
+from dbnlab.model.data import MISSING, RUN_COLUMN, encode, previous_codes
 from dbnlab.model.dbn import DBN
 
 

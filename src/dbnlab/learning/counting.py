@@ -32,7 +32,7 @@ def fit_counts(model: DBN, data: Any, *, pseudo_count: float = 1.0, prior: str =
         )
     lay = exact.layout(model, data)
     counts = exact.expected_counts(lay, model)
-    weights = backoff_weights(model, data, pseudo_count) if prior == "backoff" else None
+    weights = backoff_weights(model, lay.enc, pseudo_count) if prior == "backoff" else None
     trans, init = maximise(model, counts, pseudo_count, weights)
     model.transition.update(trans)
     model.initial.update(init)

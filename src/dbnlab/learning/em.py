@@ -56,7 +56,8 @@ PRIORS: tuple[str, ...] = ("uniform", "backoff")
 
 
 def backoff_weights(model: DBN, data: Any, pseudo_count: float) -> dict[str, np.ndarray]:
-    """Pseudo-counts of the ``"backoff"`` prior, ``{variable: array broadcastable to its
+    """Pseudo-counts of the ``"backoff"`` prior from ``data`` (a frame, or its
+    :class:`~dbnlab.model.data.Encoded` form), ``{variable: array broadcastable to its
     transition CPD}``, fixed from the data before EM starts (so EM still maximises one
     log-posterior and never lowers it).
 
@@ -68,9 +69,9 @@ def backoff_weights(model: DBN, data: Any, pseudo_count: float) -> dict[str, np.
     does on average from the same previous value, instead of a uniform guess; rows with data
     are pulled towards it by the same total weight as the uniform prior.
     """
-    from dbnlab.model.data import encode
+    from dbnlab.model.data import Encoded, encode, previous_codes
 
-    enc = data if hasattr(data, "values") and hasattr(data, "starts") else encode(model, data)
+    enc = data if isinstance(data, Encoded) else encode(model, data)
     out: dict[str, np.ndarray] = {}
     hidden = set(model.hidden)
     for n in model.names:
@@ -78,9 +79,7 @@ def backoff_weights(model: DBN, data: Any, pseudo_count: float) -> dict[str, np.
             continue
         k = model.cardinality(n)
         col = enc.values[:, model.names.index(n)]
-        prev = np.empty_like(col)
-        prev[1:] = col[:-1]
-        prev[enc.starts] = -1
+        prev = previous_codes(col, enc.starts)
         refs = list(model.parents[n])
         shape = [1] * len(refs) + [k]
         if (n, 1) in refs:
@@ -222,7 +221,7 @@ def fit_em(
             f"(init={init!r}, n_init={n_init}); got {rng!r}"
         )
     lay = exact.layout(model, data, min_length=2)
-    weights = backoff_weights(model, data, pseudo_count) if prior == "backoff" else None
+    weights = backoff_weights(model, lay.enc, pseudo_count) if prior == "backoff" else None
     children = rng.spawn(n_init) if needs_rng else [None] * n_init
     best: tuple[float, DBN, list[float], int, bool, exact.Counts] | None = None
     for i, child in enumerate(children):

@@ -190,6 +190,17 @@ def _runs(data: pd.DataFrame) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     return starts, lengths, labels
 
 
+def previous_codes(codes: np.ndarray, starts: np.ndarray) -> np.ndarray:
+    """``codes`` shifted one step down within each run: row t holds row t-1, ``-1`` at run starts.
+
+    ``codes``: ``(T, ...)``; ``starts``: ``(R,)`` first row of each run.
+    """
+    prev = np.empty_like(codes)
+    prev[1:] = codes[:-1]
+    prev[starts] = MISSING
+    return prev
+
+
 def encode(
     model: DBN,
     data: pd.DataFrame | Encoded,
