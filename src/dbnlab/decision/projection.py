@@ -12,13 +12,16 @@ are over time steps and variables. The candidates share their random numbers (co
 numbers: particle i of every candidate uses the same uniforms), so differences between candidates
 come from the decision, not from sampling noise.
 
-Two exact savings, neither of which changes any candidate's utility or confidence distribution:
+Three exact savings, none of which changes any candidate's utility or confidence distribution:
 
 - *barren variables* are not sampled: only the ancestors, in the two-slice graph, of the reward
   variables and of the status variable are (a variable none of them depends on, at any lag, cannot
   change a utility or a death);
 - the controllable variables' contribution to every CPD row index is a per-candidate constant,
-  tabulated once.
+  tabulated once;
+- *shared variables*, those with no controllable ancestor at any lag, take the same values under
+  every candidate (common random numbers): they are projected once on the N particles, and their
+  contribution to the other variables' CPD row indices is tabulated per step and particle.
 
 :func:`project_reference` is the same algorithm written as plain loops over candidates, particles,
 steps and variables; with the same ``rng`` it returns the same numbers (tests, benchmark peer).
@@ -77,10 +80,13 @@ class _VarTables:
     offset: np.ndarray  # (C,) intp: row offset of the candidate's controls (both lags)
     offset_first: np.ndarray  # (C,) intp: row offset of the lag-0 controls only (first step)
     lookup: np.ndarray  # (n_rows * QUANT_BINS,) int8: inverse-CDF lookup (see _lookup_table)
+    shared: bool = False  # no ancestor is controllable: the same values under every candidate
+    free_shared: list[tuple[int, int, int]] = dataclasses.field(default_factory=list)  # shared parents
+    free_own: list[tuple[int, int, int]] = dataclasses.field(default_factory=list)  # the other free ones
     ok_q: np.ndarray = dataclasses.field(init=False, repr=False)  # ok repeated per lookup bin
 
     def __post_init__(self) -> None:
-        self.ok_q = np.repeat(self.ok, QUANT_BINS)
+        self.ok_q = np.repeat(self.ok.astype(np.int8), QUANT_BINS)
 
 
 class CompiledModel:
@@ -178,6 +184,26 @@ class CompiledModel:
                 _VarTables(local[model.index(name)], card, cdf, ok, free, c0, c1, offset, offset_first,
                            _lookup_table(cdf))
             )
+        # a sampled variable is shared when no ancestor (any lag) is controllable: with common
+        # random numbers its values are the same under every candidate
+        depends = set(self.local_controls)
+        changed = True
+        while changed:
+            changed = False
+            for tab in self.tables:
+                if tab.index not in depends and (tab.control_lag0 or tab.control_lag1
+                                                 or any(vi in depends for vi, _, _ in tab.free)):
+                    depends.add(tab.index)
+                    changed = True
+        for tab in self.tables:
+            tab.shared = tab.index not in depends
+            tab.free_shared = [f for f in tab.free if f[0] not in depends]
+            tab.free_own = [f for f in tab.free if f[0] in depends]
+        shared_rows = {t.index for t in self.tables if t.shared}
+        # shared variables the rewards or the status read, held per candidate and particle
+        self.materialized = sorted(
+            shared_rows & ({*self.local_compiled.indices} | {self.local_compiled.status_index})
+        )
         self.has_counts = counts is not None
 
     @property
@@ -261,6 +287,50 @@ def _lookup_table(cdf: np.ndarray, q: int = QUANT_BINS) -> np.ndarray:
     return table.reshape(-1)
 
 
+def _resolve(tab: _VarTables, x: np.ndarray, idx: np.ndarray, u: np.ndarray, pid: np.ndarray | None) -> None:
+    """Resolve in place the draws ``x`` ``(M,)`` whose lookup bin holds a CDF step (``x < 0``) by
+    comparing their uniform with the CDF of their row. ``idx`` ``(M,)``: ``row * QUANT_BINS +
+    bin``; ``u`` ``(N,)``: the uniforms of the N particles; ``pid`` ``(M,)``: the particle of
+    each draw (None: draw j is particle j)."""
+    bad = np.flatnonzero(x < 0)
+    if bad.size:
+        rb = idx[bad] // QUANT_BINS
+        ub = u.take(bad if pid is None else pid[bad])
+        xb = np.zeros(bad.size, dtype=np.intp)
+        for j in range(tab.card - 1):
+            xb += ub >= tab.cdf[j].take(rb)
+        x[bad] = xb
+
+
+def _shared_history(
+    cm: CompiledModel, base: np.ndarray, uni: np.ndarray, bins: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """The shared variables (no controllable ancestor) projected on the N particles alone.
+
+    ``base``: ``(n_rows, N)`` starting states (rows ``cm.rows``); ``uni``, ``bins``:
+    ``(horizon, n_sampled, N)``. Returns intp ``(horizon + 1, n_rows, N)``, row 0 the start and
+    row k + 1 the state after step k (only the shared variables' rows are projected), and intp
+    ``(horizon, N)``, the cumulated number of well-learned shared CPD rows up to each step."""
+    horizon, _, n = uni.shape
+    hist = np.empty((horizon + 1, *base.shape), dtype=np.intp)
+    hist[:] = base
+    ok = np.zeros((horizon, n), dtype=np.intp)
+    q = QUANT_BINS
+    for k in range(horizon):
+        cur, before = hist[k + 1], hist[k]
+        for i, tab in enumerate(cm.tables):
+            if not tab.shared:
+                continue
+            idx = bins[k, i].copy()
+            for vi, lag, stride in tab.free:
+                idx += (cur[vi] if lag == 0 else before[vi]) * (stride * q)
+            x = tab.lookup.take(idx).astype(np.intp)
+            _resolve(tab, x, idx, uni[k, i], None)
+            cur[tab.index] = x
+            ok[k] += tab.ok_q.take(idx)
+    return hist, np.cumsum(ok, axis=0)
+
+
 def project(
     cm: CompiledModel, particles: np.ndarray, *, horizon: int, rng: np.random.Generator
 ) -> Projection:
@@ -269,7 +339,10 @@ def project(
 
     Sampling is exact inverse-CDF sampling (the same draws as :func:`project_reference`),
     accelerated by a lookup table of :data:`QUANT_BINS` bins per CPD row; the few draws that fall
-    in a bin holding a CDF step are resolved by comparing with the CDF.
+    in a bin holding a CDF step are resolved by comparing with the CDF. The shared variables
+    (no controllable ancestor) take the same values under every candidate (common random
+    numbers): they are projected once on the N particles, and their part of the other variables'
+    CPD row indices is tabulated per step and particle.
     """
     if horizon < 1:
         raise ParameterError(f"horizon must be >= 1 step, got {horizon}")
@@ -280,17 +353,30 @@ def project(
     q = QUANT_BINS
     uni = _uniforms(rng, horizon, len(cm.tables), n)
     bins = np.floor(uni * q).astype(np.intp)
+    base = np.ascontiguousarray(p.T[cm.rows])
+    hist, ok_shared = _shared_history(cm, base, uni, bins)
+    own = [(i, t) for i, t in enumerate(cm.tables) if not t.shared]
+    # (horizon, N) per own variable: bin + shared parents' part of row * q (+ at the first step,
+    # the lag-1 parents' part, read from the starting states)
+    pre = []
+    for i, tab in own:
+        b = bins[:, i].copy()
+        for vi, lag, stride in tab.free_shared:
+            b += (hist[1:, vi] if lag == 0 else hist[:-1, vi]) * (stride * q)
+        for vi, lag, stride in (*tab.free_own, *((vi, 1, s) for vi, s in tab.control_lag1)):
+            if lag == 1:
+                b[0] += base[vi] * (stride * q)
+        pre.append(b)
     cand = np.repeat(np.arange(c, dtype=np.intp), n)
     pid = np.tile(np.arange(n, dtype=np.intp), c)
     control_rows = cm.local_controls
-    prev = np.ascontiguousarray(p.T[cm.rows][:, pid])
+    prev = np.ascontiguousarray(base[:, pid])
     new = prev.copy()
     new[control_rows] = cm.candidates.T.astype(np.intp)[:, cand]
     spare = new.copy()
     size = c * n
     util = np.zeros((comp.n_levels, size))
     ok_sum = np.zeros(size, dtype=np.intp)
-    steps = np.zeros(size, dtype=np.intp)
     alive = np.ones(size, dtype=bool)
     n_alive = size
     acc = _Accumulator(c, comp.n_levels)
@@ -298,61 +384,51 @@ def project(
     status = comp.status_index
     tmp = np.empty(size, dtype=np.intp)
     r = np.empty(size, dtype=np.intp)
-    offsets = [t.offset.take(cand) * q for t in cm.tables]
+    offsets = [t.offset_first.take(cand) * q for _, t in own]
     for k in range(horizon):
-        first = k == 0
-        for i, tab in enumerate(cm.tables):
-            if first:
-                np.multiply(tab.offset_first.take(cand), q, out=r)
-                for vi, stride in tab.control_lag1:
-                    np.multiply(prev[vi], stride * q, out=tmp)
+        for vi in cm.materialized:
+            hist[k + 1, vi].take(pid, out=new[vi], mode="clip")
+        for (i, tab), pre_i, off in zip(own, pre, offsets):
+            pre_i[k].take(pid, out=r, mode="clip")
+            r += off
+            for vi, lag, stride in tab.free_own:
+                if lag == 0 or k > 0:
+                    np.multiply(new[vi] if lag == 0 else prev[vi], stride * q, out=tmp)
                     r += tmp
-            else:
-                r[...] = offsets[i]
-            for vi, lag, stride in tab.free:
-                np.multiply(new[vi] if lag == 0 else prev[vi], stride * q, out=tmp)
-                r += tmp
-            # r = row * q; add the bin of each particle's uniform
-            np.add(r, bins[k, i].take(pid, mode="clip"), out=tmp)
-            x = tab.lookup.take(tmp, mode="clip")
+            # r = row * q + the bin of each particle's uniform
+            x = tab.lookup.take(r, mode="clip")
             row = new[tab.index]
             row[...] = x
-            bad = np.flatnonzero(x < 0)
-            if bad.size:
-                rb = r[bad] // q
-                ub = uni[k, i].take(pid[bad])
-                xb = np.zeros(bad.size, dtype=np.intp)
-                for j in range(tab.card - 1):
-                    xb += ub >= tab.cdf[j].take(rb)
-                row[bad] = xb
-            ok_sum += tab.ok_q.take(tmp, mode="clip")  # tmp = row * q + bin: the row's flag
+            _resolve(tab, row, r, uni[k, i], pid)
+            ok_sum += tab.ok_q.take(r, mode="clip")
         util += weight * comp.step_reward(new, prev)
         weight *= comp.discount
-        steps += 1
         if k == horizon - 1:
-            acc.add(cand[alive], util[:, alive], ok_sum[alive], steps[alive], new[status][alive],
-                    comp.failure, comp.terminal)
+            acc.add(cand[alive], util[:, alive], ok_sum[alive] + ok_shared[k].take(pid[alive]),
+                    np.full(n_alive, k + 1), new[status][alive], comp.failure, comp.terminal)
             break
+        if k == 0:
+            offsets = [t.offset.take(cand) * q for _, t in own]
         dying = comp.terminal.take(new[status]) & alive
         n_dying = int(np.count_nonzero(dying))
         if n_dying:
-            acc.add(cand[dying], util[:, dying], ok_sum[dying], steps[dying], new[status][dying],
-                    comp.failure, comp.terminal)
+            acc.add(cand[dying], util[:, dying], ok_sum[dying] + ok_shared[k].take(pid[dying]),
+                    np.full(n_dying, k + 1), new[status][dying], comp.failure, comp.terminal)
             alive &= ~dying
             n_alive -= n_dying
             if n_alive == 0:
                 break
             if n_alive < 0.8 * alive.size:
                 keep = np.flatnonzero(alive)
-                cand, pid, util, ok_sum, steps = cand[keep], pid[keep], util[:, keep], ok_sum[keep], steps[keep]
+                cand, pid, util, ok_sum = cand[keep], pid[keep], util[:, keep], ok_sum[keep]
                 new = new[:, keep]
                 spare = new.copy()
                 prev = new.copy()
                 alive = np.ones(keep.size, dtype=bool)
                 tmp = np.empty(keep.size, dtype=np.intp)
                 r = np.empty(keep.size, dtype=np.intp)
-                offsets = [t.offset.take(cand) * q for t in cm.tables]
-        # steps and ok_sum of dead particles keep growing but were flushed already
+                offsets = [t.offset.take(cand) * q for _, t in own]
+        # ok_sum of dead particles keeps growing but was flushed already
         prev, new, spare = new, spare, prev
         # controls are held: the new buffer must carry them (it may hold older rows)
         if k == 0:
