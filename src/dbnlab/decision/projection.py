@@ -79,14 +79,22 @@ class _VarTables:
     control_lag1: list[tuple[int, int]]  # controllable parents at lag 1: (variable index, stride)
     offset: np.ndarray  # (C,) intp: row offset of the candidate's controls (both lags)
     offset_first: np.ndarray  # (C,) intp: row offset of the lag-0 controls only (first step)
-    lookup: np.ndarray  # (n_rows * QUANT_BINS,) int8: inverse-CDF lookup (see _lookup_table)
+    lookup: np.ndarray  # (n_rows * q,) int8: inverse-CDF lookup (see _lookup_table)
+    q: int = 64  # lookup bins per row (a power of two)
     shared: bool = False  # no ancestor is controllable: the same values under every candidate
     free_shared: list[tuple[int, int, int]] = dataclasses.field(default_factory=list)  # shared parents
     free_own: list[tuple[int, int, int]] = dataclasses.field(default_factory=list)  # the other free ones
-    ok_q: np.ndarray = dataclasses.field(init=False, repr=False)  # ok repeated per lookup bin
+    ok_q: np.ndarray = dataclasses.field(init=False, repr=False)  # (n_rows * q,) int8: ok per bin
+    shift: int = dataclasses.field(init=False, repr=False)  # log2(q)
+    cdf_next: np.ndarray = dataclasses.field(init=False, repr=False)  # (card * n_rows,): cdf, then inf
+    max_inside: int = dataclasses.field(init=False, repr=False)  # most CDF steps inside one bin
 
     def __post_init__(self) -> None:
-        self.ok_q = np.repeat(self.ok.astype(np.int8), QUANT_BINS)
+        self.ok_q = np.repeat(self.ok.astype(np.int8), self.q)
+        self.shift = self.q.bit_length() - 1
+        n_rows = self.ok.size
+        self.cdf_next = np.concatenate([self.cdf.reshape(-1), np.full(n_rows, np.inf)])
+        self.max_inside = _max_steps_in_bin(self.cdf, self.q)
 
 
 class CompiledModel:
@@ -155,20 +163,26 @@ class CompiledModel:
         )
         self.tables: list[_VarTables] = []
         for name in self.sampled_names:
-            cpd = model.transition[name]
+            parents = model.parents[name]
+            # rows laid out with the controllable parents outermost: the particles of one
+            # candidate read one block of the tables
+            perm = sorted(range(len(parents)), key=lambda a, ps=parents: model.index(ps[a][0]) not in control_pos)
+            axes = (*perm, len(parents))
+            cpd = np.transpose(model.transition[name], axes)
             card = cpd.shape[-1]
             n_rows = int(np.prod(cpd.shape[:-1], dtype=np.int64))
             cdf = np.cumsum(cpd.reshape(n_rows, card), axis=1)[:, : card - 1].T.copy()
             if counts is not None and name in counts:
-                row_counts = np.asarray(counts[name], dtype=float).reshape(n_rows, card).sum(axis=1)
+                row_counts = np.transpose(np.asarray(counts[name], dtype=float), axes).reshape(n_rows, card).sum(axis=1)
                 ok = (row_counts >= self.min_count).astype(np.intp)
             else:
                 ok = np.zeros(n_rows, dtype=np.intp)
-            strides = _strides(cpd.shape[:-1])
+            strides = dict(zip(perm, _strides(cpd.shape[:-1])))
             free, c0, c1 = [], [], []
             offset = np.zeros(len(candidates), dtype=np.intp)
             offset_first = np.zeros(len(candidates), dtype=np.intp)
-            for (parent, lag), stride in zip(model.parents[name], strides):
+            for a, (parent, lag) in enumerate(parents):
+                stride = strides[a]
                 pi = model.index(parent)
                 if pi in control_pos:
                     contribution = candidates[:, control_pos[pi]].astype(np.intp) * int(stride)
@@ -180,9 +194,10 @@ class CompiledModel:
                         c1.append((local[pi], int(stride)))
                 else:
                     free.append((local[pi], int(lag), int(stride)))
+            q = _bins_per_row(n_rows)
             self.tables.append(
                 _VarTables(local[model.index(name)], card, cdf, ok, free, c0, c1, offset, offset_first,
-                           _lookup_table(cdf))
+                           _lookup_table(cdf, q), q)
             )
         # a sampled variable is shared when no ancestor (any lag) is controllable: with common
         # random numbers its values are the same under every candidate
@@ -266,12 +281,26 @@ def _uniforms(rng: np.random.Generator, horizon: int, n_sampled: int, n: int) ->
 
 
 QUANT_BINS = 64
-"""Bins of the inverse-CDF lookup table (a power of two, so ``floor(u * Q)`` is exact)."""
+"""Fewest bins per CPD row of the inverse-CDF lookup tables (a power of two, so ``floor(u * q)``
+is exact); tables with few rows get more (see :func:`_bins_per_row`)."""
+
+LOOKUP_ENTRIES = 1 << 18
+"""Size up to which a lookup table gets more bins per row (fewer draws left to resolve)."""
+
+
+def _bins_per_row(n_rows: int) -> int:
+    """Bins per row of a CPD with ``n_rows`` rows: the largest power of two from
+    :data:`QUANT_BINS` to 4096 keeping the table within :data:`LOOKUP_ENTRIES`."""
+    q = QUANT_BINS
+    while q < 4096 and n_rows * q * 2 <= LOOKUP_ENTRIES:
+        q *= 2
+    return q
 
 
 def _lookup_table(cdf: np.ndarray, q: int = QUANT_BINS) -> np.ndarray:
     """int8 ``(n_rows * q,)``: for bin b of row r, the state drawn by every u in
-    ``[b/q, (b+1)/q)`` by inverse-CDF sampling, or -1 when a CDF step falls inside the bin.
+    ``[b/q, (b+1)/q)`` by inverse-CDF sampling, or ``-1 - s`` when a CDF step falls inside the bin
+    (``s``: the state drawn at the bin's left edge).
 
     ``cdf``: ``(K - 1, n_rows)`` cumulative probabilities (the last, 1, left out).
     """
@@ -283,52 +312,104 @@ def _lookup_table(cdf: np.ndarray, q: int = QUANT_BINS) -> np.ndarray:
     # state at the bin's left edge: number of CDF steps <= lo
     state = (cdf.T[:, :, None] <= lo[None, None, :]).sum(axis=1)  # (n_rows, q)
     inside = ((cdf.T[:, :, None] > lo[None, None, :]) & (cdf.T[:, :, None] < hi[None, None, :])).any(axis=1)
-    table = np.where(inside, -1, state).astype(np.int8)
+    table = np.where(inside, -1 - state, state).astype(np.int8)
     return table.reshape(-1)
 
 
-def _resolve(tab: _VarTables, x: np.ndarray, idx: np.ndarray, u: np.ndarray, pid: np.ndarray | None) -> None:
-    """Resolve in place the draws ``x`` ``(M,)`` whose lookup bin holds a CDF step (``x < 0``) by
-    comparing their uniform with the CDF of their row. ``idx`` ``(M,)``: ``row * QUANT_BINS +
-    bin``; ``u`` ``(N,)``: the uniforms of the N particles; ``pid`` ``(M,)``: the particle of
-    each draw (None: draw j is particle j)."""
-    bad = np.flatnonzero(x < 0)
+def _max_steps_in_bin(cdf: np.ndarray, q: int) -> int:
+    """Most CDF steps strictly inside one lookup bin, over all rows; ``cdf``: ``(K - 1, n_rows)``."""
+    if cdf.shape[0] == 0:
+        return 0
+    lo = np.arange(q) / q
+    hi = (np.arange(q) + 1) / q
+    inside = (cdf.T[:, :, None] > lo[None, None, :]) & (cdf.T[:, :, None] < hi[None, None, :])
+    return int(inside.sum(axis=1).max())
+
+
+def _resolve(tab: _VarTables, code: np.ndarray, idx: np.ndarray, u: np.ndarray, pid: np.ndarray | None,
+             out: np.ndarray) -> None:
+    """Write to ``out`` the draws whose lookup ``code`` (``(M,)``) is negative (a CDF step inside
+    the bin), by stepping from the bin's left-edge state while the uniform reaches the next CDF
+    step. ``idx`` ``(M,)``: ``row * q + bin``; ``u`` ``(N,)``: the uniforms of the N particles;
+    ``pid`` ``(M,)``: the particle of each draw (None: draw j is particle j)."""
+    bad = np.flatnonzero(code < 0)
     if bad.size:
-        rb = idx[bad] // QUANT_BINS
-        ub = u.take(bad if pid is None else pid[bad])
-        xb = np.zeros(bad.size, dtype=np.intp)
-        for j in range(tab.card - 1):
-            xb += ub >= tab.cdf[j].take(rb)
-        x[bad] = xb
+        n_rows = tab.ok.size
+        rb = idx.take(bad) >> tab.shift
+        ub = u.take(bad if pid is None else pid.take(bad))
+        x = -1 - code.take(bad).astype(np.intp)
+        for _ in range(tab.max_inside):
+            x += ub >= tab.cdf_next.take(x * n_rows + rb)
+        out[bad] = x
 
 
 def _shared_history(
-    cm: CompiledModel, base: np.ndarray, uni: np.ndarray, bins: np.ndarray
+    cm: CompiledModel, base: np.ndarray, uni: np.ndarray, bins: list[np.ndarray]
 ) -> tuple[np.ndarray, np.ndarray]:
     """The shared variables (no controllable ancestor) projected on the N particles alone.
 
-    ``base``: ``(n_rows, N)`` starting states (rows ``cm.rows``); ``uni``, ``bins``:
-    ``(horizon, n_sampled, N)``. Returns intp ``(horizon + 1, n_rows, N)``, row 0 the start and
-    row k + 1 the state after step k (only the shared variables' rows are projected), and intp
-    ``(horizon, N)``, the cumulated number of well-learned shared CPD rows up to each step."""
+    ``base``: ``(n_rows, N)`` starting states (rows ``cm.rows``); ``uni``: ``(horizon, n_sampled,
+    N)``; ``bins``: per sampled variable, ``(horizon, N)`` lookup bins of its uniforms. Returns
+    intp ``(horizon + 1, n_rows, N)``, row 0 the start and row k + 1 the state after step k (only
+    the shared variables' rows are projected), and intp ``(horizon, N)``, the cumulated number of
+    well-learned shared CPD rows up to each step."""
     horizon, _, n = uni.shape
     hist = np.empty((horizon + 1, *base.shape), dtype=np.intp)
     hist[:] = base
     ok = np.zeros((horizon, n), dtype=np.intp)
-    q = QUANT_BINS
     for k in range(horizon):
         cur, before = hist[k + 1], hist[k]
         for i, tab in enumerate(cm.tables):
             if not tab.shared:
                 continue
-            idx = bins[k, i].copy()
+            idx = bins[i][k].copy()
             for vi, lag, stride in tab.free:
-                idx += (cur[vi] if lag == 0 else before[vi]) * (stride * q)
-            x = tab.lookup.take(idx).astype(np.intp)
-            _resolve(tab, x, idx, uni[k, i], None)
-            cur[tab.index] = x
+                idx += (cur[vi] if lag == 0 else before[vi]) * (stride * tab.q)
+            code = tab.lookup.take(idx)
+            x = cur[tab.index]
+            x[...] = code
+            _resolve(tab, code, idx, uni[k, i], None, x)
             ok[k] += tab.ok_q.take(idx)
     return hist, np.cumsum(ok, axis=0)
+
+
+def _reward_plan(comp: CompiledObjective) -> list[list[tuple[int, np.ndarray, np.ndarray | None]]]:
+    """Per priority level, its reward variables: (row, value table or zeros, enter table or
+    None when the variable has no enter reward)."""
+    plan: list[list[tuple[int, np.ndarray, np.ndarray | None]]] = [[] for _ in range(comp.n_levels)]
+    for i, lv, vt, et in zip(comp.indices, comp.levels, comp.value_tables, comp.enter_tables):
+        if vt.any() or et.any():
+            plan[lv].append((i, vt, et if et.any() else None))
+    return plan
+
+
+def _add_rewards(util: np.ndarray, plan, weight: float, new: np.ndarray, prev: np.ndarray,
+                 tmp: np.ndarray) -> None:
+    """``util += weight * step reward`` of the transitions ``prev -> new`` (``(n_rows, M)``),
+    per level (``util``: ``(n_levels, M)``), in the arithmetic of
+    :meth:`CompiledObjective.step_reward`."""
+    for lv, terms in enumerate(plan):
+        if not terms:
+            continue
+        if len(terms) == 1:
+            vi, vt, et = terms[0]
+            if et is None:
+                util[lv] += (weight * vt).take(new[vi])
+            else:
+                card = vt.size
+                moved = np.arange(card)[:, None] != np.arange(card)[None, :]
+                table = weight * np.where(moved, vt[:, None] + et[:, None], vt[:, None])  # (new, old)
+                np.multiply(new[vi], card, out=tmp)
+                tmp += prev[vi]
+                util[lv] += table.reshape(-1).take(tmp)
+            continue
+        r = np.zeros(new.shape[1])
+        for vi, vt, et in terms:
+            if vt.any():
+                r += vt[new[vi]]
+            if et is not None:
+                r += et[new[vi]] * (new[vi] != prev[vi])
+        util[lv] += weight * r
 
 
 def project(
@@ -338,11 +419,11 @@ def project(
     ``horizon`` steps (vectorised over candidates x particles).
 
     Sampling is exact inverse-CDF sampling (the same draws as :func:`project_reference`),
-    accelerated by a lookup table of :data:`QUANT_BINS` bins per CPD row; the few draws that fall
-    in a bin holding a CDF step are resolved by comparing with the CDF. The shared variables
-    (no controllable ancestor) take the same values under every candidate (common random
-    numbers): they are projected once on the N particles, and their part of the other variables'
-    CPD row indices is tabulated per step and particle.
+    accelerated by a lookup table of bins per CPD row; the few draws that fall in a bin holding a
+    CDF step are resolved by comparing with the CDF. The shared variables (no controllable
+    ancestor) take the same values under every candidate (common random numbers): they are
+    projected once on the N particles, and their part of the other variables' CPD row indices is
+    tabulated per step and particle.
     """
     if horizon < 1:
         raise ParameterError(f"horizon must be >= 1 step, got {horizon}")
@@ -350,9 +431,8 @@ def project(
     n, _ = p.shape
     c = cm.n_candidates
     comp = cm.local_compiled
-    q = QUANT_BINS
     uni = _uniforms(rng, horizon, len(cm.tables), n)
-    bins = np.floor(uni * q).astype(np.intp)
+    bins = [np.floor(uni[:, i] * t.q).astype(np.intp) for i, t in enumerate(cm.tables)]
     base = np.ascontiguousarray(p.T[cm.rows])
     hist, ok_shared = _shared_history(cm, base, uni, bins)
     own = [(i, t) for i, t in enumerate(cm.tables) if not t.shared]
@@ -360,13 +440,14 @@ def project(
     # the lag-1 parents' part, read from the starting states)
     pre = []
     for i, tab in own:
-        b = bins[:, i].copy()
+        b = bins[i]
         for vi, lag, stride in tab.free_shared:
-            b += (hist[1:, vi] if lag == 0 else hist[:-1, vi]) * (stride * q)
+            b += (hist[1:, vi] if lag == 0 else hist[:-1, vi]) * (stride * tab.q)
         for vi, lag, stride in (*tab.free_own, *((vi, 1, s) for vi, s in tab.control_lag1)):
             if lag == 1:
-                b[0] += base[vi] * (stride * q)
+                b[0] += base[vi] * (stride * tab.q)
         pre.append(b)
+    plan = _reward_plan(comp)
     cand = np.repeat(np.arange(c, dtype=np.intp), n)
     pid = np.tile(np.arange(n, dtype=np.intp), c)
     control_rows = cm.local_controls
@@ -384,7 +465,7 @@ def project(
     status = comp.status_index
     tmp = np.empty(size, dtype=np.intp)
     r = np.empty(size, dtype=np.intp)
-    offsets = [t.offset_first.take(cand) * q for _, t in own]
+    offsets = [t.offset_first.take(cand) * t.q for _, t in own]
     for k in range(horizon):
         for vi in cm.materialized:
             hist[k + 1, vi].take(pid, out=new[vi], mode="clip")
@@ -393,22 +474,22 @@ def project(
             r += off
             for vi, lag, stride in tab.free_own:
                 if lag == 0 or k > 0:
-                    np.multiply(new[vi] if lag == 0 else prev[vi], stride * q, out=tmp)
+                    np.multiply(new[vi] if lag == 0 else prev[vi], stride * tab.q, out=tmp)
                     r += tmp
             # r = row * q + the bin of each particle's uniform
-            x = tab.lookup.take(r, mode="clip")
+            code = tab.lookup.take(r, mode="clip")
             row = new[tab.index]
-            row[...] = x
-            _resolve(tab, row, r, uni[k, i], pid)
+            row[...] = code
+            _resolve(tab, code, r, uni[k, i], pid, row)
             ok_sum += tab.ok_q.take(r, mode="clip")
-        util += weight * comp.step_reward(new, prev)
+        _add_rewards(util, plan, weight, new, prev, tmp)
         weight *= comp.discount
         if k == horizon - 1:
             acc.add(cand[alive], util[:, alive], ok_sum[alive] + ok_shared[k].take(pid[alive]),
                     np.full(n_alive, k + 1), new[status][alive], comp.failure, comp.terminal)
             break
         if k == 0:
-            offsets = [t.offset.take(cand) * q for _, t in own]
+            offsets = [t.offset.take(cand) * t.q for _, t in own]
         dying = comp.terminal.take(new[status]) & alive
         n_dying = int(np.count_nonzero(dying))
         if n_dying:
@@ -427,7 +508,7 @@ def project(
                 alive = np.ones(keep.size, dtype=bool)
                 tmp = np.empty(keep.size, dtype=np.intp)
                 r = np.empty(keep.size, dtype=np.intp)
-                offsets = [t.offset.take(cand) * q for _, t in own]
+                offsets = [t.offset.take(cand) * t.q for _, t in own]
         # ok_sum of dead particles keeps growing but was flushed already
         prev, new, spare = new, spare, prev
         # controls are held: the new buffer must carry them (it may hold older rows)
