@@ -412,11 +412,16 @@ def _add_rewards(util: np.ndarray, plan, weight: float, new: np.ndarray, prev: n
         util[lv] += weight * r
 
 
+BLOCK_SIZE = 8192
+"""Candidates x particles projected together: a block's working arrays stay in the CPU cache."""
+
+
 def project(
     cm: CompiledModel, particles: np.ndarray, *, horizon: int, rng: np.random.Generator
 ) -> Projection:
     """Project ``particles`` (N, n_vars) under every candidate of ``cm`` for at most
-    ``horizon`` steps (vectorised over candidates x particles).
+    ``horizon`` steps (vectorised over candidates x particles, in blocks of whole candidates of
+    about :data:`BLOCK_SIZE` particles).
 
     Sampling is exact inverse-CDF sampling (the same draws as :func:`project_reference`),
     accelerated by a lookup table of bins per CPD row; the few draws that fall in a bin holding a
@@ -447,20 +452,34 @@ def project(
             if lag == 1:
                 b[0] += base[vi] * (stride * tab.q)
         pre.append(b)
+    acc = _Accumulator(c, comp.n_levels)
+    step = max(1, BLOCK_SIZE // n)
+    for start in range(0, c, step):
+        _project_block(cm, np.arange(start, min(start + step, c), dtype=np.intp), base, uni, hist,
+                       ok_shared, own, pre, acc)
+    return acc.result(n, horizon, len(cm.tables))
+
+
+def _project_block(cm: CompiledModel, block: np.ndarray, base: np.ndarray, uni: np.ndarray, hist: np.ndarray,
+                   ok_shared: np.ndarray, own: list[tuple[int, _VarTables]], pre: list[np.ndarray],
+                   acc: _Accumulator) -> None:
+    """Project the N particles under the candidates ``block`` and add their results to ``acc``
+    (see :func:`project` for the other arguments)."""
+    horizon, _, n = uni.shape
+    comp = cm.local_compiled
     plan = _reward_plan(comp)
-    cand = np.repeat(np.arange(c, dtype=np.intp), n)
-    pid = np.tile(np.arange(n, dtype=np.intp), c)
+    cand = np.repeat(block, n)
+    pid = np.tile(np.arange(n, dtype=np.intp), block.size)
     control_rows = cm.local_controls
     prev = np.ascontiguousarray(base[:, pid])
     new = prev.copy()
     new[control_rows] = cm.candidates.T.astype(np.intp)[:, cand]
     spare = new.copy()
-    size = c * n
+    size = cand.size
     util = np.zeros((comp.n_levels, size))
     ok_sum = np.zeros(size, dtype=np.intp)
     alive = np.ones(size, dtype=bool)
     n_alive = size
-    acc = _Accumulator(c, comp.n_levels)
     weight = 1.0
     status = comp.status_index
     tmp = np.empty(size, dtype=np.intp)
@@ -514,7 +533,6 @@ def project(
         # controls are held: the new buffer must carry them (it may hold older rows)
         if k == 0:
             spare[control_rows] = prev[control_rows]
-    return acc.result(n, horizon, len(cm.tables))
 
 
 class _Accumulator:
