@@ -86,15 +86,12 @@ class _VarTables:
     free_own: list[tuple[int, int, int]] = dataclasses.field(default_factory=list)  # the other free ones
     ok_q: np.ndarray = dataclasses.field(init=False, repr=False)  # (n_rows * q,) int8: ok per bin
     shift: int = dataclasses.field(init=False, repr=False)  # log2(q)
-    cdf_next: np.ndarray = dataclasses.field(init=False, repr=False)  # (card * n_rows,): cdf, then inf
-    max_inside: int = dataclasses.field(init=False, repr=False)  # most CDF steps inside one bin
+    cdf_rows: np.ndarray = dataclasses.field(init=False, repr=False)  # (n_rows, card - 1): cdf.T
 
     def __post_init__(self) -> None:
         self.ok_q = np.repeat(self.ok.astype(np.int8), self.q)
         self.shift = self.q.bit_length() - 1
-        n_rows = self.ok.size
-        self.cdf_next = np.concatenate([self.cdf.reshape(-1), np.full(n_rows, np.inf)])
-        self.max_inside = _max_steps_in_bin(self.cdf, self.q)
+        self.cdf_rows = np.ascontiguousarray(self.cdf.T)
 
 
 class CompiledModel:
@@ -299,8 +296,7 @@ def _bins_per_row(n_rows: int) -> int:
 
 def _lookup_table(cdf: np.ndarray, q: int = QUANT_BINS) -> np.ndarray:
     """int8 ``(n_rows * q,)``: for bin b of row r, the state drawn by every u in
-    ``[b/q, (b+1)/q)`` by inverse-CDF sampling, or ``-1 - s`` when a CDF step falls inside the bin
-    (``s``: the state drawn at the bin's left edge).
+    ``[b/q, (b+1)/q)`` by inverse-CDF sampling, or -1 when a CDF step falls inside the bin.
 
     ``cdf``: ``(K - 1, n_rows)`` cumulative probabilities (the last, 1, left out).
     """
@@ -312,35 +308,21 @@ def _lookup_table(cdf: np.ndarray, q: int = QUANT_BINS) -> np.ndarray:
     # state at the bin's left edge: number of CDF steps <= lo
     state = (cdf.T[:, :, None] <= lo[None, None, :]).sum(axis=1)  # (n_rows, q)
     inside = ((cdf.T[:, :, None] > lo[None, None, :]) & (cdf.T[:, :, None] < hi[None, None, :])).any(axis=1)
-    table = np.where(inside, -1 - state, state).astype(np.int8)
+    table = np.where(inside, -1, state).astype(np.int8)
     return table.reshape(-1)
-
-
-def _max_steps_in_bin(cdf: np.ndarray, q: int) -> int:
-    """Most CDF steps strictly inside one lookup bin, over all rows; ``cdf``: ``(K - 1, n_rows)``."""
-    if cdf.shape[0] == 0:
-        return 0
-    lo = np.arange(q) / q
-    hi = (np.arange(q) + 1) / q
-    inside = (cdf.T[:, :, None] > lo[None, None, :]) & (cdf.T[:, :, None] < hi[None, None, :])
-    return int(inside.sum(axis=1).max())
 
 
 def _resolve(tab: _VarTables, code: np.ndarray, idx: np.ndarray, u: np.ndarray, pid: np.ndarray | None,
              out: np.ndarray) -> None:
     """Write to ``out`` the draws whose lookup ``code`` (``(M,)``) is negative (a CDF step inside
-    the bin), by stepping from the bin's left-edge state while the uniform reaches the next CDF
-    step. ``idx`` ``(M,)``: ``row * q + bin``; ``u`` ``(N,)``: the uniforms of the N particles;
-    ``pid`` ``(M,)``: the particle of each draw (None: draw j is particle j)."""
+    the bin): the number of CDF steps of their row at or below their uniform. ``idx`` ``(M,)``:
+    ``row * q + bin``; ``u`` ``(N,)``: the uniforms of the N particles; ``pid`` ``(M,)``: the
+    particle of each draw (None: draw j is particle j)."""
     bad = np.flatnonzero(code < 0)
     if bad.size:
-        n_rows = tab.ok.size
-        rb = idx.take(bad) >> tab.shift
+        rows = tab.cdf_rows[idx.take(bad) >> tab.shift]
         ub = u.take(bad if pid is None else pid.take(bad))
-        x = -1 - code.take(bad).astype(np.intp)
-        for _ in range(tab.max_inside):
-            x += ub >= tab.cdf_next.take(x * n_rows + rb)
-        out[bad] = x
+        out[bad] = (rows <= ub[:, None]).sum(axis=1)
 
 
 def _shared_history(
@@ -373,43 +355,63 @@ def _shared_history(
     return hist, np.cumsum(ok, axis=0)
 
 
-def _reward_plan(comp: CompiledObjective) -> list[list[tuple[int, np.ndarray, np.ndarray | None]]]:
-    """Per priority level, its reward variables: (row, value table or zeros, enter table or
-    None when the variable has no enter reward)."""
-    plan: list[list[tuple[int, np.ndarray, np.ndarray | None]]] = [[] for _ in range(comp.n_levels)]
+@dataclasses.dataclass
+class _LevelReward:
+    """The reward of one priority level. With one reward variable (``row``), ``weighted[k]`` is
+    the discounted reward of step k, indexed by ``new`` state (value rewards only, ``card`` 0) or
+    by ``new * card + old``; with several, ``terms`` lists (row, value table, enter table or
+    None) and the reward is summed per step."""
+
+    row: int
+    card: int
+    weighted: np.ndarray | None  # (horizon, card) or (horizon, card * card)
+    terms: list[tuple[int, np.ndarray, np.ndarray | None]]
+
+
+def _reward_plan(comp: CompiledObjective, weights: np.ndarray) -> list[_LevelReward]:
+    """Per priority level with a reward, its :class:`_LevelReward`; ``weights``: ``(horizon,)``
+    discount of each step."""
+    terms: list[list[tuple[int, np.ndarray, np.ndarray | None]]] = [[] for _ in range(comp.n_levels)]
     for i, lv, vt, et in zip(comp.indices, comp.levels, comp.value_tables, comp.enter_tables):
         if vt.any() or et.any():
-            plan[lv].append((i, vt, et if et.any() else None))
+            terms[lv].append((i, vt, et if et.any() else None))
+    plan = []
+    for level_terms in terms:
+        if len(level_terms) != 1:
+            plan.append(_LevelReward(-1, 0, None, level_terms))
+            continue
+        vi, vt, et = level_terms[0]
+        if et is None:
+            plan.append(_LevelReward(vi, 0, weights[:, None] * vt[None, :], level_terms))
+        else:
+            card = vt.size
+            moved = np.arange(card)[:, None] != np.arange(card)[None, :]
+            table = np.where(moved, vt[:, None] + et[:, None], vt[:, None])  # (new, old)
+            plan.append(_LevelReward(vi, card, weights[:, None] * table.reshape(1, -1), level_terms))
     return plan
 
 
-def _add_rewards(util: np.ndarray, plan, weight: float, new: np.ndarray, prev: np.ndarray,
-                 tmp: np.ndarray) -> None:
-    """``util += weight * step reward`` of the transitions ``prev -> new`` (``(n_rows, M)``),
-    per level (``util``: ``(n_levels, M)``), in the arithmetic of
+def _add_rewards(util: np.ndarray, plan: list[_LevelReward], k: int, weight: float, new: np.ndarray,
+                 prev: np.ndarray, tmp: np.ndarray) -> None:
+    """``util += weight * step reward`` of the transitions ``prev -> new`` (``(n_rows, M)``) at
+    step ``k``, per level (``util``: ``(n_levels, M)``), in the arithmetic of
     :meth:`CompiledObjective.step_reward`."""
-    for lv, terms in enumerate(plan):
-        if not terms:
-            continue
-        if len(terms) == 1:
-            vi, vt, et = terms[0]
-            if et is None:
-                util[lv] += (weight * vt).take(new[vi])
+    for lv, level in enumerate(plan):
+        if level.weighted is not None:
+            if level.card == 0:
+                util[lv] += level.weighted[k].take(new[level.row])
             else:
-                card = vt.size
-                moved = np.arange(card)[:, None] != np.arange(card)[None, :]
-                table = weight * np.where(moved, vt[:, None] + et[:, None], vt[:, None])  # (new, old)
-                np.multiply(new[vi], card, out=tmp)
-                tmp += prev[vi]
-                util[lv] += table.reshape(-1).take(tmp)
-            continue
-        r = np.zeros(new.shape[1])
-        for vi, vt, et in terms:
-            if vt.any():
-                r += vt[new[vi]]
-            if et is not None:
-                r += et[new[vi]] * (new[vi] != prev[vi])
-        util[lv] += weight * r
+                np.multiply(new[level.row], level.card, out=tmp)
+                tmp += prev[level.row]
+                util[lv] += level.weighted[k].take(tmp)
+        elif level.terms:
+            r = np.zeros(new.shape[1])
+            for vi, vt, et in level.terms:
+                if vt.any():
+                    r += vt[new[vi]]
+                if et is not None:
+                    r += et[new[vi]] * (new[vi] != prev[vi])
+            util[lv] += weight * r
 
 
 BLOCK_SIZE = 8192
@@ -452,22 +454,24 @@ def project(
             if lag == 1:
                 b[0] += base[vi] * (stride * tab.q)
         pre.append(b)
+    weights = np.ones(horizon)  # discount ** k, as repeated products
+    weights[1:] = np.cumprod(np.full(horizon - 1, comp.discount))
+    plan = _reward_plan(comp, weights)
     acc = _Accumulator(c, comp.n_levels)
     step = max(1, BLOCK_SIZE // n)
     for start in range(0, c, step):
         _project_block(cm, np.arange(start, min(start + step, c), dtype=np.intp), base, uni, hist,
-                       ok_shared, own, pre, acc)
+                       ok_shared, own, pre, plan, weights, acc)
     return acc.result(n, horizon, len(cm.tables))
 
 
 def _project_block(cm: CompiledModel, block: np.ndarray, base: np.ndarray, uni: np.ndarray, hist: np.ndarray,
                    ok_shared: np.ndarray, own: list[tuple[int, _VarTables]], pre: list[np.ndarray],
-                   acc: _Accumulator) -> None:
+                   plan: list[_LevelReward], weights: np.ndarray, acc: _Accumulator) -> None:
     """Project the N particles under the candidates ``block`` and add their results to ``acc``
     (see :func:`project` for the other arguments)."""
     horizon, _, n = uni.shape
     comp = cm.local_compiled
-    plan = _reward_plan(comp)
     cand = np.repeat(block, n)
     pid = np.tile(np.arange(n, dtype=np.intp), block.size)
     control_rows = cm.local_controls
@@ -480,17 +484,22 @@ def _project_block(cm: CompiledModel, block: np.ndarray, base: np.ndarray, uni: 
     ok_sum = np.zeros(size, dtype=np.intp)
     alive = np.ones(size, dtype=bool)
     n_alive = size
-    weight = 1.0
     status = comp.status_index
     tmp = np.empty(size, dtype=np.intp)
     r = np.empty(size, dtype=np.intp)
-    offsets = [t.offset_first.take(cand) * t.q for _, t in own]
+    # while every particle is alive the block is a (candidate, particle) grid: the row index
+    # starts as an outer sum of the candidate offset and the per-particle part
+    grid = r.reshape(block.size, n)
+    offsets = [t.offset_first.take(block)[:, None] * t.q for _, t in own]
     for k in range(horizon):
         for vi in cm.materialized:
             hist[k + 1, vi].take(pid, out=new[vi], mode="clip")
         for (i, tab), pre_i, off in zip(own, pre, offsets):
-            pre_i[k].take(pid, out=r, mode="clip")
-            r += off
+            if grid is not None:
+                np.add(off, pre_i[k][None, :], out=grid)
+            else:
+                pre_i[k].take(pid, out=r, mode="clip")
+                r += off
             for vi, lag, stride in tab.free_own:
                 if lag == 0 or k > 0:
                     np.multiply(new[vi] if lag == 0 else prev[vi], stride * tab.q, out=tmp)
@@ -501,14 +510,13 @@ def _project_block(cm: CompiledModel, block: np.ndarray, base: np.ndarray, uni: 
             row[...] = code
             _resolve(tab, code, r, uni[k, i], pid, row)
             ok_sum += tab.ok_q.take(r, mode="clip")
-        _add_rewards(util, plan, weight, new, prev, tmp)
-        weight *= comp.discount
+        _add_rewards(util, plan, k, float(weights[k]), new, prev, tmp)
         if k == horizon - 1:
             acc.add(cand[alive], util[:, alive], ok_sum[alive] + ok_shared[k].take(pid[alive]),
                     np.full(n_alive, k + 1), new[status][alive], comp.failure, comp.terminal)
             break
         if k == 0:
-            offsets = [t.offset.take(cand) * t.q for _, t in own]
+            offsets = [t.offset.take(block)[:, None] * t.q for _, t in own]
         dying = comp.terminal.take(new[status]) & alive
         n_dying = int(np.count_nonzero(dying))
         if n_dying:
@@ -527,6 +535,7 @@ def _project_block(cm: CompiledModel, block: np.ndarray, base: np.ndarray, uni: 
                 alive = np.ones(keep.size, dtype=bool)
                 tmp = np.empty(keep.size, dtype=np.intp)
                 r = np.empty(keep.size, dtype=np.intp)
+                grid = None
                 offsets = [t.offset.take(cand) * t.q for _, t in own]
         # ok_sum of dead particles keeps growing but was flushed already
         prev, new, spare = new, spare, prev
