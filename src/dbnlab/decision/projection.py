@@ -79,18 +79,16 @@ class _VarTables:
     control_lag1: list[tuple[int, int]]  # controllable parents at lag 1: (variable index, stride)
     offset: np.ndarray  # (C,) intp: row offset of the candidate's controls (both lags)
     offset_first: np.ndarray  # (C,) intp: row offset of the lag-0 controls only (first step)
-    lookup: np.ndarray  # (n_rows * q,) int8: inverse-CDF lookup (see _lookup_table)
+    lookup: np.ndarray  # (q * n_rows,) int8: inverse-CDF lookup at bin * n_rows + row (see _lookup_table)
     q: int = 64  # lookup bins per row (a power of two)
     shared: bool = False  # no ancestor is controllable: the same values under every candidate
     free_shared: list[tuple[int, int, int]] = dataclasses.field(default_factory=list)  # shared parents
     free_own: list[tuple[int, int, int]] = dataclasses.field(default_factory=list)  # the other free ones
-    ok_q: np.ndarray = dataclasses.field(init=False, repr=False)  # (n_rows * q,) int8: ok per bin
-    shift: int = dataclasses.field(init=False, repr=False)  # log2(q)
+    ok_q: np.ndarray = dataclasses.field(init=False, repr=False)  # (q * n_rows,) int8: ok per bin
     cdf_rows: np.ndarray = dataclasses.field(init=False, repr=False)  # (n_rows, card - 1): cdf.T
 
     def __post_init__(self) -> None:
-        self.ok_q = np.repeat(self.ok.astype(np.int8), self.q)
-        self.shift = self.q.bit_length() - 1
+        self.ok_q = np.tile(self.ok.astype(np.int8), self.q)
         self.cdf_rows = np.ascontiguousarray(self.cdf.T)
 
 
@@ -158,12 +156,24 @@ class CompiledModel:
             self.compiled, indices=tuple(local[i] for i in self.compiled.indices),
             status_index=local[self.compiled.status_index],
         )
+        # a sampled variable is shared when no ancestor (any lag) is controllable: with common
+        # random numbers its values are the same under every candidate
+        depends = set(self.control_indices)
+        changed = True
+        while changed:
+            changed = False
+            for name in self.sampled_names:
+                if model.index(name) not in depends and any(model.index(pa) in depends for pa, _ in model.parents[name]):
+                    depends.add(model.index(name))
+                    changed = True
         self.tables: list[_VarTables] = []
         for name in self.sampled_names:
             parents = model.parents[name]
-            # rows laid out with the controllable parents outermost: the particles of one
-            # candidate read one block of the tables
-            perm = sorted(range(len(parents)), key=lambda a, ps=parents: model.index(ps[a][0]) not in control_pos)
+            # rows laid out with the controllable parents outermost (the particles of one
+            # candidate read one block of the tables), the other candidate-dependent ones innermost
+            kind = [0 if model.index(pa) in control_pos else 2 if model.index(pa) in depends else 1
+                    for pa, _ in parents]
+            perm = sorted(range(len(parents)), key=kind.__getitem__)
             axes = (*perm, len(parents))
             cpd = np.transpose(model.transition[name], axes)
             card = cpd.shape[-1]
@@ -192,21 +202,11 @@ class CompiledModel:
                 else:
                     free.append((local[pi], int(lag), int(stride)))
             q = _bins_per_row(n_rows)
+            lookup = _lookup_table(cdf, q).reshape(n_rows, q).T.copy().reshape(-1)
             self.tables.append(
-                _VarTables(local[model.index(name)], card, cdf, ok, free, c0, c1, offset, offset_first,
-                           _lookup_table(cdf, q), q)
+                _VarTables(local[model.index(name)], card, cdf, ok, free, c0, c1, offset, offset_first, lookup, q)
             )
-        # a sampled variable is shared when no ancestor (any lag) is controllable: with common
-        # random numbers its values are the same under every candidate
-        depends = set(self.local_controls)
-        changed = True
-        while changed:
-            changed = False
-            for tab in self.tables:
-                if tab.index not in depends and (tab.control_lag0 or tab.control_lag1
-                                                 or any(vi in depends for vi, _, _ in tab.free)):
-                    depends.add(tab.index)
-                    changed = True
+        depends = {local[m] for m in depends}
         for tab in self.tables:
             tab.shared = tab.index not in depends
             tab.free_shared = [f for f in tab.free if f[0] not in depends]
@@ -316,11 +316,11 @@ def _resolve(tab: _VarTables, code: np.ndarray, idx: np.ndarray, u: np.ndarray, 
              out: np.ndarray) -> None:
     """Write to ``out`` the draws whose lookup ``code`` (``(M,)``) is negative (a CDF step inside
     the bin): the number of CDF steps of their row at or below their uniform. ``idx`` ``(M,)``:
-    ``row * q + bin``; ``u`` ``(N,)``: the uniforms of the N particles; ``pid`` ``(M,)``: the
+    ``bin * n_rows + row``; ``u`` ``(N,)``: the uniforms of the N particles; ``pid`` ``(M,)``: the
     particle of each draw (None: draw j is particle j)."""
     bad = np.flatnonzero(code < 0)
     if bad.size:
-        rows = tab.cdf_rows[idx.take(bad) >> tab.shift]
+        rows = tab.cdf_rows[idx.take(bad) % tab.ok.size]
         ub = u.take(bad if pid is None else pid.take(bad))
         out[bad] = (rows <= ub[:, None]).sum(axis=1)
 
@@ -344,9 +344,9 @@ def _shared_history(
         for i, tab in enumerate(cm.tables):
             if not tab.shared:
                 continue
-            idx = bins[i][k].copy()
+            idx = bins[i][k] * tab.ok.size
             for vi, lag, stride in tab.free:
-                idx += (cur[vi] if lag == 0 else before[vi]) * (stride * tab.q)
+                idx += (cur[vi] if lag == 0 else before[vi]) * stride
             code = tab.lookup.take(idx)
             x = cur[tab.index]
             x[...] = code
@@ -443,16 +443,16 @@ def project(
     base = np.ascontiguousarray(p.T[cm.rows])
     hist, ok_shared = _shared_history(cm, base, uni, bins)
     own = [(i, t) for i, t in enumerate(cm.tables) if not t.shared]
-    # (horizon, N) per own variable: bin + shared parents' part of row * q (+ at the first step,
-    # the lag-1 parents' part, read from the starting states)
+    # (horizon, N) per own variable: bin * n_rows + the shared parents' part of the row (+ at the
+    # first step, the lag-1 parents' part, read from the starting states)
     pre = []
     for i, tab in own:
-        b = bins[i]
+        b = bins[i] * tab.ok.size
         for vi, lag, stride in tab.free_shared:
-            b += (hist[1:, vi] if lag == 0 else hist[:-1, vi]) * (stride * tab.q)
+            b += (hist[1:, vi] if lag == 0 else hist[:-1, vi]) * stride
         for vi, lag, stride in (*tab.free_own, *((vi, 1, s) for vi, s in tab.control_lag1)):
             if lag == 1:
-                b[0] += base[vi] * (stride * tab.q)
+                b[0] += base[vi] * stride
         pre.append(b)
     weights = np.ones(horizon)  # discount ** k, as repeated products
     weights[1:] = np.cumprod(np.full(horizon - 1, comp.discount))
@@ -490,7 +490,7 @@ def _project_block(cm: CompiledModel, block: np.ndarray, base: np.ndarray, uni: 
     # while every particle is alive the block is a (candidate, particle) grid: the row index
     # starts as an outer sum of the candidate offset and the per-particle part
     grid = r.reshape(block.size, n)
-    offsets = [t.offset_first.take(block)[:, None] * t.q for _, t in own]
+    offsets = [t.offset_first.take(block)[:, None] for _, t in own]
     for k in range(horizon):
         for vi in cm.materialized:
             hist[k + 1, vi].take(pid, out=new[vi], mode="clip")
@@ -502,9 +502,13 @@ def _project_block(cm: CompiledModel, block: np.ndarray, base: np.ndarray, uni: 
                 r += off
             for vi, lag, stride in tab.free_own:
                 if lag == 0 or k > 0:
-                    np.multiply(new[vi] if lag == 0 else prev[vi], stride * tab.q, out=tmp)
-                    r += tmp
-            # r = row * q + the bin of each particle's uniform
+                    src = new[vi] if lag == 0 else prev[vi]
+                    if stride == 1:
+                        r += src
+                    else:
+                        np.multiply(src, stride, out=tmp)
+                        r += tmp
+            # r = the bin of each particle's uniform * n_rows + row
             code = tab.lookup.take(r, mode="clip")
             row = new[tab.index]
             row[...] = code
@@ -516,7 +520,7 @@ def _project_block(cm: CompiledModel, block: np.ndarray, base: np.ndarray, uni: 
                     np.full(n_alive, k + 1), new[status][alive], comp.failure, comp.terminal)
             break
         if k == 0:
-            offsets = [t.offset.take(block)[:, None] * t.q for _, t in own]
+            offsets = [t.offset.take(block)[:, None] for _, t in own]
         dying = comp.terminal.take(new[status]) & alive
         n_dying = int(np.count_nonzero(dying))
         if n_dying:
@@ -536,7 +540,7 @@ def _project_block(cm: CompiledModel, block: np.ndarray, base: np.ndarray, uni: 
                 tmp = np.empty(keep.size, dtype=np.intp)
                 r = np.empty(keep.size, dtype=np.intp)
                 grid = None
-                offsets = [t.offset.take(cand) * t.q for _, t in own]
+                offsets = [t.offset.take(cand) for _, t in own]
         # ok_sum of dead particles keeps growing but was flushed already
         prev, new, spare = new, spare, prev
         # controls are held: the new buffer must carry them (it may hold older rows)
