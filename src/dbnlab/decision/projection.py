@@ -79,16 +79,18 @@ class _VarTables:
     control_lag1: list[tuple[int, int]]  # controllable parents at lag 1: (variable index, stride)
     offset: np.ndarray  # (C,) intp: row offset of the candidate's controls (both lags)
     offset_first: np.ndarray  # (C,) intp: row offset of the lag-0 controls only (first step)
-    lookup: np.ndarray  # (q * n_rows,) int8: inverse-CDF lookup at bin * n_rows + row (see _lookup_table)
+    lookup: np.ndarray  # (q * n_rows,) int8 or int16 at bin * n_rows + row: see _lookup_codes
     q: int = 64  # lookup bins per row (a power of two)
     shared: bool = False  # no ancestor is controllable: the same values under every candidate
     free_shared: list[tuple[int, int, int]] = dataclasses.field(default_factory=list)  # shared parents
     free_own: list[tuple[int, int, int]] = dataclasses.field(default_factory=list)  # the other free ones
-    ok_q: np.ndarray = dataclasses.field(init=False, repr=False)  # (q * n_rows,) int8: ok per bin
+    ok_shift: int = dataclasses.field(init=False, repr=False)  # bit of the well-learned flag
+    state_mask: int = dataclasses.field(init=False, repr=False)  # the state's bits
     cdf_rows: np.ndarray = dataclasses.field(init=False, repr=False)  # (n_rows, card - 1): cdf.T
 
     def __post_init__(self) -> None:
-        self.ok_q = np.tile(self.ok.astype(np.int8), self.q)
+        self.ok_shift = _ok_shift(self.card)
+        self.state_mask = (1 << self.ok_shift) - 1
         self.cdf_rows = np.ascontiguousarray(self.cdf.T)
 
 
@@ -202,7 +204,7 @@ class CompiledModel:
                 else:
                     free.append((local[pi], int(lag), int(stride)))
             q = _bins_per_row(n_rows)
-            lookup = _lookup_table(cdf, q).reshape(n_rows, q).T.copy().reshape(-1)
+            lookup = _lookup_codes(cdf, ok, q)
             self.tables.append(
                 _VarTables(local[model.index(name)], card, cdf, ok, free, c0, c1, offset, offset_first, lookup, q)
             )
@@ -312,17 +314,40 @@ def _lookup_table(cdf: np.ndarray, q: int = QUANT_BINS) -> np.ndarray:
     return table.reshape(-1)
 
 
-def _resolve(tab: _VarTables, code: np.ndarray, idx: np.ndarray, u: np.ndarray, pid: np.ndarray | None,
-             out: np.ndarray) -> None:
-    """Write to ``out`` the draws whose lookup ``code`` (``(M,)``) is negative (a CDF step inside
-    the bin): the number of CDF steps of their row at or below their uniform. ``idx`` ``(M,)``:
-    ``bin * n_rows + row``; ``u`` ``(N,)``: the uniforms of the N particles; ``pid`` ``(M,)``: the
-    particle of each draw (None: draw j is particle j)."""
+def _ok_shift(card: int) -> int:
+    """Bit of the well-learned flag in the lookup codes of a variable with ``card`` states."""
+    return 6 if card <= 64 else 14
+
+
+def _lookup_codes(cdf: np.ndarray, ok: np.ndarray, q: int) -> np.ndarray:
+    """``(q * n_rows,)`` lookup codes at ``bin * n_rows + row`` (int8, or int16 beyond 64 states):
+    ``state + (ok << s)`` where :func:`_lookup_table` gives the state, ``-1 - (ok << s)`` where it
+    gives -1 (``s``: :func:`_ok_shift`, ``ok``: ``(n_rows,)`` well-learned flags). The state is
+    ``code & (2**s - 1)`` and ``code >> s`` the flag (``-1 - flag`` for the unresolved)."""
+    n_rows = cdf.shape[1]
+    s = _ok_shift(cdf.shape[0] + 1)
+    table = _lookup_table(cdf, q).reshape(n_rows, q).astype(np.int32)
+    flag = (ok.astype(np.int32) << s)[:, None]
+    code = np.where(table >= 0, table + flag, -1 - flag)
+    return code.T.astype(np.int8 if s == 6 else np.int16).reshape(-1)
+
+
+def _sample(tab: _VarTables, idx: np.ndarray, u: np.ndarray, pid: np.ndarray | None, out: np.ndarray,
+            ok: np.ndarray) -> None:
+    """Draw the states of ``tab``'s variable into ``out`` and add the well-learned flags of their
+    rows to ``ok``; ``idx`` ``(M,)``: ``bin * n_rows + row``. Draws whose bin holds a CDF step are
+    the number of CDF steps of their row at or below their uniform; ``u`` ``(N,)``: the uniforms
+    of the N particles; ``pid`` ``(M,)``: the particle of each draw (None: draw j is particle j)."""
+    code = tab.lookup.take(idx, mode="clip")
+    np.bitwise_and(code, tab.state_mask, out=out)
+    ok += code >> tab.ok_shift
     bad = np.flatnonzero(code < 0)
     if bad.size:
-        rows = tab.cdf_rows[idx.take(bad) % tab.ok.size]
+        rb = idx.take(bad) % tab.ok.size
+        rows = tab.cdf_rows[rb]
         ub = u.take(bad if pid is None else pid.take(bad))
         out[bad] = (rows <= ub[:, None]).sum(axis=1)
+        ok[bad] += tab.ok.take(rb) - (code.take(bad) >> tab.ok_shift)
 
 
 def _shared_history(
@@ -347,11 +372,7 @@ def _shared_history(
             idx = bins[i][k] * tab.ok.size
             for vi, lag, stride in tab.free:
                 idx += (cur[vi] if lag == 0 else before[vi]) * stride
-            code = tab.lookup.take(idx)
-            x = cur[tab.index]
-            x[...] = code
-            _resolve(tab, code, idx, uni[k, i], None, x)
-            ok[k] += tab.ok_q.take(idx)
+            _sample(tab, idx, uni[k, i], None, cur[tab.index], ok[k])
     return hist, np.cumsum(ok, axis=0)
 
 
@@ -509,11 +530,7 @@ def _project_block(cm: CompiledModel, block: np.ndarray, base: np.ndarray, uni: 
                         np.multiply(src, stride, out=tmp)
                         r += tmp
             # r = the bin of each particle's uniform * n_rows + row
-            code = tab.lookup.take(r, mode="clip")
-            row = new[tab.index]
-            row[...] = code
-            _resolve(tab, code, r, uni[k, i], pid, row)
-            ok_sum += tab.ok_q.take(r, mode="clip")
+            _sample(tab, r, uni[k, i], pid, new[tab.index], ok_sum)
         _add_rewards(util, plan, k, float(weights[k]), new, prev, tmp)
         if k == horizon - 1:
             acc.add(cand[alive], util[:, alive], ok_sum[alive] + ok_shared[k].take(pid[alive]),
