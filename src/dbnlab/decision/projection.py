@@ -7,8 +7,10 @@ its parents, collects the discounted rewards of the step's transitions, and look
 training data covered the CPD rows it used (§4.3). A particle stops when the mission status
 reaches a terminal state (its *death*) or at the horizon.
 
-All candidates and particles move together as one ``(n_vars, C*N)`` array; the only Python loops
-are over time steps and variables. The candidates share their random numbers (common random
+The candidates and particles move together in blocks of whole candidates, each one
+``(n_vars, C_block * N)`` array; the only Python loops are over blocks, time steps and variables.
+The CPD tables have the controllable parents' axes outermost, so the particles of one candidate
+read one contiguous part of them. The candidates share their random numbers (common random
 numbers: particle i of every candidate uses the same uniforms), so differences between candidates
 come from the decision, not from sampling noise.
 
@@ -73,6 +75,7 @@ class _VarTables:
     index: int
     card: int
     cdf: np.ndarray  # (card - 1, n_rows) float64: cumulative probabilities, rows flattened
+    # (parents' axes: controllable first, then shared, then the other candidate-dependent ones)
     ok: np.ndarray  # (n_rows,) intp: 1 when the row is well learned
     free: list[tuple[int, int, int]]  # non-controllable parents: (variable index, lag, stride)
     control_lag0: list[tuple[int, int]]  # controllable parents at lag 0: (control position, stride)
@@ -378,37 +381,48 @@ def _shared_history(
 
 @dataclasses.dataclass
 class _LevelReward:
-    """The reward of one priority level. With one reward variable (``row``), ``weighted[k]`` is
-    the discounted reward of step k, indexed by ``new`` state (value rewards only, ``card`` 0) or
-    by ``new * card + old``; with several, ``terms`` lists (row, value table, enter table or
-    None) and the reward is summed per step."""
+    """The reward of one priority level, tabulated over its reward variables' states:
+    ``weighted[k]`` is the discounted reward of step k at the index of the mixed radix of
+    ``parts`` (per reward variable, in order: its new state, then its old state when it has an
+    enter reward). Above :data:`REWARD_TABLE_SIZE` entries (``weighted`` None), ``terms`` lists
+    (row, value table, enter table or None) and the reward is summed per step."""
 
-    row: int
-    card: int
-    weighted: np.ndarray | None  # (horizon, card) or (horizon, card * card)
+    parts: list[tuple[int, int, bool]]  # (row, cardinality, with the old state)
+    weighted: np.ndarray | None  # (horizon, table size)
     terms: list[tuple[int, np.ndarray, np.ndarray | None]]
 
 
+REWARD_TABLE_SIZE = 1 << 16
+"""Largest joint state table of one level's reward variables."""
+
+
 def _reward_plan(comp: CompiledObjective, weights: np.ndarray) -> list[_LevelReward]:
-    """Per priority level with a reward, its :class:`_LevelReward`; ``weights``: ``(horizon,)``
-    discount of each step."""
+    """Per priority level, its :class:`_LevelReward`; ``weights``: ``(horizon,)`` discount of
+    each step. The tables hold, per joint state, the numbers of
+    :meth:`CompiledObjective.step_reward` (same operations, same order)."""
     terms: list[list[tuple[int, np.ndarray, np.ndarray | None]]] = [[] for _ in range(comp.n_levels)]
     for i, lv, vt, et in zip(comp.indices, comp.levels, comp.value_tables, comp.enter_tables):
         if vt.any() or et.any():
             terms[lv].append((i, vt, et if et.any() else None))
     plan = []
     for level_terms in terms:
-        if len(level_terms) != 1:
-            plan.append(_LevelReward(-1, 0, None, level_terms))
+        parts = [(vi, vt.size, et is not None) for vi, vt, et in level_terms]
+        shape = [n for _, card, old in parts for n in ((card, card) if old else (card,))]
+        if not level_terms or int(np.prod(shape)) > REWARD_TABLE_SIZE:
+            plan.append(_LevelReward(parts, None, level_terms))
             continue
-        vi, vt, et = level_terms[0]
-        if et is None:
-            plan.append(_LevelReward(vi, 0, weights[:, None] * vt[None, :], level_terms))
-        else:
-            card = vt.size
-            moved = np.arange(card)[:, None] != np.arange(card)[None, :]
-            table = np.where(moved, vt[:, None] + et[:, None], vt[:, None])  # (new, old)
-            plan.append(_LevelReward(vi, card, weights[:, None] * table.reshape(1, -1), level_terms))
+        table = np.zeros(shape)
+        axis = 0
+        for _, vt, et in level_terms:
+            x = np.arange(vt.size).reshape([-1 if a == axis else 1 for a in range(len(shape))])
+            if vt.any():
+                table = table + vt[x]
+            if et is not None:
+                old = np.arange(vt.size).reshape([-1 if a == axis + 1 else 1 for a in range(len(shape))])
+                table = table + et[x] * (x != old)
+                axis += 1
+            axis += 1
+        plan.append(_LevelReward(parts, weights[:, None] * table.reshape(1, -1), level_terms))
     return plan
 
 
@@ -419,12 +433,22 @@ def _add_rewards(util: np.ndarray, plan: list[_LevelReward], k: int, weight: flo
     :meth:`CompiledObjective.step_reward`."""
     for lv, level in enumerate(plan):
         if level.weighted is not None:
-            if level.card == 0:
-                util[lv] += level.weighted[k].take(new[level.row])
-            else:
-                np.multiply(new[level.row], level.card, out=tmp)
-                tmp += prev[level.row]
-                util[lv] += level.weighted[k].take(tmp)
+            index = None
+            for row, card, with_old in level.parts:
+                if index is None and not with_old:
+                    index = new[row]
+                    continue
+                if index is None:
+                    np.multiply(new[row], card, out=tmp)
+                else:
+                    np.multiply(index, card, out=tmp)
+                    tmp += new[row]
+                    if with_old:
+                        tmp *= card
+                if with_old:
+                    tmp += prev[row]
+                index = tmp
+            util[lv] += level.weighted[k].take(index)
         elif level.terms:
             r = np.zeros(new.shape[1])
             for vi, vt, et in level.terms:
