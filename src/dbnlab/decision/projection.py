@@ -323,15 +323,14 @@ def _ok_shift(card: int) -> int:
 
 
 def _lookup_codes(cdf: np.ndarray, ok: np.ndarray, q: int) -> np.ndarray:
-    """``(q * n_rows,)`` lookup codes at ``bin * n_rows + row`` (int8, or int16 beyond 64 states):
-    ``state + (ok << s)`` where :func:`_lookup_table` gives the state, ``-1 - (ok << s)`` where it
-    gives -1 (``s``: :func:`_ok_shift`, ``ok``: ``(n_rows,)`` well-learned flags). The state is
-    ``code & (2**s - 1)`` and ``code >> s`` the flag (``-1 - flag`` for the unresolved)."""
+    """``(q * n_rows,)`` lookup codes at ``bin * n_rows + row`` (int8, or int16 beyond 64 states),
+    from the low bits up: the state :func:`_lookup_table` gives (0 where it gives -1), at bit
+    ``s`` (:func:`_ok_shift`) the row's well-learned flag (``ok``: ``(n_rows,)``), and the sign
+    bit set where a CDF step falls inside the bin."""
     n_rows = cdf.shape[1]
     s = _ok_shift(cdf.shape[0] + 1)
     table = _lookup_table(cdf, q).reshape(n_rows, q).astype(np.int32)
-    flag = (ok.astype(np.int32) << s)[:, None]
-    code = np.where(table >= 0, table + flag, -1 - flag)
+    code = np.where(table >= 0, table, -(1 << (s + 1))) + (ok.astype(np.int32) << s)[:, None]
     return code.T.astype(np.int8 if s == 6 else np.int16).reshape(-1)
 
 
@@ -343,14 +342,12 @@ def _sample(tab: _VarTables, idx: np.ndarray, u: np.ndarray, pid: np.ndarray | N
     of the N particles; ``pid`` ``(M,)``: the particle of each draw (None: draw j is particle j)."""
     code = tab.lookup.take(idx, mode="clip")
     np.bitwise_and(code, tab.state_mask, out=out)
-    ok += code >> tab.ok_shift
+    ok += (code >> tab.ok_shift) & 1
     bad = np.flatnonzero(code < 0)
     if bad.size:
-        rb = idx.take(bad) % tab.ok.size
-        rows = tab.cdf_rows[rb]
+        rows = tab.cdf_rows.take(idx.take(bad) % tab.ok.size, axis=0)
         ub = u.take(bad if pid is None else pid.take(bad))
         out[bad] = (rows <= ub[:, None]).sum(axis=1)
-        ok[bad] += tab.ok.take(rb) - (code.take(bad) >> tab.ok_shift)
 
 
 def _shared_history(
