@@ -111,3 +111,52 @@ def test_priority_levels_sum_to_the_utility(nav):
     np.testing.assert_allclose(res.utility_levels.sum(axis=0), res.utility)
     # level 0 is the success reward: 10^6 times a discounted success probability
     assert np.all(res.utility_levels[0] <= 1e6 * res.p_end + 1e-6)
+
+
+def _direct_model(rng):
+    """Controls act on the robot and the status only: the hidden state and the strategy are
+    shared by every candidate."""
+    from dbnlab.model.dbn import DBN, Variable
+
+    variables = [
+        Variable("max_v", ("lo", "mid", "hi")), Variable("security_distance", ("near", "far")),
+        Variable("hidden_state", ("a", "b", "c"), hidden=True), Variable("strategy", ("s0", "s1", "s2")),
+        Variable("v", ("v0", "v1", "v2")), Variable("mission_status", ("begin", "normal", "end", "fail")),
+        Variable("adequacy", ("good", "aggressive", "shy")),
+    ]
+    parents = {
+        "hidden_state": [("hidden_state", 1)],
+        "strategy": [("hidden_state", 0), ("strategy", 1)],
+        "v": [("hidden_state", 0), ("v", 1), ("max_v", 0)],
+        "mission_status": [("hidden_state", 0), ("mission_status", 1), ("v", 1), ("strategy", 1),
+                           ("security_distance", 0)],
+        "adequacy": [("v", 1), ("adequacy", 1), ("hidden_state", 0)],
+    }
+    model = DBN.random(variables, parents, rng=rng, concentration=0.5)
+    model.confidence_counts_ = {n: model.transition[n] * rng.uniform(0, 3, model.transition[n].shape[:-1])[..., None]
+                                for n in model.names}
+    return model
+
+
+def test_shared_variables_match_the_reference_loop():
+    from dbnlab.decision.rewards import Objective, Reward
+
+    model = _direct_model(np.random.default_rng(11))
+    objective = Objective("custom", (
+        Reward("mission_status", "end", 5.0, on="enter", level=0),
+        Reward("strategy", "s1", 0.3, level=0),
+        Reward("strategy", "s2", -0.7, on="enter", level=1),
+        Reward("adequacy", "good", 1.0, level=1),
+        Reward("adequacy", "shy", -2.0, on="enter", level=1),
+    ), discount=0.95)
+    cm = CompiledModel(model, objective)
+    shared = {n for n, t in zip(cm.sampled_names, cm.tables) if t.shared}
+    assert shared == {"hidden_state", "strategy"}
+    cards = [model.cardinality(n) for n in model.names]
+    particles = np.random.default_rng(2).integers(0, cards, size=(20, len(model.names)))
+    particles[:, model.index("mission_status")] = 1
+    a = project(cm, particles, horizon=15, rng=np.random.default_rng(4))
+    b = project_reference(cm, particles, horizon=15, rng=np.random.default_rng(4))
+    for f in FIELDS:
+        np.testing.assert_allclose(getattr(a, f), getattr(b, f), rtol=1e-12, atol=1e-12, err_msg=f)
+    assert 0 < a.confidence.mean() < 1
