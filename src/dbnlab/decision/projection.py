@@ -533,6 +533,8 @@ def _project_block(cm: CompiledModel, block: np.ndarray, base: np.ndarray, uni: 
     # starts as an outer sum of the candidate offset and the per-particle part
     grid = r.reshape(block.size, n)
     offsets = [t.offset_first.take(block)[:, None] for _, t in own]
+    # per step with stopping particles: (candidates, utilities, ok counts, steps, status)
+    stopped: list[tuple[np.ndarray, np.ndarray, np.ndarray, int, np.ndarray]] = []
     for k in range(horizon):
         for vi in cm.materialized:
             hist[k + 1, vi].take(pid, out=new[vi], mode="clip")
@@ -554,16 +556,16 @@ def _project_block(cm: CompiledModel, block: np.ndarray, base: np.ndarray, uni: 
             _sample(tab, r, uni[k, i], pid, new[tab.index], ok_sum)
         _add_rewards(util, plan, k, float(weights[k]), new, prev, tmp)
         if k == horizon - 1:
-            acc.add(cand[alive], util[:, alive], ok_sum[alive] + ok_shared[k].take(pid[alive]),
-                    np.full(n_alive, k + 1), new[status][alive], comp.failure, comp.terminal)
+            stopped.append((cand[alive], util[:, alive], ok_sum[alive] + ok_shared[k].take(pid[alive]),
+                            k + 1, new[status][alive]))
             break
         if k == 0:
             offsets = [t.offset.take(block)[:, None] for _, t in own]
         dying = comp.terminal.take(new[status]) & alive
         n_dying = int(np.count_nonzero(dying))
         if n_dying:
-            acc.add(cand[dying], util[:, dying], ok_sum[dying] + ok_shared[k].take(pid[dying]),
-                    np.full(n_dying, k + 1), new[status][dying], comp.failure, comp.terminal)
+            stopped.append((cand[dying], util[:, dying], ok_sum[dying] + ok_shared[k].take(pid[dying]),
+                            k + 1, new[status][dying]))
             alive &= ~dying
             n_alive -= n_dying
             if n_alive == 0:
@@ -584,6 +586,7 @@ def _project_block(cm: CompiledModel, block: np.ndarray, base: np.ndarray, uni: 
         # controls are held: the new buffer must carry them (it may hold older rows)
         if k == 0:
             spare[control_rows] = prev[control_rows]
+    acc.add_by_step(int(block[0]), block.size, horizon, stopped, comp.failure, comp.terminal)
 
 
 class _Accumulator:
@@ -609,6 +612,36 @@ class _Accumulator:
         is_fail = status == failure
         self.fail += np.bincount(cand, weights=is_fail, minlength=c)
         self.end += np.bincount(cand, weights=terminal[status] & ~is_fail, minlength=c)
+
+    def add_by_step(self, lo: int, span: int, horizon: int, parts: list, failure: int,
+                    terminal: np.ndarray) -> None:
+        """The sums of one :meth:`add` per step with the particles that stopped at that step, in
+        step order, for candidates ``lo`` to ``lo + span - 1`` which no other call adds to.
+        ``parts``: per step, (candidates (M,), utilities (n_levels, M), ok counts (M,), step,
+        status (M,))."""
+        cand = np.concatenate([p[0] for p in parts]) - lo
+        util = np.concatenate([p[1] for p in parts], axis=1)
+        ok = np.concatenate([p[2] for p in parts])
+        steps = np.concatenate([np.full(p[0].size, p[3]) for p in parts])
+        status = np.concatenate([p[4] for p in parts])
+        key = cand * horizon + (steps - 1)
+        block = slice(lo, lo + span)
+
+        def by_step(w: np.ndarray) -> np.ndarray:
+            # per candidate: the per-step sums added in step order
+            s = np.bincount(key, weights=w, minlength=span * horizon).reshape(span, horizon)
+            return np.add.accumulate(s, axis=1)[:, -1]
+
+        for lv in range(self.u.shape[0]):
+            self.u[lv, block] += by_step(util[lv])
+            self.u2[lv, block] += by_step(util[lv] * util[lv])
+        total = util.sum(axis=0)
+        self.t2[block] += by_step(total * total)
+        self.ok[block] += np.bincount(cand, weights=ok, minlength=span)
+        self.steps[block] += np.bincount(cand, weights=steps, minlength=span)
+        is_fail = status == failure
+        self.fail[block] += np.bincount(cand, weights=is_fail, minlength=span)
+        self.end[block] += np.bincount(cand, weights=terminal[status] & ~is_fail, minlength=span)
 
     def result(self, n: int, horizon: int, n_sampled: int) -> Projection:
         levels = self.u / n
