@@ -86,7 +86,7 @@ class _VarTables:
     q: int = 64  # lookup bins per row (a power of two)
     shared: bool = False  # no ancestor is controllable: the same values under every candidate
     free_shared: list[tuple[int, int, int]] = dataclasses.field(default_factory=list)  # shared parents
-    free_own: list[tuple[int, int, int]] = dataclasses.field(default_factory=list)  # the other free ones
+    free_own: list[tuple[int, int, int]] = dataclasses.field(default_factory=list)  # candidate-dependent ones
     ok_shift: int = dataclasses.field(init=False, repr=False)  # bit of the well-learned flag
     state_mask: int = dataclasses.field(init=False, repr=False)  # the state's bits
     cdf_rows: np.ndarray = dataclasses.field(init=False, repr=False)  # (n_rows, card - 1): cdf.T
