@@ -118,3 +118,30 @@ def test_model_without_counts_needs_the_ablation():
     with pytest.raises(ParameterError, match="confidence counts"):
         DecisionMaker(model, preset("efficient"))
     DecisionMaker(model, preset("efficient"), use_confidence=False)
+
+
+def test_ties_change_the_fewest_parameters_from_the_set_in_force():
+    # candidates over two controls; 0 is in force but clearly worse; 1, 2 and 3 are equal.
+    # 3 keeps control 1 of the set in force, 1 and 2 change both: 3 is chosen, not the first
+    cand = np.array([[0, 0], [1, 1], [2, 1], [1, 0]])
+    p = _proj([0.0, 5.0, 5.0, 5.0], [1, 1, 1, 1], [0.0, 0.0, 0.0, 0.0])
+    assert choose(p, classes=ConfidenceClasses(), current=0, candidates=cand)[0] == 3
+    # without the candidates' controls the lower index wins among the equals
+    assert choose(p, classes=ConfidenceClasses(), current=0)[0] == 1
+
+
+def test_the_start_set_is_the_candidate_in_force_before_the_first_decision(navigation_setup):
+    from dbnlab.decision.controller import DDNSchedule, DecisionSettings
+
+    model = navigation_setup[-1]
+    start = {"size_growing": 0.0, "security_distance": 0.15, "max_v": 0.55, "max_w": 1.4, "linearity": 2.5}
+    sch = DDNSchedule(model, "efficient", settings=DecisionSettings(n_belief=20, n_particles=4, horizon=3,
+                                                                    start=start), rng=np.random.default_rng(0))
+    states = sch.maker.candidates[sch.current]
+    got = {c: float(sch.values[c][s]) for c, s in zip(sch.maker.controls, states)}
+    # each value goes to the nearest state the model's discretisers know
+    nearest = {c: float(sch.values[c][np.argmin(np.abs(sch.values[c] - v))]) for c, v in start.items()}
+    assert got == pytest.approx(nearest)
+    with pytest.raises(ParameterError, match="missing"):
+        DDNSchedule(model, "efficient", settings=DecisionSettings(start={"max_v": 0.55}),
+                    rng=np.random.default_rng(0))

@@ -345,7 +345,8 @@ def run_behaviors(
     navigation below its map's time limit (quick checks). ``reuse``: when ``out`` already
     holds the results of a call with the same maps (file contents), model file (contents),
     behaviours, runs, seed, settings, best-static set and time cap, read them instead of running
-    again.
+    again. The DDN behaviours start from the hand-tuned set unless ``settings`` names a
+    ``start`` set.
     """
     from joblib import Parallel, delayed
     from tqdm.auto import tqdm
@@ -357,6 +358,11 @@ def run_behaviors(
         raise ParameterError(f"runs must be >= 1, got {runs}")
     if not isinstance(settings, DecisionSettings):
         settings = DecisionSettings.from_mapping(settings)
+    if settings.start is None:
+        from dbnlab.navigation.params import HAND_TUNED
+
+        # the DDN behaviours start from the robot's configured set, as hand-tuned runs do
+        settings = dataclasses.replace(settings, start=dict(HAND_TUNED))
     if isinstance(maps, (list, tuple)):
         from dbnlab.navigation.world import load_map
 

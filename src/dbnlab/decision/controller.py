@@ -45,7 +45,9 @@ class DecisionSettings:
     risky candidate pays for its failures; ``discount`` per step;
     ``min_count``, ``thresholds``, ``fail_tolerance``: the confidence mechanism; ``tie_z``:
     estimates within this many Monte Carlo standard errors of the best are equal
-    (:func:`dbnlab.decision.ddn.choose`).
+    (:func:`dbnlab.decision.ddn.choose`); ``start``: ``{parameter: value}`` in force before the
+    first decision (the robot's configured set), from which the tie-break changes as few
+    parameters as the model's predictions call for; ``None``: no set in force at the start.
     """
 
     n_belief: int = 300
@@ -56,6 +58,7 @@ class DecisionSettings:
     thresholds: tuple[float, ...] = (0.9, 0.75, 0.5)
     fail_tolerance: float = 0.02
     tie_z: float = 1.0
+    start: Mapping[str, float] | None = None
 
     @classmethod
     def from_mapping(cls, values: Mapping[str, Any] | None) -> DecisionSettings:
@@ -66,6 +69,8 @@ class DecisionSettings:
             raise ParameterError(f"unknown decision setting(s) {unknown}; known: {sorted(known)}")
         if "thresholds" in values:
             values["thresholds"] = tuple(values["thresholds"])
+        if values.get("start") is not None:
+            values["start"] = {str(k): float(v) for k, v in dict(values["start"]).items()}
         return cls(**values)
 
 
@@ -174,11 +179,27 @@ class DDNSchedule:
         self._pf_cls = ParticleFilter
         self.filter: Any = None
         self.n_fed = 0
-        self.current: int | None = None
+        self.current: int | None = self._start_candidate(s.start)
         self.decisions: list[DecisionRecord] = []
         self._observed = list(model.observed)
         self._lookup = {n: {st: i for i, st in enumerate(model.states(n))} for n in self._observed}
         self.n_unknown_values = 0
+
+    def _start_candidate(self, start: Mapping[str, float] | None) -> int | None:
+        """The candidate of the ``start`` parameter set (each value to its nearest state), or
+        ``None``; :class:`ParameterError` when it misses a control or names an unknown one."""
+        if start is None:
+            return None
+        controls = self.maker.controls
+        missing = [c for c in controls if c not in start]
+        unknown = sorted(set(start) - set(controls))
+        if missing or unknown:
+            raise ParameterError(
+                f"decision setting start: missing {missing}, unknown {unknown}; it needs one value "
+                f"for each control {list(controls)}"
+            )
+        states = [int(np.argmin(np.abs(self.values[c] - float(start[c])))) for c in controls]
+        return self.maker.candidate_index(states)
 
     # ------------------------------------------------------------------ observations
     def _encode(self, rows: pd.DataFrame) -> np.ndarray:

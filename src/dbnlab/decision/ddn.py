@@ -20,8 +20,9 @@ utility is within ``tie_z`` standard errors (of the difference) of the best one'
 rewards in several priority levels (the ``mixed`` behaviour) this is lexicographic: level 0
 first, then level 1 among the level-0 equals, and so on. Among the equals, failure is avoided
 first (projected failure probability within ``fail_tolerance`` or ``tie_z`` standard errors of
-the lowest), then the parameters in force are kept (no switching on noise), then the highest utility, then the lower
-candidate index. ``use_confidence=False`` (the ablation) skips steps 1-4 and takes the
+the lowest), then the parameters in force are kept (no switching on noise) or, when they are not
+among the equals, the candidates that change the fewest parameters (a parameter the model gives
+no effect keeps its value), then the highest utility, then the lower candidate index. ``use_confidence=False`` (the ablation) skips steps 1-4 and takes the
 highest utility over all candidates with the same tie rules.
 """
 
@@ -98,9 +99,11 @@ def choose(
     fail_tolerance: float = 0.02,
     current: int | None = None,
     tie_z: float = 1.0,
+    candidates: np.ndarray | None = None,
 ) -> tuple[int, str, int, np.ndarray]:
     """``(index, rule, chosen class, classes (C,))`` by the rules of the module docstring.
-    ``classes=None`` chooses by utility alone."""
+    ``classes=None`` chooses by utility alone; ``candidates`` (int ``(C, n_controls)``), with
+    ``current``, lets the tie-break prefer the candidates that change fewest controls."""
     util = projection.utility
     p_fail = projection.p_fail
     c = util.shape[0]
@@ -132,6 +135,12 @@ def choose(
     members = _least_failing(p_fail, members, projection.n_particles, fail_tolerance, tie_z)
     if current is not None and current in set(members.tolist()):
         return int(current), rule, best_class, cls
+    if current is not None and candidates is not None:
+        # fewest controls changed from the candidate in force: a parameter the model gives no
+        # effect (its utilities tie) keeps its value instead of drifting to the first level
+        cand = np.asarray(candidates)
+        changed = (cand[members] != cand[int(current)][None, :]).sum(axis=1)
+        members = members[changed == changed.min()]
     # lexsort: last key primary -> -utility, then p_fail, then index
     order = np.lexsort((members, p_fail[members], -key[members]))
     return int(members[order[0]]), rule, best_class, cls
@@ -232,6 +241,6 @@ class DecisionMaker:
         proj = project(self.compiled, belief[pick], horizon=self.horizon, rng=r_proj)
         idx, rule, best_class, cls = choose(
             proj, classes=self.classes, fail_tolerance=self.fail_tolerance, current=current,
-            tie_z=self.tie_z,
+            tie_z=self.tie_z, candidates=self.compiled.candidates,
         )
         return Decision(idx, self.compiled.candidate_states(idx), rule, best_class, cls, proj)
