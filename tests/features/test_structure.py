@@ -32,9 +32,11 @@ def test_every_variant_builds_a_valid_dbn(name):
         assert (V.HIDDEN_STATE, 0) in model.parents[x]
     if S.VARIANTS[name].state_params:  # the parameters act through the hidden state (Figure 2b)
         assert all((p, 0) in model.parents[V.HIDDEN_STATE] for p in V.PARAMETERS)
-    else:  # every parameter still acts on an observed variable directly
+    else:  # the parameters act on observed variables directly, through the variant's links
         assert not any(p in V.PARAMETERS for p, _ in model.parents[V.HIDDEN_STATE])
-        assert {p for x in V.OBSERVED for p, _ in model.parents[x]} >= set(V.PARAMETERS)
+        acting = {p for x in V.OBSERVED for p, _ in model.parents[x]} & set(V.PARAMETERS)
+        assert acting == {p for _, p, _ in S.VARIANTS[name].links if p in V.PARAMETERS}
+        assert {"max_v", "max_w"} <= acting
     assert model.table_size == sum(S.table_sizes(name, n_env=3, n_state=4).values())
     for n in model.names:
         np.testing.assert_allclose(model.transition[n].sum(axis=-1), 1.0)

@@ -51,6 +51,21 @@ below build the alternatives:
     ``hidden_state``'s transition table has 576 parameter configurations per row of hidden
     states; 120 runs cannot learn it, its rows stay near the prior, and the hidden state
     forgets between steps. Without them it carries memory.
+``direct-sparse``
+    as ``direct``, with only the parameter links that held-out data supports:
+    ``v[t] <- max_v[t]``, ``w[t] <- max_w[t]`` and
+    ``mission_status[t] <- mission_achieved[t-1], max_v[t], obstacle_angle[t]`` (arrival at the
+    end of the path; an emergency stop comes with a high speed cap and an obstacle ahead, seen
+    at the same tick), the other observed links as in ``cause-links``. On the paper-profile
+    data, 10-fold held-out log-likelihoods of counting models (run folds, Dirichlet smoothing
+    towards the marginal) put every other parameter link below the same model without it:
+    ``mission_achieved <- size_growing`` (-2559 against -2255 nats), ``v <- linearity``
+    (-1859 against -1840); and ``direct``'s ``mission_status`` parents (with ``strategy[t-1]``
+    and ``security_distance[t]``) at -1085 nats against -854 for these three, on the transitions
+    out of ``begin`` and ``normal`` (86 failures in 120 runs cannot fill their 15 times larger
+    table). ``size_growing``, ``security_distance`` and ``linearity`` act on nothing: the model
+    cannot tell their levels apart, and the decision layer keeps them where they are
+    (:func:`dbnlab.decision.ddn.choose`).
 ``flat`` (:data:`FLAT`, not in :data:`VARIANTS`)
     no hidden variable, the links (a)-(d) as they are: only for the table sizes (§5.3), too large
     to build.
@@ -113,6 +128,14 @@ _CAUSE_LINKS: tuple[tuple[str, str, int], ...] = tuple(
         "adequacy": [("v", 1)],
     }.items() for p, lag in refs)
 
+_SPARSE_LINKS: tuple[tuple[str, str, int], ...] = tuple(
+    (c, p, lag) for c, refs in {
+        "v": [("max_v", 0)], "w": [("max_w", 0)], "dw": [("w", 1)],
+        "goal_delta": [("v", 1)], "mission_achieved": [("v", 1)],
+        "mission_status": [("mission_achieved", 1), ("max_v", 0), ("obstacle_angle", 0)],
+        "adequacy": [("v", 1)],
+    }.items() for p, lag in refs)
+
 VARIANTS: dict[str, Variant] = {
     "cause": Variant("cause", "cause", (0,), "hidden environment causes the 5 environment variables"),
     "summary": Variant("summary", "summary", (0,), "hidden environment summarises the 5 environment variables"),
@@ -124,6 +147,9 @@ VARIANTS: dict[str, Variant] = {
                       "as cause-links, but the parameters act through direct links only",
                       links=(*_CAUSE_LINKS, ("v", "linearity", 0), ("mission_achieved", "size_growing", 0)),
                       state_params=False),
+    "direct-sparse": Variant("direct-sparse", "cause", (0, 1),
+                             "as direct, with only the parameter links that held-out data supports",
+                             links=_SPARSE_LINKS, state_params=False),
 }
 """The structure variants that can be built and learned, by name."""
 
