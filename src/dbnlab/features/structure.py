@@ -54,15 +54,15 @@ below build the alternatives:
 ``direct-sparse``
     as ``direct``, with only the parameter links that held-out data supports:
     ``v[t] <- max_v[t]``, ``w[t] <- max_w[t]`` and
-    ``mission_status[t] <- mission_achieved[t-1], max_v[t], obstacle_angle[t]`` (arrival at the
-    end of the path; an emergency stop comes with a high speed cap and an obstacle ahead, seen
-    at the same tick), the other observed links as in ``cause-links``. On the paper-profile
+    ``mission_status[t] <- mission_achieved[t-1], max_v[t], v[t-1]`` (arrival at the end of
+    the path; an emergency stop comes with a high speed cap and a high speed, whose braking
+    distance the monitor checks), the other observed links as in ``cause-links``. On the paper-profile
     data, 10-fold held-out log-likelihoods of counting models (run folds, Dirichlet smoothing
     towards the marginal) put every other parameter link below the same model without it:
     ``mission_achieved <- size_growing`` (-2559 against -2255 nats), ``v <- linearity``
     (-1859 against -1840); and ``direct``'s ``mission_status`` parents (with ``strategy[t-1]``
-    and ``security_distance[t]``) at -1085 nats against -854 for these three, on the transitions
-    out of ``begin`` and ``normal`` (86 failures in 120 runs cannot fill their 15 times larger
+    and ``security_distance[t]``) at -1085 nats against -803 for these three, on the transitions
+    out of ``begin`` and ``normal`` (86 failures in 120 runs cannot fill their 6 times larger
     table). ``size_growing``, ``security_distance`` and ``linearity`` act on nothing: the model
     cannot tell their levels apart, and the decision layer keeps them where they are
     (:func:`dbnlab.decision.ddn.choose`).
@@ -132,7 +132,7 @@ _SPARSE_LINKS: tuple[tuple[str, str, int], ...] = tuple(
     (c, p, lag) for c, refs in {
         "v": [("max_v", 0)], "w": [("max_w", 0)], "dw": [("w", 1)],
         "goal_delta": [("v", 1)], "mission_achieved": [("v", 1)],
-        "mission_status": [("mission_achieved", 1), ("max_v", 0), ("obstacle_angle", 0)],
+        "mission_status": [("mission_achieved", 1), ("max_v", 0), ("v", 1)],
         "adequacy": [("v", 1)],
     }.items() for p, lag in refs)
 
