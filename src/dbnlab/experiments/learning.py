@@ -53,14 +53,15 @@ DATASET_FILE = "navigation.parquet"
 MODEL_FILE = Path("models") / "navigation.dbn"
 """Where the learned model goes, relative to the data folder."""
 
-DEFAULT_VARIANT: str | None = "direct"
+DEFAULT_VARIANT: str | None = "direct-sparse"
 """Structure variant ``dbnlab learn`` learns by default: the best held-out log-likelihood of
-notebook 04's grid (5 variants x n_env {2, 4, 6} x n_state {3, 5, 8}) on the paper-profile
-dataset (120 runs, seed 2024): ``direct``, 6 x 8, -11.89 nats per step held out (the best
-variant with the parameters among the hidden state's parents, ``cause-links`` 4 x 3: -12.19).
-Notebook 04 chooses again at every report. ``None`` falls back to :data:`dbnlab.features.structure.DEFAULT_VARIANT`."""
+notebook 04's grid (6 variants x n_env {2, 4, 6} x n_state {3, 5, 8}) on the paper-profile
+dataset (120 runs, seed 2024): ``direct-sparse``, 4 x 8, -11.83 nats per step held out
+(``direct`` 6 x 8: -11.89; the best variant with the parameters among the hidden state's
+parents, ``cause-links`` 4 x 3: -12.19). Notebook 04 chooses again at every report. ``None``
+falls back to :data:`dbnlab.features.structure.DEFAULT_VARIANT`."""
 
-DEFAULT_N_ENV: int | None = 6
+DEFAULT_N_ENV: int | None = 4
 """Cardinality of the hidden environment variable by default (``None``: the structure's)."""
 
 DEFAULT_N_STATE: int | None = 8
