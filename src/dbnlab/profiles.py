@@ -35,7 +35,7 @@ PROFILES: dict[str, dict[str, dict[str, Any]]] = {
                         "n_particles": 500},
         "05-table1": {"n_folds": 10, "max_iter": 40, "hmm_states": 20, "n_boot": 1000},
         "06-table2": {"navigations": 30, "max_maps": None, "max_time_s": None, "behaviors": None,
-                      "settings": {"n_belief": 150, "n_particles": 32, "horizon": 75},
+                      "settings": {"n_belief": 300, "n_particles": 100, "horizon": 75},
                       "best_static_runs": 1},
         "07-replay": {"n_summary": 6},
     },
