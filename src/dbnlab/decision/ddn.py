@@ -22,8 +22,9 @@ first, then level 1 among the level-0 equals, and so on. Among the equals, failu
 first (projected failure probability within ``fail_tolerance`` or ``tie_z`` standard errors of
 the lowest), then the parameters in force are kept (no switching on noise) or, when they are not
 among the equals, the candidates that change the fewest parameters (a parameter the model gives
-no effect keeps its value), then the highest utility, then the lower candidate index. ``use_confidence=False`` (the ablation) skips steps 1-4 and takes the
-highest utility over all candidates with the same tie rules.
+no effect keeps its value), then the highest utility, then the lower candidate index.
+``use_confidence=False`` (the ablation) skips steps 1-4 and takes the highest utility over all
+candidates with the same tie rules.
 """
 
 from __future__ import annotations
@@ -133,13 +134,15 @@ def choose(
     # among equals: failure first (within fail_tolerance or its Monte Carlo error), then the
     # candidate in force, then utility
     members = _least_failing(p_fail, members, projection.n_particles, fail_tolerance, tie_z)
-    if current is not None and current in set(members.tolist()):
-        return int(current), rule, best_class, cls
-    if current is not None and candidates is not None:
-        # fewest controls changed from the candidate in force: a parameter the model gives no
-        # effect (its utilities tie) keeps its value instead of drifting to the first level
-        cand = np.asarray(candidates)
-        changed = (cand[members] != cand[int(current)][None, :]).sum(axis=1)
+    if current is not None:
+        # fewest controls changed from the candidate in force (none: it is kept), so that a
+        # parameter the model gives no effect keeps its value instead of drifting to the first
+        # level; without the controls, only the candidate in force itself counts as unchanged
+        if candidates is None:
+            changed = (members != int(current)).astype(np.int64)
+        else:
+            cand = np.asarray(candidates)
+            changed = (cand[members] != cand[int(current)][None, :]).sum(axis=1)
         members = members[changed == changed.min()]
     # lexsort: last key primary -> -utility, then p_fail, then index
     order = np.lexsort((members, p_fail[members], -key[members]))
