@@ -5,7 +5,8 @@ Run: ``.venv/bin/python benchmarks/decision.py [--model data/models/navigation.d
 
 ``dbnlab_s``: wall-clock seconds of :meth:`dbnlab.decision.ddn.DecisionMaker.decide` (resample the
 belief, project every candidate x particles until death or the horizon, confidence classes,
-choice), median of ``--repeats`` calls, on one core (numpy's elementwise kernels are
+choice; candidates that differ only in controls nothing projected reads are projected once,
+``projected_candidates``), median of ``--repeats`` calls, on one core (numpy's elementwise kernels are
 single-threaded). The model is the saved navigation model when ``--model`` exists, else the
 synthetic model of the same shape (:mod:`dbnlab.decision.synthetic`); the belief is random
 states with the mission under way.
@@ -62,6 +63,12 @@ def main() -> None:
         dm.decide(belief, rng=np.random.default_rng(args.seed + 1 + k))
         times.append(time.perf_counter() - t0)
     dbnlab_s = float(np.median(times))
+    # the same projection without pruning the candidates that differ only in controls nothing reads
+    full = CompiledModel(model, objective, min_count=dm.compiled.min_count, prune=False)
+    picks = belief[np.random.default_rng(args.seed).integers(0, len(belief), size=args.particles)]
+    t0 = time.perf_counter()
+    project(full, picks, horizon=args.horizon, rng=np.random.default_rng(args.seed))
+    unpruned_s = time.perf_counter() - t0
 
     n_peer = min(args.peer_candidates, dm.compiled.n_candidates)
     sub = CompiledModel(model, objective, candidates=dm.candidates[:n_peer])
@@ -80,6 +87,8 @@ def main() -> None:
         "peer_s": round(peer_s, 3),
         "ratio": round(dbnlab_s / peer_s, 5),
         "candidates": dm.compiled.n_candidates,
+        "projected_candidates": len(dm.compiled.projected),
+        "dbnlab_unpruned_projection_s": round(unpruned_s, 4),
         "particles_per_candidate": args.particles,
         "horizon": args.horizon,
         "sampled_variables": len(dm.compiled.sampled_names),

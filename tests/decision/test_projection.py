@@ -160,3 +160,33 @@ def test_shared_variables_match_the_reference_loop():
     for f in FIELDS:
         np.testing.assert_allclose(getattr(a, f), getattr(b, f), rtol=1e-12, atol=1e-12, err_msg=f)
     assert 0 < a.confidence.mean() < 1
+
+
+def test_controls_nothing_reads_are_projected_once_with_the_same_numbers():
+    from dbnlab.decision.rewards import Objective, Reward
+    from dbnlab.model.dbn import DBN, Variable
+
+    base = _direct_model(np.random.default_rng(11))
+    # a third control that no variable reads: its 4 levels share one projection
+    variables = [*(base.variable(n) for n in base.names), Variable("linearity", ("k0", "k1", "k2", "k3"))]
+    model = DBN.random(variables, {**base.parents, "linearity": []}, rng=np.random.default_rng(3),
+                       concentration=0.5)
+    rng = np.random.default_rng(5)
+    model.confidence_counts_ = {n: model.transition[n] * rng.uniform(0, 3, model.transition[n].shape[:-1])[..., None]
+                                for n in model.names}
+    objective = Objective("custom", (Reward("mission_status", "end", 5.0, on="enter"),
+                                     Reward("adequacy", "good", 1.0)), discount=0.95)
+    cm = CompiledModel(model, objective)
+    assert cm.n_candidates == 3 * 2 * 4 and len(cm.projected) == 3 * 2
+    np.testing.assert_array_equal(cm.projected[cm.expand][:, :2], cm.candidates[:, :2])
+    cards = [model.cardinality(n) for n in model.names]
+    particles = np.random.default_rng(2).integers(0, cards, size=(20, len(model.names)))
+    particles[:, model.index("mission_status")] = 1
+    a = project(cm, particles, horizon=15, rng=np.random.default_rng(4))
+    b = project_reference(cm, particles, horizon=15, rng=np.random.default_rng(4))
+    for f in FIELDS:
+        np.testing.assert_allclose(getattr(a, f), getattr(b, f), rtol=1e-12, atol=1e-12, err_msg=f)
+    assert a.utility.shape == (cm.n_candidates,)
+    # a reward on the control makes it read: nothing is pruned
+    rewarded = Objective("custom", (*objective.rewards, Reward("linearity", "k3", 0.5)), discount=0.95)
+    assert len(CompiledModel(model, rewarded).projected) == 24

@@ -112,6 +112,9 @@ class CompiledModel:
         int ``(C, n_controls)`` state indices (default: all combinations).
     min_count
         Training count from which a CPD row counts as well learned.
+    prune
+        Project one candidate per group that differs only in controls nothing projected reads
+        (:attr:`projected`; the results are the same numbers); ``False`` projects every one.
     """
 
     def __init__(
@@ -122,6 +125,7 @@ class CompiledModel:
         controls: tuple[str, ...] | None = None,
         candidates: np.ndarray | None = None,
         min_count: float = DEFAULT_MIN_COUNT,
+        prune: bool = True,
     ) -> None:
         self.model = model
         self.objective = objective
@@ -171,6 +175,20 @@ class CompiledModel:
                 if model.index(name) not in depends and any(model.index(pa) in depends for pa, _ in model.parents[name]):
                     depends.add(model.index(name))
                     changed = True
+        # candidates that differ only in controls no sampled variable or reward reads project
+        # identically (common random numbers): only one of each such group is projected
+        read = {model.index(pa) for n in self.sampled_names for pa, _ in model.parents[n]}
+        read |= set(self.compiled.indices) | {self.compiled.status_index}
+        effective = np.array([not prune or i in read for i in self.control_indices])
+        _, first, inverse = np.unique(candidates[:, effective], axis=0, return_index=True,
+                                      return_inverse=True)
+        order = np.argsort(first, kind="stable")
+        self.projected = candidates[first[order]]
+        """int ``(R, n_controls)``: the candidates projected, one per group of equivalent ones."""
+        rank = np.empty_like(order)
+        rank[order] = np.arange(order.size)
+        self.expand = rank[inverse.reshape(-1)]
+        """int ``(C,)``: the row of :attr:`projected` whose results each candidate shares."""
         self.tables: list[_VarTables] = []
         for name in self.sampled_names:
             parents = model.parents[name]
@@ -191,13 +209,13 @@ class CompiledModel:
                 ok = np.zeros(n_rows, dtype=np.intp)
             strides = dict(zip(perm, _strides(cpd.shape[:-1])))
             free, c0, c1 = [], [], []
-            offset = np.zeros(len(candidates), dtype=np.intp)
-            offset_first = np.zeros(len(candidates), dtype=np.intp)
+            offset = np.zeros(len(self.projected), dtype=np.intp)
+            offset_first = np.zeros(len(self.projected), dtype=np.intp)
             for a, (parent, lag) in enumerate(parents):
                 stride = strides[a]
                 pi = model.index(parent)
                 if pi in control_pos:
-                    contribution = candidates[:, control_pos[pi]].astype(np.intp) * int(stride)
+                    contribution = self.projected[:, control_pos[pi]].astype(np.intp) * int(stride)
                     offset += contribution
                     if lag == 0:
                         offset_first += contribution
@@ -472,13 +490,15 @@ def project(
     CDF step are resolved by comparing with the CDF. The shared variables (no controllable
     ancestor) take the same values under every candidate (common random numbers): they are
     projected once on the N particles, and their part of the other variables' CPD row indices is
-    tabulated per step and particle.
+    tabulated per step and particle. Candidates that differ only in controls that nothing
+    projected reads (:attr:`CompiledModel.projected`) are projected once and share the results,
+    which are the same numbers as projecting each.
     """
     if horizon < 1:
         raise ParameterError(f"horizon must be >= 1 step, got {horizon}")
     p = _check_particles(cm, particles)
     n, _ = p.shape
-    c = cm.n_candidates
+    c = len(cm.projected)
     comp = cm.local_compiled
     uni = _uniforms(rng, horizon, len(cm.tables), n)
     bins = [np.floor(uni[:, i] * t.q).astype(np.intp) for i, t in enumerate(cm.tables)]
@@ -504,7 +524,13 @@ def project(
     for start in range(0, c, step):
         _project_block(cm, np.arange(start, min(start + step, c), dtype=np.intp), base, uni, hist,
                        ok_shared, own, pre, plan, weights, acc)
-    return acc.result(n, horizon, len(cm.tables))
+    res = acc.result(n, horizon, len(cm.tables))
+    if c == cm.n_candidates:
+        return res
+    e = cm.expand
+    return dataclasses.replace(
+        res, **{f.name: getattr(res, f.name)[..., e] for f in dataclasses.fields(res)
+                if isinstance(getattr(res, f.name), np.ndarray)})
 
 
 def _project_block(cm: CompiledModel, block: np.ndarray, base: np.ndarray, uni: np.ndarray, hist: np.ndarray,
@@ -519,7 +545,7 @@ def _project_block(cm: CompiledModel, block: np.ndarray, base: np.ndarray, uni: 
     control_rows = cm.local_controls
     prev = np.ascontiguousarray(base[:, pid])
     new = prev.copy()
-    new[control_rows] = cm.candidates.T.astype(np.intp)[:, cand]
+    new[control_rows] = cm.projected.T.astype(np.intp)[:, cand]
     spare = new.copy()
     size = cand.size
     util = np.zeros((comp.n_levels, size))
