@@ -34,8 +34,12 @@ PROFILES: dict[str, dict[str, dict[str, Any]]] = {
                         "holdout_fraction": 0.2, "max_iter": 40, "particle_max_iter": 10,
                         "n_particles": 500},
         "05-table1": {"n_folds": 10, "max_iter": 40, "hmm_states": 20, "n_boot": 1000},
+        # discount 0.98: on the train maps (8 x 3 efficient navigations, horizon 250) 0.97 gave
+        # 79 % success in 41.5 s, 0.98 96 % in 46.1 s, 0.99 96 % in 49.7 s (hand-tuned: 100 %,
+        # 49.5 s); the smallest discount that keeps hand-tuned's success within one failure
         "06-table2": {"navigations": 30, "max_maps": None, "max_time_s": None, "behaviors": None,
-                      "settings": {"n_belief": 300, "n_particles": 100, "horizon": 75},
+                      "settings": {"n_belief": 300, "n_particles": 100, "horizon": 250,
+                                   "discount": 0.98},
                       "best_static_runs": 1},
         "07-replay": {"n_summary": 6},
     },

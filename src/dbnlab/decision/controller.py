@@ -40,9 +40,11 @@ class DecisionSettings:
     """How the controller decides (the same for every behaviour of a comparison).
 
     ``n_belief``: particles of the belief filter; ``n_particles``: particles per candidate in a
-    projection; ``horizon``: projection steps (0.4 s each) at most -- 75 steps (30 s) lets most
-    particles die (end or fail) first, the paper's preferred time limit, so that a fast but
-    risky candidate pays for its failures; ``discount`` per step;
+    projection; ``horizon``: projection steps (0.4 s each) at most -- 250 steps (100 s, about
+    twice a hand-tuned navigation) let about all particles die (end or fail) first, as
+    Algorithm 4 projects them until they die; with 75 steps (30 s) a slow candidate's particles
+    are cut off before they arrive and earn nothing, which favours fast, risky candidates (on
+    the train maps efficient fell from 79 % to 54 % success); ``discount`` per step;
     ``min_count``, ``thresholds``, ``fail_tolerance``: the confidence mechanism; ``tie_z``:
     estimates within this many Monte Carlo standard errors of the best are equal
     (:func:`dbnlab.decision.ddn.choose`); ``start``: ``{parameter: value}`` in force before the
@@ -52,7 +54,7 @@ class DecisionSettings:
 
     n_belief: int = 300
     n_particles: int = 100
-    horizon: int = 75
+    horizon: int = 250
     discount: float = DEFAULT_DISCOUNT
     min_count: float = 1.0
     thresholds: tuple[float, ...] = (0.9, 0.75, 0.5)
