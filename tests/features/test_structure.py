@@ -29,7 +29,8 @@ def test_every_variant_builds_a_valid_dbn(name):
         assert (x, 1) in model.parents[x]
     # the robot and mission variables hang off the hidden state (Figure 3b)
     for x in (*V.ROBOT, *V.MISSION):
-        assert (V.HIDDEN_STATE, 0) in model.parents[x]
+        assert ((V.HIDDEN_STATE, 0) in model.parents[x]) == (x not in S.VARIANTS[name].observed_only)
+    assert model.metadata.get("pooled_cpds", []) == list(S.VARIANTS[name].pooled)
     if S.VARIANTS[name].state_params:  # the parameters act through the hidden state (Figure 2b)
         assert all((p, 0) in model.parents[V.HIDDEN_STATE] for p in V.PARAMETERS)
     else:  # the parameters act on observed variables directly, through the variant's links
@@ -60,7 +61,7 @@ def test_flat_is_too_large_and_hidden_variants_are_small():
     assert flat["largest_table"] in (*V.ROBOT, *V.MISSION)
     for name in S.BUILDABLE:
         row = table.set_index("variant").loc[name]
-        assert row["cpd_entries"] < 10**6
+        assert row["cpd_entries"] < 10**7  # direct-hazard's pooled status table: 3e6
         assert row["fraction_of_flat"] < 1e-6
         assert row["joint_hidden_states"] == 20
     with pytest.raises(ModelError, match="cannot be built"):

@@ -217,6 +217,7 @@ TRACK_COLUMNS: tuple[str, ...] = (
 WALL_CLOCK_COLUMNS: tuple[str, ...] = ("decision_s_mean", "decision_s_max")
 """Columns of a navigation's row that are measured time, written to ``timings.csv`` only."""
 _MODELS: dict[tuple[str, float], Any] = {}
+_MAKERS: dict[tuple[int, str, str], Any] = {}
 
 
 def _load_model(path: Any) -> Any:
@@ -229,6 +230,7 @@ def _load_model(path: Any) -> Any:
     key = (os.path.abspath(path), os.path.getmtime(path))
     if key not in _MODELS:
         _MODELS.clear()
+        _MAKERS.clear()
         _MODELS[key] = DBN.load(path)
     return _MODELS[key]
 
@@ -259,7 +261,17 @@ def _schedule(task: _Task, world: Any, rng: np.random.Generator) -> Any:
         assert task.static_params is not None
         return StaticSchedule(task.static_params, name="best-static")
     assert task.model_path is not None
-    return DDNSchedule(_load_model(task.model_path), task.behavior, settings=task.settings, rng=rng)
+    model = _load_model(task.model_path)
+    # the compiled projection tables depend on the model, the behaviour and the settings only:
+    # build them once per process, not once per navigation (seconds for a large hazard table)
+    key = (id(model), task.behavior, repr(task.settings))
+    maker = _MAKERS.get(key)
+    schedule = DDNSchedule(model, task.behavior, settings=task.settings, rng=rng, decision_maker=maker)
+    if maker is None:
+        if len(_MAKERS) >= 8:
+            _MAKERS.clear()
+        _MAKERS[key] = schedule.maker
+    return schedule
 
 
 def _run_one(task: _Task) -> dict[str, Any]:

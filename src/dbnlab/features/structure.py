@@ -66,6 +66,25 @@ below build the alternatives:
     table). ``size_growing``, ``security_distance`` and ``linearity`` act on nothing: the model
     cannot tell their levels apart, and the decision layer keeps them where they are
     (:func:`dbnlab.decision.ddn.choose`).
+``direct-hazard``
+    as ``direct-sparse``, with two changes for the failures, the outcome the decision layer
+    weighs most. ``strategy[t] <- size_growing[t]`` (the grown size decides which ND situation
+    a passage puts the robot in; held out, -3144 against -3178 nats for ``strategy[t-1]``
+    alone). And ``mission_status`` leaves the hidden state for a *pooled* CPD
+    (:mod:`dbnlab.learning.pooled`: a logistic model, additive in its parents) on
+    ``mission_status[t-1]``, ``mission_achieved[t-1]``, ``max_v[t]``, ``v[t-1]``,
+    ``cluttering[t-1]``, ``strategy[t-1]``, ``size_growing[t]``, ``security_distance[t]`` and
+    ``linearity[t]``: the situation the robot was in and every parameter that changes its risk.
+    A free table over these parents has 7 x 10^5 rows for 86 failures; the pooled one has 39
+    terms per child value and previous status. Held out on the transitions out of ``begin``
+    and ``normal`` (10 run folds, the paper-profile data of 120 runs): -650 nats for a
+    logistic model on these parents, against -803 for ``direct-sparse``'s counting table. Its real test
+    is calibration on runs the random schedule never produced: over 24 hand-tuned navigations
+    of the train maps (1 failure) the ``direct-sparse`` model's one-step failure probabilities
+    add up to 11.4 expected failures, this one's to 3.2; over 24 navigations of the fastest
+    safe static set (6 failures), 39.2 against 10.7. With ``direct-sparse``'s hazard the
+    decision layer could not tell a safe fast set from a risky one and kept the hand-tuned
+    speed.
 ``flat`` (:data:`FLAT`, not in :data:`VARIANTS`)
     no hidden variable, the links (a)-(d) as they are: only for the table sizes (§5.3), too large
     to build.
@@ -113,6 +132,12 @@ class Variant:
     state_params: bool = True
     """Whether ``hidden_state`` takes the five parameters as parents (``False``: they act
     through ``links`` only)."""
+    observed_only: tuple[str, ...] = ()
+    """Robot or mission variables that do not take ``hidden_state`` as a parent (their
+    family is then fully observed)."""
+    pooled: tuple[str, ...] = ()
+    """Variables whose transition CPD is learned as a pooled log-linear model of its parents
+    (:mod:`dbnlab.learning.pooled`) rather than one free row per parent configuration."""
 
     @property
     def hidden(self) -> bool:
@@ -136,6 +161,30 @@ _SPARSE_LINKS: tuple[tuple[str, str, int], ...] = tuple(
         "adequacy": [("v", 1)],
     }.items() for p, lag in refs)
 
+_HAZARD_STATUS: tuple[tuple[str, str, int], ...] = (
+    ("mission_status", "mission_achieved", 1), ("mission_status", "max_v", 0),
+    ("mission_status", "v", 1), ("mission_status", "cluttering", 1),
+    ("mission_status", "strategy", 1), ("mission_status", "size_growing", 0),
+    ("mission_status", "security_distance", 0), ("mission_status", "linearity", 0),
+)
+_HAZARD_LINKS: tuple[tuple[str, str, int], ...] = (
+    *(link for link in _SPARSE_LINKS if link[0] != "mission_status"),
+    *_HAZARD_STATUS,
+    ("strategy", "size_growing", 0),
+)
+
+_HAZARD_STATUS: tuple[tuple[str, str, int], ...] = (
+    ("mission_status", "mission_achieved", 1), ("mission_status", "max_v", 0),
+    ("mission_status", "v", 1), ("mission_status", "cluttering", 1),
+    ("mission_status", "strategy", 1), ("mission_status", "size_growing", 0),
+    ("mission_status", "security_distance", 0), ("mission_status", "linearity", 0),
+)
+_HAZARD_LINKS: tuple[tuple[str, str, int], ...] = (
+    *(link for link in _SPARSE_LINKS if link[0] != "mission_status"),
+    *_HAZARD_STATUS,
+    ("strategy", "size_growing", 0),
+)
+
 VARIANTS: dict[str, Variant] = {
     "cause": Variant("cause", "cause", (0,), "hidden environment causes the 5 environment variables"),
     "summary": Variant("summary", "summary", (0,), "hidden environment summarises the 5 environment variables"),
@@ -150,6 +199,11 @@ VARIANTS: dict[str, Variant] = {
     "direct-sparse": Variant("direct-sparse", "cause", (0, 1),
                              "as direct, with only the parameter links that held-out data supports",
                              links=_SPARSE_LINKS, state_params=False),
+    "direct-hazard": Variant("direct-hazard", "cause", (0, 1),
+                             "as direct-sparse, with a pooled failure hazard on the situation and "
+                             "the grown size acting on the ND situation",
+                             links=_HAZARD_LINKS, state_params=False,
+                             observed_only=("mission_status",), pooled=("mission_status",)),
 }
 """The structure variants that can be built and learned, by name."""
 
@@ -194,7 +248,7 @@ def parents(name: str = DEFAULT_VARIANT) -> dict[str, list[tuple[str, int]]]:
     pa[H_S] = ([(H_S, 1)] + [(H_E, lag) for lag in var.state_env_lags]
                + ([(p, 0) for p in P] if var.state_params else []))
     for x in (*R, *M):
-        pa[x] = [(H_S, 0), (x, 1)]
+        pa[x] = ([] if x in var.observed_only else [(H_S, 0)]) + [(x, 1)]
     for child, parent, lag in var.links:
         pa[child].append((parent, lag))
     return pa
@@ -348,6 +402,8 @@ def navigation_model(
                       "description": var.description},
         "groups": {g: list(m) for g, m in V.GROUP_MEMBERS.items()},
     }
+    if var.pooled:
+        metadata["pooled_cpds"] = list(var.pooled)
     if isinstance(states_from, Discretisers):
         metadata["discretisers"] = states_from.to_dict()
     elif isinstance(states_from, Mapping) and "format" in states_from:

@@ -15,6 +15,7 @@ from typing import TYPE_CHECKING, Any
 from dbnlab.errors import ModelError
 from dbnlab.inference import exact
 from dbnlab.learning.em import backoff_weights, check_params, check_prior, maximise
+from dbnlab.learning.pooled import confidence_counts
 
 if TYPE_CHECKING:
     from dbnlab.model.dbn import DBN
@@ -40,6 +41,6 @@ def fit_counts(model: DBN, data: Any, *, pseudo_count: float = 1.0, prior: str =
     model.log_likelihood_history_ = [after.log_likelihood]
     model.n_iter_ = 1
     model.converged_ = True
-    model.confidence_counts_ = {n: a.copy() for n, a in counts.transition.items()}
+    model.confidence_counts_ = confidence_counts(model, counts.transition)
     model.initial_confidence_counts_ = {n: a.copy() for n, a in counts.initial.items()}
     return model

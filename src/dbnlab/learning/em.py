@@ -7,7 +7,8 @@ posteriors (hidden parents at t and t-1 included), parameters tied over time.
 M-step: :func:`maximise` — ``cpd = normalise(counts + pseudo_count)`` over the child axis, where
 the Dirichlet pseudo-count is added only to entries that are non-zero in the current model, so
 structural zeros stay zero (as in hmmlearn). A parent configuration with neither counts nor
-pseudo-counts keeps its current row.
+pseudo-counts keeps its current row. Pooled CPDs (``model.metadata["pooled_cpds"]``) are fitted
+as log-linear models of their parents instead (:mod:`dbnlab.learning.pooled`).
 
 With ``pseudo_count > 0`` EM maximises the log-posterior (log-likelihood plus the Dirichlet
 log-prior); the monitor watches that objective, and warns when it falls.
@@ -27,6 +28,7 @@ import numpy as np
 
 from dbnlab.errors import ParameterError
 from dbnlab.inference import exact
+from dbnlab.learning.pooled import confidence_counts, maximise_pooled, pooled_names
 
 if TYPE_CHECKING:
     from dbnlab.model.dbn import DBN
@@ -118,16 +120,21 @@ def maximise(
             with np.errstate(invalid="ignore", divide="ignore"):
                 new[n] = np.where(tot > 0, num / np.where(tot > 0, tot, 1.0), cur)
         out.append(new)
+    maximise_pooled(model, counts.transition, out[0], weights, pseudo_count)
     return out[0], out[1]
 
 
 def log_prior(model: DBN, pseudo_count: float, weights: dict[str, np.ndarray] | None = None) -> float:
-    """Dirichlet log-prior (up to a constant) of the model's CPDs, structural zeros excluded."""
+    """Dirichlet log-prior (up to a constant) of the model's CPDs, structural zeros and pooled
+    CPDs (:mod:`dbnlab.learning.pooled`) excluded."""
     if pseudo_count == 0:
         return 0.0
     total = 0.0
+    pooled = set(pooled_names(model))
     for table, w in ((model.transition, weights or {}), (model.initial, {})):
         for n, cpd in table.items():
+            if table is model.transition and n in pooled:
+                continue
             pos = cpd > 0
             alpha = np.broadcast_to(np.asarray(w.get(n, pseudo_count), dtype=float), cpd.shape)
             total += float((alpha[pos] * np.log(cpd[pos])).sum())
@@ -241,6 +248,6 @@ def fit_em(
     model.log_likelihood_history_ = list(hist)
     model.n_iter_ = int(n_iter)
     model.converged_ = bool(conv)
-    model.confidence_counts_ = {n: a.copy() for n, a in counts.transition.items()}
+    model.confidence_counts_ = confidence_counts(model, counts.transition)
     model.initial_confidence_counts_ = {n: a.copy() for n, a in counts.initial.items()}
     return model

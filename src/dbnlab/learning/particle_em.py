@@ -83,6 +83,7 @@ from dbnlab.inference.particle import (
     make_signature,
     run_filter,
 )
+from dbnlab.learning.pooled import confidence_counts, maximise_pooled
 
 if TYPE_CHECKING:
     from dbnlab.model.dbn import DBN
@@ -468,7 +469,8 @@ def m_step(model: DBN, trans: dict[str, np.ndarray], init: dict[str, np.ndarray]
     """Eq. 8 with Dirichlet pseudo-counts: ``cpd ∝ counts + pseudo_count`` over the last axis.
 
     Structural zeros (entries exactly 0 in the current CPD) stay zero. A parent configuration
-    with no count and no pseudo-count keeps its current row."""
+    with no count and no pseudo-count keeps its current row. Pooled CPDs are fitted as in
+    :mod:`dbnlab.learning.pooled`."""
     new_t, new_i = {}, {}
     for counts, table, out in ((trans, model.transition, new_t), (init, model.initial, new_i)):
         for name, c in counts.items():
@@ -477,6 +479,7 @@ def m_step(model: DBN, trans: dict[str, np.ndarray], init: dict[str, np.ndarray]
             num = np.where(cur > 0, c, 0.0) + prior
             z = num.sum(axis=-1, keepdims=True)
             out[name] = np.where(z > 0, num / np.where(z > 0, z, 1.0), cur)
+    maximise_pooled(model, trans, new_t, None, pseudo_count)
     model.set_cpds(transition=new_t, initial=new_i)
 
 
@@ -620,7 +623,7 @@ class ParticleEM:
         model.log_likelihood_history_ = list(history)
         model.n_iter_ = n_m_steps
         model.converged_ = converged
-        model.confidence_counts_ = {k: v.copy() for k, v in trans.items()}  # type: ignore[union-attr]
+        model.confidence_counts_ = confidence_counts(model, trans)  # type: ignore[arg-type]
         model.initial_confidence_counts_ = {k: v.copy() for k, v in init.items()}  # type: ignore[union-attr]
         self.model_ = model
         self.log_likelihood_history_ = list(history)

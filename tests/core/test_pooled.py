@@ -1,0 +1,161 @@
+"""Pooled (log-linear) CPDs: the table is the logistic model on every configuration, it recovers
+an additive truth, keeps structural zeros, EM with it stays monotone, and its confidence counts
+are what its rows rest on."""
+
+import warnings
+
+import numpy as np
+import pandas as pd
+import pytest
+from sklearn.linear_model import LogisticRegression
+
+from dbnlab import DBN, Variable
+from dbnlab.errors import ModelError
+from dbnlab.learning.em import ConvergenceWarning
+from dbnlab.learning.pooled import POOLED_KEY, confidence_counts, fit_pooled
+
+
+def _family(pooled=True, hidden=False, rng=None):
+    """S (status-like, own previous value) <- S[t-1], A[t], B[t]; A and B roots; optionally a
+    hidden H that Y reads."""
+    variables = [Variable.with_cardinality("A", 3), Variable.with_cardinality("B", 4),
+                 Variable.with_cardinality("S", 3)]
+    parents = {"A": [], "B": [], "S": [("S", 1), "A", "B"]}
+    if hidden:
+        variables += [Variable.with_cardinality("H", 2, hidden=True), Variable.with_cardinality("Y", 2)]
+        parents.update({"H": [("H", 1)], "Y": ["H", ("Y", 1)]})
+    meta = {POOLED_KEY: ["S"]} if pooled else {}
+    if rng is not None:
+        return DBN.random(variables, parents, rng=rng, metadata=meta)
+    return DBN(variables, parents, metadata=meta)
+
+
+def _additive_truth():
+    """P(S[t] | S[t-1], A, B) with additive log-odds in A and B."""
+    rng = np.random.default_rng(0)
+    wa, wb, b0 = rng.normal(0, 1.0, (3, 3, 3)), rng.normal(0, 1.0, (3, 4, 3)), rng.normal(0, 1, (3, 3))
+    logit = b0[:, None, None, :] + wa[:, :, None, :] + wb[:, None, :, :]
+    p = np.exp(logit - logit.max(-1, keepdims=True))
+    return p / p.sum(-1, keepdims=True)
+
+
+def _data(truth, rng, n_runs, length, hidden=False):
+    rows = []
+    for r in range(n_runs):
+        a, b = rng.integers(0, 3, length), rng.integers(0, 4, length)
+        s = np.zeros(length, dtype=int)
+        s[0] = rng.integers(0, 3)
+        for t in range(1, length):
+            s[t] = rng.choice(3, p=truth[s[t - 1], a[t], b[t]])
+        frame = {"run": r, "A": a, "B": b, "S": s}
+        if hidden:
+            frame["Y"] = rng.integers(0, 2, length)
+        rows.append(pd.DataFrame(frame))
+    return pd.concat(rows, ignore_index=True)
+
+
+def _counts(model, data):
+    from dbnlab.inference import exact
+
+    return exact.expected_counts(exact.layout(model, data), model).transition["S"]
+
+
+def test_table_is_the_logistic_model_on_every_configuration():
+    rng = np.random.default_rng(1)
+    model = _family()
+    data = _data(_additive_truth(), rng, 20, 40)
+    counts = _counts(model, data)
+    table = fit_pooled(model, "S", counts, 0.0, C=2.0)
+    s, a, b = (data[c].to_numpy() for c in ("S", "A", "B"))
+    prev = np.r_[-1, s[:-1]]
+    prev[data["run"].ne(data["run"].shift()).to_numpy()] = -1
+    for g in range(3):
+        rows = prev == g
+        z = np.zeros((rows.sum(), 7))
+        z[np.arange(rows.sum()), a[rows]] = 1
+        z[np.arange(rows.sum()), 3 + b[rows]] = 1
+        lr = LogisticRegression(C=2.0, max_iter=2000, tol=1e-8).fit(z, s[rows])
+        grid = np.zeros((12, 7))
+        aa, bb = np.meshgrid(np.arange(3), np.arange(4), indexing="ij")
+        grid[np.arange(12), aa.ravel()] = 1
+        grid[np.arange(12), 3 + bb.ravel()] = 1
+        want = np.zeros((12, 3))
+        want[:, lr.classes_] = lr.predict_proba(grid)
+        # the rows' own counts are the sample weights: same fit as one sample per row
+        np.testing.assert_allclose(table[g].reshape(12, 3), want, atol=2e-4)
+
+
+def test_recovers_an_additive_truth_and_beats_counting_on_unseen_rows():
+    rng = np.random.default_rng(2)
+    truth = _additive_truth()
+    model = _family()
+    data = _data(truth, rng, 150, 60)
+    counts = _counts(model, data)
+    table = fit_pooled(model, "S", counts, 1.0)
+    err = np.abs(table - truth)
+    assert err.mean() < 0.02 and err.max() < 0.08
+    np.testing.assert_allclose(table.sum(-1), 1.0)
+    # a configuration hidden from the data is still predicted from its parents' terms
+    masked = counts.copy()
+    masked[0, 2, 3] = 0
+    pooled_row = fit_pooled(model, "S", masked, 1.0)[0, 2, 3]
+    counting_row = (masked[0, 2, 3] + 1.0) / (masked[0, 2, 3] + 1.0).sum()
+    kl = lambda p: float(np.sum(truth[0, 2, 3] * np.log(truth[0, 2, 3] / p)))  # noqa: E731
+    assert kl(pooled_row) < 0.02 < kl(counting_row)
+
+
+def test_structural_zeros_stay_zero_and_an_unseen_group_takes_the_prior():
+    rng = np.random.default_rng(3)
+    model = _family()
+    data = _data(_additive_truth(), rng, 10, 30)
+    counts = _counts(model, data)
+    counts[1, ..., 2] = 0.0
+    counts[2] = 0.0  # no data from S = 2
+    cpd = model.transition["S"].copy()
+    cpd[1, ..., 2] = 0.0  # S: 1 -> 2 impossible
+    cpd /= cpd.sum(-1, keepdims=True)
+    model.set_cpds(transition={"S": cpd})
+    table = fit_pooled(model, "S", counts, 0.5)
+    assert np.all(table[1, ..., 2] == 0)
+    np.testing.assert_allclose(table.sum(-1), 1.0)
+    np.testing.assert_allclose(table[2], 1.0 / 3)
+
+
+def test_em_with_a_pooled_cpd_never_lowers_the_objective():
+    rng = np.random.default_rng(4)
+    model = _family(hidden=True, rng=rng)
+    data = _data(_additive_truth(), rng, 8, 30, hidden=True)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", ConvergenceWarning)
+        fitted = model.copy().fit(data, max_iter=10, tol=0.0, pseudo_count=0.5,
+                                  rng=np.random.default_rng(5))
+    h = np.array(fitted.log_likelihood_history_)
+    assert np.all(np.diff(h[1:]) >= -1e-9 * np.abs(h[2:]))
+    np.testing.assert_allclose(fitted.transition["S"], fit_pooled(fitted, "S", _counts(fitted, data), 0.5))
+
+
+def test_confidence_counts_are_the_smallest_parent_value_count():
+    rng = np.random.default_rng(6)
+    model = _family()
+    data = _data(_additive_truth(), rng, 5, 20)
+    counts = _counts(model, data)
+    conf = confidence_counts(model, {"S": counts})["S"]
+    rows = counts.sum(-1)
+    for g in range(3):
+        for a in range(3):
+            for b in range(4):
+                want = min(rows[g, a, :].sum(), rows[g, :, b].sum())
+                assert conf[g, a, b].sum() == pytest.approx(want)
+
+
+def test_unknown_pooled_name_is_a_model_error():
+    model = _family()
+    model.metadata[POOLED_KEY] = ["A"]
+    with pytest.raises(ModelError, match="'A'"):
+        confidence_counts(model, {"S": np.zeros(model.transition["S"].shape)})
+
+
+def test_pooled_metadata_survives_save_and_load(tmp_path):
+    model = _family()
+    model.save(tmp_path / "m.dbn")
+    assert DBN.load(tmp_path / "m.dbn").metadata[POOLED_KEY] == ["S"]
