@@ -17,8 +17,8 @@ reports_dir = "reports"
 data_dir = "data"
 n_jobs = 1
 maps_dir = None  # None: the project's data/maps (train/ and test/)
-n_runs = 120  # random-schedule training navigations in total, spread over the train maps
-min_rows = 7000  # more runs are simulated until the logs hold at least this many rows
+n_runs = 240  # random-schedule training navigations in total, spread over the train maps
+min_rows = 14000  # more runs are simulated until the logs hold at least this many rows
 max_maps = None  # use only the first max_maps train maps (None: all)
 n_trajectories = 3  # trajectories drawn per map
 

@@ -53,13 +53,13 @@ DATASET_FILE = "navigation.parquet"
 MODEL_FILE = Path("models") / "navigation.dbn"
 """Where the learned model goes, relative to the data folder."""
 
-DEFAULT_VARIANT: str | None = "direct-sparse"
-"""Structure variant ``dbnlab learn`` learns by default: the best held-out log-likelihood of
-notebook 04's grid (6 variants x n_env {2, 4, 6} x n_state {3, 5, 8}) on the paper-profile
-dataset (120 runs, seed 2024): ``direct-sparse``, 4 x 8, -11.83 nats per step held out
-(``direct`` 6 x 8: -11.89; the best variant with the parameters among the hidden state's
-parents, ``cause-links`` 4 x 3: -12.19). Notebook 04 chooses again at every report. ``None``
-falls back to :data:`dbnlab.features.structure.DEFAULT_VARIANT`."""
+DEFAULT_VARIANT: str | None = "direct-hazard"
+"""Structure variant ``dbnlab learn`` learns by default: notebook 04 chooses it from a grid
+(7 variants x n_env {2, 4, 6} x n_state {3, 5, 8}) by held-out log-likelihood on the
+paper-profile dataset, and chooses again at every report. On a 240-run dataset, 20 % of the
+runs held out, 4 x 8, two EM seeds: ``direct-hazard`` -11.521 / -11.521 nats per step,
+``direct-sparse`` -11.532 / -11.523. ``None`` falls back to
+:data:`dbnlab.features.structure.DEFAULT_VARIANT`."""
 
 DEFAULT_N_ENV: int | None = 4
 """Cardinality of the hidden environment variable by default (``None``: the structure's)."""

@@ -67,24 +67,23 @@ below build the alternatives:
     cannot tell their levels apart, and the decision layer keeps them where they are
     (:func:`dbnlab.decision.ddn.choose`).
 ``direct-hazard``
-    as ``direct-sparse``, with two changes for the failures, the outcome the decision layer
-    weighs most. ``strategy[t] <- size_growing[t]`` (the grown size decides which ND situation
-    a passage puts the robot in; held out, -3144 against -3178 nats for ``strategy[t-1]``
-    alone). And ``mission_status`` leaves the hidden state for a *pooled* CPD
+    as ``direct-sparse``, with a better model of the failures, the outcome the decision layer
+    weighs most: ``mission_status`` leaves the hidden state for a *pooled* CPD
     (:mod:`dbnlab.learning.pooled`: a logistic model, additive in its parents) on
     ``mission_status[t-1]``, ``mission_achieved[t-1]``, ``max_v[t]``, ``v[t-1]``,
-    ``cluttering[t-1]``, ``strategy[t-1]``, ``size_growing[t]``, ``security_distance[t]`` and
-    ``linearity[t]``: the situation the robot was in and every parameter that changes its risk.
-    A free table over these parents has 7 x 10^5 rows for 86 failures; the pooled one has 39
-    terms per child value and previous status. Held out on the transitions out of ``begin``
-    and ``normal`` (10 run folds, the paper-profile data of 120 runs): -650 nats for a
-    logistic model on these parents, against -803 for ``direct-sparse``'s counting table. Its real test
-    is calibration on runs the random schedule never produced: over 24 hand-tuned navigations
-    of the train maps (1 failure) the ``direct-sparse`` model's one-step failure probabilities
-    add up to 11.4 expected failures, this one's to 3.2; over 24 navigations of the fastest
-    safe static set (6 failures), 39.2 against 10.7. With ``direct-sparse``'s hazard the
-    decision layer could not tell a safe fast set from a risky one and kept the hand-tuned
-    speed.
+    ``cluttering[t-1]``, ``strategy[t-1]``, ``size_growing[t]`` and ``security_distance[t]``:
+    the situation the robot was in and the parameters that change its risk. A free table over
+    these parents has 2.5 x 10^5 rows for 86 failures; the pooled one has 36 terms per child
+    value and previous status. Held out on the transitions out of ``begin`` and ``normal`` (10
+    run folds, the paper-profile data of 120 runs): -650 nats for a logistic model on these
+    parents (the same with ``linearity[t]``, which is left out: it would triple the candidates
+    the decision layer projects), against -803 for ``direct-sparse``'s counting table. Its
+    real test is calibration on runs the random schedule never produced: over 24 hand-tuned
+    navigations of the train maps (1 failure) the ``direct-sparse`` model's one-step failure
+    probabilities add up to 11.4 expected failures, this one's to 4.4; over 24 navigations of
+    the fastest safe static set (6 failures), 39.2 against 15.9. With ``direct-sparse``'s
+    hazard the decision layer could not tell a safe fast set from a risky one and kept the
+    hand-tuned speed.
 ``flat`` (:data:`FLAT`, not in :data:`VARIANTS`)
     no hidden variable, the links (a)-(d) as they are: only for the table sizes (§5.3), too large
     to build.
@@ -165,24 +164,11 @@ _HAZARD_STATUS: tuple[tuple[str, str, int], ...] = (
     ("mission_status", "mission_achieved", 1), ("mission_status", "max_v", 0),
     ("mission_status", "v", 1), ("mission_status", "cluttering", 1),
     ("mission_status", "strategy", 1), ("mission_status", "size_growing", 0),
-    ("mission_status", "security_distance", 0), ("mission_status", "linearity", 0),
+    ("mission_status", "security_distance", 0),
 )
 _HAZARD_LINKS: tuple[tuple[str, str, int], ...] = (
     *(link for link in _SPARSE_LINKS if link[0] != "mission_status"),
     *_HAZARD_STATUS,
-    ("strategy", "size_growing", 0),
-)
-
-_HAZARD_STATUS: tuple[tuple[str, str, int], ...] = (
-    ("mission_status", "mission_achieved", 1), ("mission_status", "max_v", 0),
-    ("mission_status", "v", 1), ("mission_status", "cluttering", 1),
-    ("mission_status", "strategy", 1), ("mission_status", "size_growing", 0),
-    ("mission_status", "security_distance", 0), ("mission_status", "linearity", 0),
-)
-_HAZARD_LINKS: tuple[tuple[str, str, int], ...] = (
-    *(link for link in _SPARSE_LINKS if link[0] != "mission_status"),
-    *_HAZARD_STATUS,
-    ("strategy", "size_growing", 0),
 )
 
 VARIANTS: dict[str, Variant] = {
@@ -201,7 +187,7 @@ VARIANTS: dict[str, Variant] = {
                              links=_SPARSE_LINKS, state_params=False),
     "direct-hazard": Variant("direct-hazard", "cause", (0, 1),
                              "as direct-sparse, with a pooled failure hazard on the situation and "
-                             "the grown size acting on the ND situation",
+                             "the parameters",
                              links=_HAZARD_LINKS, state_params=False,
                              observed_only=("mission_status",), pooled=("mission_status",)),
 }
