@@ -23,7 +23,7 @@ max_maps = None  # use only the first max_maps test maps (None: all)
 behaviors = None  # None: all of dbnlab.decision.behaviors.BEHAVIORS
 settings = {}  # dbnlab.decision.controller.DecisionSettings fields (n_belief, n_particles, horizon, ...)
 best_static_runs = 1  # runs per train map and combination in the best-static search
-search_best_static = False  # without a committed sweep table (docs/sweep*.csv): search all 432 static sets on the train maps (long) or leave best-static out
+search_best_static = False  # without a committed sweep table (docs/sweep*.csv): search all 576 static sets on the train maps (long) or leave best-static out
 max_time_s = None  # cap on every navigation (None: the map's time limit)
 reuse = True  # read the results of an identical earlier run from data_dir/table2 instead of running again
 
@@ -34,7 +34,7 @@ reuse = True  # read the results of an identical earlier run from data_dir/table
 # controllable, rewards sit on the mission status and the operator's human adequacy. Every
 # second, the controller updates its belief (a particle filter over all the model's variables,
 # fed by the raw log through the features' online path), resamples it, projects the particles
-# under each of the 432 parameter combinations until they die (mission end or fail) or a
+# under each of the 576 parameter combinations until they die (mission end or fail) or a
 # horizon, and chooses by expected discounted utility inside the most confident class (§4.3),
 # avoiding failure first when no class is confident enough.
 #

@@ -29,7 +29,7 @@ pair = ["efficient", "friendly"]  # behaviours shown side by side on the same ma
 # `<run_id>.rrd`, the simulator's recording (map, robot, scan, people, parameters, signals on the
 # `sim_time` timeline) with, for the DDN behaviours, the decisions on the same timeline:
 #
-# - `decision/candidates/utility`, `.../confidence`, `.../p_fail`: bar charts over the 432
+# - `decision/candidates/utility`, `.../confidence`, `.../p_fail`: bar charts over the 576
 #   candidates (every combination of parameter levels) at every decision;
 # - `decision/chosen/*`, `decision/params/*`: the chosen candidate's utility, confidence, class,
 #   projected failure probability and parameter values;

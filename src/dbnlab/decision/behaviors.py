@@ -5,7 +5,7 @@ Behaviours:
 - ``random``: the training schedule (uniform over all combinations, redrawn every U(2, 10) s);
 - ``hand-tuned``: the simulator's static hand-tuned set (tuned on the train maps only, see
   :mod:`dbnlab.navigation.params`);
-- ``best-static``: the best static combination found by exhaustive search over all 432 on the
+- ``best-static``: the best static combination found by exhaustive search over all 576 on the
   train maps (highest success, then lowest mean time; :func:`best_static_search`);
 - ``efficient``, ``friendly``, ``mixed``: the learned model as a DDN
   (:class:`dbnlab.decision.controller.DDNSchedule`, rewards of :mod:`dbnlab.decision.rewards`);

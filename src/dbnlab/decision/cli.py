@@ -14,7 +14,7 @@ def behaviors_command(args: argparse.Namespace) -> int:
     ``best-static`` is the best row of the simulator's committed static sweep of the train maps
     (``docs/sweep*.csv``). Without that table it is left out of the default set; asked for
     explicitly, it is searched over every parameter combination on the project's train maps
-    (``data/maps/train``; long: 432 static sets x the train maps), once, and cached as
+    (``data/maps/train``; long: 576 static sets x the train maps), once, and cached as
     ``<out>/best_static.json``.
     """
     import sys

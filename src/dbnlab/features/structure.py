@@ -89,7 +89,7 @@ below build the alternatives:
     to build.
 
 The parameters at t-1 (Figure 2b) reach the robot and mission through ``hidden_state[t-1]``;
-giving them to ``hidden_state[t]`` directly would multiply its table by 432. Hidden
+giving them to ``hidden_state[t]`` directly would multiply its table by 576. Hidden
 cardinalities are parameters (default 4 x 5 = 20 joint states, small for exact inference).
 """
 
