@@ -48,7 +48,11 @@ def test_runner_outputs_and_n_jobs_determinism(navigation_setup, tmp_path):
     model.save(tmp_path / "model.dbn")
     kw = dict(runs=2, seed=3, behaviors="random,hand-tuned,efficient", model=tmp_path / "model.dbn",
               settings={"n_belief": 64, "n_particles": 8, "horizon": 8}, max_time_s=6.0, progress=False)
+    import dbnlab.decision.behaviors as B
+
     t1, r1 = run_behaviors(folder, out=tmp_path / "a", n_jobs=1, **kw)
+    # in one process the two efficient navigations share one compiled decision maker
+    assert [k[1] for k in B._MAKERS] == ["efficient"]
     t2, r2 = run_behaviors(folder, out=tmp_path / "b", n_jobs=2, record=False, **kw)
     cols = ["behavior", "run_id", "status", "duration_s", "aggressive_s", "n_decisions"]
     pd.testing.assert_frame_equal(r1[cols], r2[cols])
@@ -60,8 +64,6 @@ def test_runner_outputs_and_n_jobs_determinism(navigation_setup, tmp_path):
     recs = list((tmp_path / "a" / "recordings" / "efficient").glob("*.rrd"))
     assert len(recs) == 2 and all(p.stat().st_size > 0 for p in recs)
     # an identical call reads the results back instead of running
-    import dbnlab.decision.behaviors as B
-
     def boom(task):
         raise AssertionError("ran again")
 
