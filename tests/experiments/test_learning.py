@@ -83,3 +83,32 @@ def test_iteration_counts_from_a_history():
     assert L.iterations_to_fraction(history, 0.5) == 1
     assert L.iterations_to_tolerance(history, n_rows=10, tol=0.2) == 3
     assert L.iterations_to_tolerance(history, n_rows=10, tol=1e-6) is None
+
+
+def test_direct_hazard_learns_a_pooled_status_hazard_and_round_trips(make_sticky, tmp_path):
+    from dbnlab.features import structure as S
+    from dbnlab.inference import exact
+    from dbnlab.learning.pooled import POOLED_KEY, fit_pooled
+
+    template = S.navigation_model("direct-hazard", n_env=2, n_state=3, rng=np.random.default_rng(0))
+    assert template.metadata[POOLED_KEY] == ["mission_status"]
+    data = make_sticky(template, 8, (20, 30), rng=np.random.default_rng(1))
+    model, _ = L.learn_navigation(template, data, seed=2, max_iter=3)
+    # the status CPD is the logistic fit to its counts (its family is fully observed)
+    lay = exact.layout(model, L.observed_frame(model, data), min_length=2)
+    counts = exact.expected_counts(lay, model).transition["mission_status"]
+    from dbnlab.learning.em import backoff_weights
+
+    c = L.DEFAULT_PSEUDO_COUNT
+    prior = (backoff_weights(model, lay.enc, c)["mission_status"] if L.DEFAULT_PRIOR == "backoff" else c)
+    np.testing.assert_allclose(model.transition["mission_status"],
+                               fit_pooled(model, "mission_status", counts, prior), atol=1e-10)
+    # its confidence counts are the parents' value counts, not the sparse configuration counts
+    conf = model.confidence_counts_["mission_status"].sum(-1)
+    assert (conf > 0).mean() > (counts.sum(-1) > 0).mean()
+    path = L.save_navigation_model(model, tmp_path / "navigation.dbn")
+    back = DBN.load(path)
+    frame = L.observed_frame(model, data)
+    a, b = model.predict_next(frame), back.predict_next(frame)
+    for v in model.observed:
+        np.testing.assert_array_equal(a[v], b[v])
