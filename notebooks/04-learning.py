@@ -67,7 +67,11 @@ print(f"{len(data)} rows in {data['run'].nunique()} runs; "
 # scores (mean over the 14 non-parameter variables). The `summary` variant gets no accuracy:
 # its hidden environment variable has the environment at t as parents, so predicting slice t
 # from the past needs the joint of the unobserved environment at t, which exact `predict_next`
-# does not marginalise; the default is chosen among the structures it can score.
+# does not marginalise; the default is chosen among the structures it can score. Held-out
+# log-likelihoods within 0.05 nats per step of the best are treated as equal (EM's local optima
+# move them by about that much); among those, the structure that best predicts the mission
+# status one step ahead (`heldout_status_ll_per_step`: the ends and failures the decision layer
+# acts on) is chosen.
 
 # %%
 from dbnlab.features import structure
@@ -89,7 +93,12 @@ save_figure(L.plot_structures(comparison), "learning_structures", reports_dir)
 comparison
 
 # %%
+best_ll = comparison["heldout_ll_per_step"].max()
+near = comparison.loc[comparison["heldout_ll_per_step"] >= best_ll - L.TIE_NATS_PER_STEP]
+print(f"within {L.TIE_NATS_PER_STEP} nats/step of the best held-out log-likelihood: "
+      f"{', '.join(near['candidate'])}")
 print(f"chosen: {chosen['candidate']} (held-out {chosen['heldout_ll_per_step']:.4f} nats/step, "
+      f"mission status {chosen['heldout_status_ll_per_step']:.4f} nats/step, "
       f"one-step accuracy {chosen['heldout_accuracy_pct']:.1f} %)")
 template = candidates[chosen["candidate"]]
 
@@ -150,7 +159,7 @@ write_metrics("04-learning", {
     "chosen_variant": chosen["variant"],
     "chosen_n_env": int(chosen["n_env"]),
     "chosen_n_state": int(chosen["n_state"]),
-    "structures": comparison[["candidate", "heldout_ll_per_step", "heldout_accuracy_pct",
+    "structures": comparison[["candidate", "heldout_ll_per_step", "heldout_accuracy_pct", "heldout_status_ll_per_step",
                               "n_parameters", "n_iter", "seconds"]].to_dict(orient="records"),
     "exact_seconds_per_iter": float(by_method.loc["exact", "seconds_per_iter"]),
     "particle_seconds_per_iter": float(by_method.loc["particle", "seconds_per_iter"]),

@@ -44,6 +44,32 @@ def test_choose_structure_prefers_heldout_likelihood(template, sticky_data):
                                          heldout_ll_per_step=comparison["heldout_ll_per_step"] + 1)
     two = pd.concat([comparison, better], ignore_index=True)
     assert L.choose_structure(two)["candidate"] == "better"
+    assert "heldout_status_ll_per_step" in comparison
+    # near-ties (within tie_nats) go to the better mission-status prediction
+    rows = pd.DataFrame({
+        "candidate": ["a", "b", "c"], "heldout_ll_per_step": [-11.60, -11.64, -11.70],
+        "heldout_status_ll_per_step": [-0.05, -0.03, -0.01], "heldout_accuracy_pct": [87.0] * 3,
+        "n_parameters": [10, 20, 30],
+    })
+    assert L.choose_structure(rows)["candidate"] == "b"
+    assert L.choose_structure(rows, tie_nats=0.0)["candidate"] == "a"
+    assert L.choose_structure(rows, tie_nats=0.2)["candidate"] == "c"
+    assert L.choose_structure(rows.drop(columns="heldout_status_ll_per_step"))["candidate"] == "a"
+    with pytest.raises(ParameterError, match="tie_nats"):
+        L.choose_structure(rows, tie_nats=-1)
+
+
+def test_status_score_is_the_mean_log_probability_of_the_actual_status(template, sticky_data):
+    model, _ = L.learn_navigation(template, sticky_data, seed=1, max_iter=3)
+    acc, ll = L.one_step_scores(model, sticky_data, decision_variable="z")
+    assert acc == pytest.approx(L.one_step_accuracy(model, sticky_data))
+    frame = L.observed_frame(model, sticky_data)
+    dist = model.predict_next(frame)["z"]
+    codes = frame["z"].map({s: i for i, s in enumerate(model.states("z"))}).to_numpy()
+    later = (frame["run"] == frame["run"].shift()).to_numpy()
+    want = np.log(dist[np.flatnonzero(later), codes[later]]).mean()
+    assert ll == pytest.approx(want)
+    assert np.isnan(L.one_step_scores(model, sticky_data, decision_variable="absent")[1])
 
 
 def test_saved_model_loads_and_reproduces_predictions(template, sticky_data, tmp_path):

@@ -7,7 +7,8 @@
   the exact log-likelihood on the training and the held-out runs.
 - :func:`compare_structures` learns every candidate structure (variant x hidden cardinalities)
   on the training runs and scores it on the held-out runs (log-likelihood per step and one-step
-  accuracy); :func:`choose_structure` picks the best held-out log-likelihood.
+  accuracy); :func:`choose_structure` picks the best held-out log-likelihood, breaking
+  near-ties by how well the mission status (what the decision layer acts on) is predicted.
 - :func:`compare_structures_stage`, :func:`compare_em_stage`, :func:`learn_navigation_stage`:
   the same, as reusable stages (results saved as parquet, JSON and ``.dbn`` files, read back
   by an identical later call instead of being computed again; :mod:`dbnlab.experiments.reuse`).
@@ -52,6 +53,16 @@ DATASET_FILE = "navigation.parquet"
 
 MODEL_FILE = Path("models") / "navigation.dbn"
 """Where the learned model goes, relative to the data folder."""
+
+DECISION_VARIABLE = "mission_status"
+"""The variable whose one-step held-out log-likelihood breaks near-ties between structures."""
+
+TIE_NATS_PER_STEP = 0.05
+"""Held-out log-likelihoods per step closer than this are equal in :func:`choose_structure`.
+EM's local optima move them by about this much: on the 240-run paper-profile dataset, two EM
+seeds of the same structure (4 x 8) gave -11.561 and -11.536 nats per step (``direct-hazard``)
+and -11.532 and -11.523 (``direct-sparse``), and another held-out split reversed the order of
+the two."""
 
 DEFAULT_VARIANT: str | None = "direct-hazard"
 """Structure variant ``dbnlab learn`` learns by default: notebook 04 chooses it from a grid
@@ -201,9 +212,11 @@ def per_step_log_likelihood(model: DBN, data: pd.DataFrame) -> float:
     return float(model.log_likelihood(observed_frame(model, data))) / max(len(data), 1)
 
 
-def one_step_accuracy(model: DBN, data: pd.DataFrame) -> float:
-    """Mean over the target variables of the one-step accuracy (%) of ``predict_next``'s argmax,
-    steps t >= 1 of every run (as Table 1 scores)."""
+def one_step_scores(model: DBN, data: pd.DataFrame, decision_variable: str = DECISION_VARIABLE) -> tuple[float, float]:
+    """``(accuracy, decision_ll)``: the mean over the target variables of the one-step accuracy
+    (%) of ``predict_next``'s argmax, steps t >= 1 of every run (as Table 1 scores), and the
+    one-step log-likelihood per step (nats) of ``decision_variable`` under ``predict_next``
+    (NaN when the model has no such variable), from one call of ``predict_next``."""
     frame = observed_frame(model, data)
     enc = encode(model, frame)
     targets = target_variables(model)
@@ -211,7 +224,22 @@ def one_step_accuracy(model: DBN, data: pd.DataFrame) -> float:
     predicted = np.stack([np.asarray(dist[v]).argmax(axis=1) for v in targets], axis=1)
     actual = enc.values[:, [model.index(v) for v in targets]]
     correct, counted = score_predictions(actual, predicted, enc.starts, enc.lengths)
-    return float(np.mean(100.0 * correct.sum(0) / np.maximum(counted.sum(0), 1)))
+    accuracy = float(np.mean(100.0 * correct.sum(0) / np.maximum(counted.sum(0), 1)))
+    decision_ll = float("nan")
+    if decision_variable in dist:
+        codes = enc.values[:, model.index(decision_variable)]
+        later = np.ones(len(codes), dtype=bool)
+        later[enc.starts] = False
+        rows = np.flatnonzero(later & (codes >= 0))
+        p = np.asarray(dist[decision_variable])[rows, codes[rows]]
+        decision_ll = float(np.log(np.maximum(p, 1e-300)).sum() / max(rows.size, 1))
+    return accuracy, decision_ll
+
+
+def one_step_accuracy(model: DBN, data: pd.DataFrame) -> float:
+    """Mean over the target variables of the one-step accuracy (%) of ``predict_next``'s argmax,
+    steps t >= 1 of every run (as Table 1 scores)."""
+    return one_step_scores(model, data)[0]
 
 
 def compare_em(
@@ -299,20 +327,20 @@ def _task_structure(task: tuple[Any, ...]) -> dict[str, Any]:
         "n_parameters": int(template.n_parameters),
         "train_ll_per_step": per_step_log_likelihood(model, train),
         "heldout_ll_per_step": per_step_log_likelihood(model, heldout),
-        "heldout_accuracy_pct": _accuracy_or_nan(model, heldout),
+        **dict(zip(("heldout_accuracy_pct", "heldout_status_ll_per_step"), _scores_or_nan(model, heldout))),
         "n_iter": info["n_iter"],
         "converged": info["converged"],
         "seconds": info["seconds"],
     }
 
 
-def _accuracy_or_nan(model: DBN, data: pd.DataFrame) -> float:
-    """:func:`one_step_accuracy`, or NaN for a structure exact ``predict_next`` cannot handle
+def _scores_or_nan(model: DBN, data: pd.DataFrame) -> tuple[float, float]:
+    """:func:`one_step_scores`, or NaNs for a structure exact ``predict_next`` cannot handle
     (a hidden variable with a same-slice observed parent: the ``summary`` variant)."""
     try:
-        return one_step_accuracy(model, data)
+        return one_step_scores(model, data)
     except ModelError:
-        return float("nan")
+        return float("nan"), float("nan")
 
 
 def compare_structures(
@@ -330,7 +358,8 @@ def compare_structures(
     """Learn every candidate by exact EM on ``train``; score it on ``heldout``.
 
     One row per candidate: ``candidate, variant, n_env, n_state, n_parameters,
-    train_ll_per_step, heldout_ll_per_step, heldout_accuracy_pct, n_iter, converged, seconds``.
+    train_ll_per_step, heldout_ll_per_step, heldout_accuracy_pct, heldout_status_ll_per_step``
+    (:func:`one_step_scores`), ``n_iter, converged, seconds``.
     Every candidate gets its own seed from ``SeedSequence(seed).spawn``; parallel over
     candidates (``n_jobs``).
     """
@@ -343,16 +372,28 @@ def compare_structures(
     return pd.DataFrame(rows)
 
 
-def choose_structure(comparison: pd.DataFrame) -> pd.Series:
-    """The row of :func:`compare_structures` with the highest held-out log-likelihood per step
-    (ties: fewer parameters), among the candidates that predict one step ahead exactly (a
-    finite ``heldout_accuracy_pct``; Table 1 needs it) when there are any."""
+def choose_structure(comparison: pd.DataFrame, *, tie_nats: float = TIE_NATS_PER_STEP) -> pd.Series:
+    """The row of :func:`compare_structures` to learn and decide with.
+
+    Among the candidates that predict one step ahead exactly (a finite ``heldout_accuracy_pct``;
+    Table 1 needs it) when there are any: those whose held-out log-likelihood per step is within
+    ``tie_nats`` of the best are equal (EM's local optima move it by about that much, see
+    :data:`TIE_NATS_PER_STEP`), and among them the one whose one-step held-out log-likelihood of
+    the mission status (``heldout_status_ll_per_step``: the variable whose ends and failures
+    the decision layer's rewards and projections read) is highest wins; ties: the held-out
+    log-likelihood, then fewer parameters."""
     if comparison.empty:
         raise ParameterError("no candidate structure to choose from")
+    if not np.isfinite(tie_nats) or tie_nats < 0:
+        raise ParameterError(f"tie_nats must be a finite number >= 0, got {tie_nats!r}")
     usable = comparison.loc[comparison["heldout_accuracy_pct"].notna()]
     frame = usable if not usable.empty else comparison
-    ranked = frame.sort_values(["heldout_ll_per_step", "n_parameters"],
-                               ascending=[False, True], kind="stable")
+    best = float(frame["heldout_ll_per_step"].max())
+    near = frame.loc[frame["heldout_ll_per_step"] >= best - tie_nats]
+    keys, ascending = ["heldout_ll_per_step", "n_parameters"], [False, True]
+    if "heldout_status_ll_per_step" in near and near["heldout_status_ll_per_step"].notna().any():
+        keys, ascending = ["heldout_status_ll_per_step", *keys], [False, *ascending]
+    ranked = near.sort_values(keys, ascending=ascending, kind="stable", na_position="last")
     return ranked.iloc[0]
 
 
