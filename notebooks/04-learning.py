@@ -25,6 +25,8 @@ tol = 1e-3  # EM stops when an iteration gains less than this (nats per step)
 n_init = 1
 particle_max_iter = 10
 n_particles = 500
+validation_runs = 3  # hand-tuned navigations per train map that break near-ties between structures (0: none)
+maps_dir = None  # None: the project's data/maps (the validation runs use train/)
 reuse = True  # read the results of identical earlier runs (same data, parameters, code) from data_dir/interim/stages
 
 # %% [markdown]
@@ -71,12 +73,24 @@ print(f"{len(data)} rows in {data['run'].nunique()} runs; "
 # log-likelihoods within 0.05 nats per step of the best are treated as equal (EM's local optima
 # move them by about that much); among those, the structure that best predicts the mission
 # status one step ahead (`heldout_status_ll_per_step`: the ends and failures the decision layer
-# acts on) is chosen.
+# acts on) is chosen — on hand-tuned navigations of the train maps (`validation_status_ll_per_step`):
+# the decision layer runs the model under schedules that hold the parameters, which the
+# random training runs never do, and held-out random runs cannot tell which failure hazard
+# carries over.
 
 # %%
 from dbnlab.features import structure
 
-seeds = np.random.SeedSequence(seed).spawn(4)
+seeds = np.random.SeedSequence(seed).spawn(5)
+validation = None
+if validation_runs and discretisers is not None:
+    from dbnlab.features.dataset import default_maps_dir
+
+    validation = L.policy_validation((Path(maps_dir) if maps_dir else default_maps_dir()) / "train",
+                                     discretisers, runs=validation_runs,
+                                     seed=int(seeds[4].generate_state(1)[0]), n_jobs=n_jobs)
+    print(f"validation: {validation['run'].nunique()} hand-tuned navigations of the train maps, "
+          f"{len(validation)} rows")
 variant_list = list(variants) if variants is not None else list(structure.BUILDABLE)
 states_from = discretisers if discretisers is not None else data
 candidates = L.navigation_candidates(variant_list, n_env, n_state, states_from=states_from,
@@ -84,7 +98,7 @@ candidates = L.navigation_candidates(variant_list, n_env, n_state, states_from=s
 comparison, reused_structures = L.compare_structures_stage(
     stage_dir(data_dir, "04-structures"), candidates, train, heldout,
     seed=int(seeds[1].generate_state(1)[0]), max_iter=max_iter, tol=tol, n_init=n_init,
-    n_jobs=n_jobs, force=not reuse)
+    n_jobs=n_jobs, force=not reuse, validation=validation)
 print("structure comparison reused (inputs unchanged)" if reused_structures else "structures learned")
 chosen = L.choose_structure(comparison)
 write_table(comparison.drop(columns=list(L.WALL_CLOCK), errors="ignore"), "learning_structures",
@@ -98,7 +112,8 @@ near = comparison.loc[comparison["heldout_ll_per_step"] >= best_ll - L.TIE_NATS_
 print(f"within {L.TIE_NATS_PER_STEP} nats/step of the best held-out log-likelihood: "
       f"{', '.join(near['candidate'])}")
 print(f"chosen: {chosen['candidate']} (held-out {chosen['heldout_ll_per_step']:.4f} nats/step, "
-      f"mission status {chosen['heldout_status_ll_per_step']:.4f} nats/step, "
+      f"mission status {chosen['heldout_status_ll_per_step']:.4f} nats/step held out, "
+      f"{chosen['validation_status_ll_per_step']:.4f} on the validation runs, "
       f"one-step accuracy {chosen['heldout_accuracy_pct']:.1f} %)")
 template = candidates[chosen["candidate"]]
 
@@ -160,7 +175,7 @@ write_metrics("04-learning", {
     "chosen_n_env": int(chosen["n_env"]),
     "chosen_n_state": int(chosen["n_state"]),
     "structures": comparison[["candidate", "heldout_ll_per_step", "heldout_accuracy_pct", "heldout_status_ll_per_step",
-                              "n_parameters", "n_iter", "seconds"]].to_dict(orient="records"),
+                              "validation_status_ll_per_step", "n_parameters", "n_iter", "seconds"]].to_dict(orient="records"),
     "exact_seconds_per_iter": float(by_method.loc["exact", "seconds_per_iter"]),
     "particle_seconds_per_iter": float(by_method.loc["particle", "seconds_per_iter"]),
     "exact_iter_to_tol": by_method.loc["exact", "iter_to_tol"],

@@ -18,7 +18,7 @@ PROFILES: dict[str, dict[str, dict[str, Any]]] = {
         "03-structure": {"n_env": 3, "n_state": 4},
         "04-learning": {"variants": ["cause"], "n_env": [2], "n_state": [3],
                         "holdout_fraction": 0.3, "max_iter": 5, "particle_max_iter": 2,
-                        "n_particles": 100},
+                        "n_particles": 100, "validation_runs": 0},
         "05-table1": {"n_folds": 2, "max_iter": 5, "hmm_states": 4, "n_boot": 200},
         "06-table2": {"navigations": 2, "max_maps": 2, "max_time_s": 30.0,
                       "behaviors": ["random", "hand-tuned", "efficient", "friendly", "mixed"],
@@ -35,7 +35,7 @@ PROFILES: dict[str, dict[str, dict[str, Any]]] = {
         "03-structure": {"n_env": 4, "n_state": 5},
         "04-learning": {"variants": None, "n_env": [2, 4, 6], "n_state": [3, 5, 8],
                         "holdout_fraction": 0.2, "max_iter": 40, "particle_max_iter": 10,
-                        "n_particles": 500},
+                        "n_particles": 500, "validation_runs": 3},
         "05-table1": {"n_folds": 10, "max_iter": 40, "hmm_states": 20, "n_boot": 1000},
         # discount 0.98: on the train maps (8 x 3 efficient navigations, horizon 250) 0.97 gave
         # 79 % success in 41.5 s, 0.98 96 % in 46.1 s, 0.99 96 % in 49.7 s (hand-tuned: 100 %,

@@ -138,3 +138,33 @@ def test_direct_hazard_learns_a_pooled_status_hazard_and_round_trips(make_sticky
     a, b = model.predict_next(frame), back.predict_next(frame)
     for v in model.observed:
         np.testing.assert_array_equal(a[v], b[v])
+
+
+def test_near_ties_prefer_the_validation_status_score():
+    rows = pd.DataFrame({
+        "candidate": ["a", "b", "c"], "heldout_ll_per_step": [-11.60, -11.62, -11.64],
+        "heldout_status_ll_per_step": [-0.05, -0.03, -0.04],
+        "validation_status_ll_per_step": [-0.06, -0.07, -0.04], "heldout_accuracy_pct": [87.0] * 3,
+        "n_parameters": [10, 20, 30],
+    })
+    assert L.choose_structure(rows)["candidate"] == "c"
+    assert L.choose_structure(rows.assign(validation_status_ll_per_step=np.nan))["candidate"] == "b"
+
+
+def test_policy_validation_gives_dataset_rows_of_hand_tuned_runs(tmp_path):
+    from dbnlab.features.discretise import Discretisers
+    from dbnlab.features.extract import compute_features
+    from dbnlab.navigation.generator import generate_map, write_map
+    from dbnlab.navigation.schedules import RandomSchedule
+    from dbnlab.navigation.sim import simulate_run
+    from dbnlab.navigation.world import load_map
+
+    write_map(generate_map(rng=np.random.default_rng(12), name="tiny"), tmp_path / "tiny.json")
+    log, _ = simulate_run(load_map(tmp_path / "tiny.json"), RandomSchedule(rng=np.random.default_rng(1)),
+                          rng=np.random.default_rng(2), max_time_s=30)
+    ds = Discretisers.fit(compute_features(log), seed=0, window=5)
+    rows = L.policy_validation(tmp_path, ds.to_dict(), runs=2, seed=0)
+    assert rows["run"].nunique() == 2 and len(rows) > 10
+    assert (rows["max_v"].astype(str) == "0.55").all()  # the hand-tuned cap throughout
+    again = L.policy_validation(tmp_path, ds.to_dict(), runs=2, seed=0)
+    pd.testing.assert_frame_equal(rows, again)

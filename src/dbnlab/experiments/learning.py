@@ -315,7 +315,7 @@ def navigation_candidates(
 
 
 def _task_structure(task: tuple[Any, ...]) -> dict[str, Any]:
-    label, template, train, heldout, seq, max_iter, tol, n_init = task
+    label, template, train, heldout, validation, seq, max_iter, tol, n_init = task
     model, info = trace_fit(template, train, "exact", rng=np.random.default_rng(seq),
                             max_iter=max_iter, tol=tol, n_init=n_init)
     meta = template.metadata
@@ -328,6 +328,8 @@ def _task_structure(task: tuple[Any, ...]) -> dict[str, Any]:
         "train_ll_per_step": per_step_log_likelihood(model, train),
         "heldout_ll_per_step": per_step_log_likelihood(model, heldout),
         **dict(zip(("heldout_accuracy_pct", "heldout_status_ll_per_step"), _scores_or_nan(model, heldout))),
+        "validation_status_ll_per_step": (_scores_or_nan(model, validation)[1] if validation is not None
+                                          else float("nan")),
         "n_iter": info["n_iter"],
         "converged": info["converged"],
         "seconds": info["seconds"],
@@ -354,19 +356,22 @@ def compare_structures(
     n_init: int = 1,
     n_jobs: int = 1,
     progress: bool = False,
+    validation: pd.DataFrame | None = None,
 ) -> pd.DataFrame:
-    """Learn every candidate by exact EM on ``train``; score it on ``heldout``.
+    """Learn every candidate by exact EM on ``train``; score it on ``heldout`` (and, when given,
+    on ``validation``: runs of another schedule, :func:`policy_validation`).
 
     One row per candidate: ``candidate, variant, n_env, n_state, n_parameters,
     train_ll_per_step, heldout_ll_per_step, heldout_accuracy_pct, heldout_status_ll_per_step``
-    (:func:`one_step_scores`), ``n_iter, converged, seconds``.
+    (:func:`one_step_scores`), ``validation_status_ll_per_step`` (the same on ``validation``;
+    NaN without it), ``n_iter, converged, seconds``.
     Every candidate gets its own seed from ``SeedSequence(seed).spawn``; parallel over
     candidates (``n_jobs``).
     """
     from dbnlab.parallel import parallel_map
 
     seqs = np.random.SeedSequence(seed).spawn(len(candidates))
-    tasks = [(label, model, train, heldout, seq, max_iter, tol, n_init)
+    tasks = [(label, model, train, heldout, validation, seq, max_iter, tol, n_init)
              for (label, model), seq in zip(candidates.items(), seqs)]
     rows = parallel_map(_task_structure, tasks, n_jobs=n_jobs, desc="structures", progress=progress)
     return pd.DataFrame(rows)
@@ -378,10 +383,12 @@ def choose_structure(comparison: pd.DataFrame, *, tie_nats: float = TIE_NATS_PER
     Among the candidates that predict one step ahead exactly (a finite ``heldout_accuracy_pct``;
     Table 1 needs it) when there are any: those whose held-out log-likelihood per step is within
     ``tie_nats`` of the best are equal (EM's local optima move it by about that much, see
-    :data:`TIE_NATS_PER_STEP`), and among them the one whose one-step held-out log-likelihood of
-    the mission status (``heldout_status_ll_per_step``: the variable whose ends and failures
-    the decision layer's rewards and projections read) is highest wins; ties: the held-out
-    log-likelihood, then fewer parameters."""
+    :data:`TIE_NATS_PER_STEP`), and among them the one that predicts the mission status (the
+    variable whose ends and failures the decision layer's rewards and projections read) best
+    one step ahead wins: on the validation runs of another schedule when the table has them
+    (``validation_status_ll_per_step``, :func:`policy_validation`), else on the held-out runs
+    (``heldout_status_ll_per_step``); ties: the held-out log-likelihood, then fewer
+    parameters."""
     if comparison.empty:
         raise ParameterError("no candidate structure to choose from")
     if not np.isfinite(tie_nats) or tie_nats < 0:
@@ -391,10 +398,40 @@ def choose_structure(comparison: pd.DataFrame, *, tie_nats: float = TIE_NATS_PER
     best = float(frame["heldout_ll_per_step"].max())
     near = frame.loc[frame["heldout_ll_per_step"] >= best - tie_nats]
     keys, ascending = ["heldout_ll_per_step", "n_parameters"], [False, True]
-    if "heldout_status_ll_per_step" in near and near["heldout_status_ll_per_step"].notna().any():
-        keys, ascending = ["heldout_status_ll_per_step", *keys], [False, *ascending]
+    for column in ("validation_status_ll_per_step", "heldout_status_ll_per_step"):
+        if column in near and near[column].notna().any():
+            keys, ascending = [column, *keys], [False, *ascending]
+            break
     ranked = near.sort_values(keys, ascending=ascending, kind="stable", na_position="last")
     return ranked.iloc[0]
+
+
+def policy_validation(
+    maps: str | os.PathLike,
+    discretisers: Mapping[str, Any],
+    *,
+    runs: int,
+    seed: int,
+    schedule: str = "hand-tuned",
+    n_jobs: int = 1,
+    progress: bool = False,
+) -> pd.DataFrame:
+    """Discrete observation rows (the dataset's columns) of ``runs`` navigations per map of
+    ``maps`` under ``schedule`` (default: the hand-tuned static set), through the features'
+    online path with ``discretisers``.
+
+    The training runs all follow the random schedule; the decision layer will run the model
+    under other ones, where the parameters stay put. Held-out random runs cannot tell which
+    structure's failure hazard carries over; these runs can. Use the train maps: the test maps
+    stay unseen."""
+    from dbnlab.features.dataset import online_observations
+    from dbnlab.navigation.schedules import schedule_factory
+    from dbnlab.navigation.sim import simulate_many
+
+    _, logs = simulate_many(maps, int(runs), schedule_factory(schedule), int(seed), n_jobs=n_jobs,
+                            progress=progress)
+    assert logs is not None
+    return pd.concat([online_observations(log, discretisers) for log in logs], ignore_index=True)
 
 
 def compare_structures_stage(
@@ -410,6 +447,7 @@ def compare_structures_stage(
     n_jobs: int = 1,
     progress: bool = False,
     force: bool = False,
+    validation: pd.DataFrame | None = None,
 ) -> tuple[pd.DataFrame, bool]:
     """:func:`compare_structures` as a reusable stage: ``(comparison, reused)``.
 
@@ -420,11 +458,13 @@ def compare_structures_stage(
     params = {"stage": "compare_structures",
               "candidates": [[label, model_digest(m)] for label, m in candidates.items()],
               "train": frame_digest(train), "heldout": frame_digest(heldout), "seed": int(seed),
-              "max_iter": int(max_iter), "tol": float(tol), "n_init": int(n_init)}
+              "max_iter": int(max_iter), "tol": float(tol), "n_init": int(n_init),
+              "validation": None if validation is None else frame_digest(validation)}
 
     def build(folder: Path) -> None:
         table = compare_structures(candidates, train, heldout, seed=seed, max_iter=max_iter,
-                                   tol=tol, n_init=n_init, n_jobs=n_jobs, progress=progress)
+                                   tol=tol, n_init=n_init, n_jobs=n_jobs, progress=progress,
+                                   validation=validation)
         table.to_parquet(folder / "structures.parquet", index=False)
 
     return reuse_or_build(stage_dir, build, lambda d: pd.read_parquet(d / "structures.parquet"),
