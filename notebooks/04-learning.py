@@ -73,10 +73,11 @@ print(f"{len(data)} rows in {data['run'].nunique()} runs; "
 # log-likelihoods within 0.05 nats per step of the best are treated as equal (EM's local optima
 # move them by about that much); among those, the structure that best predicts the mission
 # status one step ahead (`heldout_status_ll_per_step`: the ends and failures the decision layer
-# acts on) is chosen — on hand-tuned navigations of the train maps (`validation_status_ll_per_step`):
-# the decision layer runs the model under schedules that hold the parameters, which the
-# random training runs never do, and held-out random runs cannot tell which failure hazard
-# carries over.
+# acts on) is chosen — with validation runs, the one whose *failure* forecasts carry over to hand-tuned
+# navigations of the train maps (`validation_fail_ll_per_step`; `validation_expected_fails`
+# against `validation_fails`): the decision layer runs the model under schedules that hold the
+# parameters, which the random training runs never do, and held-out random runs cannot tell
+# which failure hazard carries over.
 
 # %%
 from dbnlab.features import structure
@@ -113,7 +114,8 @@ print(f"within {L.TIE_NATS_PER_STEP} nats/step of the best held-out log-likeliho
       f"{', '.join(near['candidate'])}")
 print(f"chosen: {chosen['candidate']} (held-out {chosen['heldout_ll_per_step']:.4f} nats/step, "
       f"mission status {chosen['heldout_status_ll_per_step']:.4f} nats/step held out, "
-      f"{chosen['validation_status_ll_per_step']:.4f} on the validation runs, "
+      f"failures on the validation runs: {chosen['validation_expected_fails']:.1f} forecast, "
+      f"{chosen['validation_fails']:.0f} happened, "
       f"one-step accuracy {chosen['heldout_accuracy_pct']:.1f} %)")
 template = candidates[chosen["candidate"]]
 
@@ -175,7 +177,7 @@ write_metrics("04-learning", {
     "chosen_n_env": int(chosen["n_env"]),
     "chosen_n_state": int(chosen["n_state"]),
     "structures": comparison[["candidate", "heldout_ll_per_step", "heldout_accuracy_pct", "heldout_status_ll_per_step",
-                              "validation_status_ll_per_step", "n_parameters", "n_iter", "seconds"]].to_dict(orient="records"),
+                              "validation_fail_ll_per_step", "validation_expected_fails", "validation_fails", "n_parameters", "n_iter", "seconds"]].to_dict(orient="records"),
     "exact_seconds_per_iter": float(by_method.loc["exact", "seconds_per_iter"]),
     "particle_seconds_per_iter": float(by_method.loc["particle", "seconds_per_iter"]),
     "exact_iter_to_tol": by_method.loc["exact", "iter_to_tol"],

@@ -140,15 +140,31 @@ def test_direct_hazard_learns_a_pooled_status_hazard_and_round_trips(make_sticky
         np.testing.assert_array_equal(a[v], b[v])
 
 
-def test_near_ties_prefer_the_validation_status_score():
+def test_failure_scores_count_and_forecast_the_failures(make_sticky):
+    from dbnlab.features import structure as S
+
+    template = S.navigation_model("direct-sparse", n_env=2, n_state=3, rng=np.random.default_rng(0))
+    data = make_sticky(template, 6, (15, 25), rng=np.random.default_rng(1))
+    model, _ = L.learn_navigation(template, data, seed=2, max_iter=2)
+    ll, expected, observed = L.failure_scores(model, data)
+    frame = L.observed_frame(model, data)
+    later = (frame["run"] == frame["run"].shift()).to_numpy()
+    assert observed == int((frame["mission_status"].astype(str).to_numpy()[later] == "fail").sum())
+    p = model.predict_next(frame)["mission_status"][later, model.states("mission_status").index("fail")]
+    assert expected == pytest.approx(p.sum())
+    y = frame["mission_status"].astype(str).to_numpy()[later] == "fail"
+    assert ll == pytest.approx(np.mean(np.where(y, np.log(p), np.log1p(-p))))
+
+
+def test_near_ties_prefer_the_validation_failure_score():
     rows = pd.DataFrame({
         "candidate": ["a", "b", "c"], "heldout_ll_per_step": [-11.60, -11.62, -11.64],
         "heldout_status_ll_per_step": [-0.05, -0.03, -0.04],
-        "validation_status_ll_per_step": [-0.06, -0.07, -0.04], "heldout_accuracy_pct": [87.0] * 3,
+        "validation_fail_ll_per_step": [-0.06, -0.07, -0.04], "heldout_accuracy_pct": [87.0] * 3,
         "n_parameters": [10, 20, 30],
     })
     assert L.choose_structure(rows)["candidate"] == "c"
-    assert L.choose_structure(rows.assign(validation_status_ll_per_step=np.nan))["candidate"] == "b"
+    assert L.choose_structure(rows.assign(validation_fail_ll_per_step=np.nan))["candidate"] == "b"
 
 
 def test_policy_validation_gives_dataset_rows_of_hand_tuned_runs(tmp_path):

@@ -55,7 +55,9 @@ MODEL_FILE = Path("models") / "navigation.dbn"
 """Where the learned model goes, relative to the data folder."""
 
 DECISION_VARIABLE = "mission_status"
-"""The variable whose one-step held-out log-likelihood breaks near-ties between structures."""
+"""The variable whose failures break near-ties between structures (:func:`choose_structure`)."""
+
+FAILURE_STATE = "fail"
 
 TIE_NATS_PER_STEP = 0.05
 """Held-out log-likelihoods per step closer than this are equal in :func:`choose_structure`.
@@ -236,6 +238,26 @@ def one_step_scores(model: DBN, data: pd.DataFrame, decision_variable: str = DEC
     return accuracy, decision_ll
 
 
+def failure_scores(model: DBN, data: pd.DataFrame, decision_variable: str = DECISION_VARIABLE,
+                   failure_state: str = FAILURE_STATE) -> tuple[float, float, int]:
+    """How well ``predict_next`` forecasts failures one step ahead, steps t >= 1 of every run:
+    ``(fail_ll, expected, observed)``, the Bernoulli log-likelihood per step (nats) of "the
+    status becomes ``failure_state`` now", the sum of the predicted failure probabilities and
+    the number of failures. The decision layer's projections accumulate exactly this hazard."""
+    frame = observed_frame(model, data)
+    enc = encode(model, frame)
+    p_all = np.asarray(model.predict_next(frame)[decision_variable])
+    fail = model.states(decision_variable).index(failure_state)
+    codes = enc.values[:, model.index(decision_variable)]
+    later = np.ones(len(codes), dtype=bool)
+    later[enc.starts] = False
+    rows = np.flatnonzero(later & (codes >= 0))
+    p = np.clip(p_all[rows, fail], 1e-300, 1 - 1e-15)
+    y = codes[rows] == fail
+    ll = float(np.where(y, np.log(p), np.log1p(-p)).sum() / max(rows.size, 1))
+    return ll, float(p.sum()), int(y.sum())
+
+
 def one_step_accuracy(model: DBN, data: pd.DataFrame) -> float:
     """Mean over the target variables of the one-step accuracy (%) of ``predict_next``'s argmax,
     steps t >= 1 of every run (as Table 1 scores)."""
@@ -328,8 +350,8 @@ def _task_structure(task: tuple[Any, ...]) -> dict[str, Any]:
         "train_ll_per_step": per_step_log_likelihood(model, train),
         "heldout_ll_per_step": per_step_log_likelihood(model, heldout),
         **dict(zip(("heldout_accuracy_pct", "heldout_status_ll_per_step"), _scores_or_nan(model, heldout))),
-        "validation_status_ll_per_step": (_scores_or_nan(model, validation)[1] if validation is not None
-                                          else float("nan")),
+        **dict(zip(("validation_fail_ll_per_step", "validation_expected_fails", "validation_fails"),
+                   _failure_or_nan(model, validation))),
         "n_iter": info["n_iter"],
         "converged": info["converged"],
         "seconds": info["seconds"],
@@ -343,6 +365,18 @@ def _scores_or_nan(model: DBN, data: pd.DataFrame) -> tuple[float, float]:
         return one_step_scores(model, data)
     except ModelError:
         return float("nan"), float("nan")
+
+
+def _failure_or_nan(model: DBN, data: pd.DataFrame | None) -> tuple[float, float, float]:
+    """:func:`failure_scores` on ``data``, or NaNs without data or for a structure exact
+    ``predict_next`` cannot handle."""
+    if data is None:
+        return float("nan"), float("nan"), float("nan")
+    try:
+        ll, expected, observed = failure_scores(model, data)
+    except (ModelError, KeyError, ValueError):
+        return float("nan"), float("nan"), float("nan")
+    return ll, expected, float(observed)
 
 
 def compare_structures(
@@ -363,8 +397,9 @@ def compare_structures(
 
     One row per candidate: ``candidate, variant, n_env, n_state, n_parameters,
     train_ll_per_step, heldout_ll_per_step, heldout_accuracy_pct, heldout_status_ll_per_step``
-    (:func:`one_step_scores`), ``validation_status_ll_per_step`` (the same on ``validation``;
-    NaN without it), ``n_iter, converged, seconds``.
+    (:func:`one_step_scores`), ``validation_fail_ll_per_step, validation_expected_fails,
+    validation_fails`` (:func:`failure_scores` on ``validation``; NaN without it), ``n_iter,
+    converged, seconds``.
     Every candidate gets its own seed from ``SeedSequence(seed).spawn``; parallel over
     candidates (``n_jobs``).
     """
@@ -383,12 +418,12 @@ def choose_structure(comparison: pd.DataFrame, *, tie_nats: float = TIE_NATS_PER
     Among the candidates that predict one step ahead exactly (a finite ``heldout_accuracy_pct``;
     Table 1 needs it) when there are any: those whose held-out log-likelihood per step is within
     ``tie_nats`` of the best are equal (EM's local optima move it by about that much, see
-    :data:`TIE_NATS_PER_STEP`), and among them the one that predicts the mission status (the
-    variable whose ends and failures the decision layer's rewards and projections read) best
-    one step ahead wins: on the validation runs of another schedule when the table has them
-    (``validation_status_ll_per_step``, :func:`policy_validation`), else on the held-out runs
-    (``heldout_status_ll_per_step``); ties: the held-out log-likelihood, then fewer
-    parameters."""
+    :data:`TIE_NATS_PER_STEP`), and among them the one whose failure forecasts carry over best
+    to the validation runs of another schedule (``validation_fail_ll_per_step``,
+    :func:`failure_scores` on :func:`policy_validation`'s runs: the hazard the decision layer's
+    projections accumulate) wins, or without validation runs the best one-step held-out
+    prediction of the mission status (``heldout_status_ll_per_step``); ties: the held-out
+    log-likelihood, then fewer parameters."""
     if comparison.empty:
         raise ParameterError("no candidate structure to choose from")
     if not np.isfinite(tie_nats) or tie_nats < 0:
@@ -398,7 +433,7 @@ def choose_structure(comparison: pd.DataFrame, *, tie_nats: float = TIE_NATS_PER
     best = float(frame["heldout_ll_per_step"].max())
     near = frame.loc[frame["heldout_ll_per_step"] >= best - tie_nats]
     keys, ascending = ["heldout_ll_per_step", "n_parameters"], [False, True]
-    for column in ("validation_status_ll_per_step", "heldout_status_ll_per_step"):
+    for column in ("validation_fail_ll_per_step", "heldout_status_ll_per_step"):
         if column in near and near[column].notna().any():
             keys, ascending = [column, *keys], [False, *ascending]
             break
