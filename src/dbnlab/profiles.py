@@ -28,8 +28,8 @@ PROFILES: dict[str, dict[str, dict[str, Any]]] = {
     "paper": {
         "common": {"seed": 2024, "data_subdir": "", "n_jobs": -1},
         # 240 runs, twice the paper's 120: with 120 the learned failure hazard is too coarse
-        # for the decision layer (direct-hazard, efficient on the test maps: 93 % success in
-        # 42.7 s; learned on 240 runs: 100 % in 40.2 s; hand-tuned: 100 %, 48.7 s)
+        # for the decision layer (direct-hazard 4 x 8, efficient on the test maps: 93 % success
+        # in 42.7 s; learned on 240 runs: 100 % in 40.2 s; hand-tuned: 100 %, 48.7 s)
         "01-simulate": {"n_runs": 240, "min_rows": 14000, "max_maps": None, "n_trajectories": 3},
         "02-features": {"window": 5},
         "03-structure": {"n_env": 4, "n_state": 5},

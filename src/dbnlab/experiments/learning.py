@@ -67,14 +67,16 @@ and -11.532 and -11.523 (``direct-sparse``), and another held-out split reversed
 the two."""
 
 DEFAULT_VARIANT: str | None = "direct-hazard"
-"""Structure variant ``dbnlab learn`` learns by default: notebook 04 chooses it from a grid
-(7 variants x n_env {2, 4, 6} x n_state {3, 5, 8}) by held-out log-likelihood on the
-paper-profile dataset, and chooses again at every report. On a 240-run dataset, 20 % of the
-runs held out, 4 x 8, two EM seeds: ``direct-hazard`` -11.521 / -11.521 nats per step,
-``direct-sparse`` -11.532 / -11.523. ``None`` falls back to
+"""Structure variant ``dbnlab learn`` learns by default: notebook 04's choice (it chooses again
+at every report) from a grid of 7 variants x n_env {2, 4, 6} x n_state {3, 5, 8} on the
+paper-profile dataset (240 runs, seed 2024, 20 % of the runs held out): ``direct-sparse``
+6 x 8 has the best held-out log-likelihood, -11.611 nats per step, ``direct-hazard`` 6 x 8
+-11.655, within :data:`TIE_NATS_PER_STEP`; on 24 hand-tuned validation navigations of the
+train maps, with no failure, ``direct-hazard`` forecasts 7.5 failures and ``direct-sparse``
+16.5, so :func:`choose_structure` takes ``direct-hazard``. ``None`` falls back to
 :data:`dbnlab.features.structure.DEFAULT_VARIANT`."""
 
-DEFAULT_N_ENV: int | None = 4
+DEFAULT_N_ENV: int | None = 6
 """Cardinality of the hidden environment variable by default (``None``: the structure's)."""
 
 DEFAULT_N_STATE: int | None = 8
