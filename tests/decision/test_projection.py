@@ -23,6 +23,24 @@ FIELDS = ("utility", "utility_se", "utility_levels", "utility_levels_se", "confi
           "mean_steps")
 
 
+def _assert_same_projection(cm, particles, horizon, seed):
+    """The vectorised projection and the reference loop give the same numbers; returns the
+    vectorised one."""
+    a = project(cm, particles, horizon=horizon, rng=np.random.default_rng(seed))
+    b = project_reference(cm, particles, horizon=horizon, rng=np.random.default_rng(seed))
+    for f in FIELDS:
+        np.testing.assert_allclose(getattr(a, f), getattr(b, f), rtol=1e-12, atol=1e-12, err_msg=f)
+    return a
+
+
+def _normal_particles(model, n=20, seed=2):
+    """Random joint states with the mission under way (status ``normal``)."""
+    cards = [model.cardinality(name) for name in model.names]
+    particles = np.random.default_rng(seed).integers(0, cards, size=(n, len(model.names)))
+    particles[:, model.index("mission_status")] = 1
+    return particles
+
+
 @pytest.fixture(scope="module")
 def nav():
     return navigation_like_model(rng=np.random.default_rng(3), n_env=3, n_state=4)
@@ -34,10 +52,7 @@ def test_vectorised_equals_reference_loop_for_a_fixed_rng(nav, behaviour):
     cands = all_candidates((4, 3, 4, 3, 3))[rng.choice(432, size=6, replace=False)]
     cm = CompiledModel(nav, preset(behaviour), candidates=cands)
     particles = belief_particles(nav, 12, rng=rng)
-    a = project(cm, particles, horizon=25, rng=np.random.default_rng(7))
-    b = project_reference(cm, particles, horizon=25, rng=np.random.default_rng(7))
-    for f in FIELDS:
-        np.testing.assert_allclose(getattr(a, f), getattr(b, f), rtol=1e-12, atol=1e-12, err_msg=f)
+    a = _assert_same_projection(cm, particles, horizon=25, seed=7)
     assert np.all(a.mean_steps <= 25) and np.all(a.p_end + a.p_fail <= 1)
 
 
@@ -152,13 +167,7 @@ def test_shared_variables_match_the_reference_loop():
     cm = CompiledModel(model, objective)
     shared = {n for n, t in zip(cm.sampled_names, cm.tables) if t.shared}
     assert shared == {"hidden_state", "strategy"}
-    cards = [model.cardinality(n) for n in model.names]
-    particles = np.random.default_rng(2).integers(0, cards, size=(20, len(model.names)))
-    particles[:, model.index("mission_status")] = 1
-    a = project(cm, particles, horizon=15, rng=np.random.default_rng(4))
-    b = project_reference(cm, particles, horizon=15, rng=np.random.default_rng(4))
-    for f in FIELDS:
-        np.testing.assert_allclose(getattr(a, f), getattr(b, f), rtol=1e-12, atol=1e-12, err_msg=f)
+    a = _assert_same_projection(cm, _normal_particles(model), horizon=15, seed=4)
     assert 0 < a.confidence.mean() < 1
 
 
@@ -179,13 +188,7 @@ def test_controls_nothing_reads_are_projected_once_with_the_same_numbers():
     cm = CompiledModel(model, objective)
     assert cm.n_candidates == 3 * 2 * 4 and len(cm.projected) == 3 * 2
     np.testing.assert_array_equal(cm.projected[cm.expand][:, :2], cm.candidates[:, :2])
-    cards = [model.cardinality(n) for n in model.names]
-    particles = np.random.default_rng(2).integers(0, cards, size=(20, len(model.names)))
-    particles[:, model.index("mission_status")] = 1
-    a = project(cm, particles, horizon=15, rng=np.random.default_rng(4))
-    b = project_reference(cm, particles, horizon=15, rng=np.random.default_rng(4))
-    for f in FIELDS:
-        np.testing.assert_allclose(getattr(a, f), getattr(b, f), rtol=1e-12, atol=1e-12, err_msg=f)
+    a = _assert_same_projection(cm, _normal_particles(model), horizon=15, seed=4)
     assert a.utility.shape == (cm.n_candidates,)
     # a reward on the control makes it read: nothing is pruned
     rewarded = Objective("custom", (*objective.rewards, Reward("linearity", "k3", 0.5)), discount=0.95)
