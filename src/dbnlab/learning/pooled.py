@@ -118,7 +118,7 @@ def _fit_group(counts: np.ndarray, alpha: np.ndarray, allowed: np.ndarray, *, C:
         if len(observed) == 1 or not cards:
             p_lr = np.broadcast_to(flat.sum(axis=0) / n, counts.shape)
         else:
-            configs = np.stack(np.unravel_index(cells, cards), axis=1) if cards else np.zeros((len(cells), 0), int)
+            configs = np.stack(np.unravel_index(cells, cards), axis=1)
             offsets = np.concatenate([[0], np.cumsum(cards)[:-1]]).astype(int)
             z = np.zeros((len(cells), int(sum(cards))))
             rows = np.arange(len(cells))
@@ -165,14 +165,12 @@ def confidence_counts(model: DBN, counts: Mapping[str, np.ndarray]) -> dict[str,
         c = out[n]
         axis = _self_axis(model, n)
         rows = c.sum(axis=-1)
-        support = np.full(rows.shape, np.inf)
-        for j in range(rows.ndim):
-            if j == axis:
-                continue
-            keep = tuple(i for i in range(rows.ndim) if i not in (j, axis))
-            support = np.minimum(support, rows.sum(axis=keep, keepdims=True))
-        if not np.isfinite(support).all():  # no parent but the own previous value
-            support = np.broadcast_to(rows.sum(axis=tuple(i for i in range(rows.ndim) if i != axis), keepdims=True)
-                                      if axis is not None else rows, rows.shape)
-        out[n] = np.repeat((np.broadcast_to(support, rows.shape) / c.shape[-1])[..., None], c.shape[-1], axis=-1)
+        others = [j for j in range(rows.ndim) if j != axis]
+        support = rows
+        if others:
+            support = np.full(rows.shape, np.inf)
+            for j in others:
+                keep = tuple(i for i in others if i != j)
+                support = np.minimum(support, rows.sum(axis=keep, keepdims=True))
+        out[n] = np.repeat((support / c.shape[-1])[..., None], c.shape[-1], axis=-1)
     return out
