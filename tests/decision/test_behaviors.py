@@ -52,7 +52,7 @@ def test_runner_outputs_and_n_jobs_determinism(navigation_setup, tmp_path):
 
     t1, r1 = run_behaviors(folder, out=tmp_path / "a", n_jobs=1, **kw)
     # in one process the two efficient navigations share one compiled decision maker
-    assert [k[1] for k in B._MAKERS] == ["efficient"]
+    assert [k[0] for k in B._MAKERS] == ["efficient"]
     t2, r2 = run_behaviors(folder, out=tmp_path / "b", n_jobs=2, record=False, **kw)
     cols = ["behavior", "run_id", "status", "duration_s", "aggressive_s", "n_decisions"]
     pd.testing.assert_frame_equal(r1[cols], r2[cols])

@@ -217,7 +217,8 @@ TRACK_COLUMNS: tuple[str, ...] = (
 WALL_CLOCK_COLUMNS: tuple[str, ...] = ("decision_s_mean", "decision_s_max")
 """Columns of a navigation's row that are measured time, written to ``timings.csv`` only."""
 _MODELS: dict[tuple[str, float], Any] = {}
-_MAKERS: dict[tuple[int, str, str], Any] = {}
+_MAKERS: dict[tuple[str, str], tuple[Any, Any]] = {}
+"""``(behaviour, settings) -> (model, decision maker)``: reused only for that very model."""
 
 
 def _load_model(path: Any) -> Any:
@@ -264,13 +265,12 @@ def _schedule(task: _Task, world: Any, rng: np.random.Generator) -> Any:
     model = _load_model(task.model_path)
     # the compiled projection tables depend on the model, the behaviour and the settings only:
     # build them once per process, not once per navigation (seconds for a large hazard table)
-    key = (id(model), task.behavior, repr(task.settings))
-    maker = _MAKERS.get(key)
+    key = (task.behavior, repr(task.settings))
+    cached = _MAKERS.get(key)
+    maker = cached[1] if cached is not None and cached[0] is model else None
     schedule = DDNSchedule(model, task.behavior, settings=task.settings, rng=rng, decision_maker=maker)
     if maker is None:
-        if len(_MAKERS) >= 8:
-            _MAKERS.clear()
-        _MAKERS[key] = schedule.maker
+        _MAKERS[key] = (model, schedule.maker)
     return schedule
 
 

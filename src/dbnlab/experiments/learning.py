@@ -31,6 +31,7 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
+from dbnlab.decision.rewards import FAILURE_STATE
 from dbnlab.errors import DataError, ModelError, ParameterError
 from dbnlab.experiments.crossval import (
     DEFAULT_PRIOR,
@@ -56,8 +57,6 @@ MODEL_FILE = Path("models") / "navigation.dbn"
 
 DECISION_VARIABLE = "mission_status"
 """The variable whose failures break near-ties between structures (:func:`choose_structure`)."""
-
-FAILURE_STATE = "fail"
 
 TIE_NATS_PER_STEP = 0.05
 """Held-out log-likelihoods per step closer than this are equal in :func:`choose_structure`.
@@ -231,13 +230,19 @@ def one_step_scores(model: DBN, data: pd.DataFrame, decision_variable: str = DEC
     accuracy = float(np.mean(100.0 * correct.sum(0) / np.maximum(counted.sum(0), 1)))
     decision_ll = float("nan")
     if decision_variable in dist:
-        codes = enc.values[:, model.index(decision_variable)]
-        later = np.ones(len(codes), dtype=bool)
-        later[enc.starts] = False
-        rows = np.flatnonzero(later & (codes >= 0))
-        p = np.asarray(dist[decision_variable])[rows, codes[rows]]
+        rows, codes = _scored_rows(model, enc, decision_variable)
+        p = np.asarray(dist[decision_variable])[rows, codes]
         decision_ll = float(np.log(np.maximum(p, 1e-300)).sum() / max(rows.size, 1))
     return accuracy, decision_ll
+
+
+def _scored_rows(model: DBN, enc: Any, name: str) -> tuple[np.ndarray, np.ndarray]:
+    """The rows t >= 1 of every run where ``name`` is observed, and its state codes there."""
+    codes = enc.values[:, model.index(name)]
+    later = np.ones(len(codes), dtype=bool)
+    later[enc.starts] = False
+    rows = np.flatnonzero(later & (codes >= 0))
+    return rows, codes[rows]
 
 
 def failure_scores(model: DBN, data: pd.DataFrame, decision_variable: str = DECISION_VARIABLE,
@@ -246,16 +251,16 @@ def failure_scores(model: DBN, data: pd.DataFrame, decision_variable: str = DECI
     ``(fail_ll, expected, observed)``, the Bernoulli log-likelihood per step (nats) of "the
     status becomes ``failure_state`` now", the sum of the predicted failure probabilities and
     the number of failures. The decision layer's projections accumulate exactly this hazard."""
+    if decision_variable not in model.observed or failure_state not in model.states(decision_variable):
+        raise ModelError(f"the model has no observed variable {decision_variable!r} with a state "
+                         f"{failure_state!r}")
     frame = observed_frame(model, data)
     enc = encode(model, frame)
     p_all = np.asarray(model.predict_next(frame)[decision_variable])
     fail = model.states(decision_variable).index(failure_state)
-    codes = enc.values[:, model.index(decision_variable)]
-    later = np.ones(len(codes), dtype=bool)
-    later[enc.starts] = False
-    rows = np.flatnonzero(later & (codes >= 0))
+    rows, codes = _scored_rows(model, enc, decision_variable)
     p = np.clip(p_all[rows, fail], 1e-300, 1 - 1e-15)
-    y = codes[rows] == fail
+    y = codes == fail
     ll = float(np.where(y, np.log(p), np.log1p(-p)).sum() / max(rows.size, 1))
     return ll, float(p.sum()), int(y.sum())
 
@@ -376,7 +381,7 @@ def _failure_or_nan(model: DBN, data: pd.DataFrame | None) -> tuple[float, float
         return float("nan"), float("nan"), float("nan")
     try:
         ll, expected, observed = failure_scores(model, data)
-    except (ModelError, KeyError, ValueError):
+    except ModelError:
         return float("nan"), float("nan"), float("nan")
     return ll, expected, float(observed)
 
