@@ -145,3 +145,39 @@ def test_the_start_set_is_the_candidate_in_force_before_the_first_decision(navig
     with pytest.raises(ParameterError, match="missing"):
         DDNSchedule(model, "efficient", settings=DecisionSettings(start={"max_v": 0.55}),
                     rng=np.random.default_rng(0))
+
+
+def test_a_decision_with_hold_rolls_out_the_base_candidate():
+    # fast ends the mission sooner; with hold=3 every candidate is projected for 3 steps, then slow
+    model = race_model(p_end=(0.05, 0.3), p_fail=(0.01, 0.01))
+    belief = normal_state(model, 50)
+    dm = DecisionMaker(model, preset("efficient"), n_particles=400, horizon=30, hold=3)
+    with pytest.raises(ParameterError, match="needs base"):
+        dm.decide(belief, rng=np.random.default_rng(1))
+    d = dm.decide(belief, rng=np.random.default_rng(1), base=0)
+    held = DecisionMaker(model, preset("efficient"), n_particles=400, horizon=30).decide(
+        belief, rng=np.random.default_rng(1))
+    u, h = d.projection.utility, held.projection.utility
+    # the base candidate handing over to itself is its held projection
+    assert u[0] == pytest.approx(h[0], rel=1e-12)
+    # three fast steps, then slow: better than slow throughout, worse than fast throughout
+    assert h[0] < u[1] < h[1]
+    assert d.states == {"speed": "fast"}
+    with pytest.raises(ParameterError, match="hold must be >= 1"):
+        DecisionMaker(model, preset("efficient"), hold=0)
+
+
+def test_hold_steps_need_a_start_set(navigation_setup):
+    from dbnlab.decision.controller import DDNSchedule, DecisionSettings
+
+    model = navigation_setup[-1]
+    with pytest.raises(ParameterError, match="hold_steps needs start"):
+        DDNSchedule(model, "efficient", settings=DecisionSettings(hold_steps=5), rng=np.random.default_rng(0))
+    start = {"size_growing": 0.0, "security_distance": 0.15, "max_v": 0.55, "max_w": 1.4, "linearity": 2.5}
+    sch = DDNSchedule(model, "efficient", settings=DecisionSettings(n_belief=20, n_particles=4, horizon=6,
+                                                                    start=start, hold_steps=2),
+                      rng=np.random.default_rng(0))
+    assert sch.base == sch.current is not None
+    particles, weights = sch.belief()
+    d = sch.maker.decide(particles, weights=weights, rng=np.random.default_rng(1), base=sch.base)
+    assert 0 <= d.index < len(sch.maker.candidates)

@@ -23,11 +23,11 @@ FIELDS = ("utility", "utility_se", "utility_levels", "utility_levels_se", "confi
           "mean_steps")
 
 
-def _assert_same_projection(cm, particles, horizon, seed):
+def _assert_same_projection(cm, particles, horizon, seed, **kw):
     """The vectorised projection and the reference loop give the same numbers; returns the
     vectorised one."""
-    a = project(cm, particles, horizon=horizon, rng=np.random.default_rng(seed))
-    b = project_reference(cm, particles, horizon=horizon, rng=np.random.default_rng(seed))
+    a = project(cm, particles, horizon=horizon, rng=np.random.default_rng(seed), **kw)
+    b = project_reference(cm, particles, horizon=horizon, rng=np.random.default_rng(seed), **kw)
     for f in FIELDS:
         np.testing.assert_allclose(getattr(a, f), getattr(b, f), rtol=1e-12, atol=1e-12, err_msg=f)
     return a
@@ -193,3 +193,63 @@ def test_controls_nothing_reads_are_projected_once_with_the_same_numbers():
     # a reward on the control makes it read: nothing is pruned
     rewarded = Objective("custom", (*objective.rewards, Reward("linearity", "k3", 0.5)), discount=0.95)
     assert len(CompiledModel(model, rewarded).projected) == 24
+
+
+def _lagged_control_model(rng):
+    """As :func:`_direct_model`, with a control read at lag 1 too (``max_v[t-1]`` by the
+    status): the step where a held candidate hands over to the base mixes both."""
+    from dbnlab.model.dbn import DBN
+
+    base = _direct_model(rng)
+    parents = {**base.parents}
+    parents["mission_status"] = [*parents["mission_status"], ("max_v", 1)]
+    model = DBN.random([base.variable(n) for n in base.names], parents, rng=rng, concentration=0.5)
+    model.confidence_counts_ = {n: model.transition[n] * rng.uniform(0, 3, model.transition[n].shape[:-1])[..., None]
+                                for n in model.names}
+    return model
+
+
+@pytest.mark.parametrize("hold", [1, 2, 6])
+@pytest.mark.parametrize("behaviour", ["efficient", "mixed"])
+def test_held_then_base_equals_the_reference_loop(nav, hold, behaviour):
+    rng = np.random.default_rng(1)
+    cands = all_candidates((4, 3, 4, 3, 3))[rng.choice(432, size=6, replace=False)]
+    cm = CompiledModel(nav, preset(behaviour), candidates=cands)
+    particles = belief_particles(nav, 12, rng=rng)
+    _assert_same_projection(cm, particles, horizon=20, seed=3, hold=hold, base=cands[2])
+
+
+@pytest.mark.parametrize("hold", [1, 3])
+def test_held_then_base_with_lagged_controls_and_shared_variables(hold):
+    model = _lagged_control_model(np.random.default_rng(12))
+    cm = CompiledModel(model, preset("efficient"))
+    assert any(t.control_lag1 for t in cm.tables)
+    particles = _normal_particles(model, n=30)
+    a = _assert_same_projection(cm, particles, horizon=15, seed=5, hold=hold, base=np.array([2, 0]))
+    held = project(cm, particles, horizon=15, rng=np.random.default_rng(5))
+    # the base candidate handing over to itself is the base candidate held throughout
+    k = int(np.flatnonzero((cm.candidates == [2, 0]).all(axis=1))[0])
+    for f in FIELDS:
+        np.testing.assert_allclose(getattr(a, f)[..., k], getattr(held, f)[..., k], rtol=1e-12, err_msg=f)
+    # and the others differ from their held projections (the hand-over changes something)
+    assert not np.allclose(a.utility, held.utility)
+
+
+def test_a_hold_as_long_as_the_horizon_is_the_held_projection(nav):
+    cm = CompiledModel(nav, preset("efficient"), candidates=all_candidates((4, 3, 4, 3, 3))[:8])
+    particles = belief_particles(nav, 10, rng=np.random.default_rng(4))
+    a = project(cm, particles, horizon=10, rng=np.random.default_rng(2), hold=10, base=cm.candidates[0])
+    b = project(cm, particles, horizon=10, rng=np.random.default_rng(2))
+    for f in FIELDS:
+        np.testing.assert_array_equal(getattr(a, f), getattr(b, f), err_msg=f)
+
+
+def test_hold_arguments_are_checked(nav):
+    cm = CompiledModel(nav, preset("efficient"), candidates=all_candidates((4, 3, 4, 3, 3))[:4])
+    good = belief_particles(nav, 5, rng=np.random.default_rng(0))
+    with pytest.raises(ParameterError, match="hold must be >= 1"):
+        project(cm, good, horizon=5, rng=np.random.default_rng(0), hold=0, base=cm.candidates[0])
+    with pytest.raises(ParameterError, match="hold needs base"):
+        project(cm, good, horizon=5, rng=np.random.default_rng(0), hold=2)
+    with pytest.raises(ParameterError, match="one state index per control"):
+        project(cm, good, horizon=5, rng=np.random.default_rng(0), hold=2, base=np.array([0, 9, 0, 0, 0]))

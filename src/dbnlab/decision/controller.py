@@ -50,6 +50,10 @@ class DecisionSettings:
     (:func:`dbnlab.decision.ddn.choose`); ``start``: ``{parameter: value}`` in force before the
     first decision (the robot's configured set), from which the tie-break changes as few
     parameters as the model's predictions call for; ``None``: no set in force at the start.
+    ``hold_steps``: ``None`` (Algorithm 4) projects every candidate held for the whole
+    horizon; a number of steps projects each candidate for that many steps and the ``start``
+    set after them (a rollout of the robot's configured set: the candidates are compared on
+    what changing the parameters now, for the next ``hold_steps`` steps, is worth).
     """
 
     n_belief: int = 300
@@ -61,6 +65,7 @@ class DecisionSettings:
     fail_tolerance: float = 0.02
     tie_z: float = 1.0
     start: Mapping[str, float] | None = None
+    hold_steps: int | None = None
 
     @classmethod
     def from_mapping(cls, values: Mapping[str, Any] | None) -> DecisionSettings:
@@ -162,10 +167,14 @@ class DDNSchedule:
         use_conf = behavior != "efficient-no-confidence"
         objective = preset("efficient" if behavior == "efficient-no-confidence" else behavior,
                            discount=s.discount)
+        if s.hold_steps is not None and s.start is None:
+            raise ParameterError("decision setting hold_steps needs start: the parameter set "
+                                 "the projection returns to after the held steps")
         self.maker = decision_maker or DecisionMaker(
             model, objective, n_particles=s.n_particles, horizon=s.horizon,
             classes=ConfidenceClasses(s.thresholds), min_count=s.min_count,
             fail_tolerance=s.fail_tolerance, use_confidence=use_conf, tie_z=s.tie_z,
+            hold=s.hold_steps,
         )
         self.values = control_values(model, self.maker.controls)
         if observer is None:
@@ -182,6 +191,7 @@ class DDNSchedule:
         self.filter: Any = None
         self.n_fed = 0
         self.current: int | None = self._start_candidate(s.start)
+        self.base: int | None = self.current if s.hold_steps is not None else None
         self.decisions: list[DecisionRecord] = []
         self._observed = list(model.observed)
         self._lookup = {n: {st: i for i, st in enumerate(model.states(n))} for n in self._observed}
@@ -257,7 +267,8 @@ class DDNSchedule:
         t0 = time.perf_counter()
         self._feed(log_so_far)
         particles, weights = self.belief()
-        d = self.maker.decide(particles, weights=weights, rng=self._r_decide, current=self.current)
+        d = self.maker.decide(particles, weights=weights, rng=self._r_decide, current=self.current,
+                              base=self.base)
         self.current = d.index
         values = {c: float(self.values[c][int(s)]) for c, s in zip(self.maker.controls, self.maker.candidates[d.index])}
         self.decisions.append(DecisionRecord(

@@ -170,6 +170,10 @@ class DecisionMaker:
         ``False``: choose by utility alone (the ablation).
     candidates
         int ``(C, n_controls)`` state indices of the controls (default: all combinations).
+    hold
+        ``None``: every candidate is projected held for the whole horizon (Algorithm 4); a
+        number of steps: each candidate for that many steps, then the ``base`` candidate given
+        to :meth:`decide` (:func:`dbnlab.decision.projection.project`).
     """
 
     def __init__(
@@ -186,6 +190,7 @@ class DecisionMaker:
         use_confidence: bool = True,
         controls: Sequence[str] | None = None,
         candidates: np.ndarray | None = None,
+        hold: int | None = None,
     ) -> None:
         if int(n_particles) < 1:
             raise ParameterError(f"n_particles must be >= 1, got {n_particles}")
@@ -204,6 +209,9 @@ class DecisionMaker:
         self.fail_tolerance = float(fail_tolerance)
         self.tie_z = float(tie_z)
         self.use_confidence = bool(use_confidence)
+        if hold is not None and int(hold) < 1:
+            raise ParameterError(f"hold must be >= 1 step (or None: the whole horizon), got {hold}")
+        self.hold = None if hold is None else int(hold)
         self.compiled = CompiledModel(
             model, objective, controls=None if controls is None else tuple(controls),
             candidates=candidates, min_count=min_count,
@@ -229,9 +237,13 @@ class DecisionMaker:
         rng: np.random.Generator,
         weights: np.ndarray | None = None,
         current: int | None = None,
+        base: int | None = None,
     ) -> Decision:
         """Choose a candidate for the belief particles ``(N0, n_vars)`` (with optional
-        ``weights (N0,)``); ``current`` is the candidate in force (tie-break)."""
+        ``weights (N0,)``); ``current`` is the candidate in force (tie-break); ``base`` the
+        candidate projected after the first ``hold`` steps (needed when ``hold`` is set)."""
+        if self.hold is not None and base is None:
+            raise ParameterError("a decision maker with hold needs base: the candidate projected after the held steps")
         belief = np.asarray(belief)
         if belief.ndim != 2 or belief.shape[0] == 0:
             raise ParameterError(f"belief must be (N0, n_vars) with N0 >= 1, got {belief.shape}")
@@ -241,7 +253,8 @@ class DecisionMaker:
         else:
             w = np.asarray(weights, dtype=float)
             pick = r_pick.choice(belief.shape[0], size=self.n_particles, p=w / w.sum())
-        proj = project(self.compiled, belief[pick], horizon=self.horizon, rng=r_proj)
+        proj = project(self.compiled, belief[pick], horizon=self.horizon, rng=r_proj, hold=self.hold,
+                       base=None if self.hold is None else self.compiled.candidates[int(base)])
         idx, rule, best_class, cls = choose(
             proj, classes=self.classes, fail_tolerance=self.fail_tolerance, current=current,
             tie_z=self.tie_z, candidates=self.compiled.candidates,

@@ -479,7 +479,8 @@ BLOCK_SIZE = 8192
 
 
 def project(
-    cm: CompiledModel, particles: np.ndarray, *, horizon: int, rng: np.random.Generator
+    cm: CompiledModel, particles: np.ndarray, *, horizon: int, rng: np.random.Generator,
+    hold: int | None = None, base: np.ndarray | None = None,
 ) -> Projection:
     """Project ``particles`` (N, n_vars) under every candidate of ``cm`` for at most
     ``horizon`` steps (vectorised over candidates x particles, in blocks of whole candidates of
@@ -493,9 +494,15 @@ def project(
     tabulated per step and particle. Candidates that differ only in controls that nothing
     projected reads (:attr:`CompiledModel.projected`) are projected once and share the results,
     which are the same numbers as projecting each.
+
+    ``hold`` (with ``base``, int ``(n_controls,)`` control states): each candidate is applied
+    for the first ``hold`` steps only, then the controls switch to ``base`` for the rest of
+    the horizon -- a one-step lookahead over the candidates followed by a rollout of the base
+    decision. ``None`` (default): every candidate is held for the whole horizon (Algorithm 4).
     """
     if horizon < 1:
         raise ParameterError(f"horizon must be >= 1 step, got {horizon}")
+    hold, base_local = _check_hold(cm, hold, base, horizon)
     p = _check_particles(cm, particles)
     n, _ = p.shape
     c = len(cm.projected)
@@ -523,7 +530,7 @@ def project(
     step = max(1, BLOCK_SIZE // n)
     for start in range(0, c, step):
         _project_block(cm, np.arange(start, min(start + step, c), dtype=np.intp), base, uni, hist,
-                       ok_shared, own, pre, plan, weights, acc)
+                       ok_shared, own, pre, plan, weights, acc, hold, base_local)
     res = acc.result(n, horizon, len(cm.tables))
     if c == cm.n_candidates:
         return res
@@ -533,11 +540,58 @@ def project(
                 if isinstance(getattr(res, f.name), np.ndarray)})
 
 
+def _check_hold(cm: CompiledModel, hold: int | None, base: np.ndarray | None,
+                horizon: int) -> tuple[int | None, np.ndarray | None]:
+    """``(hold, base)`` checked: ``hold`` None when the candidates are held for the whole
+    horizon, else a step in ``[1, horizon)``; ``base`` the base control states (intp)."""
+    if hold is None:
+        return None, None
+    if int(hold) < 1:
+        raise ParameterError(f"hold must be >= 1 step (or None: the whole horizon), got {hold}")
+    if base is None:
+        raise ParameterError("hold needs base: the control states applied after the held steps")
+    b = np.asarray(base)
+    if b.shape != (len(cm.controls),) or np.any(b < 0) or np.any(b >= np.asarray(cm.control_cards)):
+        raise ParameterError(
+            f"base must hold one state index per control {list(cm.controls)} within the "
+            f"cardinalities {cm.control_cards}, got {base!r}")
+    if int(hold) >= horizon:
+        return None, None
+    return int(hold), b.astype(np.intp)
+
+
+def _control_offsets(cm: CompiledModel, own: list[tuple[int, _VarTables]], cands: np.ndarray, k: int,
+                     hold: int | None, base: np.ndarray | None, column: bool) -> list[np.ndarray]:
+    """Per own variable, the controls' part of the CPD row index at step ``k`` for the projected
+    candidates ``cands``: lag-0 controls only at step 0 (the lag-1 ones come from the starting
+    states), both lags the candidate's while it is held, at step ``hold`` the base's lag-0 and
+    the candidate's lag-1 controls, then the base's. ``column``: ``(M, 1)`` arrays."""
+    out = []
+    for _, t in own:
+        if k == 0:
+            o = t.offset_first.take(cands)
+        elif hold is None or k < hold:
+            o = t.offset.take(cands)
+        else:
+            assert base is not None
+            b0 = sum(int(base[pos]) * stride for pos, stride in t.control_lag0)
+            if k == hold:
+                o = b0 + (t.offset - t.offset_first).take(cands)
+            else:
+                pos_of = {row: pos for pos, row in enumerate(cm.local_controls)}
+                b1 = sum(int(base[pos_of[row]]) * stride for row, stride in t.control_lag1)
+                o = np.full(cands.size, b0 + b1, dtype=np.intp)
+        out.append(o[:, None] if column else o)
+    return out
+
+
 def _project_block(cm: CompiledModel, block: np.ndarray, base: np.ndarray, uni: np.ndarray, hist: np.ndarray,
                    ok_shared: np.ndarray, own: list[tuple[int, _VarTables]], pre: list[np.ndarray],
-                   plan: list[_LevelReward], weights: np.ndarray, acc: _Accumulator) -> None:
+                   plan: list[_LevelReward], weights: np.ndarray, acc: _Accumulator,
+                   hold: int | None = None, base_controls: np.ndarray | None = None) -> None:
     """Project the N particles under the candidates ``block`` and add their results to ``acc``
-    (see :func:`project` for the other arguments)."""
+    (see :func:`project` for the other arguments; ``base_controls``: the base control states
+    after ``hold`` steps)."""
     horizon, _, n = uni.shape
     comp = cm.local_compiled
     cand = np.repeat(block, n)
@@ -558,10 +612,18 @@ def _project_block(cm: CompiledModel, block: np.ndarray, base: np.ndarray, uni: 
     # while every particle is alive the block is a (candidate, particle) grid: the row index
     # starts as an outer sum of the candidate offset and the per-particle part
     grid = r.reshape(block.size, n)
-    offsets = [t.offset_first.take(block)[:, None] for _, t in own]
+    offsets = _control_offsets(cm, own, block, 0, hold, base_controls, True)
+    switch = () if hold is None else (hold, hold + 1)
     # per step with stopping particles: (candidates, utilities, ok counts, steps, status)
     stopped: list[tuple[np.ndarray, np.ndarray, np.ndarray, int, np.ndarray]] = []
     for k in range(horizon):
+        if k in switch:
+            offsets = _control_offsets(cm, own, block if grid is not None else cand, k, hold,
+                                       base_controls, grid is not None)
+        if hold is not None and hold <= k <= hold + 2:
+            # the controls switch to the base decision (each of the three buffers once)
+            assert base_controls is not None
+            new[control_rows] = base_controls[:, None]
         for vi in cm.materialized:
             hist[k + 1, vi].take(pid, out=new[vi], mode="clip")
         for (i, tab), pre_i, off in zip(own, pre, offsets):
@@ -586,7 +648,7 @@ def _project_block(cm: CompiledModel, block: np.ndarray, base: np.ndarray, uni: 
                             k + 1, new[status][alive]))
             break
         if k == 0:
-            offsets = [t.offset.take(block)[:, None] for _, t in own]
+            offsets = _control_offsets(cm, own, block, 1, hold, base_controls, True)
         dying = comp.terminal.take(new[status]) & alive
         n_dying = int(np.count_nonzero(dying))
         if n_dying:
@@ -606,7 +668,7 @@ def _project_block(cm: CompiledModel, block: np.ndarray, base: np.ndarray, uni: 
                 tmp = np.empty(keep.size, dtype=np.intp)
                 r = np.empty(keep.size, dtype=np.intp)
                 grid = None
-                offsets = [t.offset.take(cand) for _, t in own]
+                offsets = _control_offsets(cm, own, cand, k + 1, hold, base_controls, False)
         # ok_sum of dead particles keeps growing but was flushed already
         prev, new, spare = new, spare, prev
         # controls are held: the new buffer must carry them (it may hold older rows)
@@ -683,13 +745,15 @@ class _Accumulator:
 
 
 def project_reference(
-    cm: CompiledModel, particles: np.ndarray, *, horizon: int, rng: np.random.Generator
+    cm: CompiledModel, particles: np.ndarray, *, horizon: int, rng: np.random.Generator,
+    hold: int | None = None, base: np.ndarray | None = None,
 ) -> Projection:
     """The same projection as :func:`project`, as plain loops over candidates, particles,
     steps and variables, reading the model's CPD tensors directly (test oracle and benchmark
     peer). Same ``rng`` state, same results."""
     if horizon < 1:
         raise ParameterError(f"horizon must be >= 1 step, got {horizon}")
+    hold, base_controls = _check_hold(cm, hold, base, horizon)
     p = _check_particles(cm, particles)
     model = cm.model
     comp = cm.compiled
@@ -711,6 +775,10 @@ def project_reference(
             weight = 1.0
             k_done = 0
             for k in range(horizon):
+                if k == hold:
+                    assert base_controls is not None
+                    for pos, vi in enumerate(cm.control_indices):
+                        cur[vi] = int(base_controls[pos])
                 for j, (vi, name) in enumerate(sampled):
                     key = tuple(cur[q] if lag == 0 else prev[q] for q, lag in parent_idx[name])
                     probs = model.transition[name][key]
