@@ -99,7 +99,7 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("simulate", help="simulate navigations and write raw 2.5 Hz logs")
     p.add_argument("--maps", required=True, help="a folder of dbnlab-map/1 JSON files (or one file)")
     p.add_argument("--runs", type=_positive_int, default=1, help="runs on each map")
-    p.add_argument("--schedule", default="random", help="random | hand-tuned | oracle | static:<v1,..,v5>")
+    p.add_argument("--schedule", default="random", help="random | random-static | hand-tuned | oracle | static:<v1,..,v5>")
     p.add_argument("--seed", type=_seed, default=0)
     p.add_argument("--out", required=True, help="output folder (raw logs and runs.csv)")
     p.add_argument("--n-jobs", type=_n_jobs, default=-1, help="parallel processes (-1: all cores)")

@@ -211,6 +211,8 @@ class DBNPredictor:
 
     def fit(self, train: pd.DataFrame, *, rng: np.random.Generator) -> DBNPredictor:
         model = self.template.copy()
+        # learned here from scratch: a correction fitted to the saved model does not apply
+        model.metadata.pop("hazard_correction", None)
         kwargs: dict[str, Any] = dict(
             method=self.method, max_iter=self.max_iter,
             tol=core_tol(self.method, self.tol, len(train)),

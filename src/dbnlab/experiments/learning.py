@@ -476,6 +476,62 @@ def policy_validation(
     return pd.concat([online_observations(log, discretisers) for log in logs], ignore_index=True)
 
 
+CALIBRATION_RUNS = 60
+"""``random-static`` navigations per train map that recalibrate the saved model's failure hazard
+(:func:`calibrate_hazard`)."""
+
+
+def calibrate_hazard(
+    model: DBN,
+    maps: str | os.PathLike,
+    discretisers: Mapping[str, Any],
+    *,
+    runs: int = CALIBRATION_RUNS,
+    check_runs: int = 0,
+    seed: int,
+    penalty: float | None = None,
+    n_jobs: int = 1,
+    progress: bool = False,
+) -> tuple[DBN, Any, pd.DataFrame | None]:
+    """``(corrected model, correction, check)``: the failure hazard of ``model`` recalibrated on
+    ``runs`` navigations per map of ``maps`` that each hold one parameter set drawn uniformly
+    (:mod:`dbnlab.learning.hazard`; the decision layer projects candidates held, which the
+    random training schedule never does).
+
+    With ``check_runs``, as many more such navigations per map (another seed) are forecast by
+    both models: ``check`` has one row per top speed of the held sets, with the failures each
+    model's one-step hazard forecasts, the failures that happened and both log-likelihoods of
+    those steps. Use the train maps: the test maps stay unseen."""
+    from dbnlab.learning import hazard as H
+
+    if int(runs) < 1:
+        raise ParameterError(f"calibration runs must be >= 1 per map, got {runs}")
+    ss = np.random.SeedSequence(int(seed)).spawn(2)
+    fit_rows = policy_validation(maps, discretisers, runs=int(runs), seed=int(ss[0].generate_state(1)[0]),
+                                 schedule="random-static", n_jobs=n_jobs, progress=progress)
+    kwargs = {} if penalty is None else {"penalty": float(penalty)}
+    correction = H.fit_hazard_correction(model, fit_rows, **kwargs)
+    corrected = H.apply_hazard_correction(model, correction)
+    check = None
+    if check_runs:
+        rows = policy_validation(maps, discretisers, runs=int(check_runs), seed=int(ss[1].generate_state(1)[0]),
+                                 schedule="random-static", n_jobs=n_jobs, progress=progress)
+        group = rows["max_v"].astype(str).to_numpy()
+        before = H.forecast_by_run_group(model, rows, group)
+        after = H.forecast_by_run_group(corrected, rows, group)
+        n_runs = rows.groupby("max_v", observed=True, sort=False)["run"].nunique()
+        check = pd.DataFrame({
+            "held_max_v": before["group"],
+            "runs": [int(n_runs.get(g, 0)) for g in before["group"]],
+            "failures": before["failures"].astype(int),
+            "forecast_em": before["forecast"],
+            "forecast_corrected": after["forecast"],
+            "fail_ll_em": before["log_likelihood"],
+            "fail_ll_corrected": after["log_likelihood"],
+        }).sort_values("held_max_v", key=lambda c: c.astype(float), ignore_index=True)
+    return corrected, correction, check
+
+
 def compare_structures_stage(
     stage_dir: str | os.PathLike,
     candidates: Mapping[str, DBN],

@@ -135,6 +135,17 @@ class _Random:
         return RandomSchedule(rng=rng)
 
 
+class _RandomStatic:
+    """One combination drawn uniformly for each run and held for the whole of it."""
+
+    name = "random-static"
+
+    def __call__(self, world: World, rng: np.random.Generator) -> StaticSchedule:
+        combos = all_combinations()
+        row = combos[int(rng.integers(len(combos)))]
+        return StaticSchedule(dict(zip(PARAMETER_NAMES, map(float, row))), name=self.name)
+
+
 class _Oracle:
     name = "oracle"
 
@@ -143,10 +154,13 @@ class _Oracle:
 
 
 def schedule_factory(spec: str) -> ScheduleFactory:
-    """``random`` | ``hand-tuned`` | ``oracle`` | ``static:<v1,...,v5>`` (or
-    ``static:name=value,...``) as a schedule factory with a ``name`` attribute."""
+    """``random`` | ``random-static`` | ``hand-tuned`` | ``oracle`` | ``static:<v1,...,v5>``
+    (or ``static:name=value,...``) as a schedule factory with a ``name`` attribute.
+    ``random-static`` draws one combination uniformly per run and holds it for the whole run."""
     if spec == "random":
         return _Random()
+    if spec == "random-static":
+        return _RandomStatic()
     if spec == "hand-tuned":
         return _Static(HAND_TUNED, "hand-tuned")
     if spec == "oracle":
@@ -155,7 +169,8 @@ def schedule_factory(spec: str) -> ScheduleFactory:
         params = parse_static(spec[len("static:"):])
         label = "static:" + ",".join(f"{params[n]:g}" for n in PARAMETER_NAMES)
         return _Static(params, label)
-    raise ParameterError(f"--schedule {spec!r}: expected random, hand-tuned, oracle or static:<v1,..,v5>")
+    raise ParameterError(f"--schedule {spec!r}: expected random, random-static, hand-tuned, oracle or "
+                         "static:<v1,..,v5>")
 
 
 def static_factory(params: Mapping[str, float], name: str | None = None) -> ScheduleFactory:
