@@ -26,6 +26,8 @@ n_init = 1
 particle_max_iter = 10
 n_particles = 500
 validation_runs = 3  # hand-tuned navigations per train map that break near-ties between structures (0: none)
+calibration_runs = 60  # random-static navigations per train map that recalibrate the saved model's failure hazard (0: none)
+calibration_check_runs = 15  # more of them (another seed) to check the recalibration (0: none)
 maps_dir = None  # None: the project's data/maps (the validation runs use train/)
 reuse = True  # read the results of identical earlier runs (same data, parameters, code) from data_dir/interim/stages
 
@@ -82,12 +84,13 @@ print(f"{len(data)} rows in {data['run'].nunique()} runs; "
 # %%
 from dbnlab.features import structure
 
-seeds = np.random.SeedSequence(seed).spawn(5)
+from dbnlab.features.dataset import default_maps_dir
+
+seeds = np.random.SeedSequence(seed).spawn(6)
+train_maps = (Path(maps_dir) if maps_dir else default_maps_dir()) / "train"
 validation = None
 if validation_runs and discretisers is not None:
-    from dbnlab.features.dataset import default_maps_dir
-
-    validation = L.policy_validation((Path(maps_dir) if maps_dir else default_maps_dir()) / "train",
+    validation = L.policy_validation(train_maps,
                                      discretisers, runs=validation_runs,
                                      seed=int(seeds[4].generate_state(1)[0]), n_jobs=n_jobs)
     print(f"validation: {validation['run'].nunique()} hand-tuned navigations of the train maps, "
@@ -149,19 +152,56 @@ final, final_info, reused_final = L.learn_navigation_stage(
     seed=int(seeds[3].generate_state(1)[0]), max_iter=max_iter, tol=tol, n_init=n_init,
     discretisers=discretisers, force=not reuse,
 )
-model_path = L.save_navigation_model(final, Path(data_dir) / L.MODEL_FILE)
+print(final.summary())
+print(f"{final_info['n_iter']} EM iterations, converged={final_info['converged']}, "
+      f"{final_info['seconds_per_iter']:.2f} s/iteration"
+      f"{' (reused: inputs unchanged)' if reused_final else ''}")
+
+# %% [markdown]
+# ## The failure hazard, recalibrated on navigations that hold their parameters
+#
+# The training runs change the parameters every 2–10 s, as in the paper; the decision layer
+# compares candidates it projects *held*, and what a parameter set does to the risk of failure
+# builds up while it is held. So the saved model's hazard is recalibrated on navigations of the
+# train maps that each hold one parameter set drawn uniformly (`random-static`): a logistic
+# correction of the learned model's one-step failure log-odds, one term per state of each
+# controllable parent of `mission_status` and per pair of them, L2-penalised
+# (`dbnlab.learning.hazard`). The table checks it on more such navigations (another seed), by
+# the top speed they held: failures forecast by each model's one-step hazard against those that
+# happened. Table 1 (notebook 05) learns its models in each fold without it.
+
+# %%
+from dbnlab.learning import hazard as H
+
+decision_model, correction, calibration_check = final, None, None
+if calibration_runs and discretisers is not None:
+    if "mission_status" in final.names and any(p in final.roots and lag == 0
+                                               for p, lag in final.parents["mission_status"]):
+        decision_model, correction, calibration_check = L.calibrate_hazard(
+            final, train_maps, discretisers, runs=calibration_runs, check_runs=calibration_check_runs,
+            seed=int(seeds[5].generate_state(1)[0]), n_jobs=n_jobs)
+        print(f"correction fitted on {correction.n_runs} navigations, {correction.n_rows} steps, "
+              f"{correction.n_failures} failures: negative log-likelihood "
+              f"{correction.nll_before:.1f} -> {correction.nll_after:.1f} nats")
+        write_table(H.correction_table(correction, final), "learning_hazard_correction", reports_dir,
+                    float_format="%.3f")
+        if calibration_check is not None:
+            write_table(calibration_check, "learning_hazard_check", reports_dir, float_format="%.2f")
+    else:
+        print("the chosen structure's mission status reads no parameter: nothing to recalibrate")
+calibration_check
+
+# %%
+model_path = L.save_navigation_model(decision_model, Path(data_dir) / L.MODEL_FILE)
 reloaded = DBN.load(model_path)
 same = all(
     np.array_equal(a, b)
-    for a, b in zip(final.predict_next(L.observed_frame(final, heldout)).values(),
+    for a, b in zip(decision_model.predict_next(L.observed_frame(decision_model, heldout)).values(),
                     reloaded.predict_next(L.observed_frame(reloaded, heldout)).values())
 )
 assert same, "the saved model does not reproduce the learned model's predictions"
 assert reloaded.confidence_counts_ is not None, "confidence counts were not saved"
-print(final.summary())
-print(f"saved to {model_path}: {final_info['n_iter']} EM iterations, "
-      f"converged={final_info['converged']}, {final_info['seconds_per_iter']:.2f} s/iteration"
-      f"{' (reused: inputs unchanged)' if reused_final else ''}")
+print(f"saved to {model_path}" + (" (with the hazard correction)" if correction is not None else ""))
 # Wall-clock times apart: every other table and figure is a function of the data and the seed.
 timings = L.timings_table(comparison, em_summary, final_info)
 write_table(timings, "learning_timings", reports_dir, float_format="%.4f")
@@ -191,6 +231,10 @@ write_metrics("04-learning", {
     "final_seconds_per_iter": final_info["seconds_per_iter"],
     "final_ll_per_step": final.metadata["learning"]["log_likelihood_per_step"],
     "model_path": str(model_path),
+    "hazard_correction": None if correction is None else {
+        "runs": correction.n_runs, "steps": correction.n_rows, "failures": correction.n_failures,
+        "nll_before": correction.nll_before, "nll_after": correction.nll_after,
+        "check": None if calibration_check is None else calibration_check.to_dict(orient="records")},
     "saved_model_reproduces_predictions": bool(same),
     "stages_reused": {"structures": bool(reused_structures), "em": bool(reused_em),
                       "final": bool(reused_final)},

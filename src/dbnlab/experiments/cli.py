@@ -11,12 +11,14 @@ import numpy as np
 
 def learn_command(args: argparse.Namespace) -> int:
     """``dbnlab learn --data DIR --out MODEL [--method exact|particle] [--variant V]
-    [--max-iter N] --seed S``.
+    [--max-iter N] --seed S [--calibrate MAPS [--calibrate-runs N]]``.
 
     Reads ``navigation.parquet`` (and its discretisers) from ``DIR`` or ``DIR/processed``, learns
     the default structure (or ``--variant``) on every run with the chosen EM, and writes the model
-    with its discretisers and confidence counts to ``MODEL`` atomically. The same functions as
-    notebook 04 (:mod:`dbnlab.experiments.learning`).
+    with its discretisers and confidence counts to ``MODEL`` atomically; with ``--calibrate``,
+    after recalibrating its failure hazard on held-parameter navigations of those maps
+    (:func:`dbnlab.experiments.learning.calibrate_hazard`). The same functions as notebook 04
+    (:mod:`dbnlab.experiments.learning`).
     """
     from dbnlab.experiments.learning import (
         default_template,
@@ -44,12 +46,28 @@ def learn_command(args: argparse.Namespace) -> int:
         discretisers=discretisers, progress=sys.stderr.isatty(),
     )
     model.metadata["learning"]["cli_seed"] = int(args.seed)
+    note = ""
+    if getattr(args, "calibrate", None):
+        import os
+
+        from dbnlab.errors import DataError
+        from dbnlab.experiments.learning import calibrate_hazard
+
+        if discretisers is None:
+            raise DataError(f"{args.data}: no discretisers next to the dataset; --calibrate needs them "
+                            "to read the calibration navigations")
+        n_jobs = args.n_jobs if args.n_jobs != -1 else (os.cpu_count() or 1)
+        model, correction, _ = calibrate_hazard(model, args.calibrate, discretisers, runs=args.calibrate_runs,
+                                                seed=int(seeds[1].generate_state(2)[1]), n_jobs=n_jobs,
+                                                progress=sys.stderr.isatty())
+        note = (f"; failure hazard recalibrated on {correction.n_runs} navigations of {args.calibrate} "
+                f"({correction.n_failures} failures; {correction.nll_before:.1f} -> {correction.nll_after:.1f} nats)")
     path = save_navigation_model(model, Path(args.out))
     status = "converged" if info["converged"] else "stopped"
     print(
         f"learned {model!r} by {args.method} EM on {len(data)} rows: {status} after "
         f"{info['n_iter']} iterations ({info['seconds_per_iter']:.2f} s/iteration), "
         f"log-likelihood {model.metadata['learning']['log_likelihood_per_step']:.4f} per step; "
-        f"wrote {path}"
+        f"wrote {path}{note}"
     )
     return 0

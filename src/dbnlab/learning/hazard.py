@@ -41,8 +41,12 @@ STATUS = "mission_status"
 FAILURE = "fail"
 GOING_ON = "normal"
 UNDER_WAY = ("begin", "normal")
-DEFAULT_PENALTY = 1.0
-"""L2 penalty on the correction terms (the pooled CPDs' ``C = 1``)."""
+DEFAULT_PENALTY = 10.0
+"""L2 penalty on the correction terms. Fitted on 480 random-static navigations of the train
+maps and scored on others (negative values: log-likelihood of the failures, nats): with 1.0 the
+pairs overfit (-265.8 on 120 more random-static navigations, against -258.1 uncorrected; -405.5
+on 6 static sets x 32 navigations, against -416.2); 10.0 keeps the first (-258.3) and gains on
+the second (-406.7); 30.0 gives -255.9 and -408.9."""
 
 
 @dataclasses.dataclass(frozen=True)
