@@ -53,7 +53,11 @@ class DecisionSettings:
     ``hold_steps``: ``None`` (Algorithm 4) projects every candidate held for the whole
     horizon; a number of steps projects each candidate for that many steps and the ``start``
     set after them (a rollout of the robot's configured set: the candidates are compared on
-    what changing the parameters now, for the next ``hold_steps`` steps, is worth).
+    what changing the parameters now, for the next ``hold_steps`` steps, is worth). Not the
+    default: on the train maps (48 efficient navigations, hand-tuned start, the report's model
+    of 240 runs) Algorithm 4 succeeded in 92 % in 45.1 s, ``hold_steps=25`` (10 s) in 90 % in
+    44.0 s, ``hold_steps=12`` in 81 % in 40.7 s: what the model sees of the next seconds'
+    risk does not tell the safe moments to speed up from the others.
     """
 
     n_belief: int = 300
