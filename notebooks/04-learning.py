@@ -26,8 +26,8 @@ n_init = 1
 particle_max_iter = 10
 n_particles = 500
 validation_runs = 3  # hand-tuned navigations per train map that break near-ties between structures (0: none)
-calibration_runs = 60  # random-static navigations per train map that recalibrate the saved model's failure hazard (0: none)
-calibration_check_runs = 15  # more of them (another seed) to check the recalibration (0: none)
+calibration_runs = 0  # random-static navigations per train map that recalibrate the saved model's failure hazard (0: none)
+calibration_check_runs = 0  # more of them (another seed) to check the recalibration (0: none)
 maps_dir = None  # None: the project's data/maps (the validation runs use train/)
 reuse = True  # read the results of identical earlier runs (same data, parameters, code) from data_dir/interim/stages
 
@@ -162,13 +162,19 @@ print(f"{final_info['n_iter']} EM iterations, converged={final_info['converged']
 #
 # The training runs change the parameters every 2–10 s, as in the paper; the decision layer
 # compares candidates it projects *held*, and what a parameter set does to the risk of failure
-# builds up while it is held. So the saved model's hazard is recalibrated on navigations of the
-# train maps that each hold one parameter set drawn uniformly (`random-static`): a logistic
-# correction of the learned model's one-step failure log-odds, one term per state of each
-# controllable parent of `mission_status` and per pair of them, L2-penalised
-# (`dbnlab.learning.hazard`). The table checks it on more such navigations (another seed), by
-# the top speed they held: failures forecast by each model's one-step hazard against those that
-# happened. Table 1 (notebook 05) learns its models in each fold without it.
+# builds up while it is held. With `calibration_runs` > 0 the saved model's hazard is
+# recalibrated on navigations of the train maps that each hold one parameter set drawn
+# uniformly (`random-static`): a logistic correction of the learned model's one-step failure
+# log-odds, one term per state of each controllable parent of `mission_status` and per pair of
+# them, L2-penalised (`dbnlab.learning.hazard`). The table then checks it on more such
+# navigations (another seed), by the top speed they held: failures forecast by each model's
+# one-step hazard against those that happened. Table 1 (notebook 05) learns its models in each
+# fold without it.
+#
+# The paper profile leaves it off. Measured with 60 navigations per train map (and 15 to
+# check): the corrected hazard forecast the held sets' failures a little better (-313.6 against
+# -316.7 nats), and Table 2 moved within its noise (efficient 93 % in 42.6 s against 97 % in
+# 43.2 s, friendly 93 % against 87 %, mixed 97 % in both), for about two more minutes of report.
 
 # %%
 from dbnlab.learning import hazard as H
@@ -189,6 +195,8 @@ if calibration_runs and discretisers is not None:
             write_table(calibration_check, "learning_hazard_check", reports_dir, float_format="%.2f")
     else:
         print("the chosen structure's mission status reads no parameter: nothing to recalibrate")
+else:
+    print("hazard correction off (calibration_runs = 0): the saved model is the EM model")
 calibration_check
 
 # %%

@@ -36,8 +36,14 @@ PROFILES: dict[str, dict[str, dict[str, Any]]] = {
         "03-structure": {"n_env": 4, "n_state": 5},
         "04-learning": {"variants": None, "n_env": [2, 4, 6], "n_state": [3, 5, 8],
                         "holdout_fraction": 0.2, "max_iter": 40, "particle_max_iter": 10,
-                        "n_particles": 500, "validation_runs": 3, "calibration_runs": 60,
-                        "calibration_check_runs": 15},
+                        "n_particles": 500, "validation_runs": 3,
+                        # the hazard correction on held-parameter navigations is measured but
+                        # off: with 60 random-static runs per train map (+111 s) it forecast the
+                        # held sets' failures slightly better (-313.6 against -316.7 nats on 120
+                        # more), and Table 2 did not change beyond its noise (efficient 93 % in
+                        # 42.6 s against 97 % in 43.2 s, friendly 93 % against 87 %, mixed 97 %
+                        # in both)
+                        "calibration_runs": 0, "calibration_check_runs": 0},
         "05-table1": {"n_folds": 10, "max_iter": 40, "hmm_states": 20, "n_boot": 1000},
         # discount 0.98: on the train maps (8 x 3 efficient navigations, horizon 250) 0.97 gave
         # 79 % success in 41.5 s, 0.98 96 % in 46.1 s, 0.99 96 % in 49.7 s (hand-tuned: 100 %,
