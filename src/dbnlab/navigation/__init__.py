@@ -20,7 +20,7 @@ Public API
   decision layer's utilities or a model's hidden states.
 - Schedules (:mod:`dbnlab.navigation.schedules`): any callable ``schedule(log_so_far, t) ->
   dict`` called every 1 s; :class:`StaticSchedule`, :class:`RandomSchedule`,
-  :class:`ZoneOracle`, :func:`schedule_factory` ("random", "hand-tuned", "oracle",
+  :class:`ZoneOracle`, :func:`schedule_factory` ("random", "random-static", "hand-tuned", "oracle",
   "static:v1,..,v5").
 - Parameters (:mod:`dbnlab.navigation.params`): :data:`PARAMETERS` (levels),
   :data:`HAND_TUNED`, :func:`snap`.
