@@ -49,7 +49,7 @@ def _held_runs(truth: DBN, n_runs: int, length: int, rng: np.random.Generator) -
     for r in range(n_runs):
         s, m = int(rng.integers(3)), int(rng.integers(2))
         status = 0
-        for t in range(length):
+        for _ in range(length):
             rows.append({"run": f"r{r}", "speed": f"s{s}", "margin": ("near", "far")[m],
                          "mission_status": STATUS[status], "x": "ab"[int(rng.integers(2))]})
             if status >= 2:

@@ -192,7 +192,6 @@ def apply_hazard_correction(model: DBN, correction: HazardCorrection) -> DBN:
     if unknown:
         raise ModelError(f"the correction reads {unknown}, which are not controllable parents of {STATUS!r}")
     out = model.copy()
-    parents = [p for p, _ in model.parents[STATUS]]
     table = np.array(model.transition[STATUS], dtype=float)
     shape = table.shape[:-1]
     grids = np.meshgrid(*[np.arange(n) for n in shape], indexing="ij", sparse=True)
@@ -213,7 +212,6 @@ def apply_hazard_correction(model: DBN, correction: HazardCorrection) -> DBN:
     table[..., going] = np.where(live, mass - table[..., fail], table[..., going])
     out.transition[STATUS] = table
     out.metadata["hazard_correction"] = correction.to_json()
-    del parents
     return out
 
 
