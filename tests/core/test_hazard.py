@@ -12,7 +12,6 @@ from dbnlab.learning.hazard import (
     apply_hazard_correction,
     correction_table,
     fit_hazard_correction,
-    forecast_by_run_group,
 )
 from dbnlab.model.dbn import DBN, Variable
 
@@ -73,13 +72,16 @@ def test_the_correction_recovers_the_held_effects():
     want = np.array([[TRUE[(s, m)] for m in range(2)] for s in range(3)])
     # within 25 % of the truth everywhere (the wrong model was off by up to 7x)
     np.testing.assert_allclose(got, want, rtol=0.25)
-    # the corrected model forecasts the failures that happen, the wrong one does not
+    # the corrected model forecasts the failures that happen at every speed, the wrong one does not
+    from dbnlab.experiments.learning import failure_scores
+
     check = _held_runs(_model(TRUE), 600, 120, np.random.default_rng(1))
-    group = check["speed"].to_numpy()
-    before = forecast_by_run_group(wrong, check, group).set_index("group")
-    after = forecast_by_run_group(fixed, check, group).set_index("group")
-    assert after["log_likelihood"].sum() > before["log_likelihood"].sum()
-    np.testing.assert_allclose(after["forecast"], after["failures"], rtol=0.3)
+    for _, part in check.groupby("speed"):
+        ll_wrong, forecast_wrong, failures = failure_scores(wrong, part)
+        ll_fixed, forecast_fixed, _ = failure_scores(fixed, part)
+        assert ll_fixed > ll_wrong
+        assert abs(forecast_fixed - failures) < 0.3 * failures
+        assert abs(forecast_fixed - failures) < abs(forecast_wrong - failures)
     table = correction_table(corr, wrong)
     assert set(table["control"]) == {"speed", "margin"} and len(table) == 5
 

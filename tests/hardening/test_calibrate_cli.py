@@ -33,3 +33,18 @@ def test_learn_with_calibrate_refuses_a_missing_map_folder(base, tmp_path):
     assert code == 2
     assert "nowhere" in error_line(err)
     assert not out.exists()
+
+
+def test_calibrate_hazard_checks_on_more_held_runs(base):
+    import json
+
+    from dbnlab.experiments.learning import calibrate_hazard
+
+    model = DBN.load(base["model"])
+    disc = json.loads((base["data"] / "discretisers.json").read_text())
+    corrected, corr, check = calibrate_hazard(model, base["maps"], disc, runs=3, check_runs=3, seed=5)
+    assert corr.n_runs == 3 and "hazard_correction" in corrected.metadata
+    assert check["runs"].sum() == 3
+    assert list(check.columns) == ["held_max_v", "runs", "failures", "forecast_em", "forecast_corrected",
+                                   "fail_ll_per_step_em", "fail_ll_per_step_corrected"]
+    assert (check[["forecast_em", "forecast_corrected"]] >= 0).all().all()

@@ -516,19 +516,14 @@ def calibrate_hazard(
     if check_runs:
         rows = policy_validation(maps, discretisers, runs=int(check_runs), seed=int(ss[1].generate_state(1)[0]),
                                  schedule="random-static", n_jobs=n_jobs, progress=progress)
-        group = rows["max_v"].astype(str).to_numpy()
-        before = H.forecast_by_run_group(model, rows, group)
-        after = H.forecast_by_run_group(corrected, rows, group)
-        n_runs = rows.groupby("max_v", observed=True, sort=False)["run"].nunique()
-        check = pd.DataFrame({
-            "held_max_v": before["group"],
-            "runs": [int(n_runs.get(g, 0)) for g in before["group"]],
-            "failures": before["failures"].astype(int),
-            "forecast_em": before["forecast"],
-            "forecast_corrected": after["forecast"],
-            "fail_ll_em": before["log_likelihood"],
-            "fail_ll_corrected": after["log_likelihood"],
-        }).sort_values("held_max_v", key=lambda c: c.astype(float), ignore_index=True)
+        table = []
+        for speed, part in rows.groupby(rows["max_v"].astype(float), sort=True):
+            ll_em, fc_em, failures = failure_scores(model, part)
+            ll_c, fc_c, _ = failure_scores(corrected, part)
+            table.append({"held_max_v": speed, "runs": int(part["run"].nunique()), "failures": failures,
+                          "forecast_em": fc_em, "forecast_corrected": fc_c,
+                          "fail_ll_per_step_em": ll_em, "fail_ll_per_step_corrected": ll_c})
+        check = pd.DataFrame(table)
     return corrected, correction, check
 
 

@@ -28,7 +28,6 @@ from __future__ import annotations
 
 import dataclasses
 import itertools
-from collections.abc import Sequence
 from typing import Any
 
 import numpy as np
@@ -226,28 +225,3 @@ def correction_table(correction: HazardCorrection, model: DBN) -> pd.DataFrame:
                          "hazard_factor": float(np.exp(value))})
     return pd.DataFrame(rows)
 
-
-def forecast_by_run_group(model: DBN, data: pd.DataFrame, group: Sequence[Any] | pd.Series) -> pd.DataFrame:
-    """Per group of runs (e.g. the parameter set they held): failures forecast by the model's
-    one-step hazard (the sum of its failure probabilities over the steps under way) against the
-    failures that happened, and the Bernoulli log-likelihood of those steps."""
-    from dbnlab.model.data import encode
-
-    g = pd.Series(np.asarray(group), index=data.index)
-    cols = [c for c in data.columns if c in model.observed] + ["run"]
-    frame = data[cols]
-    enc = encode(model, frame)
-    status = enc.values[:, model.index(STATUS)]
-    prev = np.full(len(status), -1, dtype=np.int64)
-    prev[1:] = status[:-1]
-    prev[enc.starts] = -1
-    states = model.states(STATUS)
-    fail = states.index(FAILURE)
-    under_way = np.isin(prev, [states.index(u) for u in UNDER_WAY])
-    pf = np.clip(model.predict_next(frame)[STATUS][:, fail], 1e-12, 1 - 1e-12)
-    failed = status == fail
-    ll = np.where(failed, np.log(pf), np.log1p(-pf))
-    t = pd.DataFrame({"group": g.to_numpy(), "forecast": pf, "failed": failed, "ll": ll})[under_way]
-    return t.groupby("group", sort=False).agg(runs=("group", "size"), forecast=("forecast", "sum"),
-                                              failures=("failed", "sum"), log_likelihood=("ll", "sum")
-                                              ).drop(columns="runs").reset_index()
