@@ -158,7 +158,7 @@ print(f"{final_info['n_iter']} EM iterations, converged={final_info['converged']
       f"{' (reused: inputs unchanged)' if reused_final else ''}")
 
 # %% [markdown]
-# ## The failure hazard, recalibrated on navigations that hold their parameters
+# ## Recalibrating the failure hazard on navigations that hold their parameters (optional)
 #
 # The training runs change the parameters every 2–10 s, as in the paper; the decision layer
 # compares candidates it projects *held*, and what a parameter set does to the risk of failure
