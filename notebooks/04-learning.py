@@ -181,8 +181,7 @@ from dbnlab.learning import hazard as H
 
 decision_model, correction, calibration_check = final, None, None
 if calibration_runs and discretisers is not None:
-    if "mission_status" in final.names and any(p in final.roots and lag == 0
-                                               for p, lag in final.parents["mission_status"]):
+    if H.controllable_parents(final):
         decision_model, correction, calibration_check = L.calibrate_hazard(
             final, train_maps, discretisers, runs=calibration_runs, check_runs=calibration_check_runs,
             seed=int(seeds[5].generate_state(1)[0]), n_jobs=n_jobs)

@@ -121,8 +121,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--calibrate", default=None, metavar="MAPS",
                    help="recalibrate the failure hazard on navigations of these maps that hold their "
                         "parameters (the maps the training runs came from, e.g. data/maps/train)")
-    p.add_argument("--calibrate-runs", type=_positive_int, default=60,
-                   help="random-static navigations per map for --calibrate")
+    p.add_argument("--calibrate-runs", type=_positive_int, default=None,
+                   help="random-static navigations per map for --calibrate (default 60)")
     p.add_argument("--n-jobs", type=_n_jobs, default=-1, help="parallel processes for --calibrate (-1: all cores)")
 
     p = sub.add_parser("behaviors", help="run the behaviours of Table 2 with a learned model")

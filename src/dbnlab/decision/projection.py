@@ -578,8 +578,7 @@ def _control_offsets(cm: CompiledModel, own: list[tuple[int, _VarTables]], cands
             if k == hold:
                 o = b0 + (t.offset - t.offset_first).take(cands)
             else:
-                pos_of = {row: pos for pos, row in enumerate(cm.local_controls)}
-                b1 = sum(int(base[pos_of[row]]) * stride for row, stride in t.control_lag1)
+                b1 = sum(int(base[cm.local_controls.index(row)]) * stride for row, stride in t.control_lag1)
                 o = np.full(cands.size, b0 + b1, dtype=np.intp)
         out.append(o[:, None] if column else o)
     return out

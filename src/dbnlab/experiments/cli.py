@@ -48,17 +48,15 @@ def learn_command(args: argparse.Namespace) -> int:
     model.metadata["learning"]["cli_seed"] = int(args.seed)
     note = ""
     if getattr(args, "calibrate", None):
-        import os
-
         from dbnlab.errors import DataError
-        from dbnlab.experiments.learning import calibrate_hazard
+        from dbnlab.experiments.learning import CALIBRATION_RUNS, calibrate_hazard
 
         if discretisers is None:
             raise DataError(f"{args.data}: no discretisers next to the dataset; --calibrate needs them "
                             "to read the calibration navigations")
-        n_jobs = args.n_jobs if args.n_jobs != -1 else (os.cpu_count() or 1)
-        model, correction, _ = calibrate_hazard(model, args.calibrate, discretisers, runs=args.calibrate_runs,
-                                                seed=int(seeds[1].generate_state(2)[1]), n_jobs=n_jobs,
+        model, correction, _ = calibrate_hazard(model, args.calibrate, discretisers,
+                                                runs=args.calibrate_runs or CALIBRATION_RUNS,
+                                                seed=int(seeds[1].generate_state(2)[1]), n_jobs=args.n_jobs,
                                                 progress=sys.stderr.isatty())
         note = (f"; failure hazard recalibrated on {correction.n_runs} navigations of {args.calibrate} "
                 f"({correction.n_failures} failures; {correction.nll_before:.1f} -> {correction.nll_after:.1f} nats)")

@@ -45,6 +45,12 @@ from dbnlab.experiments.crossval import (
     target_variables,
 )
 from dbnlab.experiments.reuse import code_inputs, frame_digest, jsonable, model_digest
+from dbnlab.learning.hazard import (
+    DEFAULT_PENALTY,
+    HazardCorrection,
+    apply_hazard_correction,
+    fit_hazard_correction,
+)
 from dbnlab.model.data import RUN_COLUMN, encode
 from dbnlab.model.dbn import DBN
 from dbnlab.stages import reuse_or_build
@@ -489,10 +495,10 @@ def calibrate_hazard(
     runs: int = CALIBRATION_RUNS,
     check_runs: int = 0,
     seed: int,
-    penalty: float | None = None,
+    penalty: float = DEFAULT_PENALTY,
     n_jobs: int = 1,
     progress: bool = False,
-) -> tuple[DBN, Any, pd.DataFrame | None]:
+) -> tuple[DBN, HazardCorrection, pd.DataFrame | None]:
     """``(corrected model, correction, check)``: the failure hazard of ``model`` recalibrated on
     ``runs`` navigations per map of ``maps`` that each hold one parameter set drawn uniformly
     (:mod:`dbnlab.learning.hazard`; the decision layer projects candidates held, which the
@@ -502,16 +508,13 @@ def calibrate_hazard(
     both models: ``check`` has one row per top speed of the held sets, with the failures each
     model's one-step hazard forecasts, the failures that happened and both log-likelihoods of
     those steps. Use the train maps: the test maps stay unseen."""
-    from dbnlab.learning import hazard as H
-
     if int(runs) < 1:
         raise ParameterError(f"calibration runs must be >= 1 per map, got {runs}")
     ss = np.random.SeedSequence(int(seed)).spawn(2)
     fit_rows = policy_validation(maps, discretisers, runs=int(runs), seed=int(ss[0].generate_state(1)[0]),
                                  schedule="random-static", n_jobs=n_jobs, progress=progress)
-    kwargs = {} if penalty is None else {"penalty": float(penalty)}
-    correction = H.fit_hazard_correction(model, fit_rows, **kwargs)
-    corrected = H.apply_hazard_correction(model, correction)
+    correction = fit_hazard_correction(model, fit_rows, penalty=penalty)
+    corrected = apply_hazard_correction(model, correction)
     check = None
     if check_runs:
         rows = policy_validation(maps, discretisers, runs=int(check_runs), seed=int(ss[1].generate_state(1)[0]),

@@ -34,6 +34,7 @@ import numpy as np
 import pandas as pd
 
 from dbnlab.errors import DataError, ModelError, ParameterError
+from dbnlab.model.data import RUN_COLUMN
 from dbnlab.model.dbn import DBN
 
 STATUS = "mission_status"
@@ -70,10 +71,7 @@ class HazardCorrection:
         """The correction for arrays of control state indices (broadcast together)."""
         out = 0.0
         for block, term in zip(self.blocks, self.terms):
-            flat = 0
-            for name in block:
-                flat = flat * cards[name] + np.asarray(states[name])
-            out = out + term[flat]
+            out = out + term[_joint_index(block, states, cards)]
         return np.asarray(out, dtype=float)
 
     def to_json(self) -> dict[str, Any]:
@@ -88,8 +86,25 @@ class HazardCorrection:
                    float(obj["nll_before"]), float(obj["nll_after"]))
 
 
+def _joint_index(block: tuple[str, ...], states: dict[str, Any], cards: dict[str, int]) -> Any:
+    """C-order index of the joint state of the controls ``block`` (arrays broadcast together)."""
+    flat: Any = 0
+    for name in block:
+        flat = flat * cards[name] + np.asarray(states[name])
+    return flat
+
+
+def controllable_parents(model: DBN) -> tuple[str, ...]:
+    """The root variables among the status variable's same-slice parents: what a correction can
+    read (empty when the model has no such status variable or none)."""
+    if STATUS not in model.names:
+        return ()
+    roots = set(model.roots)
+    return tuple(p for p, lag in model.parents[STATUS] if lag == 0 and p in roots)
+
+
 def _controls(model: DBN) -> tuple[str, ...]:
-    """The controllable (root) variables among the status variable's same-slice parents."""
+    """:func:`controllable_parents`, or :class:`ModelError` when the model cannot be corrected."""
     if STATUS not in model.names:
         raise ModelError(f"the model has no {STATUS!r} variable: no failure hazard to correct")
     states = model.states(STATUS)
@@ -98,8 +113,7 @@ def _controls(model: DBN) -> tuple[str, ...]:
         raise ModelError(f"{STATUS!r} has states {list(states)}; the hazard correction needs {missing}")
     if (STATUS, 1) not in model.parents[STATUS]:
         raise ModelError(f"{STATUS!r} does not read its previous value: which rows are under way is unknown")
-    roots = set(model.roots)
-    controls = tuple(p for p, lag in model.parents[STATUS] if lag == 0 and p in roots)
+    controls = controllable_parents(model)
     if not controls:
         raise ModelError(f"{STATUS!r} has no controllable parent: there is nothing to correct")
     return controls
@@ -108,21 +122,17 @@ def _controls(model: DBN) -> tuple[str, ...]:
 def _scored_steps(model: DBN, data: pd.DataFrame) -> tuple[np.ndarray, np.ndarray, dict[str, np.ndarray]]:
     """``(offset, failed, control states)`` over the steps under way that went on or failed:
     the model's log-odds of failing rather than going on, whether it failed, the controls."""
-    from dbnlab.model.data import encode
+    from dbnlab.model.data import encode, previous_codes
 
-    if "run" not in data.columns:
-        raise DataError("the correction runs need a 'run' column")
+    if RUN_COLUMN not in data.columns:
+        raise DataError(f"the correction runs need a {RUN_COLUMN!r} column")
     if len(data) == 0:
         raise DataError("no rows to fit the hazard correction on")
-    cols = [c for c in data.columns if c in model.observed] + ["run"]
-    frame = data[cols]
+    frame = data[[c for c in data.columns if c in model.observed] + [RUN_COLUMN]]
     enc = encode(model, frame)
     codes = enc.values
-    s = model.index(STATUS)
-    status = codes[:, s]
-    prev = np.full(len(codes), -1, dtype=np.int64)
-    prev[1:] = status[:-1]
-    prev[enc.starts] = -1
+    status = codes[:, model.index(STATUS)]
+    prev = previous_codes(status, enc.starts)
     states = model.states(STATUS)
     fail, going = states.index(FAILURE), states.index(GOING_ON)
     under_way = np.isin(prev, [states.index(u) for u in UNDER_WAY])
@@ -155,13 +165,7 @@ def fit_hazard_correction(model: DBN, data: pd.DataFrame, *, penalty: float = DE
         blocks += list(itertools.combinations(controls, 2))
     sizes = [int(np.prod([cards[c] for c in b])) for b in blocks]
     starts = np.concatenate([[0], np.cumsum(sizes)[:-1]]).astype(np.int64)
-    columns = []
-    for b, start in zip(blocks, starts):
-        flat = np.zeros(offset.size, dtype=np.int64)
-        for name in b:
-            flat = flat * cards[name] + states[name]
-        columns.append(start + flat)
-    index = np.stack(columns, axis=1)
+    index = np.stack([start + _joint_index(b, states, cards) for b, start in zip(blocks, starts)], axis=1)
     y = failed.astype(float)
     n_terms = int(sum(sizes))
 
@@ -179,7 +183,7 @@ def fit_hazard_correction(model: DBN, data: pd.DataFrame, *, penalty: float = DE
     z = offset + beta[index].sum(axis=1)
     nll1 = float(np.sum(np.logaddexp(0.0, z) - y * z))
     terms = tuple(beta[s:s + n] for s, n in zip(starts, sizes))
-    runs = data["run"].nunique()
+    runs = data[RUN_COLUMN].nunique()
     return HazardCorrection(tuple(blocks), terms, float(penalty), int(runs), int(offset.size),
                             int(failed.sum()), nll0, nll1)
 
