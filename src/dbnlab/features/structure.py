@@ -71,11 +71,12 @@ below build the alternatives:
     weighs most: ``mission_status`` leaves the hidden state for a *pooled* CPD
     (:mod:`dbnlab.learning.pooled`: a logistic model, additive in its parents) on
     ``mission_status[t-1]``, ``mission_achieved[t-1]``, ``max_v[t]``, ``v[t-1]``,
-    ``cluttering[t-1]``, ``strategy[t-1]``, ``size_growing[t]`` and ``security_distance[t]``:
-    the situation the robot was in and the parameters that change its risk. A free table over
-    these parents has 2.5 x 10^5 rows for 86 failures; the pooled one has 36 terms per child
-    value and previous status. Held out on the transitions out of ``begin`` and ``normal`` (10
-    run folds, the paper-profile data of 120 runs): -650 nats for a logistic model on these
+    ``cluttering[t-1]``, ``strategy[t-1]``, ``obstacle_distance[t-1]``, ``size_growing[t]``
+    and ``security_distance[t]``: the situation the robot was in and the parameters that change
+    its risk. A free table over these parents has 10^6 rows for 182 failures in 240 runs; the
+    pooled one has 40 terms per child value and previous status. Before ``obstacle_distance``
+    joined them, held out on the transitions out of ``begin`` and ``normal`` (10 run folds,
+    the paper-profile data of 120 runs): -650 nats for a logistic model on these
     parents (the same with ``linearity[t]``, which is left out: it would triple the candidates
     the decision layer projects), against -803 for ``direct-sparse``'s counting table. Its
     real test is calibration on runs the random schedule never produced: over 24 hand-tuned
@@ -83,7 +84,12 @@ below build the alternatives:
     probabilities add up to 11.4 expected failures, this one's to 4.4; over 24 navigations of
     the fastest safe static set (6 failures), 39.2 against 15.9. With ``direct-sparse``'s
     hazard the decision layer could not tell a safe fast set from a risky one and kept the
-    hand-tuned speed.
+    hand-tuned speed. ``obstacle_distance[t-1]`` joined the parents later, on the 240 runs of
+    the paper profile: with it the held-out log-likelihood of the transitions out of ``begin``
+    and ``normal`` (a logistic model on the parents, 10 run folds) rises from -1858.8 to
+    -1785.1 nats, mostly on arrivals; and on the train maps the efficient behaviour drove
+    4.8 s faster at the same success (3 seeds x 48 navigations: 95 % in 40.5 s against 95 %
+    in 45.3 s; hand-tuned 100 % in 49.8 s).
 ``flat`` (:data:`FLAT`, not in :data:`VARIANTS`)
     no hidden variable, the links (a)-(d) as they are: only for the table sizes (§5.3), too large
     to build.
@@ -164,7 +170,7 @@ _HAZARD_STATUS: tuple[tuple[str, str, int], ...] = (
     ("mission_status", "mission_achieved", 1), ("mission_status", "max_v", 0),
     ("mission_status", "v", 1), ("mission_status", "cluttering", 1),
     ("mission_status", "strategy", 1), ("mission_status", "size_growing", 0),
-    ("mission_status", "security_distance", 0),
+    ("mission_status", "security_distance", 0), ("mission_status", "obstacle_distance", 1),
 )
 _HAZARD_LINKS: tuple[tuple[str, str, int], ...] = (
     *(link for link in _SPARSE_LINKS if link[0] != "mission_status"),
