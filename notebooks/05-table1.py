@@ -20,6 +20,8 @@ n_folds = 10
 max_iter = 30
 tol = 1e-3  # EM stops when an iteration gains less than this (nats per step)
 hmm_states = 20
+history_lags = 3  # steps of history of the boosted-trees reference
+history_rounds = 30  # its boosting rounds
 n_boot = 1000
 timeline_run = None  # run drawn on the Viterbi timeline (None: the run with most zone changes)
 window_sensitivity = 1  # also run Table 1 on features with this window (ticks); None: skip
@@ -32,10 +34,14 @@ reuse = True  # read the folds of an identical earlier run (same data, model, pa
 # DBN with the structure chosen in notebook 04 is learned by exact EM on the other folds, and at
 # every step of every test run it predicts each of the 14 non-parameter variables one step
 # ahead — the argmax of `predict_next`, given the run so far and the parameters in force — scored
-# against the value that came. Beside the paper's "same-as-before" predictor, three baselines in
+# against the value that came. Beside the paper's "same-as-before" predictor, four baselines in
 # the same folds: a DBN without hidden variables (counting), a flat HMM with one hidden variable
-# (the approach of the paper's reference [22]), and a scikit-learn classifier per variable on
-# the current observed state and the next parameters. Intervals: 95 % bootstrap over runs.
+# (the approach of the paper's reference [22]), a scikit-learn classifier per variable on
+# the current observed state and the next parameters, and gradient-boosted trees per variable on
+# the last three observed states and the next parameters (`history`). The last is not a model of
+# the robot: it shows how much one-step accuracy the data allow with more history than a
+# first-order model reads, so that a variable where nothing beats same-as-before can be told
+# from one where the DBN misses something. Intervals: 95 % bootstrap over runs.
 
 # %%
 from pathlib import Path
@@ -68,6 +74,7 @@ print(f"{len(data)} rows, {data['run'].nunique()} runs, {n_folds} folds")
 cv, reused_cv = C.cross_validate_stage(stage_dir(data_dir, "05-crossval"), data, model,
                                        n_folds=n_folds, seed=seed, n_jobs=n_jobs,
                                        max_iter=max_iter, tol=tol, hmm_states=hmm_states,
+                                       history_lags=history_lags, history_rounds=history_rounds,
                                        force=not reuse)
 print("cross-validation reused (inputs unchanged)" if reused_cv else "cross-validation run")
 direct = C.same_as_before_accuracy(data, cv.variables)
@@ -77,7 +84,7 @@ table = T1.build_table1(cv, rng=np.random.default_rng(seed), n_boot=n_boot)
 write_table(table, "table1", reports_dir)
 save_figure(T1.plot_table1(table), "table1", reports_dir)
 table[["variable", "same_as_before_pct", "dbn_pct", "improvement", "improvement_low",
-       "improvement_high", "no_hidden_pct", "flat_hmm_pct", "classifier_pct",
+       "improvement_high", "no_hidden_pct", "flat_hmm_pct", "classifier_pct", "history_pct",
        "paper_same_as_before_pct", "paper_dbn_pct", "paper_improvement"]].round(1)
 
 # %% [markdown]
@@ -107,7 +114,8 @@ for line in lines:
 # The feature window (notebook 02) sets how often a discretised value changes, hence how hard
 # same-as-before is to beat. The same table on features over a shorter window, from the same
 # raw logs, with the same structure and hidden cardinalities and the same folds (the flat HMM
-# left out for time): the regime nearer the paper's, where same-as-before is right less often.
+# and the two classifiers left out for time): the regime nearer the paper's, where
+# same-as-before is right less often.
 
 # %%
 train_raw = Path(data_dir) / "raw" / "train"  # written by notebook 01
@@ -127,7 +135,7 @@ if sensitivity:
     cv_w, _ = C.cross_validate_stage(
         stage_dir(data_dir, f"05-crossval-window{window_sensitivity}"), alt.data, alt_template,
         n_folds=n_folds, seed=seed, n_jobs=n_jobs, max_iter=max_iter, tol=tol, force=not reuse,
-        baselines=("same_as_before", "no_hidden", "classifier"))
+        baselines=("same_as_before", "no_hidden"))
     table_w = T1.build_table1(cv_w, rng=np.random.default_rng(seed), n_boot=n_boot)
     write_table(table_w, f"table1_window{window_sensitivity}", reports_dir)
     mean_w = table_w.set_index("variable").loc[T1.MEAN_ROW]
@@ -136,7 +144,7 @@ if sensitivity:
           f"DBN {mean_w['dbn_pct']:.1f} % ({mean_w['improvement']:+.1f} points; the DBN is ahead on "
           f"{wins_w} of {len(table_w) - 1} variables)")
     table_w[["variable", "same_as_before_pct", "dbn_pct", "improvement", "no_hidden_pct",
-             "classifier_pct", "paper_same_as_before_pct", "paper_dbn_pct"]].round(1)
+             "paper_same_as_before_pct", "paper_dbn_pct"]].round(1)
 
 # %% [markdown]
 # ## Explanation: what the hidden variables discovered

@@ -10,6 +10,7 @@ from dbnlab.errors import ParameterError
 from dbnlab.experiments import crossval as cvm
 from dbnlab.experiments.crossval import (
     ClassifierPredictor,
+    HistoryPredictor,
     SameAsBefore,
     bootstrap_accuracy,
     cross_validate,
@@ -123,6 +124,33 @@ def test_classifier_learns_a_deterministic_rule(template, make_sticky):
     assert acc.loc["y", "same_as_before"] < 90.0
 
 
+def test_history_predictor_reads_older_steps(template, make_sticky):
+    rng = np.random.default_rng(1)
+    data = make_sticky(template, 16, (30, 40), rng=rng, stay=0.2)
+    # x at t is z's state two steps back: no first-order predictor can see it, three lags can
+    z2 = data.groupby("run")["z"].shift(2)
+    data["x"] = np.where(z2.isin(["s0", "s1"]), "q0", np.where(z2 == "s2", "q1", "q2"))
+    preds = {"same_as_before": lambda: SameAsBefore(template),
+             "classifier": lambda: ClassifierPredictor(template),
+             "history": lambda: HistoryPredictor(template, lags=3, max_iter=30)}
+    res = cross_validate(data, template, n_folds=2, seed=0, predictors=preds)
+    acc = res.accuracy()
+    # the first two steps of a run have no z two steps back (their x is q2: not learnable)
+    assert acc.loc["x", "history"] > 97.0
+    assert acc.loc["x", "classifier"] < 70.0 and acc.loc["x", "same_as_before"] < 70.0
+    again = cross_validate(data, template, n_folds=2, seed=0, predictors=preds)
+    np.testing.assert_array_equal(res.correct["history"], again.correct["history"])
+
+
+def test_history_predictor_arguments_checked(template):
+    with pytest.raises(ParameterError, match="lags"):
+        HistoryPredictor(template, lags=0)
+    with pytest.raises(ParameterError, match="max_iter"):
+        HistoryPredictor(template, max_iter=0)
+    with pytest.raises(ParameterError, match="history"):
+        cvm.default_predictors(template, baselines=("histories",))
+
+
 def test_bootstrap_interval_contains_point():
     rng = np.random.default_rng(4)
     counted = rng.integers(20, 60, size=(15, 3))
@@ -161,8 +189,9 @@ def test_all_predictors_on_data_from_a_known_dbn(template):
     data = truth.sample(np.full(24, 40), rng=np.random.default_rng(9))
     res = cross_validate(data, template, n_folds=2, seed=4, max_iter=15, hmm_states=3)
     acc = res.accuracy()
-    assert list(acc.columns) == ["same_as_before", "dbn", "no_hidden", "flat_hmm", "classifier"]
-    assert acc.shape == (3, 5) and np.all((acc >= 0) & (acc <= 100))
+    assert list(acc.columns) == ["same_as_before", "dbn", "no_hidden", "flat_hmm", "classifier",
+                                 "history"]
+    assert acc.shape == (3, 6) and np.all((acc >= 0) & (acc <= 100))
     # the learned structure is the generating one: it must predict better than persistence
     assert acc["dbn"].mean() > acc["same_as_before"].mean()
     assert res.counted.sum() == 24 * 39 * 3

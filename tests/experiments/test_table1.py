@@ -82,6 +82,21 @@ def test_verdict_names_where_baselines_win(cv):
     assert set(m["dbn_pct"]) == {*PAPER_TABLE1, MEAN_ROW}
 
 
+def test_verdict_tells_missed_headroom_from_none():
+    v = len(PAPER_TABLE1)
+    cv = _cv({
+        "same_as_before": [0.9] * v,
+        "dbn": [0.95] * (v - 2) + [0.85, 0.85],
+        "history": [0.95] * (v - 2) + [0.97, 0.8],
+    })
+    table = build_table1(cv, rng=np.random.default_rng(2), n_boot=100)
+    text = "\n".join(verdict(table))
+    last, second = list(PAPER_TABLE1)[-1], list(PAPER_TABLE1)[-2]
+    assert f"On {second}, boosted trees on recent history beats same-as-before" in text
+    assert "the data allow a better forecast than the DBN makes" in text
+    assert f"On {last}, no predictor beats same-as-before (the best other one, boosted trees" in text
+
+
 def test_plot(cv):
     import matplotlib
 

@@ -20,6 +20,9 @@ Predictors (each with ``fit(train, rng=...)`` and ``predict(test) -> {variable: 
   in the HMM approach of the paper's reference [22], learned by exact EM.
 - :class:`ClassifierPredictor` -- one scikit-learn classifier per target on the observed row at
   t-1 and the root variables at t (one-hot).
+- :class:`HistoryPredictor` -- gradient-boosted trees per target on the observed rows at t-1 ...
+  t-``lags`` and the root variables at t: a discriminative reference with more history than
+  any first-order model reads directly, to tell what the data allow from what a model misses.
 
 :func:`cross_validate` runs every predictor in the same folds (parallel over folds with joblib)
 and returns a :class:`CVResult` holding, per predictor, the number of correct predictions and of
@@ -373,6 +376,74 @@ class ClassifierPredictor:
         return out
 
 
+class HistoryPredictor:
+    """Gradient-boosted trees per target variable on a few steps of history.
+
+    Features of step t: the state codes of every observed variable at t-1, ..., t-``lags``
+    (missing before the start of the run) and of the root variables at t, all categorical.
+    Classifier: scikit-learn's ``HistGradientBoostingClassifier`` (``max_iter`` boosting
+    rounds, no early stopping, so that it is a deterministic function of the training runs).
+    """
+
+    name = "history"
+
+    def __init__(self, template: DBN, *, lags: int = 3, max_iter: int = 30) -> None:
+        if int(lags) < 1:
+            raise ParameterError(f"lags must be >= 1, got {lags}")
+        if int(max_iter) < 1:
+            raise ParameterError(f"max_iter must be >= 1, got {max_iter}")
+        self.template = template
+        self.lags = int(lags)
+        self.max_iter = int(max_iter)
+
+    def _features(self, data: pd.DataFrame) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """``X`` float ``(T, lags * n_observed + n_roots)`` (NaN: missing), ``codes``
+        ``(T, n_vars)``, ``valid`` bool ``(T,)`` (t >= 1)."""
+        model = self.template
+        enc = encode(model, observed_frame(model, data))
+        codes = enc.values
+        obs = [model.index(v) for v in model.observed]
+        blocks, prev = [], codes
+        for _ in range(self.lags):
+            prev = previous_codes(prev, enc.starts)
+            blocks.append(prev[:, obs])
+        blocks.append(codes[:, [model.index(r) for r in model.roots]])
+        X = np.concatenate(blocks, axis=1).astype(float)
+        X[X < 0] = np.nan
+        valid = np.ones(len(codes), dtype=bool)
+        valid[enc.starts] = False
+        return X, codes, valid
+
+    def fit(self, train: pd.DataFrame, *, rng: np.random.Generator) -> HistoryPredictor:
+        from sklearn.ensemble import HistGradientBoostingClassifier
+
+        X, codes, valid = self._features(train)
+        seed = int(rng.integers(2**31 - 1))
+        self.models_: dict[str, Any] = {}
+        for v in target_variables(self.template):
+            y = codes[:, self.template.index(v)]
+            keep = valid & (y != MISSING)
+            classes = np.unique(y[keep])
+            if classes.size <= 1:
+                self.models_[v] = int(classes[0]) if classes.size else 0
+                continue
+            self.models_[v] = HistGradientBoostingClassifier(
+                max_iter=self.max_iter, categorical_features=np.ones(X.shape[1], dtype=bool),
+                early_stopping=False, random_state=seed,
+            ).fit(X[keep], y[keep])
+        return self
+
+    def predict(self, test: pd.DataFrame) -> dict[str, np.ndarray]:
+        X, _, _ = self._features(test)
+        out = {}
+        for v, clf in self.models_.items():
+            if isinstance(clf, int):
+                out[v] = np.full(len(X), clf, dtype=np.int64)
+            else:
+                out[v] = np.asarray(clf.predict(X), dtype=np.int64)
+        return out
+
+
 def _default_classifier() -> Any:
     from sklearn.linear_model import LogisticRegression
 
@@ -588,10 +659,14 @@ def default_predictors(
     n_init: int = 1,
     n_particles: int = 500,
     hmm_states: int = 20,
-    baselines: Sequence[str] = ("same_as_before", "no_hidden", "flat_hmm", "classifier"),
+    baselines: Sequence[str] = ("same_as_before", "no_hidden", "flat_hmm", "classifier", "history"),
+    history_lags: int = 3,
+    history_rounds: int = 30,
 ) -> dict[str, Callable[[], Any]]:
-    """Factories of the DBN predictor and the named baselines, by predictor name."""
-    known = {"same_as_before", "no_hidden", "flat_hmm", "classifier"}
+    """Factories of the DBN predictor and the named baselines, by predictor name
+    (``history_lags``, ``history_rounds``: the steps of history and the boosting rounds of
+    :class:`HistoryPredictor`)."""
+    known = {"same_as_before", "no_hidden", "flat_hmm", "classifier", "history"}
     unknown = sorted(set(baselines) - known)
     if unknown:
         raise ParameterError(f"unknown baseline(s) {unknown}; choose among {sorted(known)}")
@@ -606,6 +681,8 @@ def default_predictors(
         out["flat_hmm"] = lambda: FlatHMM(template, n_states=hmm_states, max_iter=max_iter, tol=tol)
     if "classifier" in baselines:
         out["classifier"] = lambda: ClassifierPredictor(template)
+    if "history" in baselines:
+        out["history"] = lambda: HistoryPredictor(template, lags=history_lags, max_iter=history_rounds)
     return out
 
 

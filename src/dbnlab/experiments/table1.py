@@ -56,6 +56,7 @@ PREDICTOR_LABELS: dict[str, str] = {
     "no_hidden": "DBN without hidden variables",
     "flat_hmm": "flat HMM",
     "classifier": "classifier per variable",
+    "history": "boosted trees on recent history",
 }
 
 
@@ -159,6 +160,7 @@ def verdict(table: pd.DataFrame, *, model_label: str = "the DBN",
              if r["improvement"] <= 0]
     if worse:
         lines.append(f"{model_label} does not beat same-as-before on: {', '.join(worse)}.")
+        lines.extend(_headroom(table, body.loc[body["improvement"] <= 0], model_label))
     else:
         lines.append(f"{model_label} beats same-as-before on all {len(body)} variables.")
     unclear = body.loc[(body["improvement"] > 0) & (body["improvement_low"] <= 0), "variable"].tolist()
@@ -191,6 +193,32 @@ def verdict(table: pd.DataFrame, *, model_label: str = "the DBN",
                 "Mean negative log-probability of the value that came (nats per step, lower is "
                 "better): " + ", ".join(f"{PREDICTOR_LABELS.get(p, p)} {v:.3f}" for p, v in nats.items())
                 + f"; best: {PREDICTOR_LABELS.get(best, best)}."
+            )
+    return lines
+
+
+def _headroom(table: pd.DataFrame, rows: pd.DataFrame, model_label: str) -> list[str]:
+    """For each row where the model does not beat same-as-before: whether any other predictor
+    does (the data allow a better forecast than the model makes) or none (no predictor in the
+    table forecasts a change of that variable better than persistence)."""
+    others = [p for p in predictor_columns(table) if p not in ("same_as_before", "dbn")]
+    if not others:
+        return []
+    lines = []
+    for _, r in rows.iterrows():
+        pcts = {p: float(r[f"{p}_pct"]) for p in others}
+        best = max(pcts, key=pcts.get)
+        label = PREDICTOR_LABELS.get(best, best)
+        if pcts[best] > r["same_as_before_pct"]:
+            lines.append(
+                f"On {r['variable']}, {label} beats same-as-before ({pcts[best]:.2f} % against "
+                f"{r['same_as_before_pct']:.2f} %): the data allow a better forecast than "
+                f"{model_label} makes."
+            )
+        else:
+            lines.append(
+                f"On {r['variable']}, no predictor beats same-as-before (the best other one, "
+                f"{label}: {pcts[best]:.2f} % against {r['same_as_before_pct']:.2f} %)."
             )
     return lines
 
