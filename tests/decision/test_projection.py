@@ -85,6 +85,22 @@ def test_lookup_table_is_exact_inverse_cdf():
     np.testing.assert_array_equal(fast[known], exact[known])
 
 
+@pytest.mark.parametrize("card,q", [(2, 64), (4, 64), (6, 128), (3, 4096)])
+def test_lookup_table_equals_its_definition_bin_by_bin(card, q):
+    rng = np.random.default_rng(card)
+    probs = rng.dirichlet(np.full(card, 0.4), size=300)
+    probs[:40] = np.round(probs[:40] * 8) / 8  # CDF steps on bin edges
+    probs[:40, -1] = 1 - probs[:40, :-1].sum(axis=1).clip(max=1)
+    probs[:40] = probs[:40].clip(min=0) / probs[:40].clip(min=0).sum(axis=1, keepdims=True)
+    probs[40:50] = np.eye(card)[0]
+    probs[50:60] = np.eye(card)[-1]
+    cdf = np.cumsum(probs, axis=1)[:, : card - 1].T.copy()
+    lo, hi = np.arange(q) / q, (np.arange(q) + 1) / q
+    state = (cdf.T[:, :, None] <= lo[None, None, :]).sum(axis=1)
+    inside = ((cdf.T[:, :, None] > lo) & (cdf.T[:, :, None] < hi)).any(axis=1)
+    np.testing.assert_array_equal(_lookup_table(cdf, q), np.where(inside, -1, state).reshape(-1))
+
+
 def test_barren_variables_are_not_sampled(nav):
     cm = CompiledModel(nav, preset("efficient"))
     need = set(relevant_variables(nav, ("mission_status",)))

@@ -324,14 +324,20 @@ def _lookup_table(cdf: np.ndarray, q: int = QUANT_BINS) -> np.ndarray:
     ``cdf``: ``(K - 1, n_rows)`` cumulative probabilities (the last, 1, left out).
     """
     n_rows = cdf.shape[1]
-    lo = np.arange(q) / q
-    hi = (np.arange(q) + 1) / q
     if cdf.shape[0] == 0:
         return np.zeros(n_rows * q, dtype=np.int8)
-    # state at the bin's left edge: number of CDF steps <= lo
-    state = (cdf.T[:, :, None] <= lo[None, None, :]).sum(axis=1)  # (n_rows, q)
-    inside = ((cdf.T[:, :, None] > lo[None, None, :]) & (cdf.T[:, :, None] < hi[None, None, :])).any(axis=1)
-    table = np.where(inside, -1, state).astype(np.int8)
+    # in bin units (q is a power of two: exact), a CDF step at f counts from bin ceil(f) on
+    # (f <= b: the step is at or left of the bin's left edge b / q) and falls inside bin
+    # floor(f) when f is not a whole number
+    f = cdf.T * q  # (n_rows, K - 1)
+    first = np.clip(np.ceil(f), 0, q).astype(np.int16)
+    bins = np.arange(q, dtype=np.int16)[None, :]
+    table = np.zeros((n_rows, q), dtype=np.int8)
+    for k in range(f.shape[1]):
+        table += bins >= first[:, k : k + 1]
+    fl = np.floor(f)
+    r_in, k_in = np.nonzero((fl != f) & (fl >= 0) & (fl < q))
+    table[r_in, fl[r_in, k_in].astype(np.int64)] = -1
     return table.reshape(-1)
 
 

@@ -46,7 +46,7 @@ import numpy as np
 import pandas as pd
 
 from dbnlab.errors import DataError, ModelError
-from dbnlab.model.data import Encoded, encode
+from dbnlab.model.data import Encoded, add_counts, encode
 
 if TYPE_CHECKING:
     from dbnlab.model.dbn import DBN
@@ -1165,8 +1165,7 @@ def expected_counts(lay: Layout, model: DBN) -> Counts:
             idx = f.idx[lo:hi].ravel()
         else:
             idx = (f.base[lo:hi, None] + f.off[None, :]).ravel()
-        a = acc[(f.var, f.slice)]
-        a += np.bincount(idx, weights=w.ravel(), minlength=a.size)
+        add_counts(acc[(f.var, f.slice)], idx, w.ravel())
 
     pair_factors = [f for f in lay.factors if f.prev_sig and f.cur_sig]
     for slice_ in ("initial", "transition"):

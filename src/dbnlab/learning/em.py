@@ -110,10 +110,13 @@ def maximise(
     ``weights``: per-variable transition pseudo-counts (:func:`backoff_weights`) in place of
     the scalar ``pseudo_count``."""
     out = []
+    pooled = set(pooled_names(model))
     for table, cnt, w in ((model.transition, counts.transition, weights or {}),
                           (model.initial, counts.initial, {})):
         new = {}
         for n, c in cnt.items():
+            if table is model.transition and n in pooled:
+                continue  # fitted below
             cur = table[n]
             num = c + w.get(n, pseudo_count) * (cur > 0)
             tot = num.sum(axis=-1, keepdims=True)

@@ -84,6 +84,7 @@ from dbnlab.inference.particle import (
     run_filter,
 )
 from dbnlab.learning.pooled import confidence_counts, maximise_pooled
+from dbnlab.model.data import add_counts
 
 if TYPE_CHECKING:
     from dbnlab.model.dbn import DBN
@@ -215,14 +216,13 @@ def _accumulate(plans: list[_CountPlan], counts: dict[int, np.ndarray],
                 hists: dict[tuple, np.ndarray], obs: np.ndarray, obs_prev: np.ndarray | None,
                 k: int) -> None:
     for pl in plans:
-        size = counts[pl.cpd.col].size
         base = _base(pl.obs, obs, obs_prev, k)
         if pl.sig is None:
-            counts[pl.cpd.col] += np.bincount(base, minlength=size)
+            add_counts(counts[pl.cpd.col], base)
             continue
         h = hists[pl.sig.members]
         idx = base[:, None] + pl.offsets[None, :]
-        counts[pl.cpd.col] += np.bincount(idx.ravel(), weights=h.ravel(), minlength=size)
+        add_counts(counts[pl.cpd.col], idx.ravel(), h.ravel())
 
 
 def _smoother_counts(store: _Store, n: int, pos: np.ndarray, plans0: list[_CountPlan],

@@ -81,15 +81,20 @@ def fit_pooled(model: DBN, name: str, counts: np.ndarray, prior: Any, *, C: floa
     counts = np.asarray(counts, dtype=float)
     if counts.shape != cur.shape:
         raise ModelError(f"counts of {name!r} have shape {counts.shape}, its CPD {cur.shape}")
-    alpha = np.broadcast_to(np.asarray(prior, dtype=float), cur.shape) * (cur > 0)
+    prior_arr = np.asarray(prior, dtype=float)
+    mask = cur > 0
+    # the key reads the counts' nonzero entries only: a pooled table has ~10^6 rows, of which
+    # the data visit a few thousand, and the key is computed at every EM iteration
+    nz = np.flatnonzero(counts)
     digest = hashlib.sha256()
-    for a in (counts, alpha, cur > 0):
+    for a in (nz, counts.ravel()[nz], np.packbits(mask), prior_arr):
         digest.update(np.ascontiguousarray(a).tobytes())
-    digest.update(repr((name, cur.shape, float(C))).encode())
+    digest.update(repr((name, cur.shape, prior_arr.shape, float(C))).encode())
     key = digest.hexdigest()
     if key in _CACHE:
         _CACHE.move_to_end(key)
         return _CACHE[key].copy()
+    alpha = np.broadcast_to(prior_arr, cur.shape) * mask
     out = np.empty_like(cur, dtype=float)
     _, groups = _groups(model, name, cur.shape)
     for g in groups:

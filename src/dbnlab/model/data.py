@@ -190,6 +190,20 @@ def _runs(data: pd.DataFrame) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     return starts, lengths, labels
 
 
+def add_counts(target: np.ndarray, idx: np.ndarray, weights: np.ndarray | None = None) -> None:
+    """``target[i] += `` the (weighted) number of times ``i`` occurs in ``idx``, in place.
+
+    ``target``: flat float ``(S,)``; ``idx``: int ``(M,)`` in ``[0, S)``; ``weights``: ``(M,)``
+    or ``None`` (ones). The same sums, in the same order, as ``np.bincount(idx, weights,
+    minlength=S)``; when ``idx`` is much shorter than the table (a pooled CPD's 10^6 rows
+    visited at a few thousand) only the entries it hits are summed and added."""
+    if 8 * idx.size < target.size:
+        hit, inv = np.unique(idx, return_inverse=True)
+        target[hit] += np.bincount(inv.reshape(-1), weights=weights, minlength=hit.size)
+    else:
+        target += np.bincount(idx, weights=weights, minlength=target.size)
+
+
 def previous_codes(codes: np.ndarray, starts: np.ndarray) -> np.ndarray:
     """``codes`` shifted one step down within each run: row t holds row t-1, ``-1`` at run starts.
 
