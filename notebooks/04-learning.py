@@ -172,9 +172,10 @@ print(f"{final_info['n_iter']} EM iterations, converged={final_info['converged']
 # fold without it.
 #
 # The paper profile leaves it off. Measured with 60 navigations per train map (and 15 to
-# check): the corrected hazard forecast the held sets' failures a little better (-313.6 against
-# -316.7 nats), and Table 2 moved within its noise (efficient 93 % in 42.6 s against 97 % in
-# 43.2 s, friendly 93 % against 87 %, mixed 97 % in both), for about two more minutes of report.
+# check), on the hazard before the obstacle distance joined its parents: the corrected hazard
+# forecast the held sets' failures a little better (-313.6 against -316.7 nats), and Table 2
+# moved within its noise (efficient 93 % in 42.6 s against 97 % in 43.2 s, friendly 93 %
+# against 87 %, mixed 97 % in both), for about two more minutes of report.
 
 # %%
 from dbnlab.learning import hazard as H
