@@ -48,8 +48,10 @@ SUCCESS_STATE = "end"
 FAILURE_STATE = "fail"
 TERMINAL_STATES: tuple[str, ...] = (SUCCESS_STATE, FAILURE_STATE)
 
-DEFAULT_DISCOUNT = 0.97
-"""Per model step (0.4 s): a reward 10 s ahead counts ~47 %."""
+DEFAULT_DISCOUNT = 0.98
+"""Per model step (0.4 s): a reward 10 s ahead counts ~60 %. The report's, chosen on the train
+maps: over 48 efficient navigations of them (seed 12, the report's model), 0.98 succeeded in
+94 % in 43.1 s, 0.97 in 79 % in 38.9 s (a failure costs less when the future counts less)."""
 
 ON_KINDS = ("value", "enter")
 
