@@ -376,13 +376,14 @@ class ClassifierPredictor:
         return out
 
 
-class HistoryPredictor:
+class HistoryPredictor(ClassifierPredictor):
     """Gradient-boosted trees per target variable on a few steps of history.
 
     Features of step t: the state codes of every observed variable at t-1, ..., t-``lags``
     (missing before the start of the run) and of the root variables at t, all categorical.
     Classifier: scikit-learn's ``HistGradientBoostingClassifier`` (``max_iter`` boosting
-    rounds, no early stopping, so that it is a deterministic function of the training runs).
+    rounds, no early stopping and no subsampling; its tie-breaks seeded from ``fit``'s ``rng``,
+    so that it is a deterministic function of the training runs and the seed).
     """
 
     name = "history"
@@ -392,15 +393,30 @@ class HistoryPredictor:
             raise ParameterError(f"lags must be >= 1, got {lags}")
         if int(max_iter) < 1:
             raise ParameterError(f"max_iter must be >= 1, got {max_iter}")
-        self.template = template
         self.lags = int(lags)
         self.max_iter = int(max_iter)
+        self._seed = 0
+        super().__init__(template, make_classifier=self._trees)
 
-    def _features(self, data: pd.DataFrame) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    def _trees(self) -> Any:
+        from sklearn.ensemble import HistGradientBoostingClassifier
+
+        n_features = self.lags * len(self.template.observed) + len(self.template.roots)
+        return HistGradientBoostingClassifier(
+            max_iter=self.max_iter, categorical_features=np.ones(n_features, dtype=bool),
+            early_stopping=False, random_state=self._seed,
+        )
+
+    def fit(self, train: pd.DataFrame, *, rng: np.random.Generator) -> HistoryPredictor:
+        self._seed = int(rng.integers(2**31 - 1))  # the trees' tie-breaks
+        super().fit(train, rng=rng)
+        return self
+
+    def _features(self, test: pd.DataFrame) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """``X`` float ``(T, lags * n_observed + n_roots)`` (NaN: missing), ``codes``
         ``(T, n_vars)``, ``valid`` bool ``(T,)`` (t >= 1)."""
         model = self.template
-        enc = encode(model, observed_frame(model, data))
+        enc = encode(model, observed_frame(model, test))
         codes = enc.values
         obs = [model.index(v) for v in model.observed]
         blocks, prev = [], codes
@@ -413,35 +429,6 @@ class HistoryPredictor:
         valid = np.ones(len(codes), dtype=bool)
         valid[enc.starts] = False
         return X, codes, valid
-
-    def fit(self, train: pd.DataFrame, *, rng: np.random.Generator) -> HistoryPredictor:
-        from sklearn.ensemble import HistGradientBoostingClassifier
-
-        X, codes, valid = self._features(train)
-        seed = int(rng.integers(2**31 - 1))
-        self.models_: dict[str, Any] = {}
-        for v in target_variables(self.template):
-            y = codes[:, self.template.index(v)]
-            keep = valid & (y != MISSING)
-            classes = np.unique(y[keep])
-            if classes.size <= 1:
-                self.models_[v] = int(classes[0]) if classes.size else 0
-                continue
-            self.models_[v] = HistGradientBoostingClassifier(
-                max_iter=self.max_iter, categorical_features=np.ones(X.shape[1], dtype=bool),
-                early_stopping=False, random_state=seed,
-            ).fit(X[keep], y[keep])
-        return self
-
-    def predict(self, test: pd.DataFrame) -> dict[str, np.ndarray]:
-        X, _, _ = self._features(test)
-        out = {}
-        for v, clf in self.models_.items():
-            if isinstance(clf, int):
-                out[v] = np.full(len(X), clf, dtype=np.int64)
-            else:
-                out[v] = np.asarray(clf.predict(X), dtype=np.int64)
-        return out
 
 
 def _default_classifier() -> Any:
