@@ -382,7 +382,7 @@ class HistoryPredictor(ClassifierPredictor):
     Features of step t: the state codes of every observed variable at t-1, ..., t-``lags``
     (missing before the start of the run) and of the root variables at t, all categorical.
     Classifier: scikit-learn's ``HistGradientBoostingClassifier`` (``max_iter`` boosting
-    rounds, no early stopping and no subsampling; its tie-breaks seeded from ``fit``'s ``rng``,
+    rounds, no early stopping and no subsampling; its ``random_state`` drawn from ``fit``'s ``rng``,
     so that it is a deterministic function of the training runs and the seed).
     """
 
@@ -408,7 +408,7 @@ class HistoryPredictor(ClassifierPredictor):
         )
 
     def fit(self, train: pd.DataFrame, *, rng: np.random.Generator) -> HistoryPredictor:
-        self._seed = int(rng.integers(2**31 - 1))  # the trees' tie-breaks
+        self._seed = int(rng.integers(2**31 - 1))  # the trees' random_state
         super().fit(train, rng=rng)
         return self
 
