@@ -96,3 +96,18 @@ def test_subset_keeps_runs(model, frame):
     np.testing.assert_array_equal(enc.starts, [0])
     np.testing.assert_array_equal(enc.lengths, [3])
     assert list(enc.index) == [2, 3, 4]
+
+
+def test_add_counts_equals_a_full_bincount():
+    from dbnlab.model.data import add_counts
+
+    rng = np.random.default_rng(5)
+    for size, m in ((10, 40), (100_000, 50)):  # dense, then a large table hit in few entries
+        idx = rng.integers(0, size, m)
+        w = rng.random(m)
+        start = rng.random(size)
+        weighted, unweighted = start.copy(), start.copy()
+        add_counts(weighted, idx, w)
+        add_counts(unweighted, idx)
+        np.testing.assert_array_equal(weighted, start + np.bincount(idx, weights=w, minlength=size))
+        np.testing.assert_array_equal(unweighted, start + np.bincount(idx, minlength=size))

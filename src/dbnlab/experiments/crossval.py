@@ -382,8 +382,8 @@ class HistoryPredictor(ClassifierPredictor):
     Features of step t: the state codes of every observed variable at t-1, ..., t-``lags``
     (missing before the start of the run) and of the root variables at t, all categorical.
     Classifier: scikit-learn's ``HistGradientBoostingClassifier`` (``max_iter`` boosting
-    rounds, no early stopping and no subsampling; its ``random_state`` drawn from ``fit``'s ``rng``,
-    so that it is a deterministic function of the training runs and the seed).
+    rounds, no early stopping, a fixed ``random_state`` for the binning subsample of data sets
+    beyond 200,000 rows), so that it is a deterministic function of the training runs.
     """
 
     name = "history"
@@ -395,7 +395,6 @@ class HistoryPredictor(ClassifierPredictor):
             raise ParameterError(f"max_iter must be >= 1, got {max_iter}")
         self.lags = int(lags)
         self.max_iter = int(max_iter)
-        self._seed = 0
         super().__init__(template, make_classifier=self._trees)
 
     def _trees(self) -> Any:
@@ -404,13 +403,8 @@ class HistoryPredictor(ClassifierPredictor):
         n_features = self.lags * len(self.template.observed) + len(self.template.roots)
         return HistGradientBoostingClassifier(
             max_iter=self.max_iter, categorical_features=np.ones(n_features, dtype=bool),
-            early_stopping=False, random_state=self._seed,
+            early_stopping=False, random_state=0,
         )
-
-    def fit(self, train: pd.DataFrame, *, rng: np.random.Generator) -> HistoryPredictor:
-        self._seed = int(rng.integers(2**31 - 1))  # the trees' random_state
-        super().fit(train, rng=rng)
-        return self
 
     def _features(self, test: pd.DataFrame) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """``X`` float ``(T, lags * n_observed + n_roots)`` (NaN: missing), ``codes``

@@ -1238,8 +1238,7 @@ def expected_counts(lay: Layout, model: DBN) -> Counts:
                 keys = lay.cfg_keys[:, lay.pair_pos[lay.factors.index(f)]]
                 ok = keys >= 0
                 idx2 = (keys[ok][:, None] + f.off[None, :]).ravel()
-                a_ = acc[(f.var, f.slice)]
-                a_ += np.bincount(idx2, weights=xi_u[key2][ok].ravel(), minlength=a_.size)
+                add_counts(acc[(f.var, f.slice)], idx2, xi_u[key2][ok].ravel())
     trans = {n: acc[(n, "transition")].reshape(model.transition_shape(n)) for n in model.names}
     init = {n: acc[(n, "initial")].reshape(model.initial_shape(n)) for n in model.names}
     return Counts(trans, init, float(fw.ll_runs.sum()))

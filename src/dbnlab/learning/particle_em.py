@@ -390,8 +390,7 @@ def _paper_counts(model: DBN, store: _PaperStore, n: int, plans0: list[_CountPla
             entry = (base[ok][:, None] + pl.par_offsets[None, :]) * cpd.card
             idx = entry[:, :, None] + np.arange(cpd.card)[None, None, :]
             target = counts0 if t == 0 else counts1
-            target[col] += np.bincount(idx.ravel(), weights=xi.ravel(),
-                                       minlength=target[col].size)
+            add_counts(target[col], idx.ravel(), xi.ravel())
         beta_next = beta
 
 
