@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pytest
 
@@ -76,6 +78,42 @@ def test_priority_levels_compare_within_monte_carlo_error():
     # with no error, the strict sum wins
     p = _proj(total, [1, 1, 1], [0, 0, 0], levels, np.zeros((2, 3)))
     assert choose(p, classes=ConfidenceClasses())[0] == 0
+
+
+def test_paired_particles_separate_what_independent_errors_would_tie():
+    # 100 particles with widely spread utilities; candidate 1 is candidate 0 plus 0.01 on every
+    # particle (common random numbers). Independent errors (about 0.03 each) call it a tie and
+    # keep the candidate in force; the paired difference has no error and 1 wins.
+    n = 100
+    base = np.random.default_rng(0).random(n)
+    per = np.stack([base, base + 0.01], axis=1)[None]  # (1, N, C)
+    se = per[0].std(axis=0) / np.sqrt(n - 1)
+    mean = per[0].mean(axis=0)
+    indep = _proj(mean, [1, 1], [0.0, 0.0], mean[None], se[None], n_particles=n)
+    assert choose(indep, classes=ConfidenceClasses(), current=0)[0] == 0
+    paired = dataclasses.replace(indep, particle_levels=per, particle_fail=np.zeros((n, 2), bool))
+    assert choose(paired, classes=ConfidenceClasses(), current=0)[0] == 1
+    # noise in the difference as large as the gain: a tie again
+    noisy = per.copy()
+    noisy[0, :, 1] = base + 0.01 + np.random.default_rng(1).normal(0.0, 0.3, n)
+    noisy_mean = noisy[0].mean(axis=0)
+    p = dataclasses.replace(indep, utility=noisy_mean, utility_levels=noisy_mean[None],
+                            particle_levels=noisy, particle_fail=np.zeros((n, 2), bool))
+    assert choose(p, classes=ConfidenceClasses(), current=0)[0] == 0
+
+
+def test_paired_failures_tell_a_consistent_difference_apart():
+    # 32 particles: candidate 1 fails on the 8 particles 0 fails on and on 2 more. As
+    # independent shares (10/32 against 8/32, SE of the difference 0.11) they tie and the
+    # candidate in force (1) is kept; paired, the difference 0.0625 has an SE of 0.044.
+    n = 32
+    fail = np.zeros((n, 2), bool)
+    fail[:8, :] = True
+    fail[8:10, 1] = True
+    p = _proj([0.0, 0.0], [1, 1], fail.mean(axis=0), n_particles=n)
+    assert choose(p, classes=ConfidenceClasses(), current=1, fail_tolerance=0.0)[0] == 1
+    p = dataclasses.replace(p, particle_levels=np.zeros((1, n, 2)), particle_fail=fail)
+    assert choose(p, classes=ConfidenceClasses(), current=1, fail_tolerance=0.0)[0] == 0
 
 
 def test_decision_prefers_the_obviously_better_candidate(rng):

@@ -20,7 +20,7 @@ from dbnlab.errors import ParameterError
 from .conftest import normal_state, race_model
 
 FIELDS = ("utility", "utility_se", "utility_levels", "utility_levels_se", "confidence", "p_fail", "p_end",
-          "mean_steps")
+          "mean_steps", "particle_levels", "particle_fail")
 
 
 def _assert_same_projection(cm, particles, horizon, seed, **kw):
@@ -54,6 +54,17 @@ def test_vectorised_equals_reference_loop_for_a_fixed_rng(nav, behaviour):
     particles = belief_particles(nav, 12, rng=rng)
     a = _assert_same_projection(cm, particles, horizon=25, seed=7)
     assert np.all(a.mean_steps <= 25) and np.all(a.p_end + a.p_fail <= 1)
+
+
+def test_per_particle_results_add_up_to_the_candidate_means(nav):
+    # the paired per-particle utilities and failures the tie rules read are the ones averaged
+    rng = np.random.default_rng(4)
+    cands = all_candidates((4, 3, 4, 3, 3))[rng.choice(432, size=5, replace=False)]
+    cm = CompiledModel(nav, preset("mixed"), candidates=cands)
+    a = project(cm, belief_particles(nav, 16, rng=rng), horizon=30, rng=np.random.default_rng(5))
+    assert a.particle_levels.shape == (a.utility_levels.shape[0], 16, 5)
+    np.testing.assert_allclose(a.particle_levels.mean(axis=1), a.utility_levels, rtol=1e-12, atol=1e-12)
+    np.testing.assert_allclose(a.particle_fail.mean(axis=0), a.p_fail, rtol=0, atol=1e-15)
 
 
 def test_projection_matches_exact_probabilities_in_distribution():

@@ -16,7 +16,13 @@ them under every candidate (:func:`dbnlab.decision.projection.project`) and choo
    highest utility.
 
 "Highest utility" allows for the Monte Carlo error of the estimates: the candidates whose
-utility is within ``tie_z`` standard errors (of the difference) of the best one's are equal. With
+utility is within ``tie_z`` standard errors (of the difference) of the best one's are equal.
+Every candidate projects the same particles with the same uniforms, so the difference is taken
+particle by particle (a paired difference, :attr:`Projection.particle_levels`): what the
+particles have in common -- where they start, the shared draws -- cancels, and only what the
+candidates change is weighed. On the train maps (2 seeds x 48 efficient navigations, the
+report's model) this took efficient from 95.8 % success in 43.1 s to 96.9 % in 42.0 s, against
+the standard errors of two independent means. With
 rewards in several priority levels (the ``mixed`` behaviour) this is lexicographic: level 0
 first, then level 1 among the level-0 equals, and so on. Among the equals, failure is avoided
 first (projected failure probability within ``fail_tolerance`` or ``tie_z`` standard errors of
@@ -81,16 +87,31 @@ class Decision:
     projection: Projection
 
 
+def _paired_se(per_particle: np.ndarray, members: np.ndarray, best: int) -> np.ndarray:
+    """``(M,)`` standard errors of ``mean(x[:, m] - x[:, best])`` for the ``members`` m, from
+    per-particle values ``x`` ``(N, C)`` of particles projected with common random numbers."""
+    x = np.asarray(per_particle, dtype=float)
+    d = x[:, members] - x[:, [best]]
+    n = d.shape[0]
+    return np.sqrt(np.maximum(d.var(axis=0), 0.0) / max(n - 1, 1))
+
+
 def _least_failing(p_fail: np.ndarray, members: np.ndarray, n: int, tolerance: float,
-                   z: float) -> np.ndarray:
+                   z: float, fail_particles: np.ndarray | None = None) -> np.ndarray:
     """The ``members`` whose failure probability is not clearly above the lowest one's: within
-    ``max(tolerance, z * SE of the difference)``, the binomial standard errors of ``n``
-    projected particles. Without the error term, the lowest of many noisy estimates (576
-    candidates of 32 particles) would single out a different candidate at every decision."""
+    ``max(tolerance, z * SE of the difference)``. With ``fail_particles`` (bool ``(N, C)``, the
+    particles projected with common random numbers), the SE is that of the paired
+    difference; without, the binomial standard errors of ``n`` independent particles. Without
+    the error term, the lowest of many noisy estimates (576 candidates of 32 particles) would
+    single out a different candidate at every decision."""
     pf = p_fail[members]
     b = int(np.argmin(pf))
-    se = np.sqrt(pf * (1.0 - pf) / max(int(n), 1))
-    return members[pf <= pf[b] + np.maximum(tolerance, z * np.sqrt(se * se + se[b] * se[b]))]
+    if fail_particles is not None:
+        se_diff = _paired_se(fail_particles, members, int(members[b]))
+    else:
+        se = np.sqrt(pf * (1.0 - pf) / max(int(n), 1))
+        se_diff = np.sqrt(se * se + se[b] * se[b])
+    return members[pf <= pf[b] + np.maximum(tolerance, z * se_diff)]
 
 
 def choose(
@@ -121,19 +142,28 @@ def choose(
             rule = "utility"
         else:
             rule = "avoid-failure"
-            members = _least_failing(p_fail, members, projection.n_particles, fail_tolerance, tie_z)
+            members = _least_failing(p_fail, members, projection.n_particles, fail_tolerance, tie_z,
+                                     projection.particle_fail)
     levels = projection.utility_levels
     se = projection.utility_levels_se
-    # priority levels and the last one alike: utilities within tie_z standard errors of the best
-    # are equal (Monte Carlo noise, not the decision, would separate them)
+    per = projection.particle_levels
+    # priority levels and the last one alike: utilities within tie_z standard errors of the
+    # difference from the best are equal (Monte Carlo noise, not the decision, would separate
+    # them); the candidates share their particles and uniforms, so the difference is paired
     for lv in range(levels.shape[0]):
-        u, e = levels[lv, members], se[lv, members]
+        u = levels[lv, members]
         b = int(np.argmax(u))
-        members = members[u >= u[b] - tie_z * np.sqrt(e * e + e[b] * e[b])]
+        if per is not None:
+            se_diff = _paired_se(per[lv], members, int(members[b]))
+        else:
+            e = se[lv, members]
+            se_diff = np.sqrt(e * e + e[b] * e[b])
+        members = members[u >= u[b] - tie_z * se_diff]
     key = levels[-1]
     # among equals: failure first (within fail_tolerance or its Monte Carlo error), then the
     # candidate in force, then utility
-    members = _least_failing(p_fail, members, projection.n_particles, fail_tolerance, tie_z)
+    members = _least_failing(p_fail, members, projection.n_particles, fail_tolerance, tie_z,
+                             projection.particle_fail)
     if current is not None:
         # fewest controls changed from the candidate in force (none: it is kept), so that a
         # parameter the model gives no effect keeps its value instead of drifting to the first

@@ -269,6 +269,13 @@ class Projection:
     level of the rewards (they sum to ``utility``); ``confidence``: share of the sampled CPD rows, over all particles, steps and sampled
     variables, that were well learned; ``p_fail`` / ``p_end``: share of particles that died in
     failure / success within the horizon; ``mean_steps``: mean number of projected steps.
+
+    Every candidate projects the same N particles with the same uniforms (common random
+    numbers), so particle i under one candidate and particle i under another are a pair:
+    ``particle_levels`` (``(n_levels, N, C)``) holds each particle's utility per level and
+    ``particle_fail`` (bool ``(N, C)``) whether it died in failure, from which
+    :func:`dbnlab.decision.ddn.choose` takes the standard errors of paired differences (``None``
+    when a projection was built without them).
     """
 
     utility: np.ndarray
@@ -281,6 +288,8 @@ class Projection:
     mean_steps: np.ndarray
     n_particles: int
     horizon: int
+    particle_levels: np.ndarray | None = None
+    particle_fail: np.ndarray | None = None
 
 
 def _check_particles(cm: CompiledModel, particles: np.ndarray) -> np.ndarray:
@@ -532,7 +541,7 @@ def project(
     weights = np.ones(horizon)  # discount ** k, as repeated products
     weights[1:] = np.cumprod(np.full(horizon - 1, comp.discount))
     plan = _reward_plan(comp, weights)
-    acc = _Accumulator(c, comp.n_levels)
+    acc = _Accumulator(c, comp.n_levels, n)
     step = max(1, BLOCK_SIZE // n)
     for start in range(0, c, step):
         _project_block(cm, np.arange(start, min(start + step, c), dtype=np.intp), base, uni, hist,
@@ -619,8 +628,8 @@ def _project_block(cm: CompiledModel, block: np.ndarray, base: np.ndarray, uni: 
     grid = r.reshape(block.size, n)
     offsets = _control_offsets(cm, own, block, 0, hold, base_controls, True)
     switch = () if hold is None else (hold, hold + 1)
-    # per step with stopping particles: (candidates, utilities, ok counts, steps, status)
-    stopped: list[tuple[np.ndarray, np.ndarray, np.ndarray, int, np.ndarray]] = []
+    # per step with stopping particles: (candidates, utilities, ok counts, steps, status, particles)
+    stopped: list[tuple[np.ndarray, np.ndarray, np.ndarray, int, np.ndarray, np.ndarray]] = []
     for k in range(horizon):
         if k in switch:
             offsets = _control_offsets(cm, own, block if grid is not None else cand, k, hold,
@@ -650,7 +659,7 @@ def _project_block(cm: CompiledModel, block: np.ndarray, base: np.ndarray, uni: 
         _add_rewards(util, plan, k, float(weights[k]), new, prev, tmp)
         if k == horizon - 1:
             stopped.append((cand[alive], util[:, alive], ok_sum[alive] + ok_shared[k].take(pid[alive]),
-                            k + 1, new[status][alive]))
+                            k + 1, new[status][alive], pid[alive]))
             break
         if k == 0:
             offsets = _control_offsets(cm, own, block, 1, hold, base_controls, True)
@@ -658,7 +667,7 @@ def _project_block(cm: CompiledModel, block: np.ndarray, base: np.ndarray, uni: 
         n_dying = int(np.count_nonzero(dying))
         if n_dying:
             stopped.append((cand[dying], util[:, dying], ok_sum[dying] + ok_shared[k].take(pid[dying]),
-                            k + 1, new[status][dying]))
+                            k + 1, new[status][dying], pid[dying]))
             alive &= ~dying
             n_alive -= n_dying
             if n_alive == 0:
@@ -683,8 +692,10 @@ def _project_block(cm: CompiledModel, block: np.ndarray, base: np.ndarray, uni: 
 
 
 class _Accumulator:
-    def __init__(self, c: int, n_levels: int = 1) -> None:
+    def __init__(self, c: int, n_levels: int, n: int) -> None:
         self.c = c
+        self.per_u = np.zeros((n_levels, n, c))
+        self.per_fail = np.zeros((n, c), dtype=bool)
         self.u = np.zeros((n_levels, c))
         self.u2 = np.zeros((n_levels, c))
         self.t2 = np.zeros(c)
@@ -693,8 +704,10 @@ class _Accumulator:
         self.fail = np.zeros(c)
         self.end = np.zeros(c)
 
-    def add(self, cand, util, ok, steps, status, failure, terminal) -> None:
+    def add(self, cand, util, ok, steps, status, failure, terminal, pid) -> None:
         c = self.c
+        self.per_u[:, pid, cand] = util
+        self.per_fail[pid, cand] = status == failure
         for lv in range(self.u.shape[0]):
             self.u[lv] += np.bincount(cand, weights=util[lv], minlength=c)
             self.u2[lv] += np.bincount(cand, weights=util[lv] * util[lv], minlength=c)
@@ -711,12 +724,16 @@ class _Accumulator:
         """The sums of one :meth:`add` per step with the particles that stopped at that step, in
         step order, for candidates ``lo`` to ``lo + span - 1`` which no other call adds to.
         ``parts``: per step, (candidates (M,), utilities (n_levels, M), ok counts (M,), step,
-        status (M,))."""
+        status (M,), particles (M,))."""
         cand = np.concatenate([p[0] for p in parts]) - lo
         util = np.concatenate([p[1] for p in parts], axis=1)
         ok = np.concatenate([p[2] for p in parts])
         steps = np.concatenate([np.full(p[0].size, p[3]) for p in parts])
         status = np.concatenate([p[4] for p in parts])
+        pid = np.concatenate([p[5] for p in parts])
+        # each (candidate, particle) stops once
+        self.per_u[:, pid, cand + lo] = util
+        self.per_fail[pid, cand + lo] = status == failure
         key = cand * horizon + (steps - 1)
         block = slice(lo, lo + span)
 
@@ -746,6 +763,7 @@ class _Accumulator:
             utility=mean, utility_se=se, utility_levels=levels, utility_levels_se=se_levels,
             confidence=conf, p_fail=self.fail / n, p_end=self.end / n,
             mean_steps=self.steps / n, n_particles=n, horizon=horizon,
+            particle_levels=self.per_u, particle_fail=self.per_fail,
         )
 
 
@@ -768,7 +786,7 @@ def project_reference(
     counts = model.confidence_counts_
     sampled = [(model.index(s), s) for s in cm.sampled_names]
     parent_idx = {s: [(model.index(q), lag) for q, lag in model.parents[s]] for s in cm.sampled_names}
-    acc = _Accumulator(c, comp.n_levels)
+    acc = _Accumulator(c, comp.n_levels, n)
     for ci in range(c):
         for i in range(n):
             prev = [int(v) for v in p[i]]
@@ -804,6 +822,6 @@ def project_reference(
             status = cur[comp.status_index]
             acc.add(
                 np.array([ci]), util[:, None], np.array([ok]), np.array([k_done]),
-                np.array([status]), comp.failure, comp.terminal,
+                np.array([status]), comp.failure, comp.terminal, np.array([i]),
             )
     return acc.result(n, horizon, len(cm.tables))
