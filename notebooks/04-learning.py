@@ -83,7 +83,6 @@ print(f"{len(data)} rows in {data['run'].nunique()} runs; "
 
 # %%
 from dbnlab.features import structure
-
 from dbnlab.features.dataset import default_maps_dir
 
 seeds = np.random.SeedSequence(seed).spawn(6)

@@ -19,6 +19,7 @@ n_jobs = 1
 maps_dir = None  # None: the project's data/maps (the behaviours run on test/, best-static is tuned on train/)
 model_path = None  # None: data_dir/models/navigation.dbn (notebook 04)
 navigations = 30  # at least this many navigations per behaviour, spread evenly over the test maps
+static_navigations = None  # random, hand-tuned, best-static (a simulation each, no decisions): at least this many (None: navigations)
 max_maps = None  # use only the first max_maps test maps (None: all)
 behaviors = None  # None: all of dbnlab.decision.behaviors.BEHAVIORS
 settings = {}  # dbnlab.decision.controller.DecisionSettings fields (n_belief, n_particles, horizon, ...)
@@ -41,6 +42,9 @@ reuse = True  # read the results of an identical earlier run from data_dir/table
 # The behaviours run on the **test maps** (never used for training or tuning), each map and run
 # index with the same world (people, noise, operator) for every behaviour. `best-static` is the
 # best static combination on the **train** maps, `efficient-no-confidence` the ablation of §4.3.
+# The three behaviours that do not decide cost a simulation each, so they may run more
+# navigations (`static_navigations`): their first runs on each map are the worlds the model's
+# behaviours meet, the others new ones, and their intervals are tighter.
 
 # %%
 import json
@@ -65,9 +69,8 @@ print(f"model {model_file}, test maps {maps_root / 'test'}, output {out}")
 # %%
 import math
 
-from dbnlab.navigation.world import map_files
-
 from dbnlab.decision.behaviors import BEHAVIORS, best_static_from_sweep
+from dbnlab.navigation.world import map_files
 
 test_maps = map_files(maps_root / "test")[:max_maps]
 chosen = list(behaviors) if behaviors else list(BEHAVIORS)
@@ -77,14 +80,16 @@ if "best-static" in chosen and sweep_best is None and not search_best_static:
     print("best-static left out: no committed sweep table (docs/sweep*.csv) and search_best_static=False")
 print("best static set from the sweep:", sweep_best)
 runs_per_map = math.ceil(navigations / len(test_maps))
-print(f"{len(test_maps)} test maps x {runs_per_map} runs per behaviour")
+static_runs = None if static_navigations is None else math.ceil(static_navigations / len(test_maps))
+print(f"{len(test_maps)} test maps x {runs_per_map} runs per behaviour"
+      + ("" if static_runs is None else f" ({static_runs} for random, hand-tuned and best-static)"))
 
 # %%
 table, runs = run_behaviors(
     test_maps, runs=runs_per_map, seed=seed, out=out, behaviors=chosen,
     model=model_file, settings=settings, best_static=sweep_best,
     train_maps=maps_root / "train", best_static_runs=best_static_runs, n_jobs=n_jobs,
-    max_time_s=max_time_s, reuse=reuse,
+    max_time_s=max_time_s, reuse=reuse, static_runs=static_runs,
 )
 from dbnlab.navigation.params import HAND_TUNED
 

@@ -129,6 +129,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--model", required=True, help="a saved model (dbnlab learn)")
     p.add_argument("--maps", required=True, help="a folder of dbnlab-map/1 JSON files")
     p.add_argument("--runs", type=_positive_int, default=1, help="runs on each map and behaviour")
+    p.add_argument("--static-runs", type=_positive_int, default=None,
+                   help="runs on each map for random, hand-tuned and best-static (default: --runs)")
     p.add_argument("--behaviors", default=None, help="comma-separated subset (default: all)")
     p.add_argument("--seed", type=_seed, default=0)
     p.add_argument("--out", required=True, help="output folder (table2.csv, runs.csv, recordings)")

@@ -21,7 +21,7 @@ PROFILES: dict[str, dict[str, dict[str, Any]]] = {
                         "n_particles": 100, "validation_runs": 0, "calibration_runs": 1,
                         "calibration_check_runs": 0},
         "05-table1": {"n_folds": 2, "max_iter": 5, "hmm_states": 4, "n_boot": 200},
-        "06-table2": {"navigations": 2, "max_maps": 2, "max_time_s": 30.0,
+        "06-table2": {"navigations": 2, "static_navigations": 4, "max_maps": 2, "max_time_s": 30.0,
                       "behaviors": ["random", "hand-tuned", "efficient", "friendly", "mixed"],
                       "settings": {"n_belief": 100, "n_particles": 16, "horizon": 15}},
         "07-replay": {"n_summary": 3},
@@ -48,7 +48,10 @@ PROFILES: dict[str, dict[str, dict[str, Any]]] = {
         # discount 0.98: on the train maps (8 x 3 efficient navigations, horizon 250) 0.97 gave
         # 79 % success in 41.5 s, 0.98 96 % in 46.1 s, 0.99 96 % in 49.7 s (hand-tuned: 100 %,
         # 49.5 s); the smallest discount that keeps hand-tuned's success within one failure
-        "06-table2": {"navigations": 30, "max_maps": None, "max_time_s": None, "behaviors": None,
+        # 120 navigations (20 per test map) for random, hand-tuned and best-static: a
+        # simulation each (no decisions), for intervals about half as wide
+        "06-table2": {"navigations": 30, "static_navigations": 120, "max_maps": None,
+                      "max_time_s": None, "behaviors": None,
                       "settings": {"n_belief": 300, "n_particles": 100, "horizon": 250,
                                    "discount": 0.98},
                       "best_static_runs": 1},

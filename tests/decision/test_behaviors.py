@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import json
+
 import pandas as pd
 import pytest
 
@@ -78,6 +80,28 @@ def test_runner_outputs_and_n_jobs_determinism(navigation_setup, tmp_path):
         run_behaviors(folder, runs=1, seed=0, behaviors="efficient", progress=False)
 
 
+def test_static_behaviours_can_run_more_navigations_on_the_same_first_worlds(navigation_setup, tmp_path):
+    folder, _, _, model = navigation_setup
+    model.save(tmp_path / "model.dbn")
+    kw = dict(seed=5, model=tmp_path / "model.dbn", settings={"n_belief": 32, "n_particles": 8, "horizon": 6},
+              max_time_s=4.0, progress=False, record=False)
+    _, base = run_behaviors(folder, runs=1, behaviors="random,efficient", **kw)
+    t, more = run_behaviors(folder, runs=1, static_runs=3, behaviors="random,efficient", out=tmp_path / "o", **kw)
+    n_maps = base["map"].nunique()
+    assert dict(zip(t["behavior"], t["runs"])) == {"random": 3 * n_maps, "efficient": n_maps}
+    # the model's behaviour and the static one's first run per map meet the worlds they met before
+    cols = ["behavior", "run_id", "status", "duration_s", "aggressive_s"]
+    first = more[(more["behavior"] == "efficient") | (more["run"] == 0)].reset_index(drop=True)
+    pd.testing.assert_frame_equal(first[cols], base[cols])
+    # the further runs are other worlds
+    random = more[more["behavior"] == "random"]
+    assert random.groupby("map")["run"].apply(sorted).map(list).eq([[0, 1, 2]] * n_maps).all()
+    meta = json.loads((tmp_path / "o" / "behaviors.json").read_text())
+    assert meta["runs_per_map"] == 1 and meta["static_runs_per_map"] == 3
+    with pytest.raises(ParameterError, match="static_runs"):
+        run_behaviors(folder, runs=1, static_runs=0, behaviors="random", **kw)
+
+
 def test_cli_passes_its_arguments(monkeypatch, tmp_path, capsys):
     from dbnlab import cli
     from dbnlab.decision import behaviors as B
@@ -97,9 +121,10 @@ def test_cli_passes_its_arguments(monkeypatch, tmp_path, capsys):
                      "--out", str(tmp_path), "--n-jobs", "1"])
     assert code == 0
     assert seen["maps"] == "maps" and seen["runs"] == 3 and seen["seed"] == 4 and seen["model"] == "m.dbn"
+    assert seen["static_runs"] is None
     assert "best-static" not in seen["behaviors"] and "efficient" in seen["behaviors"]
     assert "random" in capsys.readouterr().out
     cli.main(["behaviors", "--model", "m.dbn", "--maps", "maps", "--behaviors", "best-static,mixed",
-              "--out", str(tmp_path)])
-    assert seen["behaviors"] == ["best-static", "mixed"]
+              "--static-runs", "7", "--out", str(tmp_path)])
+    assert seen["behaviors"] == ["best-static", "mixed"] and seen["static_runs"] == 7
     assert cli.main(["behaviors", "--model", "m", "--maps", "x", "--behaviors", "lazy", "--out", "o"]) == 2

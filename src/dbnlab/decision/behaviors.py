@@ -14,7 +14,10 @@ Behaviours:
 :func:`run_behaviors` runs every behaviour on every map x run, in parallel (joblib), with a
 progress bar. Run ``r`` on map ``m`` draws its world (people, sensor noise, operator) from the same
 spawned seed for every behaviour, so the behaviours meet the same situations; the decisions draw
-from another child of it. Results do not depend on ``n_jobs``. Written into ``out``:
+from another child of it. The behaviours that do not decide (:data:`STATIC_BEHAVIORS`) cost a
+simulation only, so ``static_runs`` can give them more runs per map than the model's behaviours
+(tighter intervals for the rows they are compared with); their first ``runs`` runs are the
+worlds the other behaviours meet, the others are drawn from further children of the seed. Results do not depend on ``n_jobs``. Written into ``out``:
 ``runs.csv`` (one row per navigation), ``table2.csv`` / ``table2.md`` (:func:`table2`),
 ``tracks.parquet`` (every navigation's trajectory and signals, :data:`TRACK_COLUMNS`),
 ``decisions.parquet`` (every decision of the DDN behaviours), and
@@ -339,6 +342,7 @@ def run_behaviors(
     sweep: str | os.PathLike | None = None,
     train_maps: str | os.PathLike | None = None,
     best_static_runs: int = 1,
+    static_runs: int | None = None,
     n_jobs: int = 1,
     record: bool = True,
     max_time_s: float | None = None,
@@ -353,7 +357,8 @@ def run_behaviors(
     behaviours). ``best_static``: the static set of the ``best-static`` behaviour; when not
     given, the best row of ``sweep`` (a static sweep table of the train maps, e.g. the
     simulator's), else searched on ``train_maps`` (default ``data/maps/train`` of the project)
-    and cached in ``out``. ``max_time_s`` caps every
+    and cached in ``out``. ``static_runs``: runs per map of the :data:`STATIC_BEHAVIORS`
+    (default ``runs``). ``max_time_s`` caps every
     navigation below its map's time limit (quick checks). ``reuse``: when ``out`` already
     holds the results of a call with the same maps (file contents), model file (contents),
     behaviours, runs, seed, settings, best-static set and time cap, read them instead of running
@@ -368,6 +373,9 @@ def run_behaviors(
     names = parse_behaviors(behaviors)
     if runs < 1:
         raise ParameterError(f"runs must be >= 1, got {runs}")
+    if static_runs is not None and static_runs < 1:
+        raise ParameterError(f"static_runs must be >= 1, got {static_runs}")
+    n_static = runs if static_runs is None else int(static_runs)
     if not isinstance(settings, DecisionSettings):
         settings = DecisionSettings.from_mapping(settings)
     if settings.start is None:
@@ -413,7 +421,8 @@ def run_behaviors(
             cache = (Path(out) if out is not None else Path(tempfile.gettempdir())) / "best_static.json"
             static = load_or_search_best_static(cache, tm, runs=best_static_runs, seed=seed,
                                                 n_jobs=n_jobs, progress=progress)
-    key = run_key(worlds, paths, model_path, names, runs, seed, settings, static, max_time_s, record)
+    key = run_key(worlds, paths, model_path, names, runs, seed, settings, static, max_time_s, record,
+                  static_runs)
     record_dir = None
     if out is not None:
         out = Path(out)
@@ -424,12 +433,20 @@ def run_behaviors(
         out.mkdir(parents=True, exist_ok=True)
         if record:
             record_dir = str(out / "recordings")
-    children = np.random.SeedSequence(seed).spawn(len(worlds) * runs)
+    # run r < runs of map i: child i * runs + r (shared by every behaviour); the static
+    # behaviours' further runs: children after those
+    extra = max(n_static - runs, 0)
+    children = np.random.SeedSequence(seed).spawn(len(worlds) * (runs + extra))
+
+    def child(i: int, r: int) -> np.random.SeedSequence:
+        return children[i * runs + r] if r < runs else children[len(worlds) * runs + i * extra + r - runs]
+
     tasks = []
     for b in names:
+        n_b = n_static if b in STATIC_BEHAVIORS else runs
         for i, (w, p) in enumerate(zip(worlds, paths)):
-            for r in range(runs):
-                tasks.append(_Task(b, str(p), w.name, r, children[i * runs + r], model_path, settings,
+            for r in range(n_b):
+                tasks.append(_Task(b, str(p), w.name, r, child(i, r), model_path, settings,
                                    static, record_dir, max_time_s))
     calls = [delayed(_run_one)(t) for t in tasks]
     if n_jobs == 1:
@@ -457,7 +474,8 @@ def run_behaviors(
         from dbnlab.report import write_table
 
         write_table(table, "table2", out)
-        meta = {"seed": int(seed), "runs_per_map": int(runs), "maps": [w.name for w in worlds],
+        meta = {"seed": int(seed), "runs_per_map": int(runs), "static_runs_per_map": n_static,
+                "maps": [w.name for w in worlds],
                 "behaviors": list(names), "settings": dataclasses.asdict(settings),
                 "best_static": static, "model": model_path if model_path is None or isinstance(model_path, str) else "in memory",
                 "key": key}
@@ -465,9 +483,10 @@ def run_behaviors(
     return table, runs_df
 
 
-def run_key(worlds, paths, model_path, names, runs, seed, settings, static, max_time_s, record) -> dict[str, Any]:
+def run_key(worlds, paths, model_path, names, runs, seed, settings, static, max_time_s, record,
+            static_runs=None) -> dict[str, Any]:
     """What identifies a :func:`run_behaviors` call's results (kept in ``behaviors.json``)."""
-    return {
+    return {"static_runs": None if static_runs is None else int(static_runs),
         "maps": [[w.name, _sha256(p)] for w, p in zip(worlds, paths)],
         "model": _sha256(model_path) if isinstance(model_path, str) else None,
         "behaviors": list(names), "runs": int(runs), "seed": int(seed),

@@ -7,9 +7,11 @@ from pathlib import Path
 
 
 def behaviors_command(args: argparse.Namespace) -> int:
-    """``dbnlab behaviors --model MODEL --maps DIR --runs N [--behaviors a,b] --seed S --out DIR
-    [--n-jobs J]``: runs every behaviour on every map x run and writes ``table2.csv``,
-    ``table2.md``, ``runs.csv``, ``behaviors.json`` and ``recordings/`` into ``--out``.
+    """``dbnlab behaviors --model MODEL --maps DIR --runs N [--static-runs M] [--behaviors a,b]
+    --seed S --out DIR [--n-jobs J]``: runs every behaviour on every map x run and writes
+    ``table2.csv``, ``table2.md``, ``runs.csv``, ``behaviors.json`` and ``recordings/`` into
+    ``--out``. ``--static-runs``: runs per map of the behaviours that do not decide (random,
+    hand-tuned, best-static; a simulation each), default ``--runs``.
 
     ``best-static`` is the best row of the simulator's committed static sweep of the train maps
     (``docs/sweep*.csv``). Without that table it is left out of the default set; asked for
@@ -33,6 +35,7 @@ def behaviors_command(args: argparse.Namespace) -> int:
         table, _ = run_behaviors(
             args.maps, runs=args.runs, seed=args.seed, out=staging, behaviors=names,
             model=args.model, n_jobs=args.n_jobs, sweep=sweep,
+            static_runs=getattr(args, "static_runs", None),
         )
     cols = ["behavior", "runs", "success_pct", "success_lo", "success_hi", "mean_time_s",
             "std_time_s", "aggressive_s", "shy_s"]
