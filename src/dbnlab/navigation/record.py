@@ -119,6 +119,8 @@ def _log_static(rec, world: World) -> None:
 
 
 def _log_frames(rec, log: pd.DataFrame) -> None:
+    """The moving entities, one row per log row on both timelines, sent as columns (one call
+    per entity instead of one per entity and row)."""
     import rerun as rr
 
     n = len(log)
@@ -136,24 +138,46 @@ def _log_frames(rec, log: pd.DataFrame) -> None:
     py = log[[c + "_y" for c in pcols]].to_numpy(float) if pcols else np.zeros((n, 0))
     trail_n = int(TRAIL_S / rawlog.TICK_S)
     ptrail_n = int(PEOPLE_TRAIL_S / rawlog.TICK_S)
-    for i in range(n):
-        rec.set_time("frame", sequence=i)
-        rec.set_time("sim_time", duration=float(t[i]))
-        rec.log("world/robot", rr.Points2D([[x[i], y[i]]], radii=ROBOT_RADIUS_M, colors=[30, 120, 220]))
-        rec.log("world/robot/heading", rr.Arrows2D(origins=[[x[i], y[i]]], vectors=[[0.5 * np.cos(th[i]), 0.5 * np.sin(th[i])]]))
-        lo = max(0, i - trail_n)
-        if i - lo >= 1:
-            rec.log("world/robot/trail", rr.LineStrips2D([np.column_stack([x[lo: i + 1], y[lo: i + 1]])], colors=[30, 120, 220]))
-        hit = ranges[i] < rmax - 1e-3
-        a = th[i] + angles[hit]
-        pts = np.column_stack([x[i] + ranges[i, hit] * np.cos(a), y[i] + ranges[i, hit] * np.sin(a)])
-        rec.log("world/scan", rr.Points2D(pts, radii=0.03, colors=[240, 120, 0]))
-        if px.shape[1]:
-            rec.log("world/people", rr.Points2D(np.column_stack([px[i], py[i]]), radii=0.25, colors=[30, 160, 60]))
-            lo = max(0, i - ptrail_n)
-            if i - lo >= 1:
-                strips = [np.column_stack([px[lo: i + 1, j], py[lo: i + 1, j]]) for j in range(px.shape[1])]
-                rec.log("world/people/trails", rr.LineStrips2D(strips, colors=[30, 160, 60, 120]))
+
+    def send(path: str, rows: np.ndarray, columns: Any) -> None:
+        rec.send_columns(path, indexes=[rr.TimeColumn("frame", sequence=rows),
+                                        rr.TimeColumn("sim_time", duration=t[rows])], columns=columns)
+
+    every = np.arange(n)
+    xy = np.column_stack([x, y])
+    send("world/robot", every, rr.Points2D.columns(
+        positions=xy, radii=np.full(n, ROBOT_RADIUS_M), colors=np.tile([30, 120, 220], (n, 1))))
+    send("world/robot/heading", every, rr.Arrows2D.columns(
+        origins=xy, vectors=0.5 * np.column_stack([np.cos(th), np.sin(th)])))
+    if n > 1:
+        later = every[1:]
+        strips = [xy[max(0, i - trail_n): i + 1] for i in later]
+        send("world/robot/trail", later, rr.LineStrips2D.columns(
+            strips=strips, colors=np.tile([30, 120, 220], (len(strips), 1))))
+    hit = ranges < rmax - 1e-3
+    rows, beams = np.nonzero(hit)
+    a = th[rows] + angles[beams]
+    r = ranges[rows, beams]
+    pts = np.column_stack([x[rows] + r * np.cos(a), y[rows] + r * np.sin(a)])
+    # a row's points share one radius and one colour (one value per row, as rr.log would send)
+    send("world/scan", every, [
+        *rr.Points2D.columns(positions=pts).partition(hit.sum(axis=1)),
+        *rr.Points2D.columns(radii=np.full(n, 0.03), colors=np.tile([240, 120, 0], (n, 1))),
+    ])
+    n_people = px.shape[1]
+    if n_people:
+        pxy = np.stack([px, py], axis=2)  # (n, people, 2)
+        send("world/people", every, [
+            *rr.Points2D.columns(positions=pxy.reshape(-1, 2)).partition(np.full(n, n_people)),
+            *rr.Points2D.columns(radii=np.full(n, 0.25), colors=np.tile([30, 160, 60], (n, 1))),
+        ])
+        if n > 1:
+            later = every[1:]
+            strips = [pxy[max(0, i - ptrail_n): i + 1, j] for i in later for j in range(n_people)]
+            send("world/people/trails", later, [
+                *rr.LineStrips2D.columns(strips=strips).partition(np.full(len(later), n_people)),
+                *rr.LineStrips2D.columns(colors=np.tile([30, 160, 60, 120], (len(later), 1))),
+            ])
 
 
 def _log_series(rec, log: pd.DataFrame) -> None:
