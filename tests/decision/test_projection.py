@@ -67,6 +67,16 @@ def test_per_particle_results_add_up_to_the_candidate_means(nav):
     np.testing.assert_allclose(a.particle_fail.mean(axis=0), a.p_fail, rtol=0, atol=1e-15)
 
 
+def test_mixed_success_level_is_the_probability_of_success(nav):
+    # undiscounted, the 10^6 paid once on success averages to 10^6 x the share that ended
+    rng = np.random.default_rng(6)
+    cands = all_candidates((4, 3, 4, 3, 3))[rng.choice(432, size=5, replace=False)]
+    cm = CompiledModel(nav, preset("mixed", discount=0.9), candidates=cands)
+    a = project(cm, belief_particles(nav, 40, rng=rng), horizon=40, rng=np.random.default_rng(7))
+    assert np.any(a.p_end > 0)
+    np.testing.assert_allclose(a.utility_levels[0], 1e6 * a.p_end, rtol=1e-12)
+
+
 def test_projection_matches_exact_probabilities_in_distribution():
     # two candidates; P(end within H) and P(fail within H) in closed form
     model = race_model(p_end=(0.05, 0.3), p_fail=(0.02, 0.01))

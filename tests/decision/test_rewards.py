@@ -48,6 +48,26 @@ def test_mixed_counts_each_step_and_success_once():
     assert trajectory_utility(model, obj, traj) == pytest.approx(1e6 + 1 - 1 - 1 + 1)
 
 
+def test_mixed_success_is_not_discounted_but_comfort_is():
+    model = race_model()
+    obj = preset("mixed", discount=0.5)
+    assert obj.undiscounted_levels == (0,)
+    traj = _traj(model, [
+        ("slow", "normal", "good"),
+        ("slow", "normal", "good"),        # +1
+        ("slow", "normal", "aggressive"),  # -1 * 0.5
+        ("slow", "end", "good"),           # +1e6 (in full) + 1 * 0.25
+    ])
+    assert trajectory_utility(model, obj, traj) == pytest.approx(1e6 + 1 - 0.5 + 0.25)
+    comp = obj.compile(model)
+    np.testing.assert_array_equal(comp.level_discounts, [1.0, 0.5])
+    np.testing.assert_allclose(comp.level_weights(4), [[1, 1, 1, 1], [1, 0.5, 0.25, 0.125]])
+    # the other presets discount every level
+    assert preset("efficient").undiscounted_levels == () == preset("friendly").undiscounted_levels
+    with pytest.raises(ParameterError, match="undiscounted levels"):
+        Objective("x", (Reward("adequacy", "good", 1.0),), undiscounted_levels=(1,))
+
+
 def test_friendly_equal_success_and_good_and_discount_per_step():
     model = race_model()
     obj = preset("friendly", discount=0.9)

@@ -427,8 +427,8 @@ REWARD_TABLE_SIZE = 1 << 16
 
 
 def _reward_plan(comp: CompiledObjective, weights: np.ndarray) -> list[_LevelReward]:
-    """Per priority level, its :class:`_LevelReward`; ``weights``: ``(horizon,)`` discount of
-    each step. The tables hold, per joint state, the numbers of
+    """Per priority level, its :class:`_LevelReward`; ``weights``: ``(n_levels, horizon)``
+    discount of each step. The tables hold, per joint state, the numbers of
     :meth:`CompiledObjective.step_reward` (same operations, same order)."""
     terms: list[list[tuple[int, np.ndarray, np.ndarray | None]]] = [[] for _ in range(comp.n_levels)]
     for i, lv, vt, et in zip(comp.indices, comp.levels, comp.value_tables, comp.enter_tables):
@@ -452,14 +452,14 @@ def _reward_plan(comp: CompiledObjective, weights: np.ndarray) -> list[_LevelRew
                 table = table + et[x] * (x != old)
                 axis += 1
             axis += 1
-        plan.append(_LevelReward(parts, weights[:, None] * table.reshape(1, -1), level_terms))
+        plan.append(_LevelReward(parts, weights[len(plan)][:, None] * table.reshape(1, -1), level_terms))
     return plan
 
 
-def _add_rewards(util: np.ndarray, plan: list[_LevelReward], k: int, weight: float, new: np.ndarray,
+def _add_rewards(util: np.ndarray, plan: list[_LevelReward], k: int, weight: np.ndarray, new: np.ndarray,
                  prev: np.ndarray, tmp: np.ndarray) -> None:
     """``util += weight * step reward`` of the transitions ``prev -> new`` (``(n_rows, M)``) at
-    step ``k``, per level (``util``: ``(n_levels, M)``), in the arithmetic of
+    step ``k``, per level (``util``: ``(n_levels, M)``, ``weight``: ``(n_levels,)``), in the arithmetic of
     :meth:`CompiledObjective.step_reward`."""
     for lv, level in enumerate(plan):
         if level.weighted is not None:
@@ -486,7 +486,7 @@ def _add_rewards(util: np.ndarray, plan: list[_LevelReward], k: int, weight: flo
                     r += vt[new[vi]]
                 if et is not None:
                     r += et[new[vi]] * (new[vi] != prev[vi])
-            util[lv] += weight * r
+            util[lv] += float(weight[lv]) * r
 
 
 BLOCK_SIZE = 8192
@@ -538,8 +538,7 @@ def project(
             if lag == 1:
                 b[0] += base[vi] * stride
         pre.append(b)
-    weights = np.ones(horizon)  # discount ** k, as repeated products
-    weights[1:] = np.cumprod(np.full(horizon - 1, comp.discount))
+    weights = comp.level_weights(horizon)  # (n_levels, horizon): discount ** k, as repeated products
     plan = _reward_plan(comp, weights)
     acc = _Accumulator(c, comp.n_levels, n)
     step = max(1, BLOCK_SIZE // n)
@@ -656,7 +655,7 @@ def _project_block(cm: CompiledModel, block: np.ndarray, base: np.ndarray, uni: 
                         r += tmp
             # r = the bin of each particle's uniform * n_rows + row
             _sample(tab, r, uni[k, i], pid, new[tab.index], ok_sum)
-        _add_rewards(util, plan, k, float(weights[k]), new, prev, tmp)
+        _add_rewards(util, plan, k, weights[:, k], new, prev, tmp)
         if k == horizon - 1:
             stopped.append((cand[alive], util[:, alive], ok_sum[alive] + ok_shared[k].take(pid[alive]),
                             k + 1, new[status][alive], pid[alive]))
@@ -787,6 +786,7 @@ def project_reference(
     sampled = [(model.index(s), s) for s in cm.sampled_names]
     parent_idx = {s: [(model.index(q), lag) for q, lag in model.parents[s]] for s in cm.sampled_names}
     acc = _Accumulator(c, comp.n_levels, n)
+    discounts = comp.level_discounts
     for ci in range(c):
         for i in range(n):
             prev = [int(v) for v in p[i]]
@@ -795,7 +795,7 @@ def project_reference(
                 cur[vi] = int(cm.candidates[ci, pos])
             util = np.zeros(comp.n_levels)
             ok = 0
-            weight = 1.0
+            weight = np.ones(comp.n_levels)
             k_done = 0
             for k in range(horizon):
                 if k == hold:
@@ -814,7 +814,7 @@ def project_reference(
                 for vi, lv, vt, et in zip(comp.indices, comp.levels, comp.value_tables, comp.enter_tables):
                     r[lv] += vt[cur[vi]] + (et[cur[vi]] if cur[vi] != prev[vi] else 0.0)
                 util += weight * r
-                weight *= comp.discount
+                weight = weight * discounts
                 k_done = k + 1
                 if comp.terminal[cur[comp.status_index]]:
                     break

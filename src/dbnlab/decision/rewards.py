@@ -22,9 +22,17 @@ The behaviour presets of Table 2 (:func:`preset`):
 - ``friendly``: the same reward (+1) on success and on every step with ``adequacy = good``, the
   opposite (-1) on every step with ``adequacy = aggressive``.
 - ``mixed``: +10^6 once on success, +1 per step ``good``, -1 per step ``aggressive`` or ``shy``:
-  success incommensurably above comfort, a two-level criterion by plain summation; the success
-  reward is level 0 and the comfort rewards level 1, so that Monte Carlo noise on the 10^6 term
-  (far larger than any comfort difference) cannot drown the second level.
+  success incommensurably above comfort, a two-level criterion by plain summation ("the
+  controller first chooses successful behaviors, and among these, the most human friendly
+  ones"); the success reward is level 0 and the comfort rewards level 1, so that Monte Carlo
+  noise on the 10^6 term (far larger than any comfort difference) cannot drown the second level.
+  The success reward is not discounted (:attr:`Objective.undiscounted_levels`): discounted, 10^6
+  times the gain of arriving a step sooner outweighs every comfort reward of a navigation, and
+  the criterion becomes efficient's with comfort as a tie-break. On the train maps (48
+  navigations, seed 12, the report's model) the discounted form drove like efficient (94 %
+  success in 41.8 s, 13.3 s aggressive per navigation; efficient: 96 % in 41.8 s, 13.2 s), the
+  undiscounted one succeeded in 98 % in 85.5 s with 5.1 s aggressive: the paper's pattern
+  (mixed with efficient's success at friendly's time).
 """
 
 from __future__ import annotations
@@ -86,6 +94,8 @@ class Objective:
     "incommensurably higher" than the comfort rewards): the utility is still their plain sum,
     and the decision compares candidates level by level, treating level-0 utilities that differ
     by less than their Monte Carlo error as equal (see :func:`dbnlab.decision.ddn.choose`).
+    The rewards of the ``undiscounted_levels`` count at full value at every step (a success
+    reward there is worth the probability of success within the horizon, whenever it comes).
     """
 
     name: str
@@ -94,11 +104,17 @@ class Objective:
     status_variable: str = STATUS_VARIABLE
     terminal_states: tuple[str, ...] = TERMINAL_STATES
     failure_state: str = FAILURE_STATE
+    undiscounted_levels: tuple[int, ...] = ()
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "rewards", tuple(self.rewards))
+        object.__setattr__(self, "undiscounted_levels", tuple(int(lv) for lv in self.undiscounted_levels))
         if not 0.0 < float(self.discount) <= 1.0:
             raise ParameterError(f"objective {self.name!r}: discount must be in (0, 1], got {self.discount!r}")
+        bad = [lv for lv in self.undiscounted_levels if not 0 <= lv < self.n_levels]
+        if bad:
+            raise ParameterError(f"objective {self.name!r}: undiscounted levels {bad} are not among its "
+                                 f"reward levels 0..{self.n_levels - 1}")
         if self.failure_state not in self.terminal_states:
             raise ParameterError(
                 f"objective {self.name!r}: failure state {self.failure_state!r} is not among the "
@@ -178,6 +194,21 @@ class CompiledObjective:
     def discount(self) -> float:
         return float(self.objective.discount)
 
+    @property
+    def level_discounts(self) -> np.ndarray:
+        """``(n_levels,)`` per-step discount of each priority level (1 for the undiscounted ones)."""
+        d = np.full(self.n_levels, self.discount)
+        d[list(self.objective.undiscounted_levels)] = 1.0
+        return d
+
+    def level_weights(self, horizon: int) -> np.ndarray:
+        """``(n_levels, horizon)``: the weight of step k's reward per level, discount ** k as
+        repeated products."""
+        w = np.ones((self.n_levels, int(horizon)))
+        if horizon > 1:
+            w[:, 1:] = np.cumprod(np.repeat(self.level_discounts[:, None], horizon - 1, axis=1), axis=1)
+        return w
+
     def step_reward(self, new: np.ndarray, old: np.ndarray) -> np.ndarray:
         """Reward of the transitions ``old -> new`` per priority level; both ``(n_vars, M)``
         state indices; returns ``(n_levels, M)``."""
@@ -199,12 +230,13 @@ def trajectory_utility(model: DBN, objective: Objective, trajectory: np.ndarray)
     if traj.ndim != 2 or traj.shape[1] != len(model.names):
         raise ParameterError(f"trajectory must have shape (K + 1, {len(model.names)}), got {traj.shape}")
     total = 0.0
-    weight = 1.0
+    weight = np.ones(comp.n_levels)
+    discounts = comp.level_discounts
     for k in range(1, traj.shape[0]):
         new = traj[k][:, None]
         old = traj[k - 1][:, None]
-        total += weight * float(comp.step_reward(new, old)[:, 0].sum())
-        weight *= comp.discount
+        total += float((weight * comp.step_reward(new, old)[:, 0]).sum())
+        weight = weight * discounts
         if comp.terminal[traj[k, comp.status_index]]:
             break
     return total
@@ -232,4 +264,6 @@ def preset(name: str, *, discount: float = DEFAULT_DISCOUNT) -> Objective:
     }
     if name not in table:
         raise ParameterError(f"unknown behaviour preset {name!r}; choose one of {list(table)}")
-    return Objective(name, tuple(table[name]), discount=discount)
+    # mixed: the success level counts the probability of success, not how soon (module docstring)
+    return Objective(name, tuple(table[name]), discount=discount,
+                     undiscounted_levels=(0,) if name == "mixed" else ())
