@@ -153,6 +153,16 @@ checks["efficient_time_20pct_lower"] = checks["efficient_time_gain_vs_hand_tuned
 checks["friendly_fewer_aggressive"] = checks["friendly_aggressive_s_minus_efficient"] < 0
 checks["mixed_success_ge_95"] = checks["mixed_success_pct"] >= 95
 checks["random_le_60"] = checks["random_success_pct"] <= 60
+
+
+def between(column):
+    """mixed strictly between efficient and friendly on ``column``."""
+    lo, hi = sorted((get("efficient", column), get("friendly", column)))
+    return bool(lo < get("mixed", column) < hi)
+
+
+checks["mixed_between_on_time"] = between("mean_time_s")
+checks["mixed_between_on_aggressive_s"] = between("aggressive_s")
 for k, v in checks.items():
     print(f"{k:45s} {v}")
 
