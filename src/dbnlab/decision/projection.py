@@ -540,7 +540,7 @@ def project(
         pre.append(b)
     weights = comp.level_weights(horizon)  # (n_levels, horizon): discount ** k, as repeated products
     plan = _reward_plan(comp, weights)
-    acc = _Accumulator(c, comp.n_levels, n)
+    acc = _Accumulator(c, comp.n_levels, n, comp.failure, comp.terminal)
     step = max(1, BLOCK_SIZE // n)
     for start in range(0, c, step):
         _project_block(cm, np.arange(start, min(start + step, c), dtype=np.intp), base, uni, hist,
@@ -627,8 +627,6 @@ def _project_block(cm: CompiledModel, block: np.ndarray, base: np.ndarray, uni: 
     grid = r.reshape(block.size, n)
     offsets = _control_offsets(cm, own, block, 0, hold, base_controls, True)
     switch = () if hold is None else (hold, hold + 1)
-    # per step with stopping particles: (candidates, utilities, ok counts, steps, status, particles)
-    stopped: list[tuple[np.ndarray, np.ndarray, np.ndarray, int, np.ndarray, np.ndarray]] = []
     for k in range(horizon):
         if k in switch:
             offsets = _control_offsets(cm, own, block if grid is not None else cand, k, hold,
@@ -657,16 +655,16 @@ def _project_block(cm: CompiledModel, block: np.ndarray, base: np.ndarray, uni: 
             _sample(tab, r, uni[k, i], pid, new[tab.index], ok_sum)
         _add_rewards(util, plan, k, weights[:, k], new, prev, tmp)
         if k == horizon - 1:
-            stopped.append((cand[alive], util[:, alive], ok_sum[alive] + ok_shared[k].take(pid[alive]),
-                            k + 1, new[status][alive], pid[alive]))
+            acc.add(cand[alive], util[:, alive], ok_sum[alive] + ok_shared[k].take(pid[alive]),
+                    k + 1, new[status][alive], pid[alive])
             break
         if k == 0:
             offsets = _control_offsets(cm, own, block, 1, hold, base_controls, True)
         dying = comp.terminal.take(new[status]) & alive
         n_dying = int(np.count_nonzero(dying))
         if n_dying:
-            stopped.append((cand[dying], util[:, dying], ok_sum[dying] + ok_shared[k].take(pid[dying]),
-                            k + 1, new[status][dying], pid[dying]))
+            acc.add(cand[dying], util[:, dying], ok_sum[dying] + ok_shared[k].take(pid[dying]),
+                    k + 1, new[status][dying], pid[dying])
             alive &= ~dying
             n_alive -= n_dying
             if n_alive == 0:
@@ -687,82 +685,44 @@ def _project_block(cm: CompiledModel, block: np.ndarray, base: np.ndarray, uni: 
         # controls are held: the new buffer must carry them (it may hold older rows)
         if k == 0:
             spare[control_rows] = prev[control_rows]
-    acc.add_by_step(int(block[0]), block.size, horizon, stopped, comp.failure, comp.terminal)
 
 
 class _Accumulator:
-    def __init__(self, c: int, n_levels: int, n: int) -> None:
-        self.c = c
-        self.per_u = np.zeros((n_levels, n, c))
-        self.per_fail = np.zeros((n, c), dtype=bool)
-        self.u = np.zeros((n_levels, c))
-        self.u2 = np.zeros((n_levels, c))
-        self.t2 = np.zeros(c)
-        self.ok = np.zeros(c)
-        self.steps = np.zeros(c)
-        self.fail = np.zeros(c)
-        self.end = np.zeros(c)
+    """Every (particle, candidate) result, written once when the particle stops; the
+    per-candidate statistics of :meth:`result` are derived from them (the same arithmetic for
+    the vectorised projection and the reference loop, whatever order the particles stop in)."""
 
-    def add(self, cand, util, ok, steps, status, failure, terminal, pid) -> None:
-        c = self.c
-        self.per_u[:, pid, cand] = util
-        self.per_fail[pid, cand] = status == failure
-        for lv in range(self.u.shape[0]):
-            self.u[lv] += np.bincount(cand, weights=util[lv], minlength=c)
-            self.u2[lv] += np.bincount(cand, weights=util[lv] * util[lv], minlength=c)
-        total = util.sum(axis=0)
-        self.t2 += np.bincount(cand, weights=total * total, minlength=c)
-        self.ok += np.bincount(cand, weights=ok, minlength=c)
-        self.steps += np.bincount(cand, weights=steps, minlength=c)
-        is_fail = status == failure
-        self.fail += np.bincount(cand, weights=is_fail, minlength=c)
-        self.end += np.bincount(cand, weights=terminal[status] & ~is_fail, minlength=c)
+    def __init__(self, c: int, n_levels: int, n: int, failure: int, terminal: np.ndarray) -> None:
+        self.util = np.zeros((n_levels, n, c))
+        self.ok = np.zeros((n, c))
+        self.steps = np.zeros((n, c))
+        self.fail = np.zeros((n, c), dtype=bool)
+        self.end = np.zeros((n, c), dtype=bool)
+        self.failure = failure
+        self.terminal = terminal
 
-    def add_by_step(self, lo: int, span: int, horizon: int, parts: list, failure: int,
-                    terminal: np.ndarray) -> None:
-        """The sums of one :meth:`add` per step with the particles that stopped at that step, in
-        step order, for candidates ``lo`` to ``lo + span - 1`` which no other call adds to.
-        ``parts``: per step, (candidates (M,), utilities (n_levels, M), ok counts (M,), step,
-        status (M,), particles (M,))."""
-        cand = np.concatenate([p[0] for p in parts]) - lo
-        util = np.concatenate([p[1] for p in parts], axis=1)
-        ok = np.concatenate([p[2] for p in parts])
-        steps = np.concatenate([np.full(p[0].size, p[3]) for p in parts])
-        status = np.concatenate([p[4] for p in parts])
-        pid = np.concatenate([p[5] for p in parts])
-        # each (candidate, particle) stops once
-        self.per_u[:, pid, cand + lo] = util
-        self.per_fail[pid, cand + lo] = status == failure
-        key = cand * horizon + (steps - 1)
-        block = slice(lo, lo + span)
-
-        def by_step(w: np.ndarray) -> np.ndarray:
-            # per candidate: the per-step sums added in step order
-            s = np.bincount(key, weights=w, minlength=span * horizon).reshape(span, horizon)
-            return np.add.accumulate(s, axis=1)[:, -1]
-
-        for lv in range(self.u.shape[0]):
-            self.u[lv, block] += by_step(util[lv])
-            self.u2[lv, block] += by_step(util[lv] * util[lv])
-        total = util.sum(axis=0)
-        self.t2[block] += by_step(total * total)
-        self.ok[block] += np.bincount(cand, weights=ok, minlength=span)
-        self.steps[block] += np.bincount(cand, weights=steps, minlength=span)
-        is_fail = status == failure
-        self.fail[block] += np.bincount(cand, weights=is_fail, minlength=span)
-        self.end[block] += np.bincount(cand, weights=terminal[status] & ~is_fail, minlength=span)
+    def add(self, cand: np.ndarray, util: np.ndarray, ok: np.ndarray, steps: np.ndarray | int,
+            status: np.ndarray, pid: np.ndarray) -> None:
+        """Particles ``pid`` under candidates ``cand`` (``(M,)`` each) stopped after ``steps``
+        with ``status``, utilities ``(n_levels, M)`` and ``ok`` well-learned rows."""
+        self.util[:, pid, cand] = util
+        self.ok[pid, cand] = ok
+        self.steps[pid, cand] = steps
+        is_fail = status == self.failure
+        self.fail[pid, cand] = is_fail
+        self.end[pid, cand] = self.terminal[status] & ~is_fail
 
     def result(self, n: int, horizon: int, n_sampled: int) -> Projection:
-        levels = self.u / n
-        se_levels = np.sqrt(np.maximum(self.u2 / n - levels * levels, 0.0) / max(n - 1, 1))
-        mean = levels.sum(axis=0)
-        se = np.sqrt(np.maximum(self.t2 / n - mean * mean, 0.0) / max(n - 1, 1))
-        conf = self.ok / np.maximum(self.steps * max(n_sampled, 1), 1)
+        levels = self.util.mean(axis=1)
+        se_levels = self.util.std(axis=1) / np.sqrt(max(n - 1, 1))
+        total = self.util.sum(axis=0)
+        conf = self.ok.sum(axis=0) / np.maximum(self.steps.sum(axis=0) * max(n_sampled, 1), 1)
         return Projection(
-            utility=mean, utility_se=se, utility_levels=levels, utility_levels_se=se_levels,
-            confidence=conf, p_fail=self.fail / n, p_end=self.end / n,
-            mean_steps=self.steps / n, n_particles=n, horizon=horizon,
-            particle_levels=self.per_u, particle_fail=self.per_fail,
+            utility=total.mean(axis=0), utility_se=total.std(axis=0) / np.sqrt(max(n - 1, 1)),
+            utility_levels=levels, utility_levels_se=se_levels, confidence=conf,
+            p_fail=self.fail.mean(axis=0), p_end=self.end.mean(axis=0),
+            mean_steps=self.steps.mean(axis=0), n_particles=n, horizon=horizon,
+            particle_levels=self.util, particle_fail=self.fail,
         )
 
 
@@ -785,7 +745,7 @@ def project_reference(
     counts = model.confidence_counts_
     sampled = [(model.index(s), s) for s in cm.sampled_names]
     parent_idx = {s: [(model.index(q), lag) for q, lag in model.parents[s]] for s in cm.sampled_names}
-    acc = _Accumulator(c, comp.n_levels, n)
+    acc = _Accumulator(c, comp.n_levels, n, comp.failure, comp.terminal)
     discounts = comp.level_discounts
     for ci in range(c):
         for i in range(n):
@@ -820,8 +780,6 @@ def project_reference(
                     break
                 prev = list(cur)
             status = cur[comp.status_index]
-            acc.add(
-                np.array([ci]), util[:, None], np.array([ok]), np.array([k_done]),
-                np.array([status]), comp.failure, comp.terminal, np.array([i]),
-            )
+            acc.add(np.array([ci]), util[:, None], np.array([ok]), k_done, np.array([status]),
+                    np.array([i]))
     return acc.result(n, horizon, len(cm.tables))
