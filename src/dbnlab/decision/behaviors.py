@@ -17,7 +17,8 @@ spawned seed for every behaviour, so the behaviours meet the same situations; th
 from another child of it. The behaviours that do not decide (:data:`STATIC_BEHAVIORS`) cost a
 simulation only, so ``static_runs`` can give them more runs per map than the model's behaviours
 (tighter intervals for the rows they are compared with); their first ``runs`` runs are the
-worlds the other behaviours meet, the others are drawn from further children of the seed. Results do not depend on ``n_jobs``. Written into ``out``:
+worlds the other behaviours meet, the others are drawn from further children of the seed.
+Results do not depend on ``n_jobs``. Written into ``out``:
 ``runs.csv`` (one row per navigation), ``table2.csv`` / ``table2.md`` (:func:`table2`),
 ``tracks.parquet`` (every navigation's trajectory and signals, :data:`TRACK_COLUMNS`),
 ``decisions.parquet`` (every decision of the DDN behaviours), and
@@ -486,12 +487,13 @@ def run_behaviors(
 def run_key(worlds, paths, model_path, names, runs, seed, settings, static, max_time_s, record,
             static_runs=None) -> dict[str, Any]:
     """What identifies a :func:`run_behaviors` call's results (kept in ``behaviors.json``)."""
-    return {"static_runs": None if static_runs is None else int(static_runs),
+    return {
         "maps": [[w.name, _sha256(p)] for w, p in zip(worlds, paths)],
         "model": _sha256(model_path) if isinstance(model_path, str) else None,
         "behaviors": list(names), "runs": int(runs), "seed": int(seed),
         "settings": dataclasses.asdict(settings), "best_static": static,
         "max_time_s": max_time_s, "record": bool(record),
+        "static_runs": None if static_runs is None else int(static_runs),
     }
 
 
