@@ -110,3 +110,19 @@ def test_online_observer_accepts_trailing_rows(raw_folder, tmp_path):
         obs.update(raw.iloc[20:25])
     again = obs.update(raw.iloc[:4])  # a whole log from t = 0: a new run
     pd.testing.assert_frame_equal(again.reset_index(drop=True), expected.iloc[:4])
+
+
+def test_online_observer_in_many_small_updates_equals_the_dataset(raw_folder, tmp_path):
+    """Updated one to three rows at a time (only the new rows' windows are computed), the
+    observer still gives every row of the run as the dataset has it."""
+    built = build_dataset(raw_folder, tmp_path / "a", seed=3, progress=False)
+    rng = np.random.default_rng(5)
+    for rid in ("train-00-000", "train-01-001", "train-00-004"):
+        raw = pd.read_parquet(raw_folder / "raw" / f"{rid}.parquet")
+        expected = built.data[built.data["run"] == rid].reset_index(drop=True)
+        obs = OnlineObserver(built.discretisers)
+        k = 0
+        while k < len(raw):
+            k = min(len(raw), k + int(rng.integers(1, 4)))
+            got = obs.update(raw.iloc[max(0, k - 8):k] if k > 8 and k % 2 else raw.iloc[:k])
+            pd.testing.assert_frame_equal(got.reset_index(drop=True), expected.iloc[:k].reset_index(drop=True))

@@ -117,6 +117,9 @@ class Discretiser:
             if np.any(np.diff(self.boundaries) <= 0):
                 raise DataError(f"discretiser of {name!r}: boundaries not increasing")
         self.criterion = dict(criterion or {})
+        self.dtype = pd.CategoricalDtype(list(self.states), ordered=True)
+        """The ordered categorical dtype of the discrete column (built once: building it checks
+        the states, which costs more than discretising a few rows)."""
 
     # ------------------------------------------------------------------ fitting
     @classmethod
@@ -217,7 +220,7 @@ class Discretiser:
 
     def transform(self, values: Any) -> pd.Categorical:
         """Values as an ordered categorical over :attr:`states` (NA where missing)."""
-        return pd.Categorical.from_codes(self.codes(values), categories=list(self.states), ordered=True)
+        return pd.Categorical.from_codes(self.codes(values), dtype=self.dtype)
 
     def value_of(self, state: str | int) -> float:
         """The center of a state (by name or index): the physical value it stands for."""
