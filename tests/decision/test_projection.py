@@ -290,3 +290,26 @@ def test_hold_arguments_are_checked(nav):
         project(cm, good, horizon=5, rng=np.random.default_rng(0), hold=2)
     with pytest.raises(ParameterError, match="one state index per control"):
         project(cm, good, horizon=5, rng=np.random.default_rng(0), hold=2, base=np.array([0, 9, 0, 0, 0]))
+
+
+def test_objectives_of_one_model_share_its_sampling_tables_and_a_changed_cpd_gets_its_own():
+    model = navigation_like_model(rng=np.random.default_rng(11), n_env=3, n_state=4)
+    particles = belief_particles(model, 12, rng=np.random.default_rng(1))
+    a = CompiledModel(model, preset("efficient"))
+    b = CompiledModel(model, preset("friendly"))
+    mine = {model.names[a.rows[t.index]]: t for t in a.tables}
+    theirs = {model.names[b.rows[t.index]]: t for t in b.tables}
+    assert set(mine) <= set(theirs)
+    for name, tab in mine.items():
+        assert tab.lookup is theirs[name].lookup and tab.cdf is theirs[name].cdf
+        assert not tab.lookup.flags.writeable
+    before = project(a, particles, horizon=20, rng=np.random.default_rng(4))
+    # the same CPD changed in place: compiled again, its tables are its own, and they sample it
+    status = model.transition["mission_status"]
+    status[...] = status[..., ::-1]
+    c = CompiledModel(model, preset("efficient"))
+    tab_a = mine["mission_status"]
+    tab_c = next(t for t in c.tables if model.names[c.rows[t.index]] == "mission_status")
+    assert tab_c.lookup is not tab_a.lookup and not np.array_equal(tab_c.cdf, tab_a.cdf)
+    after = _assert_same_projection(c, particles, horizon=20, seed=4)
+    assert not np.allclose(after.p_fail, before.p_fail)

@@ -31,7 +31,9 @@ steps and variables; with the same ``rng`` it returns the same numbers (tests, b
 
 from __future__ import annotations
 
+import collections
 import dataclasses
+import hashlib
 import itertools
 from typing import TYPE_CHECKING
 
@@ -89,12 +91,64 @@ class _VarTables:
     free_own: list[tuple[int, int, int]] = dataclasses.field(default_factory=list)  # candidate-dependent ones
     ok_shift: int = dataclasses.field(init=False, repr=False)  # bit of the well-learned flag
     state_mask: int = dataclasses.field(init=False, repr=False)  # the state's bits
-    cdf_rows: np.ndarray = dataclasses.field(init=False, repr=False)  # (n_rows, card - 1): cdf.T
+    cdf_rows: np.ndarray | None = dataclasses.field(default=None, repr=False)  # (n_rows, card - 1): cdf.T
 
     def __post_init__(self) -> None:
         self.ok_shift = _ok_shift(self.card)
         self.state_mask = (1 << self.ok_shift) - 1
-        self.cdf_rows = np.ascontiguousarray(self.cdf.T)
+        if self.cdf_rows is None:
+            self.cdf_rows = np.ascontiguousarray(self.cdf.T)
+
+
+_TABLE_CACHE: collections.OrderedDict[tuple, tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, int]] = (
+    collections.OrderedDict())
+"""The sampling tables of recently compiled CPDs, by content: every objective compiled for the same
+model (the behaviours of Table 2, in each worker) shares them instead of holding its own copy
+(90 MB for the report model's failure hazard)."""
+TABLE_CACHE_SIZE = 64
+"""CPD tables kept in :data:`_TABLE_CACHE` at most (least recently used first out): the
+variables of a few models."""
+TABLE_CACHE_BYTES = 1 << 29
+"""Bytes of :data:`_TABLE_CACHE` at most (512 MiB); the newest entry is always kept."""
+
+
+def _fingerprint(a: np.ndarray | None) -> tuple:
+    if a is None:
+        return ()
+    a = np.ascontiguousarray(a)
+    return (a.shape, a.dtype.str, hashlib.blake2b(memoryview(a).cast("B"), digest_size=16).hexdigest())
+
+
+def _sampling_tables(cpd: np.ndarray, counts: np.ndarray | None, axes: tuple[int, ...],
+                     min_count: float) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, int]:
+    """``(cdf, ok, lookup, cdf_rows, q)`` of a CPD whose parent axes are permuted by ``axes``
+    (see :class:`_VarTables`), from :data:`_TABLE_CACHE` when the same CPD, counts, layout and
+    ``min_count`` were compiled before. The arrays are shared: read-only."""
+    key = (_fingerprint(cpd), _fingerprint(counts), tuple(axes), float(min_count))
+    hit = _TABLE_CACHE.get(key)
+    if hit is not None:
+        _TABLE_CACHE.move_to_end(key)
+        return hit
+    cpd = np.transpose(cpd, axes)
+    card = cpd.shape[-1]
+    n_rows = int(np.prod(cpd.shape[:-1], dtype=np.int64))
+    cdf = np.cumsum(cpd.reshape(n_rows, card), axis=1)[:, : card - 1].T.copy()
+    if counts is not None:
+        row_counts = np.transpose(np.asarray(counts, dtype=float), axes).reshape(n_rows, card).sum(axis=1)
+        ok = (row_counts >= min_count).astype(np.intp)
+    else:
+        ok = np.zeros(n_rows, dtype=np.intp)
+    q = _bins_per_row(n_rows)
+    lookup = _lookup_codes(cdf, ok, q)
+    rows = np.ascontiguousarray(cdf.T)
+    for a in (cdf, ok, lookup, rows):
+        a.setflags(write=False)
+    _TABLE_CACHE[key] = hit = (cdf, ok, lookup, rows, q)
+    size = sum(sum(a.nbytes for a in entry[:4]) for entry in _TABLE_CACHE.values())
+    while len(_TABLE_CACHE) > 1 and (len(_TABLE_CACHE) > TABLE_CACHE_SIZE or size > TABLE_CACHE_BYTES):
+        _, old = _TABLE_CACHE.popitem(last=False)
+        size -= sum(a.nbytes for a in old[:4])
+    return hit
 
 
 class CompiledModel:
@@ -198,16 +252,12 @@ class CompiledModel:
                     for pa, _ in parents]
             perm = sorted(range(len(parents)), key=kind.__getitem__)
             axes = (*perm, len(parents))
-            cpd = np.transpose(model.transition[name], axes)
-            card = cpd.shape[-1]
-            n_rows = int(np.prod(cpd.shape[:-1], dtype=np.int64))
-            cdf = np.cumsum(cpd.reshape(n_rows, card), axis=1)[:, : card - 1].T.copy()
-            if counts is not None and name in counts:
-                row_counts = np.transpose(np.asarray(counts[name], dtype=float), axes).reshape(n_rows, card).sum(axis=1)
-                ok = (row_counts >= self.min_count).astype(np.intp)
-            else:
-                ok = np.zeros(n_rows, dtype=np.intp)
-            strides = dict(zip(perm, _strides(cpd.shape[:-1])))
+            cdf, ok, lookup, cdf_rows, q = _sampling_tables(
+                model.transition[name], counts[name] if counts is not None and name in counts else None,
+                axes, self.min_count)
+            card = int(model.transition[name].shape[-1])
+            shape = tuple(model.transition[name].shape[a] for a in perm)
+            strides = dict(zip(perm, _strides(shape)))
             free, c0, c1 = [], [], []
             offset = np.zeros(len(self.projected), dtype=np.intp)
             offset_first = np.zeros(len(self.projected), dtype=np.intp)
@@ -224,10 +274,9 @@ class CompiledModel:
                         c1.append((local[pi], int(stride)))
                 else:
                     free.append((local[pi], int(lag), int(stride)))
-            q = _bins_per_row(n_rows)
-            lookup = _lookup_codes(cdf, ok, q)
             self.tables.append(
-                _VarTables(local[model.index(name)], card, cdf, ok, free, c0, c1, offset, offset_first, lookup, q)
+                _VarTables(local[model.index(name)], card, cdf, ok, free, c0, c1, offset, offset_first, lookup, q,
+                           cdf_rows=cdf_rows)
             )
         depends = {local[m] for m in depends}
         for tab in self.tables:
