@@ -170,11 +170,12 @@ print(f"{final_info['n_iter']} EM iterations, converged={final_info['converged']
 # one-step hazard against those that happened. Table 1 (notebook 05) learns its models in each
 # fold without it.
 #
-# The paper profile leaves it off. Measured with 60 navigations per train map (and 15 to
-# check), on the hazard before the obstacle distance joined its parents: the corrected hazard
-# forecast the held sets' failures a little better (-313.6 against -316.7 nats), and Table 2
-# moved within its noise (efficient 93 % in 42.6 s against 97 % in 43.2 s, friendly 93 %
-# against 87 %, mixed 97 % in both), for about two more minutes of report.
+# The paper profile leaves it off. Measured on the saved model's hazard with 60 navigations
+# per train map (and 15 to check): the corrected hazard forecast the held sets' one-step
+# failures better (at 0.55 m/s 12.8 for 13 that happened, against 21.2), but the efficient
+# behaviour failed more often on the train maps (48 navigations at each of two seeds: 91.7 %
+# and 85.4 % success, against 97.9 % and 89.6 %, in the same times), for about three more
+# minutes of report (`src/dbnlab/profiles.py` has the numbers).
 
 # %%
 from dbnlab.learning import hazard as H

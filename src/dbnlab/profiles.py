@@ -38,11 +38,14 @@ PROFILES: dict[str, dict[str, dict[str, Any]]] = {
                         "holdout_fraction": 0.2, "max_iter": 40, "particle_max_iter": 10,
                         "n_particles": 500, "validation_runs": 3,
                         # the hazard correction on held-parameter navigations is measured but
-                        # off: with 60 random-static runs per train map (+111 s) it forecast the
-                        # held sets' failures slightly better (-313.6 against -316.7 nats on 120
-                        # more), and Table 2 did not change beyond its noise (efficient 93 % in
-                        # 42.6 s against 97 % in 43.2 s, friendly 93 % against 87 %, mixed 97 %
-                        # in both)
+                        # off. With 60 random-static runs per train map (+200 s) it forecasts the
+                        # held sets' one-step failures better (at 0.55 m/s 12.8 for 13, against
+                        # 21.2 uncorrected), but efficient, 48 train-map navigations per seed,
+                        # failed more: at seeds 13 and 14 91.7 % in 41.8 s and 85.4 % in 42.3 s,
+                        # against 97.9 % in 42.2 s and 89.6 % in 41.9 s (a correction fitted on
+                        # other runs: 95.8 % in 40.5 s and 91.7 % in 40.4 s at seeds 12 and 13,
+                        # against 95.8 % in 41.8 s and 97.9 % in 42.2 s); mixed drove faster
+                        # (97.9 % in 55.9 s, 9.7 s aggressive, against 97.9 % in 85.5 s, 5.1 s)
                         "calibration_runs": 0, "calibration_check_runs": 0},
         "05-table1": {"n_folds": 10, "max_iter": 40, "hmm_states": 20, "n_boot": 1000},
         # discount 0.98: on the train maps (8 x 3 efficient navigations, horizon 250) 0.97 gave
