@@ -41,7 +41,13 @@ import pandas as pd
 from dbnlab.errors import DataError
 from dbnlab.features import variables as V
 from dbnlab.features.discretise import Discretisers
-from dbnlab.features.extract import WINDOW, compute_features, tick_features, window_features
+from dbnlab.features.extract import (
+    WINDOW,
+    compute_features,
+    mission_achieved,
+    tick_features,
+    window_features,
+)
 from dbnlab.rawlog import TICK_S, observable_columns, read_raw_log, read_runs_table
 from dbnlab.stages import staged_output
 
@@ -274,8 +280,7 @@ class OnlineObserver:
         self._ticks: pd.DataFrame | None = None
         self._run: str | None = None
         self._t_last: float = -np.inf
-        self._codes: list[np.ndarray] = []  # state indices of the rows so far, a block per update
-        self._n_done: int = 0
+        self._codes: np.ndarray | None = None  # (rows so far, variables) state indices
 
     def update(self, log_so_far: pd.DataFrame) -> pd.DataFrame:
         if not isinstance(log_so_far, pd.DataFrame):
@@ -313,40 +318,23 @@ class OnlineObserver:
     def _current(self, log: pd.DataFrame | None) -> pd.DataFrame:
         n = len(self._ticks)
         ds = self.discretisers
-        if self._n_done < n:
+        done = 0 if self._codes is None else len(self._codes)
+        if done < n:
             # windows are causal: a new row needs the window - 1 rows before it, and the first of
             # those its own previous row (the changes dv, dw, goal_delta); only mission_achieved
-            # reaches back to the start of the run, and it is recomputed over the whole run
-            first = max(0, self._n_done - ds.window)
-            feats = window_features(self._ticks.iloc[first:], window=ds.window).iloc[self._n_done - first:]
-            achieved = _mission_achieved(self._ticks["path_remaining_m"].to_numpy())[self._n_done:]
-            self._codes.append(np.column_stack([
-                d.codes(achieved if name == "mission_achieved" else
-                        feats[name] if d.kind == "categorical" else feats[name].to_numpy())
-                for name, d in ((name, ds[name]) for name in ds)]))
-            self._n_done = n
-        codes = np.concatenate(self._codes) if len(self._codes) > 1 else self._codes[0]
-        self._codes = [codes]
+            # reaches back to the start of the run, and it is computed over the whole run
+            first = max(0, done - ds.window)
+            feats = window_features(self._ticks.iloc[first:], window=ds.window).iloc[done - first:]
+            p = self._ticks["path_remaining_m"].to_numpy()
+            feats["mission_achieved"] = mission_achieved(p, np.zeros(n, dtype=np.int64))[done:]
+            new = np.column_stack([ds[name].codes(feats[name] if ds[name].kind == "categorical"
+                                                  else feats[name].to_numpy()) for name in ds])
+            self._codes = new if self._codes is None else np.concatenate([self._codes, new])
         cols: dict[str, Any] = {"run": np.full(n, self._run, dtype=object)}
         for k, name in enumerate(ds):
-            d = ds[name]
-            cols[name] = pd.Categorical.from_codes(codes[:, k], dtype=d.dtype)
+            cols[name] = pd.Categorical.from_codes(self._codes[:, k], dtype=ds[name].dtype)
         index = log.index if log is not None and len(log) == n else pd.RangeIndex(n)
         return pd.DataFrame(cols, index=index)
-
-
-def _mission_achieved(path_remaining: np.ndarray) -> np.ndarray:
-    """The running maximum of the fraction of the first finite remaining path done (NaN where
-    the path is unknown): :func:`dbnlab.features.extract.window_features`' ``mission_achieved``
-    for the rows of one run."""
-    p = np.asarray(path_remaining, dtype=float)
-    finite = np.flatnonzero(np.isfinite(p))
-    p_first = p[finite[0]] if len(finite) else np.nan
-    with np.errstate(divide="ignore", invalid="ignore"):
-        frac = np.where(p_first > 0, 1.0 - p / p_first, 1.0)
-    frac = np.where(np.isfinite(p), np.clip(frac, 0.0, 1.0), np.nan)
-    best = np.fmax.accumulate(frac) if len(frac) else frac
-    return np.where(np.isnan(frac), np.nan, best)
 
 
 def online_observations(log_so_far: pd.DataFrame, discretisers: Discretisers | Mapping[str, Any] | str,

@@ -351,6 +351,24 @@ def scan_tick_features(ranges: np.ndarray, angles: np.ndarray, range_max: np.nda
 
 
 # ---------------------------------------------------------------------------------- windows
+def mission_achieved(path_remaining: np.ndarray, start_of_row: np.ndarray) -> np.ndarray:
+    """``mission_achieved`` per row: the running maximum, within each run, of the fraction of
+    the run's first finite remaining path done (clipped to [0, 1]; 1 when that path is 0; NaN
+    where the path is unknown). ``start_of_row[i]``: the first row of row i's run."""
+    p = np.asarray(path_remaining, dtype=float)
+    out = np.full(len(p), np.nan)
+    bounds = [*np.flatnonzero(np.r_[True, np.diff(start_of_row) != 0]), len(p)]
+    for a, b in zip(bounds[:-1], bounds[1:]):
+        seg = p[a:b]
+        finite = np.flatnonzero(np.isfinite(seg))
+        first = seg[finite[0]] if len(finite) else np.nan
+        with np.errstate(divide="ignore", invalid="ignore"):
+            frac = np.where(first > 0, 1.0 - seg / first, 1.0)
+        frac = np.where(np.isfinite(seg), np.clip(frac, 0.0, 1.0), np.nan)
+        out[a:b] = np.where(np.isnan(frac), np.nan, np.fmax.accumulate(frac))
+    return out
+
+
 def window_index(start_of_row: np.ndarray, window: int) -> np.ndarray:
     """Rows of each row's causal window, ``(N, window)``: column k is row i-k, ``-1`` where that
     row lies before the start of the run (``start_of_row[i]`` is the first row of row i's run)."""
@@ -460,11 +478,7 @@ def window_features(ticks: pd.DataFrame, *, window: int = WINDOW) -> pd.DataFram
     f["dw"] = window_max(np.abs(_change(w, is_start, w)) / TICK_S, idx)
     p = ticks["path_remaining_m"].to_numpy()
     f["goal_delta"] = window_mean(_change(p, is_start, np.zeros_like(p)) / TICK_S, idx)
-    p_first = pd.Series(p).groupby(start_of_row).transform("first").to_numpy()  # first finite
-    with np.errstate(divide="ignore", invalid="ignore"):
-        frac = np.where(p_first > 0, 1.0 - p / p_first, 1.0)
-    frac = np.where(np.isfinite(p), np.clip(frac, 0.0, 1.0), np.nan)
-    f["mission_achieved"] = pd.Series(frac).groupby(start_of_row).cummax().to_numpy()
+    f["mission_achieved"] = mission_achieved(p, start_of_row)
     f["mission_status"] = ticks["status"].to_numpy()
     strat = ticks["nd_situation"]
     smode = window_mode(strat.cat.codes.to_numpy(dtype=np.int64), idx)
