@@ -80,3 +80,49 @@ def test_online_decisions_replay_from_the_log_alone(navigation_setup):
         replay(log.drop(columns=truth_columns(log.columns))[log["t"] < t - 1e-9], t)
     assert [d.index for d in replay.decisions] == [d.index for d in sch.decisions]
     assert len(times) >= 2
+
+
+class _WholeRunObserver:
+    """The observer protocol's minimum: ``update(log_so_far)`` -> every discrete row so far."""
+
+    def __init__(self, discretisers):
+        from dbnlab.features.dataset import OnlineObserver
+
+        self.inner = OnlineObserver(discretisers)
+
+    def update(self, log_so_far):
+        return self.inner.update(log_so_far)
+
+
+def test_new_rows_path_and_whole_run_observer_feed_the_same_decisions(navigation_setup):
+    _, _, log, model = navigation_setup
+    times = np.arange(0.0, min(10.0, float(log["t"].iloc[-1])), 1.0)
+    plain = log.drop(columns=truth_columns(log.columns))
+    fast = DDNSchedule(model, "efficient", settings=SETTINGS, rng=np.random.default_rng(3))
+    slow = DDNSchedule(model, "efficient", settings=SETTINGS, rng=np.random.default_rng(3),
+                       observer=_WholeRunObserver(model.metadata["discretisers"]))
+    for t in times:
+        fast(plain[plain["t"] < t - 1e-9], t)
+        slow(plain[plain["t"] < t - 1e-9], t)
+    assert [d.index for d in fast.decisions] == [d.index for d in slow.decisions]
+    np.testing.assert_array_equal(fast.filter.particles, slow.filter.particles)
+
+
+def test_encoding_categorical_rows_equals_encoding_their_values(navigation_setup):
+    import pandas as pd
+
+    _, _, log, model = navigation_setup
+    sch = DDNSchedule(model, "efficient", settings=SETTINGS, rng=np.random.default_rng(0))
+    rows = sch.observer.update(log.drop(columns=truth_columns(log.columns)).iloc[:12])
+    odd = rows.copy()
+    states = list(model.states("adequacy"))
+    odd["adequacy"] = pd.Categorical([None, "no-such-state", *states * 4][: len(odd)],
+                                     categories=[*states, "no-such-state"])
+    as_values = odd.astype({c: object for c in odd.columns if c != "run"})
+    a = sch._encode(odd)
+    n_a = sch.n_unknown_values
+    b = sch._encode(as_values)
+    assert sch.n_unknown_values == 2 * n_a == 2 * int((odd["adequacy"] == "no-such-state").sum())
+    np.testing.assert_array_equal(a, b)
+    j = model.index("adequacy")
+    assert a[0, j] == -1 and a[1, j] == -1 and (a[2:, j] >= 0).all()

@@ -199,6 +199,7 @@ class DDNSchedule:
         self.decisions: list[DecisionRecord] = []
         self._observed = list(model.observed)
         self._lookup = {n: {st: i for i, st in enumerate(model.states(n))} for n in self._observed}
+        self._category_tables: dict[tuple[str, tuple[str, ...]], np.ndarray] = {}
         self.n_unknown_values = 0
 
     def _start_candidate(self, start: Mapping[str, float] | None) -> int | None:
@@ -231,7 +232,20 @@ class DDNSchedule:
                 continue
             lookup = self._lookup[name]
             j = model.index(name)
-            for k, v in enumerate(rows[name].astype(object).to_numpy()):
+            col = rows[name]
+            if isinstance(col.dtype, pd.CategoricalDtype):
+                # the category -> state table once per category set (-2: not a state)
+                cats = tuple(map(str, col.cat.categories))
+                table = self._category_tables.get((name, cats))
+                if table is None:
+                    table = np.array([lookup.get(c, -2) for c in cats] + [-1], dtype=np.int64)
+                    self._category_tables[(name, cats)] = table
+                got = table[col.cat.codes.to_numpy()]  # code -1 (missing) picks the last: -1
+                unknown = got == -2
+                self.n_unknown_values += int(unknown.sum())
+                out[:, j] = np.where(unknown, -1, got)
+                continue
+            for k, v in enumerate(col.astype(object).to_numpy()):
                 if v is None or v is pd.NA or (isinstance(v, float) and np.isnan(v)):
                     continue
                 code = lookup.get(str(v))
@@ -242,11 +256,18 @@ class DDNSchedule:
         return out
 
     def _feed(self, log_so_far: pd.DataFrame) -> None:
-        obs = self.observer.update(log_so_far)
-        if len(obs) < self.n_fed:  # a new run: start again
-            self.filter, self.n_fed = None, 0
-        new = obs.iloc[self.n_fed:]
-        if len(new) == 0:
+        if hasattr(self.observer, "advance"):  # the online features: only the new rows are built
+            n = self.observer.advance(log_so_far)
+            if n < self.n_fed:  # a new run: start again
+                self.filter, self.n_fed = None, 0
+            new = self.observer.frame(self.n_fed) if n > self.n_fed else None
+        else:
+            obs = self.observer.update(log_so_far)
+            n = len(obs)
+            if n < self.n_fed:
+                self.filter, self.n_fed = None, 0
+            new = obs.iloc[self.n_fed:]
+        if new is None or len(new) == 0:
             return
         rows = self._encode(new)
         for row in rows:
@@ -255,7 +276,7 @@ class DDNSchedule:
                 self.filter.start(row)
             else:
                 self.filter.step(row)
-        self.n_fed = len(obs)
+        self.n_fed = n
 
     def belief(self) -> tuple[np.ndarray, np.ndarray]:
         """``(particles (N, n_vars), weights (N,))`` of the current belief (the initial slice

@@ -285,17 +285,26 @@ class OnlineObserver:
     def update(self, log_so_far: pd.DataFrame) -> pd.DataFrame:
         if not isinstance(log_so_far, pd.DataFrame):
             raise DataError(f"online observations: expected a DataFrame, got {type(log_so_far).__name__}")
+        if len(log_so_far) == 0 and self._ticks is None:
+            return _empty(self.discretisers)
+        n = self.advance(log_so_far)
+        return self.frame(index=log_so_far.index if len(log_so_far) == n else None)
+
+    def advance(self, log_so_far: pd.DataFrame) -> int:
+        """Take in the new rows of ``log_so_far`` (as :meth:`update`) and return the number of
+        discrete rows of the run so far; :meth:`frame` gives them."""
+        if not isinstance(log_so_far, pd.DataFrame):
+            raise DataError(f"online observations: expected a DataFrame, got {type(log_so_far).__name__}")
         if len(log_so_far) == 0:
-            return self._current(None) if self._ticks is not None else _empty(self.discretisers)
-        log = observable_columns(log_so_far)
-        if "run_id" not in log.columns or "t" not in log.columns:
+            return 0 if self._codes is None else len(self._codes)
+        if "run_id" not in log_so_far.columns or "t" not in log_so_far.columns:
             raise DataError("online observations: log_so_far needs the raw-log columns 'run_id' and 't'")
-        if log["run_id"].nunique(dropna=False) > 1:
+        if log_so_far["run_id"].nunique(dropna=False) > 1:
             raise DataError("online observations: log_so_far holds several runs; pass one run's rows")
-        run = str(log["run_id"].iloc[0])
-        t = log["t"].to_numpy(dtype=float)
+        run = str(log_so_far["run_id"].iloc[0])
+        t = log_so_far["t"].to_numpy(dtype=float)
         restart = (self._ticks is None or run != self._run
-                   or (abs(t[0]) < 1e-6 and len(log) < len(self._ticks)))
+                   or (abs(t[0]) < 1e-6 and len(log_so_far) < len(self._ticks)))
         if restart:
             self.reset()
         elif t[0] > self._t_last + TICK_S + 1e-6:
@@ -303,9 +312,9 @@ class OnlineObserver:
                 f"online log of run {run!r}: starts at {t[0]:.6g} s, after the last row seen "
                 f"({self._t_last:.6g} s); pass rows that reach back to it"
             )
-        new_rows = log[t > self._t_last + 1e-6]
-        if len(new_rows):
-            new = tick_features(new_rows, where=f"online log of run {run!r}")
+        is_new = t > self._t_last + 1e-6
+        if is_new.any():
+            new = tick_features(observable_columns(log_so_far[is_new]), where=f"online log of run {run!r}")
             if self._ticks is not None and abs(float(new["t"].iloc[0]) - self._t_last - TICK_S) > 1e-6:
                 raise DataError(
                     f"online log of run {run!r}: step from {self._t_last:.6g} s to "
@@ -313,27 +322,35 @@ class OnlineObserver:
                 )
             self._ticks = new if self._ticks is None else pd.concat([self._ticks, new], ignore_index=True)
             self._run, self._t_last = run, float(self._ticks["t"].iloc[-1])
-        return self._current(log)
+            self._discretise_new()
+        return len(self._codes)
 
-    def _current(self, log: pd.DataFrame | None) -> pd.DataFrame:
+    def _discretise_new(self) -> None:
         n = len(self._ticks)
         ds = self.discretisers
         done = 0 if self._codes is None else len(self._codes)
-        if done < n:
-            # windows are causal: a new row needs the window - 1 rows before it, and the first of
-            # those its own previous row (the changes dv, dw, goal_delta); only mission_achieved
-            # reaches back to the start of the run, and it is computed over the whole run
-            first = max(0, done - ds.window)
-            feats = window_features(self._ticks.iloc[first:], window=ds.window).iloc[done - first:]
-            p = self._ticks["path_remaining_m"].to_numpy()
-            feats["mission_achieved"] = mission_achieved(p, np.zeros(n, dtype=np.int64))[done:]
-            new = np.column_stack([ds[name].codes(feats[name] if ds[name].kind == "categorical"
-                                                  else feats[name].to_numpy()) for name in ds])
-            self._codes = new if self._codes is None else np.concatenate([self._codes, new])
-        cols: dict[str, Any] = {"run": np.full(n, self._run, dtype=object)}
-        for k, name in enumerate(ds):
-            cols[name] = pd.Categorical.from_codes(self._codes[:, k], dtype=ds[name].dtype)
-        index = log.index if log is not None and len(log) == n else pd.RangeIndex(n)
+        # windows are causal: a new row needs the window - 1 rows before it, and the first of
+        # those its own previous row (the changes dv, dw, goal_delta); only mission_achieved
+        # reaches back to the start of the run, and it is computed over the whole run
+        first = max(0, done - ds.window)
+        feats = window_features(self._ticks.iloc[first:], window=ds.window).iloc[done - first:]
+        p = self._ticks["path_remaining_m"].to_numpy()
+        feats["mission_achieved"] = mission_achieved(p, np.zeros(n, dtype=np.int64))[done:]
+        new = np.column_stack([ds[name].codes(feats[name] if ds[name].kind == "categorical"
+                                              else feats[name].to_numpy()) for name in ds])
+        self._codes = new if self._codes is None else np.concatenate([self._codes, new])
+
+    def frame(self, start: int = 0, *, index: pd.Index | None = None) -> pd.DataFrame:
+        """The discrete rows of the run from row ``start`` on (``index``: theirs, default
+        ``start, start + 1, ...``)."""
+        if self._codes is None:
+            return _empty(self.discretisers)
+        codes = self._codes[int(start):]
+        cols: dict[str, Any] = {"run": np.full(len(codes), self._run, dtype=object)}
+        for k, name in enumerate(self.discretisers):
+            cols[name] = pd.Categorical.from_codes(codes[:, k], dtype=self.discretisers[name].dtype)
+        if index is None:
+            index = pd.RangeIndex(int(start), int(start) + len(codes))
         return pd.DataFrame(cols, index=index)
 
 
