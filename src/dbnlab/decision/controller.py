@@ -146,7 +146,9 @@ class DDNSchedule:
     observer
         Turns raw rows into discrete rows; default the features' online path with the model's
         discretisers. Anything with ``update(log_so_far) -> DataFrame`` of the run's discrete
-        rows so far (state names, one column per observed variable).
+        rows so far (state names, one column per observed variable); one that also has
+        ``advance(log_so_far) -> n_rows`` and ``frame(start)``, as
+        :class:`~dbnlab.features.dataset.OnlineObserver`, hands over only the new rows.
     """
 
     log_rows = None  # the whole run so far (the online features need every tick once)
