@@ -260,18 +260,17 @@ class DDNSchedule:
     def _feed(self, log_so_far: pd.DataFrame) -> None:
         if hasattr(self.observer, "advance"):  # the online features: only the new rows are built
             n = self.observer.advance(log_so_far)
-            if n < self.n_fed:  # a new run: start again
-                self.filter, self.n_fed = None, 0
-            new = self.observer.frame(self.n_fed) if n > self.n_fed else None
+            rows_from = self.observer.frame
         else:
             obs = self.observer.update(log_so_far)
             n = len(obs)
-            if n < self.n_fed:
-                self.filter, self.n_fed = None, 0
-            new = obs.iloc[self.n_fed:]
-        if new is None or len(new) == 0:
+            def rows_from(start: int) -> pd.DataFrame:
+                return obs.iloc[start:]
+        if n < self.n_fed:  # a new run: start again
+            self.filter, self.n_fed = None, 0
+        if n == self.n_fed:
             return
-        rows = self._encode(new)
+        rows = self._encode(rows_from(self.n_fed))
         for row in rows:
             if self.filter is None:
                 self.filter = self._pf_cls(self.model, self.settings.n_belief, rng=self._r_filter)

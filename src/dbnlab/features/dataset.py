@@ -283,10 +283,6 @@ class OnlineObserver:
         self._codes: np.ndarray | None = None  # (rows so far, variables) state indices
 
     def update(self, log_so_far: pd.DataFrame) -> pd.DataFrame:
-        if not isinstance(log_so_far, pd.DataFrame):
-            raise DataError(f"online observations: expected a DataFrame, got {type(log_so_far).__name__}")
-        if len(log_so_far) == 0 and self._ticks is None:
-            return _empty(self.discretisers)
         n = self.advance(log_so_far)
         return self.frame(index=log_so_far.index if len(log_so_far) == n else None)
 
