@@ -97,6 +97,11 @@ best_static = json.loads((out / "behaviors.json").read_text())["best_static"]
 same_as_hand_tuned = best_static is not None and all(
     abs(best_static[k] - HAND_TUNED[k]) < 1e-9 for k in HAND_TUNED)
 print("best static set (train maps):", best_static, "- the hand-tuned set" if same_as_hand_tuned else "")
+shared = json.loads((out / "behaviors.json").read_text()).get("shared_navigations", {})
+for twin, n_shared in shared.items():
+    n_twin = int((runs["behavior"] == twin).sum())
+    print(f"{twin}: {n_shared} of {n_twin} navigations chose as efficient at every decision, so they are "
+          f"efficient's navigations; {n_twin - n_shared} were simulated apart")
 
 # %% [markdown]
 # ## Table 2, with the paper's rows beside
@@ -116,7 +121,9 @@ save_figure(fig, "06_table2", reports_dir)
 # ## How the decisions were made
 #
 # Seconds per decision (belief update, projection of every candidate, choice) and how often no
-# confidence class was confident enough, so that failure avoidance chose.
+# confidence class was confident enough, so that failure avoidance chose. The confidence
+# ablation's navigations that chose as efficient did throughout are efficient's, decision times
+# included (the same projections; only the choice among them, microseconds, differs).
 
 # %%
 ddn = runs[runs["n_decisions"] > 0]

@@ -128,3 +128,31 @@ def test_cli_passes_its_arguments(monkeypatch, tmp_path, capsys):
               "--static-runs", "7", "--out", str(tmp_path)])
     assert seen["behaviors"] == ["best-static", "mixed"] and seen["static_runs"] == 7
     assert cli.main(["behaviors", "--model", "m", "--maps", "x", "--behaviors", "lazy", "--out", "o"]) == 2
+
+
+
+@pytest.mark.parametrize("thresholds, all_shared", [((0.05, 0.02, 0.01), True), ((0.9, 0.75, 0.5), False)])
+def test_twin_navigations_handed_over_equal_the_twin_run_apart(navigation_setup, tmp_path, thresholds,
+                                                               all_shared):
+    """efficient-no-confidence shares efficient's navigation where its rule chose alike at every
+    decision and runs apart elsewhere; what is written is what running it apart writes. Low
+    thresholds put every candidate in class 0, where both rules are utility alone (every
+    navigation shared); the default ones on this model's random counts make them differ."""
+    folder, _, _, model = navigation_setup
+    model.save(tmp_path / "model.dbn")
+    kw = dict(runs=2, seed=11, behaviors="efficient,efficient-no-confidence", model=tmp_path / "model.dbn",
+              settings={"n_belief": 32, "n_particles": 8, "horizon": 6, "thresholds": thresholds},
+              max_time_s=6.0, progress=False)
+    run_behaviors(folder, out=tmp_path / "shared", **kw)
+    run_behaviors(folder, out=tmp_path / "apart", share_twins=False, **kw)
+    shared = json.loads((tmp_path / "shared" / "behaviors.json").read_text())["shared_navigations"]
+    assert json.loads((tmp_path / "apart" / "behaviors.json").read_text())["shared_navigations"] == {}
+    n = shared["efficient-no-confidence"]
+    assert n == 2 if all_shared else n < 2
+    for name in ("runs.csv", "table2.csv"):
+        assert (tmp_path / "shared" / name).read_bytes() == (tmp_path / "apart" / name).read_bytes()
+    for name in ("tracks.parquet", "decisions.parquet"):
+        pd.testing.assert_frame_equal(pd.read_parquet(tmp_path / "shared" / name),
+                                      pd.read_parquet(tmp_path / "apart" / name))
+    folder_rec = tmp_path / "shared" / "recordings" / "efficient-no-confidence"
+    assert len(list(folder_rec.glob("*.rrd"))) == 2

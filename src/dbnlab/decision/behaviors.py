@@ -44,7 +44,7 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
-from dbnlab.decision.controller import DDNSchedule, DecisionSettings
+from dbnlab.decision.controller import TWINS, DDNSchedule, DecisionSettings
 from dbnlab.errors import DataError, ModelError, ParameterError
 from dbnlab.fileio import atomic_write, atomic_write_text
 from dbnlab.rawlog import TICK_S
@@ -252,6 +252,7 @@ class _Task:
     static_params: dict[str, float] | None
     record_dir: str | None
     max_time_s: float | None = None
+    twin: bool = False  # also follow the behaviour's twin (controller.TWINS) and hand it over
 
 
 def _schedule(task: _Task, world: Any, rng: np.random.Generator) -> Any:
@@ -272,13 +273,16 @@ def _schedule(task: _Task, world: Any, rng: np.random.Generator) -> Any:
     key = (task.behavior, repr(task.settings))
     cached = _MAKERS.get(key)
     maker = cached[1] if cached is not None and cached[0] is model else None
-    schedule = DDNSchedule(model, task.behavior, settings=task.settings, rng=rng, decision_maker=maker)
+    schedule = DDNSchedule(model, task.behavior, settings=task.settings, rng=rng, decision_maker=maker,
+                           twin=task.twin)
     if maker is None:
         _MAKERS[key] = (model, schedule.maker)
     return schedule
 
 
 def _run_one(task: _Task) -> dict[str, Any]:
+    """One navigation: ``{"row", "track", "decisions"}``, and ``"twin"`` (the same for the
+    behaviour's twin) when the task follows its twin and the twin's rule chose alike throughout."""
     from dbnlab.navigation.sim import simulate_run
     from dbnlab.navigation.world import load_map
 
@@ -292,9 +296,19 @@ def _run_one(task: _Task) -> dict[str, Any]:
     schedule = _schedule(task, world, r_sched)
     run_id = f"{task.map_name}-{task.run:03d}"
     log, summary = simulate_run(world, schedule, rng=r_run, run_id=run_id, max_time_s=task.max_time_s)
+    out = _navigation_result(task, task.behavior, schedule, world, run_id, log, summary)
+    view = schedule.twin_view() if isinstance(schedule, DDNSchedule) else None
+    if view is not None:
+        out["twin"] = _navigation_result(task, view.behavior, view, world, run_id, log, summary)
+    return out
+
+
+def _navigation_result(task: _Task, behavior: str, schedule: Any, world: Any, run_id: str,
+                       log: pd.DataFrame, summary: Mapping[str, Any]) -> dict[str, Any]:
+    """The ``runs.csv`` row, track and decisions of a navigation (and its recording)."""
     labels = log["adequacy"].astype(str).to_numpy()
     row: dict[str, Any] = {
-        "behavior": task.behavior, "map": task.map_name, "run": task.run, "run_id": run_id,
+        "behavior": behavior, "map": task.map_name, "run": task.run, "run_id": run_id,
         "status": summary["status"], "fail_cause": summary["fail_cause"],
         "duration_s": summary["duration_s"], "path_length_m": summary["path_length_m"],
         "aggressive_s": float(np.sum(labels == "aggressive") * TICK_S),
@@ -309,7 +323,7 @@ def _run_one(task: _Task) -> dict[str, Any]:
     if isinstance(schedule, DDNSchedule) and schedule.decisions:
         decisions = schedule.decisions_frame()
         decisions.insert(0, "run_id", run_id)
-        decisions.insert(0, "behavior", task.behavior)
+        decisions.insert(0, "behavior", behavior)
         row.update({
             "n_decisions": len(decisions),
             "decision_s_mean": float(decisions["seconds"].mean()),
@@ -317,7 +331,7 @@ def _run_one(task: _Task) -> dict[str, Any]:
             "share_avoid_failure": float((decisions["rule"] == "avoid-failure").mean()),
         })
     if task.record_dir is not None:
-        folder = Path(task.record_dir) / task.behavior
+        folder = Path(task.record_dir) / behavior
         folder.mkdir(parents=True, exist_ok=True)
         from dbnlab.decision.recording import record_navigation
 
@@ -325,7 +339,7 @@ def _run_one(task: _Task) -> dict[str, Any]:
                           schedule if isinstance(schedule, DDNSchedule) else None)
     track = log[[c for c in TRACK_COLUMNS if c in log.columns]].copy()
     track.insert(0, "run_id", run_id)
-    track.insert(0, "behavior", task.behavior)
+    track.insert(0, "behavior", behavior)
     return {"row": row, "track": track, "decisions": decisions}
 
 
@@ -348,6 +362,7 @@ def run_behaviors(
     record: bool = True,
     max_time_s: float | None = None,
     reuse: bool = False,
+    share_twins: bool = True,
     progress: bool = True,
 ) -> tuple[pd.DataFrame, pd.DataFrame]:
     """Run the behaviours (module docstring) on ``maps`` (a folder of map files or a list of
@@ -364,7 +379,12 @@ def run_behaviors(
     holds the results of a call with the same maps (file contents), model file (contents),
     behaviours, runs, seed, settings, best-static set and time cap, read them instead of running
     again. The DDN behaviours start from the hand-tuned set unless ``settings`` names a
-    ``start`` set.
+    ``start`` set. ``share_twins``: when a behaviour and its twin are both run
+    (:data:`dbnlab.decision.controller.TWINS`: efficient and its confidence ablation), the twin
+    is simulated only on the map x run where its rule chose another candidate at some decision
+    of the behaviour's navigation; elsewhere that navigation is the twin's (the same
+    parameters reach the simulator at every step, so the results are the same as running it).
+    ``behaviors.json`` counts the shared navigations (``shared_navigations``).
     """
     from joblib import Parallel, delayed
     from tqdm.auto import tqdm
@@ -449,12 +469,33 @@ def run_behaviors(
             for r in range(n_b):
                 tasks.append(_Task(b, str(p), w.name, r, child(i, r), model_path, settings,
                                    static, record_dir, max_time_s))
-    calls = [delayed(_run_one)(t) for t in tasks]
-    if n_jobs == 1:
-        results = [_run_one(t) for t in tqdm(tasks, desc="behaviours", disable=not progress)]
-    else:
-        gen = Parallel(n_jobs=n_jobs, return_as="generator")(calls)
-        results = list(tqdm(gen, total=len(tasks), desc="behaviours", disable=not progress))
+
+    def run_all(todo: list[_Task], desc: str) -> list[dict[str, Any]]:
+        if not todo:
+            return []
+        if n_jobs == 1:
+            return [_run_one(t) for t in tqdm(todo, desc=desc, disable=not progress)]
+        gen = Parallel(n_jobs=n_jobs, return_as="generator")(delayed(_run_one)(t) for t in todo)
+        return list(tqdm(gen, total=len(todo), desc=desc, disable=not progress))
+
+    # a behaviour and its twin both asked for (controller.TWINS): the twin's navigations are
+    # the behaviour's wherever its rule chose alike at every decision, and run apart elsewhere
+    twins = {b: tw for b, tw in TWINS.items() if share_twins and b in names and tw in names}
+    where = {(t.behavior, t.map_name, t.run): k for k, t in enumerate(tasks)}
+    results: list[dict[str, Any] | None] = [None] * len(tasks)
+    first = [k for k, t in enumerate(tasks) if t.behavior not in twins.values()]
+    todo = [dataclasses.replace(tasks[k], twin=True) if tasks[k].behavior in twins else tasks[k] for k in first]
+    for k, res in zip(first, run_all(todo, "behaviours")):
+        twin_res = res.pop("twin", None)
+        results[k] = res
+        if twin_res is not None:
+            t = tasks[k]
+            results[where[(twins[t.behavior], t.map_name, t.run)]] = twin_res
+    shared = {tw: sum(1 for k, t in enumerate(tasks) if t.behavior == tw and results[k] is not None)
+              for tw in twins.values()}
+    rest = [k for k in range(len(tasks)) if results[k] is None]
+    for k, res in zip(rest, run_all([tasks[k] for k in rest], "behaviours (twins that chose otherwise)")):
+        results[k] = res
     runs_df = pd.DataFrame([r["row"] for r in results])
     runs_df.insert(4, "seed", int(seed))
     table = table2(runs_df)
@@ -478,7 +519,7 @@ def run_behaviors(
         meta = {"seed": int(seed), "runs_per_map": int(runs), "static_runs_per_map": n_static,
                 "maps": [w.name for w in worlds],
                 "behaviors": list(names), "settings": dataclasses.asdict(settings),
-                "best_static": static, "model": model_path if model_path is None or isinstance(model_path, str) else "in memory",
+                "best_static": static, "shared_navigations": shared, "model": model_path if model_path is None or isinstance(model_path, str) else "in memory",
                 "key": key}
         atomic_write_text(out / "behaviors.json", json.dumps(meta, indent=1, sort_keys=True))
     return table, runs_df

@@ -21,6 +21,7 @@ every candidate's utility, confidence and failure probability) for the recording
 
 from __future__ import annotations
 
+import copy
 import dataclasses
 import time
 from collections.abc import Mapping, Sequence
@@ -33,6 +34,14 @@ from dbnlab.decision.ddn import ConfidenceClasses, DecisionMaker
 from dbnlab.decision.rewards import DEFAULT_DISCOUNT, preset
 from dbnlab.errors import ModelError, ParameterError
 from dbnlab.model.dbn import DBN
+
+TWINS: dict[str, str] = {"efficient": "efficient-no-confidence"}
+"""Behaviour -> its *twin*: the same objective, hence the same projections at every decision,
+and another choice rule (the confidence ablation chooses by utility alone). While the twin's
+rule picks the candidate the behaviour picked at every decision, the twin's navigation *is* the
+behaviour's: the same parameters reach the simulator, so the same observations come back and
+the same draws are made. :meth:`DDNSchedule.twin_view` hands that navigation over, so that the
+runner simulates the twin only where a decision differed."""
 
 
 @dataclasses.dataclass(frozen=True)
@@ -149,6 +158,10 @@ class DDNSchedule:
         rows so far (state names, one column per observed variable); one that also has
         ``advance(log_so_far) -> n_rows`` and ``frame(start)``, as
         :class:`~dbnlab.features.dataset.OnlineObserver`, hands over only the new rows.
+    twin
+        Also apply, at every decision, the rule of the behaviour's twin (:data:`TWINS`) to the
+        same projection, until the first decision where it picks another candidate
+        (:attr:`twin_diverged_at`); :meth:`twin_view` is then the twin's navigation.
     """
 
     log_rows = None  # the whole run so far (the online features need every tick once)
@@ -162,8 +175,12 @@ class DDNSchedule:
         rng: np.random.Generator,
         observer: Any = None,
         decision_maker: DecisionMaker | None = None,
+        twin: bool = False,
     ) -> None:
         from dbnlab.inference.particle import ParticleFilter
+
+        if twin and behavior not in TWINS:
+            raise ParameterError(f"behaviour {behavior!r} has no twin; twins: {TWINS}")
 
         self.model = model
         self.behavior = behavior
@@ -199,6 +216,9 @@ class DDNSchedule:
         self.current: int | None = self._start_candidate(s.start)
         self.base: int | None = self.current if s.hold_steps is not None else None
         self.decisions: list[DecisionRecord] = []
+        self.twin: str | None = TWINS[behavior] if twin else None
+        self.twin_decisions: list[DecisionRecord] | None = [] if twin else None
+        self.twin_diverged_at: float | None = None
         self._observed = list(model.observed)
         self._lookup = {n: {st: i for i, st in enumerate(model.states(n))} for n in self._observed}
         self._category_tables: dict[tuple[str, tuple[str, ...]], np.ndarray] = {}
@@ -293,16 +313,39 @@ class DDNSchedule:
         t0 = time.perf_counter()
         self._feed(log_so_far)
         particles, weights = self.belief()
-        d = self.maker.decide(particles, weights=weights, rng=self._r_decide, current=self.current,
+        current = self.current
+        d = self.maker.decide(particles, weights=weights, rng=self._r_decide, current=current,
                               base=self.base)
         self.current = d.index
         values = {c: float(self.values[c][int(s)]) for c, s in zip(self.maker.controls, self.maker.candidates[d.index])}
-        self.decisions.append(DecisionRecord(
+        record = DecisionRecord(
             t=float(t), index=d.index, values=values, rule=d.rule, chosen_class=d.chosen_class,
             utility=d.projection.utility, confidence=d.projection.confidence, classes=d.classes,
             p_fail=d.projection.p_fail, seconds=time.perf_counter() - t0,
-        ))
+        )
+        self.decisions.append(record)
+        if self.twin_decisions is not None and self.twin_diverged_at is None:
+            # the twin's rule on the same projection, from the same candidate in force
+            dt = self.maker.choose(d.projection, current=current, use_confidence=False)
+            if dt.index != d.index:
+                self.twin_diverged_at = float(t)
+            else:
+                self.twin_decisions.append(dataclasses.replace(
+                    record, rule=dt.rule, chosen_class=dt.chosen_class, classes=dt.classes))
         return values
+
+    def twin_view(self) -> DDNSchedule | None:
+        """The twin behaviour's schedule for this navigation (its name, its decisions: the
+        twin rule's records, same times, utilities and seconds) when the twin's rule picked this
+        schedule's candidate at every decision; ``None`` when it diverged or no twin was
+        followed. The navigation, seen from the simulator, is the twin's own (:data:`TWINS`)."""
+        if self.twin is None or self.twin_decisions is None or self.twin_diverged_at is not None:
+            return None
+        view = copy.copy(self)
+        view.behavior = view.name = self.twin
+        view.decisions = list(self.twin_decisions)
+        view.twin, view.twin_decisions = None, None
+        return view
 
     def decisions_frame(self) -> pd.DataFrame:
         """One row per decision: t, candidate, rule, class, chosen utility / confidence /

@@ -235,7 +235,8 @@ class DecisionMaker:
         self.objective = objective
         self.n_particles = int(n_particles)
         self.horizon = int(horizon)
-        self.classes = (classes or ConfidenceClasses()) if use_confidence else None
+        self.confidence_classes = classes or ConfidenceClasses()
+        self.classes = self.confidence_classes if use_confidence else None
         self.fail_tolerance = float(fail_tolerance)
         self.tie_z = float(tie_z)
         self.use_confidence = bool(use_confidence)
@@ -285,8 +286,17 @@ class DecisionMaker:
             pick = r_pick.choice(belief.shape[0], size=self.n_particles, p=w / w.sum())
         proj = project(self.compiled, belief[pick], horizon=self.horizon, rng=r_proj, hold=self.hold,
                        base=None if self.hold is None else self.compiled.candidates[int(base)])
+        return self.choose(proj, current=current)
+
+    def choose(self, projection: Projection, *, current: int | None = None,
+               use_confidence: bool | None = None) -> Decision:
+        """The decision of this maker's rules for a projection (:func:`choose`);
+        ``use_confidence=False`` takes the ablation's rule (utility alone) on the same projection,
+        ``None`` this maker's own."""
+        use = self.use_confidence if use_confidence is None else bool(use_confidence)
+        classes = self.confidence_classes if use else None
         idx, rule, best_class, cls = choose(
-            proj, classes=self.classes, fail_tolerance=self.fail_tolerance, current=current,
+            projection, classes=classes, fail_tolerance=self.fail_tolerance, current=current,
             tie_z=self.tie_z, candidates=self.compiled.candidates,
         )
-        return Decision(idx, self.compiled.candidate_states(idx), rule, best_class, cls, proj)
+        return Decision(idx, self.compiled.candidate_states(idx), rule, best_class, cls, projection)
