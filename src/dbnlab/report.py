@@ -359,8 +359,11 @@ def run_report(
                 cwd=str(project),
                 progress_bar=False,
                 log_output=False,
-                # the kernel's own start-up warnings (transport) would interleave with progress
-                extra_arguments=["--IPKernelApp.log_level=40"],
+                # the kernel's own log would interleave with progress: its start-up warnings
+                # (transport) and the "KeyboardInterrupt caught" error of the SIGINT that
+                # jupyter_client sends at every shutdown; a cell's error and a dead kernel still
+                # reach papermill
+                extra_arguments=["--IPKernelApp.log_level=50"],
             )
         except PapermillExecutionError as err:
             if progress:
