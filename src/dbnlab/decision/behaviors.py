@@ -483,7 +483,12 @@ def run_behaviors(
     twins = {b: tw for b, tw in TWINS.items() if share_twins and b in names and tw in names}
     where = {(t.behavior, t.map_name, t.run): k for k, t in enumerate(tasks)}
     results: list[dict[str, Any] | None] = [None] * len(tasks)
-    first = [k for k, t in enumerate(tasks) if t.behavior not in twins.values()]
+    # the model's behaviours first: the longest tasks start first (less waiting for the last
+    # one), and every worker's first task loads the model and compiles its tables, so that the
+    # memory loky measures after a worker's first task (its leak guard restarts a worker that
+    # grows by 300 MB from it) already holds them
+    first = sorted((k for k, t in enumerate(tasks) if t.behavior not in twins.values()),
+                   key=lambda k: tasks[k].behavior not in DDN_BEHAVIORS)
     todo = [dataclasses.replace(tasks[k], twin=True) if tasks[k].behavior in twins else tasks[k] for k in first]
     for k, res in zip(first, run_all(todo, "behaviours")):
         twin_res = res.pop("twin", None)
