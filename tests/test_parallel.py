@@ -29,3 +29,36 @@ def test_spawn_seeds_stable_and_distinct():
     a, b = spawn_seeds(5, 4), spawn_seeds(5, 4)
     assert a == b and len(set(a)) == 4
     assert spawn_seeds(5, 5)[:4] == a
+
+
+def _fragment_and_free(n: int) -> int:
+    """Allocates many small blocks (heap, not mmap), frees all but a few: the heap's pages stay
+    with the process unless they are handed back."""
+    blocks = [bytearray(1000) for _ in range(n)]
+    keep = blocks[-10:]
+    del blocks
+    return len(keep)
+
+
+def test_releasing_passes_results_and_errors_through_and_hands_memory_back():
+    import pickle
+    import sys
+
+    import psutil
+    import pytest
+
+    from dbnlab.parallel import Releasing, _malloc_trim
+
+    task = pickle.loads(pickle.dumps(Releasing(_fragment_and_free)))
+    with pytest.raises(TypeError):
+        task("not a number")
+    if not sys.platform.startswith("linux") or _malloc_trim() is None:
+        pytest.skip("malloc_trim is glibc's")
+    proc = psutil.Process()
+    base = proc.memory_info().rss
+    _fragment_and_free(300_000)  # ~300 MB of small blocks, freed: the process keeps the pages
+    kept = proc.memory_info().rss - base
+    assert kept > 100e6, kept
+    assert task(300_000) == 10  # the same, then handed back
+    left = proc.memory_info().rss - base
+    assert left < kept / 2, (kept, left)

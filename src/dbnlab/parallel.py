@@ -58,10 +58,60 @@ def parallel_map(
             finally:
                 if own:
                     client.close()
-        gen = joblib.Parallel(n_jobs=n_jobs, return_as="generator")(joblib.delayed(func)(i) for i in items)
+        task = Releasing(func)
+        gen = joblib.Parallel(n_jobs=n_jobs, return_as="generator")(joblib.delayed(task)(i) for i in items)
         return _collect(gen, bar)
     finally:
         bar.close()
+
+
+def release_memory() -> None:
+    """Collect garbage and hand the C heap's free pages back to the system (glibc's
+    ``malloc_trim``; elsewhere only the collection).
+
+    A worker that has freed a fold's arrays otherwise keeps their pages: after three folds of
+    Table 1's cross-validation a worker held 746 MB, 422 MB with the pages handed back. joblib's
+    workers (loky) are restarted when they grow by 300 MB from their size after their first
+    task, which costs a new process and its imports, and warns."""
+    import gc
+
+    gc.collect()
+    trim = _malloc_trim()
+    if trim is not None:
+        trim(0)
+
+
+_TRIM: list[Any] = []
+
+
+def _malloc_trim() -> Any:
+    if not _TRIM:
+        fn = None
+        try:
+            import ctypes
+            import sys
+
+            if sys.platform.startswith("linux"):
+                fn = ctypes.CDLL("libc.so.6").malloc_trim
+                fn.argtypes, fn.restype = [ctypes.c_size_t], ctypes.c_int
+        except (OSError, AttributeError):  # not glibc
+            fn = None
+        _TRIM.append(fn)
+    return _TRIM[0]
+
+
+class Releasing:
+    """``func`` for a worker process: calls it, then :func:`release_memory` (picklable when
+    ``func`` is)."""
+
+    def __init__(self, func: Callable[..., R]) -> None:
+        self.func = func
+
+    def __call__(self, *args: Any, **kwargs: Any) -> R:
+        try:
+            return self.func(*args, **kwargs)
+        finally:
+            release_memory()
 
 
 def _collect(gen: Iterable[R], bar: Any) -> list[R]:

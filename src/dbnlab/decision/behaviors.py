@@ -390,6 +390,7 @@ def run_behaviors(
     from tqdm.auto import tqdm
 
     from dbnlab.navigation.world import load_maps, map_files
+    from dbnlab.parallel import Releasing
 
     names = parse_behaviors(behaviors)
     if runs < 1:
@@ -475,7 +476,8 @@ def run_behaviors(
             return []
         if n_jobs == 1:
             return [_run_one(t) for t in tqdm(todo, desc=desc, disable=not progress)]
-        gen = Parallel(n_jobs=n_jobs, return_as="generator")(delayed(_run_one)(t) for t in todo)
+        task = Releasing(_run_one)  # hands a navigation's freed memory back (dbnlab.parallel)
+        gen = Parallel(n_jobs=n_jobs, return_as="generator")(delayed(task)(t) for t in todo)
         return list(tqdm(gen, total=len(todo), desc=desc, disable=not progress))
 
     # a behaviour and its twin both asked for (controller.TWINS): the twin's navigations are
