@@ -118,6 +118,31 @@ fig = plot_table2(table)
 save_figure(fig, "06_table2", reports_dir)
 
 # %% [markdown]
+# ## Failures by cause, beside the failures the model learned from
+#
+# The model's failure hazard is learned from the training navigations' failures. A cause that
+# is rare there is one the model cannot foresee. Below, every behaviour's failures on the worlds
+# that all behaviours meet (the first runs of each test map), and the training data's.
+
+# %%
+import pandas as pd
+
+TRAINING = "training data (random schedule)"
+outcomes = runs.loc[runs["run"] < runs_per_map, ["behavior", "status", "fail_cause"]]
+train_runs_csv = Path(data_dir) / "raw" / "train" / "runs.csv"
+if train_runs_csv.is_file():
+    train = pd.read_csv(train_runs_csv, usecols=["status", "fail_cause"]).assign(behavior=TRAINING)
+    outcomes = pd.concat([outcomes, train], ignore_index=True)
+else:
+    print(f"{train_runs_csv} not found: the training data's causes are left out")
+outcomes["outcome"] = outcomes["fail_cause"].fillna("fail").where(outcomes["status"] != "end", "success")
+order = [b for b in [*BEHAVIORS, TRAINING] if b in set(outcomes["behavior"])]
+causes = (pd.crosstab(outcomes["behavior"], outcomes["outcome"]).reindex(order)
+          .rename_axis(columns=None).reset_index())
+write_table(causes, "06_fail_causes", reports_dir)
+print(causes.to_string(index=False))
+
+# %% [markdown]
 # ## How the decisions were made
 #
 # Seconds per decision (belief update, projection of every candidate, choice) and how often no
