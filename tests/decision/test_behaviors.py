@@ -131,9 +131,10 @@ def test_cli_passes_its_arguments(monkeypatch, tmp_path, capsys):
 
 
 
-@pytest.mark.parametrize("thresholds, all_shared", [((0.05, 0.02, 0.01), True), ((0.9, 0.75, 0.5), False)])
+@pytest.mark.parametrize("thresholds, all_shared, n_jobs",
+                         [((0.05, 0.02, 0.01), True, 1), ((0.9, 0.75, 0.5), False, 2)])
 def test_twin_navigations_handed_over_equal_the_twin_run_apart(navigation_setup, tmp_path, thresholds,
-                                                               all_shared):
+                                                               all_shared, n_jobs):
     """efficient-no-confidence shares efficient's navigation where its rule chose alike at every
     decision and runs apart elsewhere; what is written is what running it apart writes. Low
     thresholds put every candidate in class 0, where both rules are utility alone (every
@@ -143,7 +144,7 @@ def test_twin_navigations_handed_over_equal_the_twin_run_apart(navigation_setup,
     kw = dict(runs=2, seed=11, behaviors="efficient,efficient-no-confidence", model=tmp_path / "model.dbn",
               settings={"n_belief": 32, "n_particles": 8, "horizon": 6, "thresholds": thresholds},
               max_time_s=6.0, progress=False)
-    run_behaviors(folder, out=tmp_path / "shared", **kw)
+    run_behaviors(folder, out=tmp_path / "shared", n_jobs=n_jobs, **kw)
     run_behaviors(folder, out=tmp_path / "apart", share_twins=False, **kw)
     shared = json.loads((tmp_path / "shared" / "behaviors.json").read_text())["shared_navigations"]
     assert json.loads((tmp_path / "apart" / "behaviors.json").read_text())["shared_navigations"] == {}
