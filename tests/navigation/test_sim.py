@@ -164,3 +164,25 @@ def test_maps_folder_cli_refuses_unknown_schedule(tiny_map, tmp_path):
         simulate_command(args)
     assert not (tmp_path / "o").exists()
     json.loads(tiny_map.read_text())
+
+
+def test_release_recordings_frees_dropped_streams(tmp_path):
+    """rerun keeps a dropped recording stream's threads until a sweep; release_recordings sweeps."""
+    import psutil
+    import rerun as rr
+
+    from dbnlab.navigation.record import release_recordings
+
+    proc = psutil.Process()
+    release_recordings()
+    before = proc.num_threads()
+    for k in range(5):
+        rec = rr.RecordingStream("dbnlab-test", recording_id=f"r{k}")
+        rec.save(str(tmp_path / f"{k}.rrd"))
+        rec.log("x", rr.Scalars(1.0))
+        rec.flush()
+        rec.disconnect()
+        del rec
+        release_recordings()
+    assert proc.num_threads() - before <= 2
+    assert all((tmp_path / f"{k}.rrd").stat().st_size > 0 for k in range(5))

@@ -83,5 +83,9 @@ def record_navigation(log: pd.DataFrame, world: Any, path: str | os.PathLike, sc
         rec.flush()
     finally:
         rec.disconnect()
+        del rec
+        from dbnlab.navigation.record import release_recordings
+
+        release_recordings()
     os.replace(tmp, path)
     return path

@@ -94,8 +94,29 @@ def record_run(
         rec.flush()
     finally:
         rec.disconnect()
+        del rec
+        release_recordings()
     os.replace(tmp, path)
     return path
+
+
+def release_recordings() -> None:
+    """Destroy the recording streams nothing refers to any more.
+
+    A dropped ``rr.RecordingStream`` is only disconnected: rerun (0.41) keeps its threads and
+    buffers until a sweep that ``rr.init`` makes (50 recordings in one process left 100 more
+    threads). Called after every recording this module or :mod:`dbnlab.decision.recording`
+    writes; it flushes the streams still in use. A process recording random navigations of the
+    test maps then grows by about 1 MB per navigation instead of 1.6 MB (40 of them: 35 MB
+    against 64 MB). What is left is the in-memory stream rerun builds for each recording's
+    default blueprint, which no sweep reaches (two threads per recording)."""
+    try:
+        import rerun_bindings
+    except ImportError:
+        return
+    sweep = getattr(rerun_bindings, "flush_and_cleanup_orphaned_recordings", None)
+    if sweep is not None:
+        sweep()
 
 
 def _log_static(rec, world: World) -> None:
