@@ -386,11 +386,8 @@ def run_behaviors(
     parameters reach the simulator at every step, so the results are the same as running it).
     ``behaviors.json`` counts the shared navigations (``shared_navigations``).
     """
-    from joblib import Parallel, delayed
-    from tqdm.auto import tqdm
-
     from dbnlab.navigation.world import load_maps, map_files
-    from dbnlab.parallel import Releasing
+    from dbnlab.parallel import parallel_map
 
     names = parse_behaviors(behaviors)
     if runs < 1:
@@ -472,13 +469,7 @@ def run_behaviors(
                                    static, record_dir, max_time_s))
 
     def run_all(todo: list[_Task], desc: str) -> list[dict[str, Any]]:
-        if not todo:
-            return []
-        if n_jobs == 1:
-            return [_run_one(t) for t in tqdm(todo, desc=desc, disable=not progress)]
-        task = Releasing(_run_one)  # hands a navigation's freed memory back (dbnlab.parallel)
-        gen = Parallel(n_jobs=n_jobs, return_as="generator")(delayed(task)(t) for t in todo)
-        return list(tqdm(gen, total=len(todo), desc=desc, disable=not progress))
+        return parallel_map(_run_one, todo, n_jobs=n_jobs, desc=desc, progress=progress)
 
     # a behaviour and its twin both asked for (controller.TWINS): the twin's navigations are
     # the behaviour's wherever its rule chose alike at every decision, and run apart elsewhere
