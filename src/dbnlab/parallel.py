@@ -8,6 +8,9 @@ the backend.
 
 from __future__ import annotations
 
+import ctypes
+import functools
+import sys
 from collections.abc import Callable, Iterable, Sequence
 from typing import Any, TypeVar
 
@@ -81,23 +84,17 @@ def release_memory() -> None:
         trim(0)
 
 
-_TRIM: list[Any] = []
-
-
+@functools.lru_cache(maxsize=1)
 def _malloc_trim() -> Any:
-    if not _TRIM:
-        fn = None
-        try:
-            import ctypes
-            import sys
-
-            if sys.platform.startswith("linux"):
-                fn = ctypes.CDLL("libc.so.6").malloc_trim
-                fn.argtypes, fn.restype = [ctypes.c_size_t], ctypes.c_int
-        except (OSError, AttributeError):  # not glibc
-            fn = None
-        _TRIM.append(fn)
-    return _TRIM[0]
+    """glibc's ``malloc_trim``, or ``None`` elsewhere."""
+    if not sys.platform.startswith("linux"):
+        return None
+    try:
+        fn = ctypes.CDLL("libc.so.6").malloc_trim
+    except (OSError, AttributeError):  # not glibc
+        return None
+    fn.argtypes, fn.restype = [ctypes.c_size_t], ctypes.c_int
+    return fn
 
 
 class Releasing:

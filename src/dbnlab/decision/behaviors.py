@@ -468,9 +468,6 @@ def run_behaviors(
                 tasks.append(_Task(b, str(p), w.name, r, child(i, r), model_path, settings,
                                    static, record_dir, max_time_s))
 
-    def run_all(todo: list[_Task], desc: str) -> list[dict[str, Any]]:
-        return parallel_map(_run_one, todo, n_jobs=n_jobs, desc=desc, progress=progress)
-
     # a behaviour and its twin both asked for (controller.TWINS): the twin's navigations are
     # the behaviour's wherever its rule chose alike at every decision, and run apart elsewhere
     twins = {b: tw for b, tw in TWINS.items() if share_twins and b in names and tw in names}
@@ -483,7 +480,8 @@ def run_behaviors(
     first = sorted((k for k, t in enumerate(tasks) if t.behavior not in twins.values()),
                    key=lambda k: tasks[k].behavior not in DDN_BEHAVIORS)
     todo = [dataclasses.replace(tasks[k], twin=True) if tasks[k].behavior in twins else tasks[k] for k in first]
-    for k, res in zip(first, run_all(todo, "behaviours")):
+    for k, res in zip(first, parallel_map(_run_one, todo, n_jobs=n_jobs, desc="behaviours",
+                                          progress=progress)):
         twin_res = res.pop("twin", None)
         results[k] = res
         if twin_res is not None:
@@ -492,7 +490,8 @@ def run_behaviors(
     shared = {tw: sum(1 for k, t in enumerate(tasks) if t.behavior == tw and results[k] is not None)
               for tw in twins.values()}
     rest = [k for k in range(len(tasks)) if results[k] is None]
-    for k, res in zip(rest, run_all([tasks[k] for k in rest], "behaviours (twins that chose otherwise)")):
+    for k, res in zip(rest, parallel_map(_run_one, [tasks[k] for k in rest], n_jobs=n_jobs,
+                                         desc="behaviours (twins that chose otherwise)", progress=progress)):
         results[k] = res
     runs_df = pd.DataFrame([r["row"] for r in results])
     runs_df.insert(4, "seed", int(seed))

@@ -216,7 +216,6 @@ class DDNSchedule:
         self.current: int | None = self._start_candidate(s.start)
         self.base: int | None = self.current if s.hold_steps is not None else None
         self.decisions: list[DecisionRecord] = []
-        self.twin: str | None = TWINS[behavior] if twin else None
         self.twin_decisions: list[DecisionRecord] | None = [] if twin else None
         self.twin_diverged_at: float | None = None
         self._observed = list(model.observed)
@@ -339,12 +338,11 @@ class DDNSchedule:
         twin rule's records, same times, utilities and seconds) when the twin's rule picked this
         schedule's candidate at every decision; ``None`` when it diverged or no twin was
         followed. The navigation, seen from the simulator, is the twin's own (:data:`TWINS`)."""
-        if self.twin is None or self.twin_decisions is None or self.twin_diverged_at is not None:
+        if self.twin_decisions is None or self.twin_diverged_at is not None:
             return None
         view = copy.copy(self)
-        view.behavior = view.name = self.twin
-        view.decisions = list(self.twin_decisions)
-        view.twin, view.twin_decisions = None, None
+        view.behavior = view.name = TWINS[self.behavior]
+        view.decisions, view.twin_decisions = list(self.twin_decisions), None
         return view
 
     def decisions_frame(self) -> pd.DataFrame:
