@@ -21,6 +21,7 @@ from dbnlab.errors import InputError, ParameterError
 # an exit code (or None for 0).
 HANDLERS: dict[str, str] = {
     "simulate": "dbnlab.navigation.cli:simulate_command",
+    "maps": "dbnlab.navigation.cli:maps_command",
     "dataset": "dbnlab.features.cli:dataset_command",
     "learn": "dbnlab.experiments.cli:learn_command",
     "behaviors": "dbnlab.decision.cli:behaviors_command",
@@ -105,6 +106,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--n-jobs", type=_n_jobs, default=-1, help="parallel processes (-1: all cores)")
     p.add_argument("--record", action="store_true", help="also write a rerun recording per run")
     _scheduler_option(p)
+
+    p = sub.add_parser("maps", help="generate new procedural maps (missions no model has seen)")
+    p.add_argument("--n", type=_positive_int, default=8, help="number of maps")
+    p.add_argument("--seed", type=_seed, default=0, help="the set's seed (the same seed, the same maps)")
+    p.add_argument("--prefix", default="map", help="file names <prefix>-NN.json")
+    p.add_argument("--out", required=True, help="output folder")
 
     p = sub.add_parser("dataset", help="raw logs -> features -> discrete navigation dataset")
     p.add_argument("--raw", required=True, help="folder written by `dbnlab simulate`")

@@ -1,4 +1,5 @@
-"""``dbnlab simulate``: N runs on each map, raw logs and ``runs.csv`` (and recordings)."""
+"""``dbnlab simulate``: N runs on each map, raw logs and ``runs.csv`` (and recordings);
+``dbnlab maps``: a new set of procedural maps (missions the model has never seen)."""
 
 from __future__ import annotations
 
@@ -7,6 +8,7 @@ import os
 import sys
 
 from dbnlab.errors import ParameterError
+from dbnlab.navigation.generator import generate_map_set
 from dbnlab.navigation.schedules import schedule_factory
 from dbnlab.navigation.sim import simulate_many, summarize
 from dbnlab.navigation.world import load_maps
@@ -37,4 +39,22 @@ def simulate_command(args: argparse.Namespace) -> int:
         f"mean time {s['mean_time_s']:.1f} s; failures: {causes or 'none'}; wrote {args.out}",
         file=sys.stderr,
     )
+    return 0
+
+
+def maps_command(args: argparse.Namespace) -> int:
+    """Write ``args.n`` procedural maps ``<prefix>-NN.json`` into ``args.out``
+    (:func:`dbnlab.navigation.generator.generate_map_set`: the generator of the committed train
+    and test maps, from another seed). Every map is validated by reading it back before any is
+    moved into place; the same seed gives byte-identical files."""
+    prefix = str(args.prefix)
+    if not prefix or any(c in prefix for c in "/\\") or prefix.startswith("."):
+        raise ParameterError(f"--prefix {prefix!r}: expected a plain file-name prefix")
+    with staged_output(args.out) as staging:
+        paths = generate_map_set(staging, int(args.n), seed=int(args.seed), prefix=prefix)
+        worlds = load_maps(staging)
+    for w in worlds:
+        kinds = " > ".join(z.type for z in w.zones if z.type != "door")
+        print(f"  {w.name}: {kinds}, {len(w.people)} people, time limit {w.time_limit_s:.0f} s", file=sys.stderr)
+    print(f"dbnlab maps: {len(paths)} maps from seed {args.seed}; wrote {args.out}", file=sys.stderr)
     return 0
