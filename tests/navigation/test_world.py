@@ -105,4 +105,3 @@ def test_committed_maps_load():
     train, test = load_maps(root / "train"), load_maps(root / "test")
     assert len(train) + len(test) >= 12 and len(test) >= 4
     assert not {w.name for w in train} & {w.name for w in test}
-
