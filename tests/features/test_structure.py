@@ -61,7 +61,7 @@ def test_flat_is_too_large_and_hidden_variants_are_small():
     assert flat["largest_table"] in (*V.ROBOT, *V.MISSION)
     for name in S.BUILDABLE:
         row = table.set_index("variant").loc[name]
-        assert row["cpd_entries"] < 10**7  # direct-hazard's pooled status table: 3e6
+        assert row["cpd_entries"] < 10**8  # direct-hazard: 2.3e7, its pooled status table
         assert row["fraction_of_flat"] < 1e-6
         assert row["joint_hidden_states"] == 20
     with pytest.raises(ModelError, match="cannot be built"):

@@ -56,10 +56,14 @@ SUCCESS_STATE = "end"
 FAILURE_STATE = "fail"
 TERMINAL_STATES: tuple[str, ...] = (SUCCESS_STATE, FAILURE_STATE)
 
-DEFAULT_DISCOUNT = 0.98
-"""Per model step (0.4 s): a reward 10 s ahead counts ~60 %. The report's, chosen on the train
-maps: over 48 efficient navigations of them (seed 12, the report's model), 0.98 succeeded in
-94 % in 43.1 s, 0.97 in 79 % in 38.9 s (a failure costs less when the future counts less)."""
+DEFAULT_DISCOUNT = 0.97
+"""Per model step (0.4 s): a reward 10 s ahead counts ~47 %. The report's, chosen on the train
+maps and on 8 fresh maps of the generator (``dbnlab maps --n 8 --seed 777``; the test maps stay
+unseen), efficient with the report's structure: 0.97 succeeded in 92 % of 88 navigations
+(24 on the train maps, 2 x 32 on the fresh ones) in 41.1 s, 0.98 in 90.6 % of the 32 fresh-map
+navigations in 45.4 s (hand-tuned there: 90.6 % in 50.1 s). Before the operator's last
+label joined the failure hazard (:mod:`dbnlab.features.structure`), 0.97 was too bold: 79 %
+success on the train maps against 94 % with 0.98 (48 navigations, seed 12)."""
 
 ON_KINDS = ("value", "enter")
 

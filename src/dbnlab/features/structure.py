@@ -71,10 +71,11 @@ below build the alternatives:
     weighs most: ``mission_status`` leaves the hidden state for a *pooled* CPD
     (:mod:`dbnlab.learning.pooled`: a logistic model, additive in its parents) on
     ``mission_status[t-1]``, ``mission_achieved[t-1]``, ``max_v[t]``, ``v[t-1]``,
-    ``cluttering[t-1]``, ``strategy[t-1]``, ``obstacle_distance[t-1]``, ``size_growing[t]``
-    and ``security_distance[t]``: the situation the robot was in and the parameters that change
-    its risk. A free table over these parents has 10^6 rows for 182 failures in 240 runs; the
-    pooled one has 40 terms per child value and previous status. Before ``obstacle_distance``
+    ``cluttering[t-1]``, ``strategy[t-1]``, ``obstacle_distance[t-1]``, ``adequacy[t-1]``,
+    ``size_growing[t]`` and ``security_distance[t]``: the situation the robot was in, what the
+    operator last said of it, and the parameters that change its risk. A free table over these
+    parents has 3 x 10^6 rows for 182 failures in 240 runs; the pooled one has 43 terms per
+    child value and previous status. Before ``obstacle_distance``
     joined them, held out on the transitions out of ``begin`` and ``normal`` (10 run folds,
     the paper-profile data of 120 runs): -650 nats for a logistic model on these
     parents (the same with ``linearity[t]``, which is left out: it would triple the candidates
@@ -89,7 +90,22 @@ below build the alternatives:
     and ``normal`` (a logistic model on the parents, 10 run folds) rises from -1858.8 to
     -1785.1 nats, mostly on arrivals; and on the train maps the efficient behaviour drove
     4.8 s faster at the same success (3 seeds x 48 navigations: 95 % in 40.5 s against 95 %
-    in 45.3 s; hand-tuned 100 % in 49.8 s).
+    in 45.3 s; hand-tuned 100 % in 49.8 s). ``adequacy[t-1]``, the operator's last label,
+    joined them last. It says where the robot is more than how it drives: at the same speed a
+    step after *good* fails more often than one after *aggressive* (top speed quartile: 3.2 %
+    against 2.2 %), as the operator calls the robot aggressive where people are and most
+    emergency stops come in clutter, with nobody about; after *shy* (slow with a clear way,
+    mostly at the start) almost nothing fails (3 of 1,010 steps). Held out as above, it is the
+    best single extra parent: -1170.2 nats without it, -1073.4 with it; ``obstacle_angle[t-1]``
+    (+22.4), ``segments[t-1]`` (+21.8) and ``dv[t-1]`` (+21.2) follow, but each would multiply
+    the table (3.9 x 10^6 entries, 1.2 x 10^7 with the label) by 3 to 5. Through the label the
+    speed cap reaches the hazard a second way (``max_v`` -> ``v`` -> ``adequacy``). Efficient
+    behaviour, on the train maps (24 navigations) and on 8 fresh maps of the generator
+    (``dbnlab maps --n 8 --seed 777``, 2 x 32 navigations; the test maps stay unseen): without the
+    label 83 % success in 38.9 s, with it 92 % in 41.1 s (each at the discount of its
+    choice, 0.98 and 0.97); hand-tuned on the fresh maps 90.6 % in 50.1 s. The same with
+    ``obstacle_angle`` for ``strategy`` and ``obstacle_distance`` (a smaller table) drove faster
+    and failed more (78 % of the fresh-map navigations in 35.4 s).
 ``flat`` (:data:`FLAT`, not in :data:`VARIANTS`)
     no hidden variable, the links (a)-(d) as they are: only for the table sizes (§5.3), too large
     to build.
@@ -171,6 +187,7 @@ _HAZARD_STATUS: tuple[tuple[str, str, int], ...] = (
     ("mission_status", "v", 1), ("mission_status", "cluttering", 1),
     ("mission_status", "strategy", 1), ("mission_status", "size_growing", 0),
     ("mission_status", "security_distance", 0), ("mission_status", "obstacle_distance", 1),
+    ("mission_status", "adequacy", 1),
 )
 _HAZARD_LINKS: tuple[tuple[str, str, int], ...] = (
     *(link for link in _SPARSE_LINKS if link[0] != "mission_status"),
