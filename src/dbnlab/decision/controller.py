@@ -56,7 +56,14 @@ class DecisionSettings:
     the train maps efficient fell from 79 % to 54 % success); ``discount`` per step;
     ``min_count``, ``thresholds``, ``fail_tolerance``: the confidence mechanism; ``tie_z``:
     estimates within this many Monte Carlo standard errors of the best are equal
-    (:func:`dbnlab.decision.ddn.choose`); ``start``: ``{parameter: value}`` in force before the
+    (:func:`dbnlab.decision.ddn.choose`), and the tie goes to the candidate that changes fewest
+    parameters: a larger ``tie_z`` keeps the set in force longer. With the report's model,
+    efficient on the train maps (24 navigations, seed 12) and on 8 fresh maps
+    (``dbnlab maps --n 8 --seed 777``, 32 navigations, seed 31): ``tie_z=1`` succeeded in 83 %
+    and 88 % in 41.9 s and 40.4 s, changing parameters at 65 % of its decisions; 1.5 in 96 %
+    and 97 % in 44.7 s and 45.5 s; 2 in 100 % and 97 % in 48.4 s and 48.9 s (hand-tuned on
+    the fresh maps: 91 % in 50.1 s). Safety is bought with speed along one curve, and no
+    value is both as safe as hand-tuned and 20 % faster; ``start``: ``{parameter: value}`` in force before the
     first decision (the robot's configured set), from which the tie-break changes as few
     parameters as the model's predictions call for; ``None``: no set in force at the start.
     ``hold_steps``: ``None`` (Algorithm 4) projects every candidate held for the whole
