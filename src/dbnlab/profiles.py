@@ -10,6 +10,8 @@ from __future__ import annotations
 
 from typing import Any
 
+from dbnlab.decision.rewards import DEFAULT_DISCOUNT
+
 PROFILES: dict[str, dict[str, dict[str, Any]]] = {
     "smoke": {
         "common": {"seed": 7, "data_subdir": "smoke", "n_jobs": 2},
@@ -48,14 +50,14 @@ PROFILES: dict[str, dict[str, dict[str, Any]]] = {
                         # (97.9 % in 55.9 s, 9.7 s aggressive, against 97.9 % in 85.5 s, 5.1 s)
                         "calibration_runs": 0, "calibration_check_runs": 0},
         "05-table1": {"n_folds": 10, "max_iter": 40, "hmm_states": 20, "n_boot": 1000},
-        # discount 0.97 (dbnlab.decision.rewards.DEFAULT_DISCOUNT: chosen on the train maps and
-        # on fresh generated maps, never on the test maps)
+        # the discount (0.97) is chosen on the train maps and on fresh generated maps, never on
+        # the test maps: see dbnlab.decision.rewards.DEFAULT_DISCOUNT
         # 120 navigations (20 per test map) for random, hand-tuned and best-static: a
         # simulation each (no decisions), for intervals about half as wide
         "06-table2": {"navigations": 30, "static_navigations": 120, "max_maps": None,
                       "max_time_s": None, "behaviors": None,
                       "settings": {"n_belief": 300, "n_particles": 100, "horizon": 250,
-                                   "discount": 0.97},
+                                   "discount": DEFAULT_DISCOUNT},
                       "best_static_runs": 1},
         "07-replay": {"n_summary": 6},
     },

@@ -63,9 +63,10 @@ class DecisionSettings:
     and 88 % in 41.9 s and 40.4 s, changing parameters at 65 % of its decisions; 1.5 in 96 %
     and 97 % in 44.7 s and 45.5 s; 2 in 100 % and 97 % in 48.4 s and 48.9 s (hand-tuned on
     the fresh maps: 91 % in 50.1 s). Safety is bought with speed along one curve, and no
-    value is both as safe as hand-tuned and 20 % faster; ``start``: ``{parameter: value}`` in force before the
-    first decision (the robot's configured set), from which the tie-break changes as few
-    parameters as the model's predictions call for; ``None``: no set in force at the start.
+    value is both as safe as hand-tuned and 20 % faster. ``start``: ``{parameter: value}`` in
+    force before the first decision (the robot's configured set), from which the tie-break
+    changes as few parameters as the model's predictions call for; ``None``: no set in force
+    at the start.
     ``hold_steps``: ``None`` (Algorithm 4) projects every candidate held for the whole
     horizon; a number of steps projects each candidate for that many steps and the ``start``
     set after them (a rollout of the robot's configured set: the candidates are compared on

@@ -103,7 +103,8 @@ below build the alternatives:
     behaviour, on the train maps (24 navigations) and on 8 fresh maps of the generator
     (``dbnlab maps --n 8 --seed 777``, 2 x 32 navigations; the test maps stay unseen): without the
     label 83 % success in 38.9 s, with it 92 % in 41.1 s (each at the discount of its
-    choice, 0.98 and 0.97); hand-tuned on the fresh maps 90.6 % in 50.1 s. The same with
+    choice, 0.98 and 0.97; the report's own model, learned by notebook 04, 86 % of 56
+    of them in 41 s); hand-tuned on the fresh maps 90.6 % in 50.1 s. The same with
     ``obstacle_angle`` for ``strategy`` and ``obstacle_distance`` (a smaller table) drove faster
     and failed more (78 % of the fresh-map navigations in 35.4 s).
 ``flat`` (:data:`FLAT`, not in :data:`VARIANTS`)
