@@ -198,6 +198,33 @@ checks["mixed_between_on_aggressive_s"] = between("aggressive_s")
 for k, v in checks.items():
     print(f"{k:45s} {v}")
 
+# %% [markdown]
+# The paper's claims in words: each one holds or does not, with the numbers it rests on.
+
+# %%
+E, H, F, M = "efficient", "hand-tuned", "friendly", "mixed"
+claims = [  # (claim, holds, the numbers it rests on)
+    ("efficient succeeds at least as often as hand-tuned", checks["efficient_success_ge_hand_tuned"],
+     {"efficient %": get(E, "success_pct"), "hand-tuned %": get(H, "success_pct")}),
+    ("efficient is at least 20 % faster than hand-tuned", checks["efficient_time_20pct_lower"],
+     {"% faster": checks["efficient_time_gain_vs_hand_tuned_pct"]}),
+    ("friendly is labelled aggressive less than efficient", checks["friendly_fewer_aggressive"],
+     {"friendly s": get(F, "aggressive_s"), "efficient s": get(E, "aggressive_s")}),
+    ("mixed succeeds in 95 % or more", checks["mixed_success_ge_95"], {"%": checks["mixed_success_pct"]}),
+    ("mixed sits between efficient and friendly (time and aggressive seconds)",
+     checks["mixed_between_on_time"] and checks["mixed_between_on_aggressive_s"],
+     {"mixed s": get(M, "mean_time_s"), "aggressive s": get(M, "aggressive_s")}),
+    ("random succeeds in 60 % or less", checks["random_le_60"], {"%": checks["random_success_pct"]}),
+    ("efficient against best-static, either way", None,
+     {"% faster (negative: slower)": checks["efficient_time_gain_vs_best_static_pct"],
+      "success points": checks["efficient_minus_best_static_success_pct"]}),
+]
+for claim, ok, numbers in claims:
+    measured = all(np.isfinite(v) for v in numbers.values())
+    verdict = ("not measured (a behaviour did not run or never succeeded)" if not measured
+               else "reported" if ok is None else "holds" if ok else "DOES NOT HOLD")
+    print(f"{verdict:13s}  {claim}: " + ", ".join(f"{v:.1f} {k}" for k, v in numbers.items()))
+
 # %%
 write_metrics("06-table2", {
     "navigations_per_behavior": {b: int(n) for b, n in zip(table["behavior"], table["runs"])},
