@@ -161,6 +161,48 @@ write_table(decision_stats, "06_decisions", reports_dir)
 print(decision_stats.to_string(index=False))
 
 # %% [markdown]
+# ## Is the model's risk right?
+#
+# Algorithm 4 projects each candidate *held* until its particles die. The simulator's static
+# sweep of the train maps (`docs/sweep.csv`: every one of the 576 sets held for whole
+# navigations) measured what those projections forecast. Below, the model's initial belief (a
+# navigation's start, nothing observed) projected under every set, beside the sweep's failure
+# rate of the set: the rank correlation says whether the model orders the sets by risk, the bins
+# whether the level is right. On the right, the same for the DDN navigations above: the chosen
+# set's projected failure at the first decision against how the navigations ended.
+
+# %%
+from dbnlab.decision.calibration import (
+    calibration_summary,
+    decision_calibration,
+    plot_calibration,
+    reliability,
+    static_calibration,
+)
+from dbnlab.model.io import load as load_model
+
+calibration = None
+decisions_file = out / "decisions.parquet"
+dec_cal = (decision_calibration(pd.read_parquet(decisions_file), runs)
+           if decisions_file.is_file() and len(ddn) else None)
+if dec_cal is not None:
+    print(dec_cal.to_string(index=False, float_format=lambda x: f"{x:.1f}"))
+if sweeps:
+    sweep_table = pd.read_csv(sweeps[0])
+    static_cal = static_calibration(load_model(model_file), sweep_table, rng=np.random.default_rng(seed),
+                                    settings=settings, source=str(sweeps[0]))
+    named = {"hand-tuned": HAND_TUNED, **({"best-static": best_static} if best_static else {})}
+    calibration = calibration_summary(static_cal, named=named)
+    bins = reliability(static_cal)
+    write_table(bins, "06_calibration", reports_dir)
+    print(bins.to_string(index=False, float_format=lambda x: f"{x:.1f}"))
+    print(json.dumps(calibration, indent=1))
+    fig = plot_calibration(static_cal, named=named, decisions=dec_cal)
+    save_figure(fig, "06_calibration", reports_dir)
+else:
+    print("no committed sweep table (docs/sweep*.csv): the static sets' calibration is left out")
+
+# %% [markdown]
 # ## The claims, checked on the test maps
 
 # %%
@@ -236,5 +278,7 @@ write_metrics("06-table2", {
     "best_static_equals_hand_tuned": bool(same_as_hand_tuned),
     "checks": {k: (bool(v) if isinstance(v, (bool, np.bool_)) else float(v)) for k, v in checks.items()},
     "decision_s_mean": float(ddn["decision_s_mean"].mean()) if len(ddn) else None,
+    "calibration": calibration,
+    "decision_calibration": None if dec_cal is None else dec_cal.to_dict("records"),
     "test_maps": sorted(runs["map"].unique().tolist()),
 }, reports_dir)

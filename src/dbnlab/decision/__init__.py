@@ -8,6 +8,8 @@
 - :mod:`~dbnlab.decision.controller`: the online controller, a parameter schedule that sees only
   the raw-log rows, the saved model and its discretisers;
 - :mod:`~dbnlab.decision.behaviors`: Table 2 (every behaviour on every map x run, in parallel);
+- :mod:`~dbnlab.decision.calibration`: the model's projected failure of each static set beside
+  the simulator's measured failure (is the risk Algorithm 4 weighs right?);
 - :mod:`~dbnlab.decision.recording`, :mod:`~dbnlab.decision.plots`: recordings and figures;
 - :mod:`~dbnlab.decision.synthetic`: a navigation-shaped random model for tests and benchmarks.
 """
