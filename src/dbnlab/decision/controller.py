@@ -49,7 +49,10 @@ class DecisionSettings:
     """How the controller decides (the same for every behaviour of a comparison).
 
     ``n_belief``: particles of the belief filter; ``n_particles``: particles per candidate in a
-    projection; ``horizon``: projection steps (0.4 s each) at most -- 250 steps (100 s, about
+    projection (efficient with 200 instead of 100, on the train maps, 24 navigations, seed 12,
+    and 8 fresh maps, ``dbnlab maps --n 8 --seed 777``, 32 navigations, seed 31: 87.5 % and
+    87.5 % success in 39.3 s and 37.8 s, against 83.3 % and 87.5 % in 41.9 s and 40.4 s: the
+    Monte Carlo error is not what makes it less safe than hand-tuned); ``horizon``: projection steps (0.4 s each) at most -- 250 steps (100 s, about
     twice a hand-tuned navigation) let about all particles die (end or fail) first, as
     Algorithm 4 projects them until they die; with 75 steps (30 s) a slow candidate's particles
     are cut off before they arrive and earn nothing, which favours fast, risky candidates (on
