@@ -203,6 +203,39 @@ else:
     print("no committed sweep table (docs/sweep*.csv): the static sets' calibration is left out")
 
 # %% [markdown]
+# ### What the efficient objective asks for
+#
+# Efficient's reward is the success, discounted per step: the discount says how much risk a
+# second saved is worth. Below, by the sweep's own measurements (no model involved), the static
+# set the objective prefers at each discount, and beside it, at the report's discount, the set
+# the model prefers from a navigation's start (its projections above). A discount at which the
+# measured optimum often fails asks for speed at that risk, however good the model.
+
+# %%
+from dbnlab.decision.calibration import objective_optimum
+from dbnlab.navigation.params import PARAMETER_NAMES
+from dbnlab.decision.rewards import DEFAULT_DISCOUNT
+
+objective = None
+if sweeps:
+    discount = float(settings.get("discount", DEFAULT_DISCOUNT))
+    optimum = objective_optimum(sweep_table, sorted({0.95, 0.96, 0.97, 0.975, 0.98, 0.99, discount}))
+    write_table(optimum, "06_objective_optimum", reports_dir)
+    print(optimum.to_string(index=False, float_format=lambda x: f"{x:.3f}"))
+    at = optimum[optimum["discount"] == discount].iloc[0]
+    model_pick = static_cal.sort_values(["projected_utility", "candidate"], ascending=[False, True]).iloc[0]
+    objective = {
+        "discount": discount,
+        "measured_optimum": at.to_dict(),
+        "model_optimum_at_start": {**{c: float(model_pick[c]) for c in PARAMETER_NAMES},
+                                   "projected_fail_pct": float(model_pick["projected_fail_pct"]),
+                                   "measured_fail_pct": float(model_pick["measured_fail_pct"])},
+        "smallest_discount_preferring_full_success": next(
+            (float(r["discount"]) for _, r in optimum.iterrows() if r["success_pct"] >= 100), None),
+    }
+    print(json.dumps(objective, indent=1))
+
+# %% [markdown]
 # ## The claims, checked on the test maps
 
 # %%
@@ -279,6 +312,7 @@ write_metrics("06-table2", {
     "checks": {k: (bool(v) if isinstance(v, (bool, np.bool_)) else float(v)) for k, v in checks.items()},
     "decision_s_mean": float(ddn["decision_s_mean"].mean()) if len(ddn) else None,
     "calibration": calibration,
+    "objective": objective,
     "decision_calibration": None if dec_cal is None else dec_cal.to_dict("records"),
     "test_maps": sorted(runs["map"].unique().tolist()),
 }, reports_dir)

@@ -158,3 +158,22 @@ def test_plot_has_both_panels():
     assert len(fig.axes) == 2
     labels = [t.get_text() for t in fig.axes[0].get_legend().get_texts()]
     assert "hand-tuned" in labels
+
+
+def test_objective_optimum_turns_safe_where_the_discount_says():
+    from dbnlab.decision.calibration import measured_utility, objective_optimum
+    from dbnlab.errors import ParameterError
+
+    sweep = pd.DataFrame({"max_v": [0.3, 0.9, 1.2], "success_pct": [100.0, 50.0, 0.0],
+                          "mean_time_s": [40.0, 20.0, np.nan]})
+    # safe: 100 steps, always; risky: 50 steps, half the time -> safe iff g**50 > 0.5
+    flip = 0.5 ** (1 / 50)
+    u = measured_utility(sweep, 0.98, step_s=0.4)
+    assert u[0] == pytest.approx(0.98 ** 100) and u[1] == pytest.approx(0.5 * 0.98 ** 50) and u[2] == 0.0
+    opt = objective_optimum(sweep, [flip - 0.002, flip + 0.002], controls=("max_v",), step_s=0.4)
+    assert opt["max_v"].tolist() == [0.9, 0.3]
+    assert opt["success_pct"].tolist() == [50.0, 100.0]
+    with pytest.raises(ParameterError, match="discount"):
+        measured_utility(sweep, 1.5)
+    with pytest.raises(DataError, match="no column"):
+        objective_optimum(sweep, [0.97])  # the five parameters by default

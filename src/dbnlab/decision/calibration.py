@@ -10,6 +10,8 @@ order the sets by risk?) and the mean levels (is the risk at the right level?);
 :func:`reliability` pools the sets in bins of projected risk, each with a Wilson interval on the
 measured rate; :func:`decision_calibration` does the same for the decisions of DDN navigations
 (the chosen set's projected failure beside how the navigations ended).
+:func:`measured_utility` and :func:`objective_optimum` ask the same sweep what the efficient
+objective itself prefers at a discount, with no model involved.
 
 A model can rank the sets well and still be far off in level: it then knows which sets are
 riskier but weighs a fixed amount of risk against a fixed gain in time wrongly.
@@ -24,6 +26,7 @@ import numpy as np
 import pandas as pd
 
 from dbnlab.errors import DataError, ParameterError
+from dbnlab.navigation.params import PARAMETER_NAMES
 
 SWEEP_COLUMNS = ("runs", "success_pct")
 """Columns a sweep table needs besides one column per controllable parameter."""
@@ -120,9 +123,53 @@ def static_calibration(
     out["projected_fail_pct"] = 100.0 * proj.p_fail[index]
     out["projected_unfinished_pct"] = 100.0 * (1.0 - proj.p_end[index])
     out["projected_steps"] = proj.mean_steps[index]
+    out["projected_utility"] = proj.utility[index]
     out["confidence"] = proj.confidence[index]
     out["candidate"] = index
     return out
+
+
+def measured_utility(sweep: pd.DataFrame, discount: float, *, step_s: float | None = None,
+                     time_column: str = "mean_time_s") -> np.ndarray:
+    """``(len(sweep),)`` the efficient objective of each static set as the simulator measured
+    it: the success rate times ``discount`` to the power of the mean time of its successful
+    navigations in model steps (``step_s`` each, default the log's tick), 0 for a set that never
+    succeeded. (The mean of ``discount ** T`` over the successes, by Jensen's inequality, is a
+    little higher than this.)"""
+    from dbnlab.rawlog import TICK_S
+
+    if not 0.0 < float(discount) <= 1.0:
+        raise ParameterError(f"discount must be in (0, 1], got {discount}")
+    step = TICK_S if step_s is None else float(step_s)
+    if time_column not in sweep.columns or "success_pct" not in sweep.columns:
+        raise DataError(f"the sweep needs columns 'success_pct' and {time_column!r}; it has {list(sweep.columns)}")
+    succ = sweep["success_pct"].to_numpy(float) / 100.0
+    t = sweep[time_column].to_numpy(float)
+    with np.errstate(invalid="ignore"):
+        u = succ * float(discount) ** (np.where(np.isfinite(t), t, 0.0) / step)
+    return np.where((succ > 0) & np.isfinite(t), u, 0.0)
+
+
+def objective_optimum(sweep: pd.DataFrame, discounts, *, controls: tuple[str, ...] | None = None,
+                      step_s: float | None = None) -> pd.DataFrame:
+    """For each discount, the static set the efficient objective prefers by the simulator's own
+    measurements (:func:`measured_utility`): its parameters (``controls``, default every
+    parameter of the navigation model), ``success_pct``, ``mean_time_s`` and ``utility``. What
+    the objective asks for, whatever a model forecasts: a discount at which a set that often
+    fails is preferred asks for speed at that risk."""
+    cols = tuple(PARAMETER_NAMES) if controls is None else tuple(controls)
+    missing = [c for c in cols if c not in sweep.columns]
+    if missing:
+        raise DataError(f"the sweep has no column(s) {missing}")
+    rows = []
+    for g in discounts:
+        u = measured_utility(sweep, g, step_s=step_s)
+        k = int(np.argmax(u))
+        r = sweep.iloc[k]
+        rows.append({"discount": float(g), **{c: float(r[c]) for c in cols},
+                     "success_pct": float(r["success_pct"]), "mean_time_s": float(r["mean_time_s"]),
+                     "utility": float(u[k])})
+    return pd.DataFrame(rows)
 
 
 def _spearman(a: np.ndarray, b: np.ndarray) -> float:
