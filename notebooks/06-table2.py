@@ -212,7 +212,7 @@ else:
 # measured optimum often fails asks for speed at that risk, however good the model.
 
 # %%
-from dbnlab.decision.calibration import objective_optimum
+from dbnlab.decision.calibration import objective_optimum, preferred_set
 from dbnlab.navigation.params import PARAMETER_NAMES
 from dbnlab.decision.rewards import DEFAULT_DISCOUNT
 
@@ -220,10 +220,10 @@ objective = None
 if sweeps:
     discount = float(settings.get("discount", DEFAULT_DISCOUNT))
     optimum = objective_optimum(sweep_table, sorted({0.95, 0.96, 0.97, 0.975, 0.98, 0.99, discount}))
-    write_table(optimum, "06_objective_optimum", reports_dir)
+    write_table(optimum, "06_objective_optimum", reports_dir, float_format="%.3f")
     print(optimum.to_string(index=False, float_format=lambda x: f"{x:.3f}"))
     at = optimum[optimum["discount"] == discount].iloc[0]
-    model_pick = static_cal.sort_values(["projected_utility", "candidate"], ascending=[False, True]).iloc[0]
+    model_pick = preferred_set(static_cal, start=HAND_TUNED)  # the set in force at the start
     objective = {
         "discount": discount,
         "measured_optimum": at.to_dict(),

@@ -177,3 +177,15 @@ def test_objective_optimum_turns_safe_where_the_discount_says():
         measured_utility(sweep, 1.5)
     with pytest.raises(DataError, match="no column"):
         objective_optimum(sweep, [0.97])  # the five parameters by default
+
+
+def test_preferred_set_breaks_exact_ties_by_fewest_changes():
+    from dbnlab.decision.calibration import preferred_set
+
+    f = pd.DataFrame({"max_v": [0.3, 0.9, 0.9, 0.9], "linearity": [2.5, 0.5, 2.5, 1.0],
+                      "projected_utility": [0.05, 0.07, 0.07, 0.069]})
+    assert preferred_set(f)["linearity"] == 0.5  # no set in force: the first of the ties
+    assert preferred_set(f, start={"max_v": 0.55, "linearity": 2.5})["linearity"] == 2.5
+    assert preferred_set(f, column="max_v")["linearity"] == 0.5
+    with pytest.raises(DataError, match="no sets"):
+        preferred_set(f.iloc[:0])

@@ -150,6 +150,26 @@ def measured_utility(sweep: pd.DataFrame, discount: float, *, step_s: float | No
     return np.where((succ > 0) & np.isfinite(t), u, 0.0)
 
 
+def preferred_set(frame: pd.DataFrame, *, start: Mapping[str, float] | None = None,
+                  column: str = "projected_utility") -> pd.Series:
+    """The row of highest ``column`` (the model's choice from a navigation's start, for the
+    projected utility), ties broken as the decision layer breaks them
+    (:func:`dbnlab.decision.ddn.choose`): the fewest parameters changed from ``start`` (the set
+    in force), then the first row. Only exact ties count: the sets differ in parameters the
+    model gives no effect, and their projections are the same numbers."""
+    if frame.empty:
+        raise DataError("no sets to choose from")
+    u = frame[column].to_numpy(float)
+    top = np.flatnonzero(u == np.nanmax(u))
+    if start:
+        changed = np.zeros(top.size, dtype=np.int64)
+        for k, v in start.items():
+            if k in frame.columns:
+                changed += np.abs(frame[k].to_numpy(float)[top] - float(v)) > LEVEL_TOLERANCE
+        top = top[changed == changed.min()]
+    return frame.iloc[int(top[0])]
+
+
 def objective_optimum(sweep: pd.DataFrame, discounts, *, controls: tuple[str, ...] | None = None,
                       step_s: float | None = None) -> pd.DataFrame:
     """For each discount, the static set the efficient objective prefers by the simulator's own
