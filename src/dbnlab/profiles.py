@@ -50,8 +50,8 @@ PROFILES: dict[str, dict[str, dict[str, Any]]] = {
                         # (97.9 % in 55.9 s, 9.7 s aggressive, against 97.9 % in 85.5 s, 5.1 s)
                         "calibration_runs": 0, "calibration_check_runs": 0},
         "05-table1": {"n_folds": 10, "max_iter": 40, "hmm_states": 20, "n_boot": 1000},
-        # the discount (0.97) is chosen on the train maps and on fresh generated maps, never on
-        # the test maps: see dbnlab.decision.rewards.DEFAULT_DISCOUNT
+        # the discount (0.975) is chosen on the train maps' static sweep and checked on fresh
+        # generated maps, never on the test maps: see dbnlab.decision.rewards.DEFAULT_DISCOUNT
         # 120 navigations (20 per test map) for random, hand-tuned and best-static: a
         # simulation each (no decisions), for intervals about half as wide
         "06-table2": {"navigations": 30, "static_navigations": 120, "max_maps": None,

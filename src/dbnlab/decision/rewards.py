@@ -56,14 +56,22 @@ SUCCESS_STATE = "end"
 FAILURE_STATE = "fail"
 TERMINAL_STATES: tuple[str, ...] = (SUCCESS_STATE, FAILURE_STATE)
 
-DEFAULT_DISCOUNT = 0.97
-"""Per model step (0.4 s): a reward 10 s ahead counts ~47 %. The report's, chosen on the train
-maps and on 8 fresh maps of the generator (``dbnlab maps --n 8 --seed 777``; the test maps stay
-unseen), efficient with the report's structure: 0.97 succeeded in 92 % of 88 navigations
-(24 on the train maps, 2 x 32 on the fresh ones) in 41.1 s, 0.98 in 90.6 % of the 32 fresh-map
-navigations in 45.4 s (hand-tuned there: 90.6 % in 50.1 s). Before the operator's last
-label joined the failure hazard (:mod:`dbnlab.features.structure`), 0.97 was too bold: 79 %
-success on the train maps against 94 % with 0.98 (48 navigations, seed 12)."""
+DEFAULT_DISCOUNT = 0.975
+"""Per model step (0.4 s): a reward 10 s ahead counts ~53 %. The discount says how much risk a
+second saved is worth, and it is chosen on what the efficient objective asks for, measured
+without a model: the smallest discount at which the objective, evaluated on the simulator's
+static sweep of the train maps (``docs/sweep.csv``, every set held for whole navigations;
+:func:`dbnlab.decision.calibration.objective_optimum`), prefers a set that never failed there.
+At 0.97 it prefers a 1.2 m/s set that succeeded in 2 of 4 navigations (25.0 s) to the best
+static set (4 of 4, 34.8 s); from 0.975 on, the best static set. Checked with the report's
+model on the train maps (24 efficient navigations, seed 12) and on 8 fresh maps of the
+generator (``dbnlab maps --n 8 --seed 777``, 32 navigations, seed 31): 0.975 succeeded in
+95.8 % and 100 % in 43.3 s and 44.4 s, 0.97 in 83.3 % and 87.5 % in 41.9 s and 40.4 s
+(hand-tuned on the fresh maps: 90.6 % in 50.1 s); friendly and mixed at 0.975 on the fresh
+maps: 100 % each, 3.9 s and 4.7 s aggressive per navigation. The report's discount was 0.97
+before, chosen on efficient's success on the same maps with models learned for the
+comparison (92 % of 88 navigations in 41.1 s; 0.98: 90.6 % of the 32 fresh-map navigations
+in 45.4 s); the test maps had been run with it (README)."""
 
 ON_KINDS = ("value", "enter")
 
