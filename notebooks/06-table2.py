@@ -219,7 +219,8 @@ from dbnlab.decision.rewards import DEFAULT_DISCOUNT
 objective = None
 if sweeps:
     discount = float(settings.get("discount", DEFAULT_DISCOUNT))
-    optimum = objective_optimum(sweep_table, sorted({0.95, 0.96, 0.97, 0.975, 0.98, 0.99, discount}))
+    optimum = objective_optimum(sweep_table, sorted({0.95, 0.96, 0.97, 0.975, 0.98, 0.99, discount}),
+                                controls=PARAMETER_NAMES)
     write_table(optimum, "06_objective_optimum", reports_dir, float_format="%.3f")
     print(optimum.to_string(index=False, float_format=lambda x: f"{x:.3f}"))
     at = optimum[optimum["discount"] == discount].iloc[0]

@@ -176,7 +176,7 @@ def test_objective_optimum_turns_safe_where_the_discount_says():
     with pytest.raises(ParameterError, match="discount"):
         measured_utility(sweep, 1.5)
     with pytest.raises(DataError, match="no column"):
-        objective_optimum(sweep, [0.97])  # the five parameters by default
+        objective_optimum(sweep, [0.97], controls=("max_v", "linearity"))
 
 
 def test_preferred_set_breaks_exact_ties_by_fewest_changes():

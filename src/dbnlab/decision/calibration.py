@@ -19,14 +19,13 @@ riskier but weighs a fixed amount of risk against a fixed gain in time wrongly.
 
 from __future__ import annotations
 
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from typing import Any
 
 import numpy as np
 import pandas as pd
 
 from dbnlab.errors import DataError, ParameterError
-from dbnlab.navigation.params import PARAMETER_NAMES
 
 SWEEP_COLUMNS = ("runs", "success_pct")
 """Columns a sweep table needs besides one column per controllable parameter."""
@@ -170,14 +169,15 @@ def preferred_set(frame: pd.DataFrame, *, start: Mapping[str, float] | None = No
     return frame.iloc[int(top[0])]
 
 
-def objective_optimum(sweep: pd.DataFrame, discounts, *, controls: tuple[str, ...] | None = None,
+def objective_optimum(sweep: pd.DataFrame, discounts, *, controls: Sequence[str],
                       step_s: float | None = None) -> pd.DataFrame:
     """For each discount, the static set the efficient objective prefers by the simulator's own
-    measurements (:func:`measured_utility`): its parameters (``controls``, default every
-    parameter of the navigation model), ``success_pct``, ``mean_time_s`` and ``utility``. What
+    measurements (:func:`measured_utility`): its parameters (``controls``: the sweep's
+    parameter columns, e.g. :data:`dbnlab.navigation.params.PARAMETER_NAMES`),
+    ``success_pct``, ``mean_time_s`` and ``utility``. What
     the objective asks for, whatever a model forecasts: a discount at which a set that often
     fails is preferred asks for speed at that risk."""
-    cols = tuple(PARAMETER_NAMES) if controls is None else tuple(controls)
+    cols = tuple(controls)
     missing = [c for c in cols if c not in sweep.columns]
     if missing:
         raise DataError(f"the sweep has no column(s) {missing}")
