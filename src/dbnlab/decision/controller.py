@@ -49,7 +49,7 @@ class DecisionSettings:
     """How the controller decides (the same for every behaviour of a comparison).
 
     ``n_belief``: particles of the belief filter; ``n_particles``: particles per candidate in a
-    projection (efficient with 200 instead of 100, on the train maps, 24 navigations, seed 12,
+    projection (efficient with 200 instead of 100, at the discount 0.97, on the train maps, 24 navigations, seed 12,
     and 8 fresh maps, ``dbnlab maps --n 8 --seed 777``, 32 navigations, seed 31: 87.5 % and
     87.5 % success in 39.3 s and 37.8 s, against 83.3 % and 87.5 % in 41.9 s and 40.4 s: the
     Monte Carlo error is not what makes it less safe than hand-tuned); ``horizon``: projection steps (0.4 s each) at most -- 250 steps (100 s, about
@@ -60,8 +60,8 @@ class DecisionSettings:
     ``min_count``, ``thresholds``, ``fail_tolerance``: the confidence mechanism; ``tie_z``:
     estimates within this many Monte Carlo standard errors of the best are equal
     (:func:`dbnlab.decision.ddn.choose`), and the tie goes to the candidate that changes fewest
-    parameters: a larger ``tie_z`` keeps the set in force longer. With the report's model,
-    efficient on the train maps (24 navigations, seed 12) and on 8 fresh maps
+    parameters: a larger ``tie_z`` keeps the set in force longer. With the report's model, at
+    the discount 0.97 (the default before 0.975), efficient on the train maps (24 navigations, seed 12) and on 8 fresh maps
     (``dbnlab maps --n 8 --seed 777``, 32 navigations, seed 31): ``tie_z=1`` succeeded in 83 %
     and 88 % in 41.9 s and 40.4 s, changing parameters at 65 % of its decisions; 1.5 in 96 %
     and 97 % in 44.7 s and 45.5 s; 2 in 100 % and 97 % in 48.4 s and 48.9 s (hand-tuned on
