@@ -1,4 +1,4 @@
-"""Is the model's risk right? Its projected failure set beside measured failure (§4.2).
+"""Is the model's risk right? Its projected failure beside the measured failure (§4.2).
 
 Algorithm 4 weighs each candidate by projecting belief particles with the candidate *held* until
 they die. A static sweep of the simulator (every parameter set held for whole navigations,
@@ -192,6 +192,16 @@ def objective_optimum(sweep: pd.DataFrame, discounts, *, controls: Sequence[str]
     return pd.DataFrame(rows)
 
 
+def _rows_of(frame: pd.DataFrame, params: Mapping[str, float]) -> pd.DataFrame:
+    """The rows of ``frame`` with these parameter values (parameters it has no column for are
+    ignored)."""
+    hit = np.ones(len(frame), dtype=bool)
+    for k, v in params.items():
+        if k in frame.columns:
+            hit &= np.abs(frame[k].to_numpy(float) - float(v)) <= LEVEL_TOLERANCE
+    return frame[hit]
+
+
 def _spearman(a: np.ndarray, b: np.ndarray) -> float:
     if a.size < 2 or np.ptp(a) == 0 or np.ptp(b) == 0:
         return float("nan")
@@ -216,11 +226,7 @@ def calibration_summary(frame: pd.DataFrame, *, named: Mapping[str, Mapping[str,
         "mean_measured_pct": float(np.average(me, weights=runs)),
     }
     for name, params in (named or {}).items():
-        hit = np.ones(len(frame), dtype=bool)
-        for k, v in params.items():
-            if k in frame.columns:
-                hit &= np.abs(frame[k].to_numpy(float) - float(v)) <= LEVEL_TOLERANCE
-        rows = frame[hit]
+        rows = _rows_of(frame, params)
         out[name] = None if rows.empty else {
             "projected_pct": float(rows[projected].iloc[0]),
             "measured_pct": float(rows["measured_fail_pct"].iloc[0]),
@@ -301,12 +307,9 @@ def plot_calibration(frame: pd.DataFrame, *, bins: int = 6, named: Mapping[str, 
     ax.errorbar(rel["projected_pct"], rel["measured_pct"], yerr=np.clip(err, 0, None), fmt="o-",
                 color="tab:red", capsize=4, label="bins (Wilson 95 %)")
     for i, (name, params) in enumerate((named or {}).items()):
-        hit = np.ones(len(frame), dtype=bool)
-        for k, v in params.items():
-            if k in frame.columns:
-                hit &= np.abs(frame[k].to_numpy(float) - float(v)) <= LEVEL_TOLERANCE
-        if hit.any():
-            row = frame[hit].iloc[0]
+        rows = _rows_of(frame, params)
+        if not rows.empty:
+            row = rows.iloc[0]
             ax.plot(row["projected_fail_pct"], row["measured_fail_pct"], marker="*", ms=14, ls="none",
                     color=f"C{i}", label=name)
     ax.plot([0, 100], [0, 100], "k--", lw=1, label="calibrated")
