@@ -76,22 +76,18 @@ def static_calibration(
     ``projected_steps`` and ``confidence``, and ``candidate`` (the model's candidate index).
 
     ``settings`` are :class:`dbnlab.decision.controller.DecisionSettings` fields (horizon,
-    belief size, discount); ``n_particles`` overrides theirs. A sweep value that is not one of
+    belief size, discount); ``n_particles`` overrides theirs, and the sets are held for the
+    whole projection whatever their ``hold_steps``. A sweep value that is not one of
     the model's levels of that parameter, a missing column or a non-number is a
     :class:`DataError` naming ``source``, the column and the row."""
-    from dbnlab.decision.controller import DecisionSettings, control_values
-    from dbnlab.decision.ddn import ConfidenceClasses, DecisionMaker
-    from dbnlab.decision.rewards import preset
-    from dbnlab.inference.particle import ParticleFilter
+    from dbnlab.decision.controller import DecisionSettings, control_values, initial_belief
 
     if int(n_particles) < 1:
         raise ParameterError(f"n_particles must be >= 1, got {n_particles}")
-    s = DecisionSettings.from_mapping({**dict(settings or {}), "n_particles": int(n_particles)})
-    maker = DecisionMaker(
-        model, preset(behavior, discount=s.discount), n_particles=s.n_particles, horizon=s.horizon,
-        classes=ConfidenceClasses(s.thresholds), min_count=s.min_count,
-        use_confidence=model.confidence_counts_ is not None,
-    )
+    # every set held for the whole projection (Algorithm 4), as the sweep held it
+    s = DecisionSettings.from_mapping({**dict(settings or {}), "n_particles": int(n_particles),
+                                       "hold_steps": None})
+    maker = s.decision_maker(model, behavior, use_confidence=model.confidence_counts_ is not None)
     controls = tuple(maker.controls)
     values = control_values(model, controls)
     sweep = _check_sweep(sweep, controls, source)
@@ -113,9 +109,8 @@ def static_calibration(
     index = np.asarray(found, dtype=np.int64)
     # the start of a navigation: the model's initial slice with nothing observed
     r_belief, r_decide = rng.spawn(2)
-    pf = ParticleFilter(model, s.n_belief, rng=r_belief)
-    pf.start(np.full(len(model.names), -1, dtype=np.int64))
-    proj = maker.decide(pf.particles, weights=pf.weights, rng=r_decide).projection
+    particles, weights = initial_belief(model, s.n_belief, rng=r_belief)
+    proj = maker.decide(particles, weights=weights, rng=r_decide).projection
     out = sweep[list(controls)].astype(float).reset_index(drop=True)
     out["runs"] = sweep["runs"].to_numpy(int)
     out["measured_fail_pct"] = 100.0 - sweep["success_pct"].to_numpy(float)

@@ -91,6 +91,16 @@ class DecisionSettings:
     start: Mapping[str, float] | None = None
     hold_steps: int | None = None
 
+    def decision_maker(self, model: DBN, behavior: str, *, use_confidence: bool = True) -> DecisionMaker:
+        """The :class:`~dbnlab.decision.ddn.DecisionMaker` of these settings for ``behavior``'s
+        objective (:func:`dbnlab.decision.rewards.preset`)."""
+        return DecisionMaker(
+            model, preset(behavior, discount=self.discount), n_particles=self.n_particles,
+            horizon=self.horizon, classes=ConfidenceClasses(self.thresholds), min_count=self.min_count,
+            fail_tolerance=self.fail_tolerance, use_confidence=use_confidence, tie_z=self.tie_z,
+            hold=self.hold_steps,
+        )
+
     @classmethod
     def from_mapping(cls, values: Mapping[str, Any] | None) -> DecisionSettings:
         values = dict(values or {})
@@ -121,6 +131,16 @@ class DecisionRecord:
     classes: np.ndarray
     p_fail: np.ndarray
     seconds: float
+
+
+def initial_belief(model: DBN, n: int, *, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
+    """``(particles (n, n_vars), weights (n,))``: the model's initial slice with nothing
+    observed (a navigation's start, before its first row)."""
+    from dbnlab.inference.particle import ParticleFilter
+
+    pf = ParticleFilter(model, n, rng=rng)
+    pf.start(np.full(len(model.names), -1, dtype=np.int64))
+    return pf.particles, pf.weights
 
 
 def control_values(model: DBN, controls: Sequence[str]) -> dict[str, np.ndarray]:
@@ -199,17 +219,11 @@ class DDNSchedule:
         self.settings = settings or DecisionSettings()
         s = self.settings
         use_conf = behavior != "efficient-no-confidence"
-        objective = preset("efficient" if behavior == "efficient-no-confidence" else behavior,
-                           discount=s.discount)
         if s.hold_steps is not None and s.start is None:
             raise ParameterError("decision setting hold_steps needs start: the parameter set "
                                  "the projection returns to after the held steps")
-        self.maker = decision_maker or DecisionMaker(
-            model, objective, n_particles=s.n_particles, horizon=s.horizon,
-            classes=ConfidenceClasses(s.thresholds), min_count=s.min_count,
-            fail_tolerance=s.fail_tolerance, use_confidence=use_conf, tie_z=s.tie_z,
-            hold=s.hold_steps,
-        )
+        self.maker = decision_maker or s.decision_maker(
+            model, "efficient" if not use_conf else behavior, use_confidence=use_conf)
         self.values = control_values(model, self.maker.controls)
         if observer is None:
             from dbnlab.features.dataset import OnlineObserver
@@ -313,9 +327,7 @@ class DDNSchedule:
         """``(particles (N, n_vars), weights (N,))`` of the current belief (the initial slice
         with nothing observed before the first row)."""
         if self.filter is None:
-            pf = self._pf_cls(self.model, self.settings.n_belief, rng=self._r_filter)
-            pf.start(np.full(len(self.model.names), -1, dtype=np.int64))
-            return pf.particles, pf.weights
+            return initial_belief(self.model, self.settings.n_belief, rng=self._r_filter)
         return self.filter.particles, self.filter.weights
 
     # ------------------------------------------------------------------ the schedule
