@@ -79,23 +79,28 @@ class _VarTables:
     cdf: np.ndarray  # (card - 1, n_rows) float64: cumulative probabilities, rows flattened
     # (parents' axes: controllable first, then shared, then the other candidate-dependent ones)
     ok: np.ndarray  # (n_rows,) intp: 1 when the row is well learned
+    # strides and offsets are in lookup entries: a parent's row stride times q (see lookup)
     free: list[tuple[int, int, int]]  # non-controllable parents: (variable index, lag, stride)
     control_lag0: list[tuple[int, int]]  # controllable parents at lag 0: (control position, stride)
     control_lag1: list[tuple[int, int]]  # controllable parents at lag 1: (variable index, stride)
-    offset: np.ndarray  # (C,) intp: row offset of the candidate's controls (both lags)
-    offset_first: np.ndarray  # (C,) intp: row offset of the lag-0 controls only (first step)
-    lookup: np.ndarray  # (q * n_rows,) int8 or int16 at bin * n_rows + row: see _lookup_codes
+    offset: np.ndarray  # (C,) intp: lookup offset of the candidate's controls (both lags)
+    offset_first: np.ndarray  # (C,) intp: lookup offset of the lag-0 controls only (first step)
+    lookup: np.ndarray  # (n_rows * q,) int8 or int16 at row * q + bin: see _lookup_codes
     q: int = 64  # lookup bins per row (a power of two)
     shared: bool = False  # no ancestor is controllable: the same values under every candidate
     free_shared: list[tuple[int, int, int]] = dataclasses.field(default_factory=list)  # shared parents
     free_own: list[tuple[int, int, int]] = dataclasses.field(default_factory=list)  # candidate-dependent ones
     ok_shift: int = dataclasses.field(init=False, repr=False)  # bit of the well-learned flag
+    q_shift: int = dataclasses.field(init=False, repr=False)  # log2(q): lookup index >> q_shift = row
     state_mask: int = dataclasses.field(init=False, repr=False)  # the state's bits
     cdf_rows: np.ndarray | None = dataclasses.field(default=None, repr=False)  # (n_rows, card - 1): cdf.T
 
     def __post_init__(self) -> None:
         self.ok_shift = _ok_shift(self.card)
         self.state_mask = (1 << self.ok_shift) - 1
+        self.q_shift = int(self.q).bit_length() - 1
+        if 1 << self.q_shift != self.q:
+            raise ValueError(f"lookup bins per row must be a power of two, got {self.q}")
         if self.cdf_rows is None:
             self.cdf_rows = np.ascontiguousarray(self.cdf.T)
 
@@ -257,7 +262,8 @@ class CompiledModel:
                 axes, self.min_count)
             card = int(model.transition[name].shape[-1])
             shape = tuple(model.transition[name].shape[a] for a in perm)
-            strides = dict(zip(perm, _strides(shape)))
+            # in lookup entries (row * q + bin)
+            strides = dict(zip(perm, (st * q for st in _strides(shape))))
             free, c0, c1 = [], [], []
             offset = np.zeros(len(self.projected), dtype=np.intp)
             offset_first = np.zeros(len(self.projected), dtype=np.intp)
@@ -405,7 +411,7 @@ def _ok_shift(card: int) -> int:
 
 
 def _lookup_codes(cdf: np.ndarray, ok: np.ndarray, q: int) -> np.ndarray:
-    """``(q * n_rows,)`` lookup codes at ``bin * n_rows + row`` (int8, or int16 beyond 64 states),
+    """``(n_rows * q,)`` lookup codes at ``row * q + bin`` (int8, or int16 beyond 64 states),
     from the low bits up: the state :func:`_lookup_table` gives (0 where it gives -1), at bit
     ``s`` (:func:`_ok_shift`) the row's well-learned flag (``ok``: ``(n_rows,)``), and the sign
     bit set where a CDF step falls inside the bin."""
@@ -413,21 +419,25 @@ def _lookup_codes(cdf: np.ndarray, ok: np.ndarray, q: int) -> np.ndarray:
     s = _ok_shift(cdf.shape[0] + 1)
     table = _lookup_table(cdf, q).reshape(n_rows, q).astype(np.int32)
     code = np.where(table >= 0, table, -(1 << (s + 1))) + (ok.astype(np.int32) << s)[:, None]
-    return code.T.astype(np.int8 if s == 6 else np.int16).reshape(-1)
+    # row-major: the draws of particles in the same row read the same cache lines
+    return code.astype(np.int8 if s == 6 else np.int16).reshape(-1)
 
 
 def _sample(tab: _VarTables, idx: np.ndarray, u: np.ndarray, pid: np.ndarray | None, out: np.ndarray,
             ok: np.ndarray) -> None:
     """Draw the states of ``tab``'s variable into ``out`` and add the well-learned flags of their
-    rows to ``ok``; ``idx`` ``(M,)``: ``bin * n_rows + row``. Draws whose bin holds a CDF step are
+    rows to ``ok``; ``idx`` ``(M,)``: ``row * q + bin``. Draws whose bin holds a CDF step are
     the number of CDF steps of their row at or below their uniform; ``u`` ``(N,)``: the uniforms
     of the N particles; ``pid`` ``(M,)``: the particle of each draw (None: draw j is particle j)."""
     code = tab.lookup.take(idx, mode="clip")
     np.bitwise_and(code, tab.state_mask, out=out)
-    ok += (code >> tab.ok_shift) & 1
-    bad = np.flatnonzero(code < 0)
+    # code >> ok_shift is the flag where the code is not negative (the state sits below the
+    # flag's bit) and the flag - 2 where it is (the sign bit above it): corrected below
+    ok += code >> tab.ok_shift
+    bad = (code < 0).nonzero()[0]
     if bad.size:
-        rows = tab.cdf_rows.take(idx.take(bad) % tab.ok.size, axis=0)
+        ok[bad] += 2
+        rows = tab.cdf_rows.take(idx.take(bad) >> tab.q_shift, axis=0)
         ub = u.take(bad if pid is None else pid.take(bad))
         out[bad] = (rows <= ub[:, None]).sum(axis=1)
 
@@ -446,14 +456,17 @@ def _shared_history(
     hist = np.empty((horizon + 1, *base.shape), dtype=np.intp)
     hist[:] = base
     ok = np.zeros((horizon, n), dtype=np.intp)
+    shared = [(i, tab, bins[i].copy()) for i, tab in enumerate(cm.tables) if tab.shared]
     for k in range(horizon):
         cur, before = hist[k + 1], hist[k]
-        for i, tab in enumerate(cm.tables):
-            if not tab.shared:
-                continue
-            idx = bins[i][k] * tab.ok.size
+        for i, tab, start in shared:
+            idx = start[k]  # a row of start: overwritten in place, not read again
             for vi, lag, stride in tab.free:
-                idx += (cur[vi] if lag == 0 else before[vi]) * stride
+                src = cur[vi] if lag == 0 else before[vi]
+                if stride == 1:
+                    idx += src
+                else:
+                    idx += src * stride
             _sample(tab, idx, uni[k, i], None, cur[tab.index], ok[k])
     return hist, np.cumsum(ok, axis=0)
 
@@ -576,11 +589,11 @@ def project(
     base = np.ascontiguousarray(p.T[cm.rows])
     hist, ok_shared = _shared_history(cm, base, uni, bins)
     own = [(i, t) for i, t in enumerate(cm.tables) if not t.shared]
-    # (horizon, N) per own variable: bin * n_rows + the shared parents' part of the row (+ at the
+    # (horizon, N) per own variable: bin + the shared parents' part of row * q (+ at the
     # first step, the lag-1 parents' part, read from the starting states)
     pre = []
     for i, tab in own:
-        b = bins[i] * tab.ok.size
+        b = bins[i].copy()
         for vi, lag, stride in tab.free_shared:
             b += (hist[1:, vi] if lag == 0 else hist[:-1, vi]) * stride
         for vi, lag, stride in (*tab.free_own, *((vi, 1, s) for vi, s in tab.control_lag1)):
@@ -700,7 +713,7 @@ def _project_block(cm: CompiledModel, block: np.ndarray, base: np.ndarray, uni: 
                     else:
                         np.multiply(src, stride, out=tmp)
                         r += tmp
-            # r = the bin of each particle's uniform * n_rows + row
+            # r = each particle's row * q + the bin of its uniform
             _sample(tab, r, uni[k, i], pid, new[tab.index], ok_sum)
         _add_rewards(util, plan, k, weights[:, k], new, prev, tmp)
         if k == horizon - 1:
