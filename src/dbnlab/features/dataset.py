@@ -277,7 +277,8 @@ class OnlineObserver:
         self.reset()
 
     def reset(self) -> None:
-        self._ticks: pd.DataFrame | None = None
+        self._ticks: pd.DataFrame | None = None  # the last rows' tick features (a window's worth)
+        self._path = np.empty(0)  # path_remaining_m of every row so far (mission_achieved)
         self._run: str | None = None
         self._t_last: float = -np.inf
         self._codes: np.ndarray | None = None  # (rows so far, variables) state indices
@@ -300,7 +301,7 @@ class OnlineObserver:
         run = str(log_so_far["run_id"].iloc[0])
         t = log_so_far["t"].to_numpy(dtype=float)
         restart = (self._ticks is None or run != self._run
-                   or (abs(t[0]) < 1e-6 and len(log_so_far) < len(self._ticks)))
+                   or (abs(t[0]) < 1e-6 and len(log_so_far) < len(self._path)))
         if restart:
             self.reset()
         elif t[0] > self._t_last + TICK_S + 1e-6:
@@ -310,31 +311,36 @@ class OnlineObserver:
             )
         is_new = t > self._t_last + 1e-6
         if is_new.any():
-            new = tick_features(observable_columns(log_so_far[is_new]), where=f"online log of run {run!r}")
+            first_new = int(np.argmax(is_new))
+            rows = log_so_far.iloc[first_new:] if is_new[first_new:].all() else log_so_far[is_new]
+            new = tick_features(observable_columns(rows), where=f"online log of run {run!r}")
             if self._ticks is not None and abs(float(new["t"].iloc[0]) - self._t_last - TICK_S) > 1e-6:
                 raise DataError(
                     f"online log of run {run!r}: step from {self._t_last:.6g} s to "
                     f"{float(new['t'].iloc[0]):.6g} s; expected {TICK_S} s ticks"
                 )
-            self._ticks = new if self._ticks is None else pd.concat([self._ticks, new], ignore_index=True)
-            self._run, self._t_last = run, float(self._ticks["t"].iloc[-1])
-            self._discretise_new()
+            self._discretise_new(new)
+            self._run, self._t_last = run, float(new["t"].iloc[-1])
         return len(self._codes)
 
-    def _discretise_new(self) -> None:
-        n = len(self._ticks)
+    def _discretise_new(self, new_ticks: pd.DataFrame) -> None:
         ds = self.discretisers
         done = 0 if self._codes is None else len(self._codes)
         # windows are causal: a new row needs the window - 1 rows before it, and the first of
-        # those its own previous row (the changes dv, dw, goal_delta); only mission_achieved
-        # reaches back to the start of the run, and it is computed over the whole run
-        first = max(0, done - ds.window)
-        feats = window_features(self._ticks.iloc[first:], window=ds.window).iloc[done - first:]
-        p = self._ticks["path_remaining_m"].to_numpy()
-        feats["mission_achieved"] = mission_achieved(p, np.zeros(n, dtype=np.int64))[done:]
+        # those its own previous row (the changes dv, dw, goal_delta): the last window rows
+        # seen are kept; only mission_achieved reaches back to the start of the run, and it is
+        # computed over the whole run's remaining path
+        ticks = (new_ticks if self._ticks is None
+                 else pd.concat([self._ticks, new_ticks], ignore_index=True))
+        before = len(ticks) - len(new_ticks)
+        feats = window_features(ticks, window=ds.window).iloc[before:]
+        path = np.concatenate([self._path, new_ticks["path_remaining_m"].to_numpy(dtype=float)])
+        feats["mission_achieved"] = mission_achieved(path, np.zeros(len(path), dtype=np.int64))[done:]
         new = np.column_stack([ds[name].codes(feats[name] if ds[name].kind == "categorical"
                                               else feats[name].to_numpy()) for name in ds])
         self._codes = new if self._codes is None else np.concatenate([self._codes, new])
+        self._path = path
+        self._ticks = ticks.iloc[-ds.window:].reset_index(drop=True)
 
     def frame(self, start: int = 0, *, index: pd.Index | None = None) -> pd.DataFrame:
         """The discrete rows of the run from row ``start`` on (``index``: theirs, default

@@ -214,7 +214,10 @@ class Discretiser:
                     )
                 table[k] = code
             return table[codes]
-        x = np.asarray(pd.to_numeric(pd.Series(values), errors="coerce"), dtype=float)
+        if isinstance(values, np.ndarray) and values.dtype.kind == "f":
+            x = values.astype(float, copy=False)
+        else:
+            x = np.asarray(pd.to_numeric(pd.Series(values), errors="coerce"), dtype=float)
         out = np.searchsorted(self.boundaries, x, side="right").astype(np.int64)
         return np.where(np.isfinite(x), out, -1)
 

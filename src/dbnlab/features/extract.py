@@ -138,6 +138,11 @@ def check_raw(raw: pd.DataFrame, where: str = "raw log") -> list[str]:
     Raises :class:`DataError` naming ``where``, the column, run and row (see the module docstring
     for what is an error and what is tolerated).
     """
+    return _check_raw(raw, where)[0]
+
+
+def _check_raw(raw: pd.DataFrame, where: str) -> tuple[list[str], np.ndarray]:
+    """:func:`check_raw`, and the checked ranges ``(n_rows, n_beams)`` float (NaN: missing)."""
     if not isinstance(raw, pd.DataFrame):
         raise DataError(f"{where}: expected a pandas DataFrame, got {type(raw).__name__}")
     if len(raw) == 0:
@@ -152,7 +157,7 @@ def check_raw(raw: pd.DataFrame, where: str = "raw log") -> list[str]:
     if scans != expected:
         bad = next(a for a, b in zip(scans, expected) if a != b)
         raise DataError(f"{where}: scan columns not contiguous from range_000: found {bad!r}")
-    dtypes = raw.dtypes
+    dtypes = dict(zip(raw.columns, raw.dtypes))
     verdict: dict[object, bool] = {}
     for col in (*RAW_NUMERIC, *scans):
         dt = dtypes[col]
@@ -211,7 +216,7 @@ def check_raw(raw: pd.DataFrame, where: str = "raw log") -> list[str]:
                 f"{where}: column {col!r} of run {run[starts[k]]!r} has no finite value "
                 f"(rows {bounds[k]}..{bounds[k + 1] - 1})"
             )
-    return scans
+    return scans, ranges
 
 
 # ---------------------------------------------------------------------------------- the scan
@@ -434,8 +439,7 @@ def tick_features(raw: pd.DataFrame, *, where: str = "raw log") -> pd.DataFrame:
     """Checked per-tick quantities before windowing: the raw columns the features use and the
     per-tick scan features, one row per raw row (positional index). Used by
     :func:`compute_features` and cached by the online path."""
-    scans = check_raw(raw, where)
-    ranges = raw[scans].to_numpy(dtype=float, na_value=np.nan)
+    scans, ranges = _check_raw(raw, where)
     n_beams = len(scans)
     a0 = raw["scan_angle_min"].to_numpy(dtype=float)
     da = raw["scan_angle_increment"].to_numpy(dtype=float)
