@@ -125,6 +125,26 @@ def test_online_filter_matches_batch_and_brute_force():
     assert pf.t == 5 and clone.t == 6
 
 
+def test_online_filter_with_a_kept_compilation_is_the_same_filter():
+    """A filter given the model's compile_model (kept by the decision layer for all its
+    navigations) draws and weighs exactly as one that compiles the model itself."""
+    from dbnlab.inference.particle import compile_model
+
+    model = two_hidden_model(4)
+    full, _, _ = sample_runs(model, [6], rng=np.random.default_rng(3))
+    run = _hide(model, full, model.hidden)
+    kept = compile_model(model)
+    filters = [ParticleFilter(model, 300, rng=np.random.default_rng(4)),
+               ParticleFilter(model, 300, rng=np.random.default_rng(4), compiled=kept)]
+    for pf in filters:
+        pf.start(run[0])
+        for t in range(1, 6):
+            pf.step(run[t])
+    np.testing.assert_array_equal(filters[0].particles, filters[1].particles)
+    np.testing.assert_array_equal(filters[0].log_weights, filters[1].log_weights)
+    assert filters[0].log_likelihood == filters[1].log_likelihood
+
+
 def test_online_state_names_missing_values_and_evidence():
     model = tiny_model(1)
     pf = ParticleFilter(model, 200, rng=np.random.default_rng(0), resampling="residual")

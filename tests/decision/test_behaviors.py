@@ -51,10 +51,19 @@ def test_runner_outputs_and_n_jobs_determinism(navigation_setup, tmp_path):
     kw = dict(runs=2, seed=3, behaviors="random,hand-tuned,efficient", model=tmp_path / "model.dbn",
               settings={"n_belief": 64, "n_particles": 8, "horizon": 8}, max_time_s=6.0, progress=False)
     import dbnlab.decision.behaviors as B
+    import dbnlab.inference.particle as PF
 
-    t1, r1 = run_behaviors(folder, out=tmp_path / "a", n_jobs=1, **kw)
-    # in one process the two efficient navigations share one compiled decision maker
+    compiles = []
+    original_compile = PF.compile_model
+    PF.compile_model = lambda m: compiles.append(m) or original_compile(m)
+    try:
+        t1, r1 = run_behaviors(folder, out=tmp_path / "a", n_jobs=1, **kw)
+    finally:
+        PF.compile_model = original_compile
+    # in one process the two efficient navigations share one compiled decision maker, and one
+    # compilation of the model for their belief filters
     assert [k[0] for k in B._MAKERS] == ["efficient"]
+    assert len(compiles) == 1
     t2, r2 = run_behaviors(folder, out=tmp_path / "b", n_jobs=2, record=False, **kw)
     cols = ["behavior", "run_id", "status", "duration_s", "aggressive_s", "n_decisions"]
     pd.testing.assert_frame_equal(r1[cols], r2[cols])

@@ -133,12 +133,14 @@ class DecisionRecord:
     seconds: float
 
 
-def initial_belief(model: DBN, n: int, *, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
+def initial_belief(model: DBN, n: int, *, rng: np.random.Generator,
+                   compiled: Any = None) -> tuple[np.ndarray, np.ndarray]:
     """``(particles (n, n_vars), weights (n,))``: the model's initial slice with nothing
-    observed (a navigation's start, before its first row)."""
+    observed (a navigation's start, before its first row); ``compiled``: the model's
+    :func:`dbnlab.inference.particle.compile_model`, when the caller keeps it."""
     from dbnlab.inference.particle import ParticleFilter
 
-    pf = ParticleFilter(model, n, rng=rng)
+    pf = ParticleFilter(model, n, rng=rng, compiled=compiled)
     pf.start(np.full(len(model.names), -1, dtype=np.int64))
     return pf.particles, pf.weights
 
@@ -317,7 +319,8 @@ class DDNSchedule:
         rows = self._encode(rows_from(self.n_fed))
         for row in rows:
             if self.filter is None:
-                self.filter = self._pf_cls(self.model, self.settings.n_belief, rng=self._r_filter)
+                self.filter = self._pf_cls(self.model, self.settings.n_belief, rng=self._r_filter,
+                                           compiled=self.maker.filter_slices)
                 self.filter.start(row)
             else:
                 self.filter.step(row)
@@ -327,7 +330,8 @@ class DDNSchedule:
         """``(particles (N, n_vars), weights (N,))`` of the current belief (the initial slice
         with nothing observed before the first row)."""
         if self.filter is None:
-            return initial_belief(self.model, self.settings.n_belief, rng=self._r_filter)
+            return initial_belief(self.model, self.settings.n_belief, rng=self._r_filter,
+                                  compiled=self.maker.filter_slices)
         return self.filter.particles, self.filter.weights
 
     # ------------------------------------------------------------------ the schedule

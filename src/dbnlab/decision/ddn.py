@@ -36,7 +36,9 @@ candidates with the same tie rules.
 from __future__ import annotations
 
 import dataclasses
+import functools
 from collections.abc import Sequence
+from typing import Any
 
 import numpy as np
 
@@ -251,6 +253,15 @@ class DecisionMaker:
     @property
     def controls(self) -> tuple[str, ...]:
         return self.compiled.controls
+
+    @functools.cached_property
+    def filter_slices(self) -> Any:
+        """The model compiled for the belief filter
+        (:func:`dbnlab.inference.particle.compile_model`), once for every navigation decided
+        with this maker."""
+        from dbnlab.inference.particle import compile_model
+
+        return compile_model(self.model)
 
     @property
     def candidates(self) -> np.ndarray:

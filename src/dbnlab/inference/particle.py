@@ -634,6 +634,9 @@ class ParticleFilter:
         ``multinomial``, ``stratified``, ``systematic`` (default) or ``residual``.
     ess_threshold
         Resample when the effective sample size falls below ``ess_threshold * N`` (1 = always).
+    compiled
+        :func:`compile_model` of ``model``, for callers that run many filters of one model
+        (the decision layer: one per navigation); compiled here when ``None``.
 
     Observation rows (``start``/``step``) are a mapping ``{variable name: state name or index}``
     (absent, ``None`` or NaN = missing; a hidden variable given a value is clamped as evidence) or
@@ -654,13 +657,15 @@ class ParticleFilter:
         rng: np.random.Generator,
         resampling: str | Callable = "systematic",
         ess_threshold: float = 0.5,
+        compiled: tuple[CompiledSlice, CompiledSlice] | None = None,
     ) -> None:
         self.model = model
         self.n_particles, self.ess_threshold = _check_settings(n_particles, ess_threshold)
         self.resampling = resampling
         self._scheme = rs.get_scheme(resampling)
         self.rng = rng
-        self._compiled = compile_model(model)
+        # compile_model(model) of this very model, when the caller keeps one (read only)
+        self._compiled = compiled if compiled is not None else compile_model(model)
         self._cards = [model.cardinality(nm) for nm in model.names]
         self._pos = np.arange(len(self._cards), dtype=np.int64)
         self._dtype = np.int64  # particles are handed out: no small-int overflow downstream
