@@ -8,7 +8,7 @@ Small random forces give the jitter of real walkers.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -23,6 +23,12 @@ SIDESTEP = 1.5
 JITTER = 0.3
 WAYPOINT_REACHED_M = 0.35
 MAX_SPEED_FACTOR = 1.3
+
+
+def _norm(x: np.ndarray, axis: int = -1) -> np.ndarray:
+    """Euclidean norms along ``axis``: ``np.linalg.norm(x, axis=axis)`` of a float array, the
+    same arithmetic without its dispatch."""
+    return np.sqrt(np.add.reduce(x * x, axis=axis))
 
 
 @dataclass
@@ -40,6 +46,15 @@ class Crowd:
     pause: np.ndarray
     attentive: np.ndarray
     notice: np.ndarray
+    waypoints: np.ndarray = field(init=False, repr=False)  # (P, most waypoints, 2), padded
+    standing: np.ndarray = field(init=False, repr=False)  # (P,) one waypoint: stands near it
+
+    def __post_init__(self) -> None:
+        n_wp = max((len(s.waypoints) for s in self.specs), default=1)
+        self.waypoints = np.zeros((len(self.specs), n_wp, 2))
+        for i, s in enumerate(self.specs):
+            self.waypoints[i, : len(s.waypoints)] = np.asarray(s.waypoints, dtype=float).reshape(-1, 2)
+        self.standing = np.array([len(s.waypoints) == 1 for s in self.specs], dtype=bool)
 
     @classmethod
     def from_world(cls, world: World, *, rng: np.random.Generator) -> Crowd:
@@ -62,7 +77,7 @@ class Crowd:
 
     def goals(self) -> np.ndarray:
         """Current target waypoint of each person, ``(P, 2)``."""
-        return np.array([s.waypoints[i] for s, i in zip(self.specs, self.target)]).reshape(-1, 2)
+        return self.waypoints[np.arange(len(self.specs)), self.target]
 
     def update(
         self,
@@ -81,7 +96,7 @@ class Crowd:
             return
         goals = self.goals()
         to_goal = goals - self.pos
-        dist = np.linalg.norm(to_goal, axis=1)
+        dist = _norm(to_goal, axis=1)
         # waypoint reached: pause, then the next one
         reached = dist < WAYPOINT_REACHED_M
         for i in np.flatnonzero(reached & (self.pause <= 0)):
@@ -98,8 +113,8 @@ class Crowd:
             self.target[i] = nxt
         goals = self.goals()
         to_goal = goals - self.pos
-        dist = np.linalg.norm(to_goal, axis=1)
-        standing = np.array([len(s.waypoints) == 1 for s in self.specs])
+        dist = _norm(to_goal, axis=1)
+        standing = self.standing
         desired_speed = np.where(standing, np.minimum(self.speed, dist), self.speed)
         desired_speed = np.where(self.pause > 0, 0.0, desired_speed)
         e = to_goal / np.maximum(dist, 1e-6)[:, None]
@@ -107,7 +122,7 @@ class Crowd:
         # people-people
         if P > 1:
             diff = self.pos[:, None, :] - self.pos[None, :, :]
-            dd = np.linalg.norm(diff, axis=-1)
+            dd = _norm(diff, axis=-1)
             np.fill_diagonal(dd, np.inf)
             rr = self.radius[:, None] + self.radius[None, :]
             mag = A_PEOPLE * np.exp((rr - dd) / B_PEOPLE)
@@ -121,18 +136,18 @@ class Crowd:
             force += (mag[..., None] * diff / np.maximum(d, 1e-6)[..., None]).sum(axis=1)
         if len(circles):
             diff = self.pos[:, None, :] - circles[None, :, :2]
-            dc = np.linalg.norm(diff, axis=-1)
+            dc = _norm(diff, axis=-1)
             d = dc - circles[None, :, 2]
             mag = A_WALL * np.exp((self.radius[:, None] - d) / B_WALL)
             force += (mag[..., None] * diff / np.maximum(dc, 1e-6)[..., None]).sum(axis=1)
         # the robot, anticipated a little ahead
         ahead = robot_pos + ROBOT_LOOKAHEAD_S * robot_vel
         diff = self.pos - ahead
-        dr = np.linalg.norm(diff, axis=1)
+        dr = _norm(diff, axis=1)
         mag = A_ROBOT * np.exp((self.radius + robot_radius - dr) / B_ROBOT)
         n = diff / np.maximum(dr, 1e-6)[:, None]
         # walking towards the robot: also step aside to one's right
-        heading = self.vel / np.maximum(np.linalg.norm(self.vel, axis=1), 1e-6)[:, None]
+        heading = self.vel / np.maximum(_norm(self.vel, axis=1), 1e-6)[:, None]
         towards = np.clip(-(heading * n).sum(1), 0.0, 1.0)
         right = np.column_stack([heading[:, 1], -heading[:, 0]])
         push = mag[:, None] * n + SIDESTEP * (mag * towards)[:, None] * right
@@ -140,7 +155,7 @@ class Crowd:
         force += np.where(aware[:, None], push, 0.0)
         force += JITTER * rng.standard_normal((P, 2))
         vel = self.vel + dt * force
-        sp = np.linalg.norm(vel, axis=1)
+        sp = _norm(vel, axis=1)
         cap = np.maximum(self.speed * MAX_SPEED_FACTOR, 0.3)
         vel *= np.minimum(1.0, cap / np.maximum(sp, 1e-9))[:, None]
         vel = np.where(((self.pause > 0) | (standing & (dist < 0.3)))[:, None], vel * 0.5, vel)
