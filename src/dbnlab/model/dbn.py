@@ -499,6 +499,14 @@ class DBN:
 
         return pgmpy_io.to_pgmpy(self)
 
+    def to_pyagrum(self, n_steps: int) -> Any:
+        """The model unrolled over ``n_steps`` steps as a ``pyagrum.BayesNet``, node ``"x#t"``
+        for variable ``x`` at step ``t`` (:mod:`dbnlab.model.pyagrum_io`: an exact-inference
+        peer for small models; pyAgrum comes with the ``dev`` extra)."""
+        from dbnlab.model import pyagrum_io
+
+        return pyagrum_io.unroll(self, n_steps)
+
     # ------------------------------------------------------------------ description
     def summary(self) -> str:
         lines = [f"DBN with {len(self.variables)} variables ({len(self.hidden)} hidden), "
