@@ -139,25 +139,31 @@ def test_one_step_prediction_equals_pyagrum_posteriors(case):
 
 
 def test_viterbi_equals_pyagrum_most_probable_explanation():
+    """Our path is a most probable one: its joint probability is that of pyAgrum's MPE. The
+    paths themselves may differ where two are exactly as probable (here: equal observations at
+    two steps let ``he`` swap its values there) and pyAgrum's threads break the tie either way."""
     rng = np.random.default_rng(5)
     model = _model(rng)
     df = _data(model, rng, missing=0.0)
     ours = model.viterbi(df)
-    row = 0
+    row, same = 0, 0
     for run in _runs(df):
-        bn, ie = _inference(model, run)
-        mpe = ie.mpe()
+        _, ie = _inference(model, run)
+        mpe, log2_posterior = ie.mpeLog2Posterior()
+
+        def joint(path, run=run):
+            full = np.array([[model.states(n).index(str(run[n].iloc[t] if n in model.observed else path[n][t]))
+                              for n in model.names] for t in range(len(run))])
+            return oracle.joint_logprob(model, full[None])[0]
+
         theirs = {h: [model.states(h)[mpe[node_name(h, t)]] for t in range(len(run))] for h in model.hidden}
-        for h in model.hidden:
-            assert list(ours[h].iloc[row:row + len(run)].astype(str)) == theirs[h], h
-        # and the path's joint probability is pyAgrum's: a tie could not hide a worse path
-        full = np.array([[model.states(n).index(str(run[n].iloc[t])) if n in model.observed
-                          else model.states(n).index(str(ours[n].iloc[row + t])) for n in model.names]
-                         for t in range(len(run))])
-        joint = oracle.joint_logprob(model, full[None])[0]
-        np.testing.assert_allclose(joint - np.log(ie.evidenceProbability()),
-                                   ie.mpeLog2Posterior()[1] * np.log(2.0), atol=1e-8)
+        mine = {h: list(ours[h].iloc[row:row + len(run)].astype(str)) for h in model.hidden}
+        peer_max = log2_posterior * np.log(2.0) + np.log(ie.evidenceProbability())
+        np.testing.assert_allclose(joint(theirs), peer_max, atol=1e-9)
+        np.testing.assert_allclose(joint(mine), peer_max, atol=1e-9)
+        same += mine == theirs
         row += len(run)
+    assert same >= 2  # and the path itself wherever no tie hides it
 
 
 def test_unroll_and_evidence_reject_bad_input(case):
@@ -171,3 +177,61 @@ def test_unroll_and_evidence_reject_bad_input(case):
         evidence(model, bad)
     with pytest.raises(ModelError, match="not variables"):
         evidence(model, bad.assign(nope="x"), columns=["e1", "nope"])
+
+
+def _family_posterior(ie, nodes: list[str]) -> np.ndarray:
+    """P(nodes | evidence) with axes in the order of ``nodes`` (evidence nodes one-hot)."""
+    ie.addJointTarget(set(nodes))
+    ie.makeInference()
+    p = ie.jointPosterior(set(nodes))
+    axes = list(p.names)[::-1]  # pyAgrum's array axes: its variable sequence reversed
+    return np.transpose(p.toarray(), [axes.index(n) for n in nodes])
+
+
+def test_one_exact_em_step_equals_pyagrum_expected_counts(case):
+    """An M-step from the expected family counts pyAgrum's posteriors give (summed over steps and
+    runs, tied across the transition slices; missing cells summed out), with the same Dirichlet
+    pseudo-counts, is dbnlab's EM step. Missing cells follow :func:`dbnlab.inference.exact.layout`:
+    a variable with a missing cell that a present or hidden value depends on is summed out as a
+    hidden variable wherever it is missing; the missing cells of the other variables (here
+    ``e2``, which has no children) add no counts: their factor sums to 1, their CPD does not
+    enter the likelihood there (an EM step on the model with those cells summed out, of the same
+    likelihood)."""
+    model, df = case
+    a = 0.5
+    stepped = model.copy().fit(df, method="exact", max_iter=1, init="model", pseudo_count=a,
+                               rng=np.random.default_rng(0))
+    counts = {"transition": {n: np.zeros_like(model.transition[n]) for n in model.names},
+              "initial": {n: np.zeros_like(model.initial[n]) for n in model.names}}
+    runs = [(run, model.to_pyagrum(len(run)), evidence(model, run)) for run in _runs(df)]
+    # the observed variables with a missing cell that a present or hidden value depends on (a
+    # child in the unrolled network), closed under the rule: summed out as hidden variables
+    promoted: set[str] = set()
+    while True:
+        counted = set(model.hidden) | promoted
+        new = {bn.variable(i).description() for run, bn, ev in runs for i in bn.nodes()
+               if bn.variable(i).name() not in ev
+               and any(bn.variable(c).name() in ev or bn.variable(c).description() in counted
+                       for c in bn.children(i))} - counted
+        if not new:
+            break
+        promoted |= new
+    for run, bn, ev in runs:
+        ie = gum.LazyPropagation(bn)
+        ie.setEvidence(ev)
+        for n in model.names:
+            for t in range(len(run)):
+                if n in model.observed and n not in promoted and node_name(n, t) not in ev:
+                    continue  # summed out on its own: its factor is 1, it adds no counts
+                if t == 0:
+                    fam, kind = [node_name(p, 0) for p in model.initial_parents[n]], "initial"
+                else:
+                    fam, kind = [node_name(p, t - lag) for p, lag in model.parents[n]], "transition"
+                counts[kind][n] += _family_posterior(ie, [*fam, node_name(n, t)])
+            ie.eraseAllJointTargets()
+    assert promoted and set(model.observed) - promoted  # both kinds of missing cell occur
+    for kind in ("transition", "initial"):
+        for n in model.names:
+            num = counts[kind][n] + a
+            expected = num / num.sum(axis=-1, keepdims=True)
+            np.testing.assert_allclose(getattr(stepped, kind)[n], expected, atol=1e-10, err_msg=f"{kind} {n}")

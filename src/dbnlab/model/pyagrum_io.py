@@ -5,7 +5,8 @@ inference (``pyagrum.LazyPropagation``) on the unrolled network is exact: on a s
 evidence probability, posteriors and most probable explanation are an independent check of
 :mod:`dbnlab.inference.exact` over runs far longer than brute-force enumeration can reach.
 
-The node of variable ``x`` at step ``t`` is named ``"x#t"`` (:func:`node_name`). Step 0 takes the
+The node of variable ``x`` at step ``t`` is named ``"x#t"`` (:func:`node_name`; its pyAgrum
+description is ``x``, and it keeps ``x``'s state names). Step 0 takes the
 initial CPDs (``model.initial`` over ``model.initial_parents``), every later step the transition
 CPDs (``model.transition`` over ``model.parents``, a ``(p, lag)`` parent being node
 ``"p#(t - lag)"``). :func:`evidence` turns one run of a dataset into pyAgrum's evidence dictionary.
