@@ -48,7 +48,7 @@ def _data(model: DBN, rng: np.random.Generator, *, missing: float) -> pd.DataFra
     for c in model.observed:
         if missing > 0:
             df[c] = df[c].astype(object)
-            df.loc[rng.random(len(df)) < missing, c] = None
+            df.loc[rng.random(len(df)) < missing, c] = None if c != "e1" else pd.NA
     return df
 
 
@@ -127,7 +127,7 @@ def test_one_step_prediction_equals_pyagrum_posteriors(case):
         for t in range(len(run)):
             ev = evidence(model, run, until=t)  # the rows before t ...
             ev.update({node_name(r, t): str(run[r].iloc[t]) for r in model.roots  # ... the roots at t
-                       if run[r].iloc[t] is not None})
+                       if pd.notna(run[r].iloc[t])})
             ie.setEvidence(ev)
             ie.makeInference()
             for x in model.observed:

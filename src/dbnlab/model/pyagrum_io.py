@@ -19,6 +19,7 @@ from collections.abc import Sequence
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
+import pandas as pd
 
 from dbnlab.errors import ModelError, ParameterError
 
@@ -85,7 +86,7 @@ def unroll(model: DBN, n_steps: int) -> Any:
 
 def evidence(model: DBN, run: Any, *, columns: Sequence[str] | None = None, until: int | None = None) -> dict[str, str]:
     """``{node: state}``: the hard evidence of one run (a DataFrame of the model's observed
-    columns, rows in time order) on the network of :func:`unroll`; missing cells (NaN, None)
+    columns, rows in time order) on the network of :func:`unroll`; missing cells (NaN, None, NA)
     give no evidence. ``columns``: the variables to take (default: the model's observed ones
     present in ``run``); ``until``: only the rows before this step."""
     names = [c for c in (columns if columns is not None else model.observed) if c in run.columns]
@@ -98,7 +99,7 @@ def evidence(model: DBN, run: Any, *, columns: Sequence[str] | None = None, unti
         states = model.states(name)
         col = run[name].to_numpy(dtype=object)[:rows]
         for t, value in enumerate(col):
-            if value is None or (isinstance(value, float) and np.isnan(value)):
+            if pd.isna(value):
                 continue
             if str(value) not in states:
                 raise ModelError(f"evidence: {name!r} at step {t} is {value!r}, not one of {states}")
