@@ -2,8 +2,12 @@
 
 pyAgrum has no learning of a DBN with hidden variables and tied parameters, but its junction-tree
 inference (``pyagrum.LazyPropagation``) on the unrolled network is exact: on a small model its
-evidence probability, posteriors and most probable explanation are an independent check of
-:mod:`dbnlab.inference.exact` over runs far longer than brute-force enumeration can reach.
+evidence probability, posteriors, joint family posteriors (an EM step's expected counts) and
+most probable explanation are an independent check of :mod:`dbnlab.inference.exact` and
+:mod:`dbnlab.learning.em` over runs far longer than brute-force enumeration can reach
+(``tests/core/test_pyagrum.py``). Its messages are not scaled: once the evidence probability of
+a run falls below about 1e-308 (some 700 nats) it reads as 0, and further on the posteriors
+fail (``benchmarks/inference.py``), so keep the runs short.
 
 The node of variable ``x`` at step ``t`` is named ``"x#t"`` (:func:`node_name`; its pyAgrum
 description is ``x``, and it keeps ``x``'s state names). Step 0 takes the
