@@ -48,7 +48,7 @@ def test_parse_behaviors():
 def test_runner_outputs_and_n_jobs_determinism(navigation_setup, tmp_path):
     folder, _, _, model = navigation_setup
     model.save(tmp_path / "model.dbn")
-    kw = dict(runs=2, seed=3, behaviors="random,hand-tuned,efficient", model=tmp_path / "model.dbn",
+    kw = dict(runs=2, seed=3, behaviors="random,hand-tuned,efficient,friendly", model=tmp_path / "model.dbn",
               settings={"n_belief": 64, "n_particles": 8, "horizon": 8}, max_time_s=6.0, progress=False)
     import dbnlab.decision.behaviors as B
     import dbnlab.inference.particle as PF
@@ -60,14 +60,16 @@ def test_runner_outputs_and_n_jobs_determinism(navigation_setup, tmp_path):
         t1, r1 = run_behaviors(folder, out=tmp_path / "a", n_jobs=1, **kw)
     finally:
         PF.compile_model = original_compile
-    # in one process the two efficient navigations share one compiled decision maker, and one
-    # compilation of the model for their belief filters
-    assert [k[0] for k in B._MAKERS] == ["efficient"]
+    # in one process the two navigations of a behaviour share one compiled decision maker, and
+    # the makers of both behaviours one compilation of the model for their belief filters
+    assert [k[0] for k in B._MAKERS] == ["efficient", "friendly"]
     assert len(compiles) == 1
+    (_, efficient), (_, friendly) = B._MAKERS.values()
+    assert friendly.filter_slices is efficient.filter_slices
     t2, r2 = run_behaviors(folder, out=tmp_path / "b", n_jobs=2, record=False, **kw)
     cols = ["behavior", "run_id", "status", "duration_s", "aggressive_s", "n_decisions"]
     pd.testing.assert_frame_equal(r1[cols], r2[cols])
-    assert list(t1["behavior"]) == ["random", "hand-tuned", "efficient"]
+    assert list(t1["behavior"]) == ["random", "hand-tuned", "efficient", "friendly"]
     for name in ("table2.csv", "table2.md", "runs.csv", "behaviors.json"):
         assert (tmp_path / "a" / name).is_file()
     assert (r1.loc[r1.behavior == "efficient", "n_decisions"] >= 1).all()

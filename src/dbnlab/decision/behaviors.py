@@ -276,6 +276,10 @@ def _schedule(task: _Task, world: Any, rng: np.random.Generator) -> Any:
     schedule = DDNSchedule(model, task.behavior, settings=task.settings, rng=rng, decision_maker=maker,
                            twin=task.twin)
     if maker is None:
+        # the belief filter's compiled model is the same for every behaviour: one per process
+        other = next((m for owner, m in _MAKERS.values() if owner is model), None)
+        if other is not None:
+            schedule.maker.share_filter_slices(other)
         _MAKERS[key] = (model, schedule.maker)
     return schedule
 

@@ -263,6 +263,15 @@ class DecisionMaker:
 
         return compile_model(self.model)
 
+    def share_filter_slices(self, other: DecisionMaker) -> None:
+        """Take ``other``'s :attr:`filter_slices` (compiling them there if needed) instead of
+        compiling this maker's own: the makers of several behaviours over one model then hold
+        one copy (165 MB for the report's model, whose failure hazard has 1.2 x 10^7 entries).
+        ``other`` must decide over this very model object."""
+        if other.model is not self.model:
+            raise ParameterError("share_filter_slices: the other decision maker is over another model")
+        self.__dict__["filter_slices"] = other.filter_slices  # the cached_property's slot
+
     @property
     def candidates(self) -> np.ndarray:
         return self.compiled.candidates
