@@ -56,10 +56,11 @@ def _runs(df: pd.DataFrame) -> list[pd.DataFrame]:
     return [part.reset_index(drop=True) for _, part in df.groupby("run", sort=False)]
 
 
-def _inference(model: DBN, run: pd.DataFrame, **kwargs) -> tuple[object, object]:
+def _inference(model: DBN, run: pd.DataFrame) -> tuple[object, object]:
+    """The unrolled network of one run and pyAgrum's inference given all of the run."""
     bn = model.to_pyagrum(len(run))
     ie = gum.LazyPropagation(bn)
-    ie.setEvidence(evidence(model, run, **kwargs))
+    ie.setEvidence(evidence(model, run))
     ie.makeInference()
     return bn, ie
 
@@ -90,52 +91,43 @@ def test_log_likelihood_equals_pyagrum_evidence_probability(case):
     np.testing.assert_allclose(model.log_likelihood(df), peer, rtol=0, atol=1e-9)
 
 
-def test_smoothing_equals_pyagrum_posteriors(case):
-    model, df = case
-    ours = model.smooth(df)
+def _each_step_against_pyagrum(model, df, ours, names, evidence_at) -> None:
+    """``ours[x][row]`` against pyAgrum's posterior of ``x`` at every step of every run, given
+    the evidence ``evidence_at(run, t)``."""
     row = 0
     for run in _runs(df):
-        _, ie = _inference(model, run)
+        ie = gum.LazyPropagation(model.to_pyagrum(len(run)))
         for t in range(len(run)):
-            for h in model.hidden:
-                np.testing.assert_allclose(ours[h][row + t], ie.posterior(node_name(h, t)).toarray(), atol=1e-10)
+            ie.setEvidence(evidence_at(run, t))
+            ie.makeInference()
+            for x in names:
+                np.testing.assert_allclose(ours[x][row + t], ie.posterior(node_name(x, t)).toarray(),
+                                           atol=1e-10, err_msg=f"{x} at step {t}")
         row += len(run)
+
+
+def test_smoothing_equals_pyagrum_posteriors(case):
+    model, df = case
+    _each_step_against_pyagrum(model, df, model.smooth(df), model.hidden,
+                               lambda run, t: evidence(model, run))
 
 
 def test_filtering_equals_pyagrum_posteriors_on_the_rows_so_far(case):
     model, df = case
-    ours = model.filter(df)
-    row = 0
-    for run in _runs(df):
-        bn = model.to_pyagrum(len(run))
-        ie = gum.LazyPropagation(bn)
-        for t in range(len(run)):
-            ie.setEvidence(evidence(model, run, until=t + 1))
-            ie.makeInference()
-            for h in model.hidden:
-                np.testing.assert_allclose(ours[h][row + t], ie.posterior(node_name(h, t)).toarray(), atol=1e-10)
-        row += len(run)
+    _each_step_against_pyagrum(model, df, model.filter(df), model.hidden,
+                               lambda run, t: evidence(model, run, until=t + 1))
 
 
 def test_one_step_prediction_equals_pyagrum_posteriors(case):
     model, df = case
-    ours = model.predict_next(df)
-    row = 0
-    for run in _runs(df):
-        bn = model.to_pyagrum(len(run))
-        ie = gum.LazyPropagation(bn)
-        for t in range(len(run)):
-            ev = evidence(model, run, until=t)  # the rows before t ...
-            ev.update({node_name(r, t): str(run[r].iloc[t]) for r in model.roots  # ... the roots at t
-                       if pd.notna(run[r].iloc[t])})
-            ie.setEvidence(ev)
-            ie.makeInference()
-            for x in model.observed:
-                if x in model.roots:
-                    continue
-                np.testing.assert_allclose(ours[x][row + t], ie.posterior(node_name(x, t)).toarray(),
-                                           atol=1e-10, err_msg=f"{x} at step {t}")
-        row += len(run)
+
+    def rows_before_and_roots_at(run, t):
+        ev = evidence(model, run, until=t)
+        ev.update({node_name(r, t): str(run[r].iloc[t]) for r in model.roots if pd.notna(run[r].iloc[t])})
+        return ev
+
+    predicted = [x for x in model.observed if x not in model.roots]
+    _each_step_against_pyagrum(model, df, model.predict_next(df), predicted, rows_before_and_roots_at)
 
 
 def test_viterbi_equals_pyagrum_most_probable_explanation():
