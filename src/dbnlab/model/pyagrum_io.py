@@ -54,7 +54,7 @@ def _fill(cpt: Any, table: np.ndarray, axes: Sequence[str]) -> None:
     if sorted(order) != sorted(axes):
         raise ModelError(f"pyAgrum CPT over {order} cannot take a table over {list(axes)}")
     perm = [list(axes).index(n) for n in order]
-    cpt.fillWith(np.ascontiguousarray(np.transpose(table, perm)).ravel().tolist())
+    cpt.fillWith(np.ascontiguousarray(np.transpose(table, perm)).ravel())
 
 
 def unroll(model: DBN, n_steps: int) -> Any:
