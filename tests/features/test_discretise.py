@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import warnings
 
 import numpy as np
 import pandas as pd
@@ -42,6 +43,18 @@ def test_fit_is_deterministic_given_seed():
     a = Discretiser.fit("dv", x, seed=3)
     b = Discretiser.fit("dv", x, seed=3)
     assert a == b
+
+
+def test_values_too_close_to_separate_merge_into_fewer_states_silently():
+    # seven distinct values, six of them a few subnormals apart: k-means finds fewer distinct
+    # centres than it was asked for; the states are the distinct centres, and nothing warns
+    x = [0.0, 5e-324, 1e-323, 1.5e-323, 2e-323, 2.5e-323, 3e-323, 1.0, 1.0, 2.0]
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        d = Discretiser.fit("cluttering", x, seed=0)
+    assert d.kind == "kmeans" and d.cardinality == 3
+    assert np.all(np.diff(d.centers) > 0)
+    assert d.codes([0.0, 1.0, 2.0]).tolist() == [0, 1, 2]
 
 
 def test_few_distinct_values_are_kept_as_levels():

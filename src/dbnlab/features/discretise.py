@@ -34,6 +34,7 @@ from __future__ import annotations
 import json
 import os
 import tempfile
+import warnings
 import zlib
 from collections.abc import Iterator, Mapping
 from pathlib import Path
@@ -127,6 +128,7 @@ class Discretiser:
         """Fit the discretiser of navigation variable ``name`` (kind from
         :mod:`dbnlab.features.variables` unless given) on training ``values``."""
         from sklearn.cluster import KMeans
+        from sklearn.exceptions import ConvergenceWarning
         from threadpoolctl import threadpool_limits
 
         spec = V.BY_NAME.get(name)
@@ -165,8 +167,11 @@ class Discretiser:
             init = np.quantile(sample[:, 0], (np.arange(k) + 0.5) / k)[:, None]
             if np.unique(init).size < k:
                 init = "k-means++"
-            # one thread: OpenMP on a few thousand 1-D points is 30x slower on a busy machine
-            with threadpool_limits(1):
+            # one thread: OpenMP on a few thousand 1-D points is 30x slower on a busy machine;
+            # values too close to separate give fewer distinct centres than k, which sklearn
+            # warns of and the np.unique below merges
+            with threadpool_limits(1), warnings.catch_warnings():
+                warnings.simplefilter("ignore", ConvergenceWarning)
                 km = KMeans(n_clusters=k, init=init, n_init=1 if not isinstance(init, str) else 4,
                             random_state=_seed_for(seed, name) % (2**31)).fit(sample)
             ks.append(k)
