@@ -25,6 +25,7 @@ HANDLERS: dict[str, str] = {
     "dataset": "dbnlab.features.cli:dataset_command",
     "learn": "dbnlab.experiments.cli:learn_command",
     "behaviors": "dbnlab.decision.cli:behaviors_command",
+    "explain": "dbnlab.experiments.cli:explain_command",
     "report": "dbnlab.report:report_command",
 }
 
@@ -36,6 +37,16 @@ def _positive_int(text: str) -> int:
         raise argparse.ArgumentTypeError(f"expected a positive integer, got {text!r}") from None
     if value <= 0:
         raise argparse.ArgumentTypeError(f"expected a positive integer, got {value}")
+    return value
+
+
+def _non_negative_int(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a non-negative integer, got {text!r}") from None
+    if value < 0:
+        raise argparse.ArgumentTypeError(f"expected a non-negative integer, got {value}")
     return value
 
 
@@ -143,6 +154,15 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", required=True, help="output folder (table2.csv, runs.csv, recordings)")
     p.add_argument("--n-jobs", type=_n_jobs, default=-1, help="parallel processes (-1: all cores)")
     _scheduler_option(p)
+
+    p = sub.add_parser("explain", help="explain and predict raw logs with a learned model (Viterbi, one-step predictions)")
+    p.add_argument("--model", required=True, help="a saved model (dbnlab learn)")
+    p.add_argument("--logs", required=True,
+                   help="a `dbnlab simulate` folder, a folder of raw-log parquet files, or one such file")
+    p.add_argument("--out", required=True, help="output folder (steps.csv, summary, hidden states, figures)")
+    p.add_argument("--maps", default=None,
+                   help="a folder of dbnlab-map/1 files (or one map): also write a rerun recording per run")
+    p.add_argument("--plots", type=_non_negative_int, default=10, help="timeline figures for the first N runs")
 
     p = sub.add_parser("report", help="run every notebook through papermill into reports/")
     p.add_argument("--profile", default="paper", help="smoke | paper")

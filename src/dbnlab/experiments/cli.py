@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import sys
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -68,4 +69,125 @@ def learn_command(args: argparse.Namespace) -> int:
         f"log-likelihood {model.metadata['learning']['log_likelihood_per_step']:.4f} per step; "
         f"wrote {path}{note}"
     )
+    return 0
+
+
+def _read_logs(source: str) -> tuple[list[tuple[str, Any]], dict[str, str]]:
+    """``([(run_id, raw log)], {run_id: map name})`` from a ``dbnlab simulate`` folder
+    (``runs.csv`` + ``raw/``), a folder of raw-log parquet files, or one such file."""
+    from dbnlab.errors import DataError
+    from dbnlab.rawlog import read_raw_dir, read_raw_log
+
+    path = Path(source)
+    if path.is_file():
+        log = read_raw_log(path)
+        return [(str(log["run_id"].iloc[0]) if len(log) else path.stem, log)], {}
+    if not path.is_dir():
+        raise DataError(f"{source}: no such raw log or folder")
+    if (path / "runs.csv").is_file() and (path / "raw").is_dir():
+        logs, runs = read_raw_dir(path)
+        maps = dict(zip(runs["run_id"].astype(str), runs["map"].astype(str))) if "map" in runs.columns else {}
+        return [(str(r), g) for r, g in logs.groupby("run_id", sort=False)], maps
+    files = sorted(path.glob("*.parquet"))
+    if not files:
+        raise DataError(f"{source}: no raw logs (*.parquet, or a `dbnlab simulate` folder with runs.csv)")
+    out = []
+    for f in files:
+        log = read_raw_log(f)
+        out.append((str(log["run_id"].iloc[0]) if len(log) else f.stem, log))
+    return out, {}
+
+
+def explain_command(args: argparse.Namespace) -> int:
+    """``dbnlab explain --model MODEL --logs LOGS --out DIR [--maps MAPS] [--plots N]``.
+
+    Turns each raw log of ``LOGS`` (a ``dbnlab simulate`` folder, a folder of raw-log parquet
+    files in the documented schema, or one file) into the model's discrete rows with the model's
+    own discretisers (the online feature path), and writes into ``DIR``
+    (:func:`dbnlab.experiments.explain.explain`): ``steps.csv`` (every step: the observed
+    values, the Viterbi and smoothed hidden states, the one-step predictions and whether they
+    were right, the one-step failure probability), ``summary.{csv,md}`` (one-step accuracy per
+    variable beside same-as-before), ``hidden_states.{csv,md}`` (what each hidden state makes
+    likely, and the zones where it occurs when the logs carry them), timelines of the first
+    ``N`` runs (``figures/<run>.png``) and, with ``MAPS`` (a folder of maps or one map file) and
+    logs that carry the simulator's ``truth_*`` columns, a rerun recording per run with the
+    hidden trajectory and the predictions as timelines (``recordings/<run>.rrd``). Written
+    into a staging folder and moved into ``DIR`` at the end.
+    """
+    import pandas as pd
+
+    from dbnlab.errors import DataError
+    from dbnlab.experiments.explain import (
+        ZONE_COLUMN,
+        _find_map,
+        explain,
+        hidden_state_profiles,
+        plot_viterbi_timeline,
+        prediction_timelines,
+        viterbi_timelines,
+    )
+    from dbnlab.features.dataset import OnlineObserver
+    from dbnlab.model.dbn import DBN
+    from dbnlab.report import save_figure, write_table
+    from dbnlab.stages import staged_output
+
+    model = DBN.load(args.model)
+    discretisers = model.metadata.get("discretisers")
+    if not discretisers:
+        raise DataError(f"{args.model}: the model has no discretisers; it cannot read raw logs "
+                        "(learn it with `dbnlab learn` on a `dbnlab dataset` folder)")
+    logs, map_names = _read_logs(args.logs)
+    frames, zones = [], []
+    for run_id, log in logs:
+        if len(log) == 0:
+            raise DataError(f"{args.logs}: run {run_id!r} has no rows")
+        rows = OnlineObserver(discretisers).update(log)
+        rows["run"] = run_id
+        rows["t"] = log["t"].to_numpy(float)
+        frames.append(rows)
+        zones.append(log[ZONE_COLUMN].astype(object) if ZONE_COLUMN in log.columns
+                     else pd.Series(pd.NA, index=range(len(log)), dtype=object))
+    data = pd.concat(frames, ignore_index=True)
+    zone = pd.concat(zones, ignore_index=True)
+    result = explain(model, data)
+    has_zones = bool(zone.notna().any())
+    profiles = hidden_state_profiles(model, data, result.path, zones=zone if has_zones else None)
+    recorded, skipped = 0, ""
+    with staged_output(args.out) as out:
+        steps = result.steps
+        steps.to_csv(out / "steps.csv", index=False, float_format="%.6g", lineterminator="\n")
+        write_table(result.summary, "summary", out)
+        write_table(profiles, "hidden_states", out)
+        import matplotlib.pyplot as plt
+
+        for run_id, _ in logs[: args.plots]:
+            sel = (data["run"] == run_id).to_numpy()
+            fig = plot_viterbi_timeline(model, data[sel], result.path[sel],
+                                        zones=zone[sel] if has_zones else None, title=f"{run_id}: Viterbi hidden trajectory")
+            save_figure(fig, str(run_id), out)
+            plt.close(fig)
+        if args.maps:
+            from dbnlab.navigation import record_run
+
+            for run_id, log in logs:
+                if "truth_x" not in log.columns:
+                    skipped = "the logs carry no truth_* columns (the robot's pose and the people)"
+                    break
+                world = _find_map(map_names.get(run_id, run_id), args.maps)
+                if world is None and Path(args.maps).is_file():
+                    world = _find_map(args.maps, None)
+                if world is None:
+                    skipped = f"no map for run {run_id!r} in {args.maps}"
+                    continue
+                sel = (data["run"] == run_id).to_numpy()
+                extra = {**viterbi_timelines(model, result.path[sel], data[sel]),
+                         **prediction_timelines(result, run_id)}
+                record_run(log, world, out / "recordings" / f"{run_id}.rrd", extra=extra)
+                recorded += 1
+    mean = result.summary.iloc[-1]
+    print(f"explained {len(logs)} run(s), {len(data)} steps, with {args.model}: log-likelihood "
+          f"{result.log_likelihood_per_step:.3f} per step; one-step prediction {mean['dbn_pct']:.1f} % "
+          f"(same-as-before {mean['same_as_before_pct']:.1f} %); wrote {args.out}"
+          + (f" ({recorded} recording(s))" if args.maps else "")
+          + (f"; some recordings skipped: {skipped}" if skipped else ""))
     return 0

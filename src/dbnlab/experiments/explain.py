@@ -15,6 +15,7 @@ paper §2.1). This module turns that into things a reader can name:
 
 from __future__ import annotations
 
+import dataclasses
 import os
 from collections.abc import Sequence
 from pathlib import Path
@@ -262,3 +263,114 @@ def _find_map(name: str, maps_dir: str | os.PathLike | None) -> Any:
         if p.stem == stem:
             return load_map(p)
     return None
+
+
+# --------------------------------------------------------------------- explaining new logs
+@dataclasses.dataclass
+class Explanation:
+    """What a learned model says of some runs (:func:`explain`).
+
+    ``steps``: one row per step (the data's index): ``run``, ``t`` when the data has it, the
+    observed values; per hidden variable ``h``: ``viterbi_<h>`` (the most probable joint hidden
+    trajectory), ``smoothed_<h>`` and ``smoothed_<h>_p`` (the most probable state given the whole
+    run, and its probability); per target variable ``v`` (observed, not a root):
+    ``predicted_<v>`` and ``predicted_<v>_p`` (the argmax of the one-step-ahead distribution given
+    the rows before and the roots at that step, and its probability) and ``hit_<v>`` (1 right,
+    0 wrong, empty where the step is not scored: a run's first step or a missing value); with a
+    ``mission_status`` variable that has a ``fail`` state, ``p_fail`` (the one-step-ahead
+    probability of failing at that step).
+    ``summary``: one row per target variable and a ``mean`` row: ``scored`` steps,
+    ``dbn_pct`` and ``same_as_before_pct`` accuracies, ``improvement`` (points).
+    ``path``: the Viterbi frame; ``log_likelihood``: of the observed values, summed over runs.
+    """
+
+    steps: pd.DataFrame
+    summary: pd.DataFrame
+    path: pd.DataFrame
+    log_likelihood: float
+
+    @property
+    def log_likelihood_per_step(self) -> float:
+        return self.log_likelihood / max(len(self.steps), 1)
+
+
+def explain(model: DBN, data: pd.DataFrame) -> Explanation:
+    """Explain and predict ``data`` (discrete rows: a ``run`` column and the model's observed
+    variables, state names as in the dataset) with ``model``: Viterbi and smoothed hidden
+    states, one-step-ahead predictions scored against what happened and against
+    same-as-before, and the log-likelihood (see :class:`Explanation`). Every run is processed
+    at once by exact inference."""
+    from dbnlab.experiments.crossval import score_predictions, target_variables
+    from dbnlab.model.data import encode, previous_codes
+
+    frame = observed_frame(model, data)
+    if len(frame) == 0:
+        raise DataError("nothing to explain: the data has no rows")
+    enc = encode(model, frame)
+    path = model.viterbi(frame)
+    smoothed = model.smooth(frame)
+    dist = model.predict_next(frame)
+    ll = float(model.log_likelihood(frame))
+    targets = list(target_variables(model))
+    cols: dict[str, Any] = {}
+    if RUN_COLUMN in data.columns:
+        cols[RUN_COLUMN] = data[RUN_COLUMN].to_numpy()
+    if "t" in data.columns:
+        cols["t"] = data["t"].to_numpy(float)
+    for v in model.observed:
+        cols[v] = frame[v].to_numpy()
+    for h in model.hidden:
+        states = np.asarray(model.states(h), dtype=object)
+        cols[f"viterbi_{h}"] = path[h].to_numpy()
+        marg = np.asarray(smoothed[h])
+        best = marg.argmax(axis=1)
+        cols[f"smoothed_{h}"] = states[best]
+        cols[f"smoothed_{h}_p"] = marg[np.arange(len(best)), best]
+    actual = np.stack([enc.values[:, model.index(v)] for v in targets], axis=1)
+    predicted = np.stack([np.asarray(dist[v]).argmax(axis=1) for v in targets], axis=1)
+    lengths = np.diff(np.append(enc.starts, len(actual)))
+    scored = actual >= 0
+    scored[enc.starts] = False
+    for j, v in enumerate(targets):
+        d = np.asarray(dist[v])
+        states = np.asarray(model.states(v), dtype=object)
+        cols[f"predicted_{v}"] = states[predicted[:, j]]
+        cols[f"predicted_{v}_p"] = d[np.arange(len(d)), predicted[:, j]]
+        hit = pd.array(np.where(scored[:, j], (predicted[:, j] == actual[:, j]).astype(int), 0), dtype="Int64")
+        hit[~scored[:, j]] = pd.NA
+        cols[f"hit_{v}"] = hit
+    if "mission_status" in targets and "fail" in model.states("mission_status"):
+        cols["p_fail"] = np.asarray(dist["mission_status"])[:, model.states("mission_status").index("fail")]
+    steps = pd.DataFrame(cols, index=data.index)
+    prev = previous_codes(enc.values, enc.starts)[:, [model.index(v) for v in targets]]
+    hit_dbn, counted = score_predictions(actual, predicted, enc.starts, lengths)
+    hit_sab, _ = score_predictions(actual, prev, enc.starts, lengths)
+    n = counted.sum(axis=0)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        dbn_pct = 100.0 * hit_dbn.sum(axis=0) / n
+        sab_pct = 100.0 * hit_sab.sum(axis=0) / n
+    summary = pd.DataFrame({"variable": targets, "scored": n, "dbn_pct": dbn_pct,
+                            "same_as_before_pct": sab_pct, "improvement": dbn_pct - sab_pct})
+    summary.loc[len(summary)] = {"variable": "mean", "scored": int(n.sum()),
+                                 "dbn_pct": float(np.nanmean(dbn_pct)) if n.any() else np.nan,
+                                 "same_as_before_pct": float(np.nanmean(sab_pct)) if n.any() else np.nan,
+                                 "improvement": float(np.nanmean(dbn_pct - sab_pct)) if n.any() else np.nan}
+    return Explanation(steps=steps, summary=summary, path=path, log_likelihood=ll)
+
+
+def prediction_timelines(explanation: Explanation, run: Any) -> dict[str, pd.Series]:
+    """Extra recording timelines of one run of ``explanation``, indexed by its ``t``: the
+    one-step failure probability (``predict/p_fail``, when there is one) and, per target
+    variable, whether its prediction was right (``predict/hit/<variable>``: 1 or 0)."""
+    steps = explanation.steps
+    rows = steps[steps[RUN_COLUMN] == run] if RUN_COLUMN in steps.columns else steps
+    times = rows["t"].to_numpy(float) if "t" in rows.columns else 0.4 * np.arange(len(rows))
+    out: dict[str, pd.Series] = {}
+    if "p_fail" in rows.columns:
+        out["predict/p_fail"] = pd.Series(rows["p_fail"].to_numpy(float), index=times)
+    for c in rows.columns:
+        if c.startswith("hit_"):
+            known = rows[c].notna().to_numpy()
+            out[f"predict/hit/{c[4:]}"] = pd.Series(rows[c].to_numpy(float, na_value=np.nan)[known],
+                                                     index=times[known])
+    return out
