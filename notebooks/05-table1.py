@@ -25,6 +25,8 @@ history_rounds = 30  # its boosting rounds
 n_boot = 1000
 timeline_run = None  # run drawn on the Viterbi timeline (None: the run with most zone changes)
 window_sensitivity = 1  # also run Table 1 on features with this window (ticks); None: skip
+unseen_runs = 5  # navigations per test map and schedule predicted by the saved model; 0: skip
+maps_dir = None  # None: the project's data/maps (the unseen navigations run on test/)
 reuse = True  # read the folds of an identical earlier run (same data, model, parameters, code) from data_dir/interim/stages
 
 # %% [markdown]
@@ -50,6 +52,7 @@ import matplotlib
 
 matplotlib.use("Agg")
 import numpy as np
+import pandas as pd
 
 from dbnlab.experiments import crossval as C
 from dbnlab.experiments import explain as E
@@ -147,6 +150,48 @@ if sensitivity:
              "paper_same_as_before_pct", "paper_dbn_pct"]].round(1)
 
 # %% [markdown]
+# ## Beyond the training runs: unseen maps, and the parameters held
+#
+# The folds above hold out runs of the training maps under the training schedule. The saved
+# model (learned on all of them in notebook 04) is also asked to predict navigations of the test
+# maps, which it has never seen: under the random schedule (new places, the same schedule) and
+# under the hand-tuned set held for the whole navigation (the regime the decision layer creates:
+# the parameters stay put). The navigations are simulated here and read through the features'
+# online path, as `dbnlab explain` reads any raw logs; nothing is learned or chosen on them.
+
+# %%
+unseen_rows = []
+if unseen_runs:
+    from dbnlab.features.dataset import default_maps_dir
+    from dbnlab.navigation.sim import simulate_many
+
+    unseen_maps = sorted((Path(maps_dir) if maps_dir else default_maps_dir()).joinpath("test").glob("*.json"))
+    unseen_seeds = np.random.SeedSequence(seed).spawn(2)
+    for schedule, ss in zip(("random", "hand-tuned"), unseen_seeds):
+        _, logs = simulate_many(unseen_maps, unseen_runs, schedule, int(ss.generate_state(1)[0]),
+                                n_jobs=n_jobs, progress=False)
+        rows_u, _ = E.observe_logs(model, logs)
+        summary_u = E.explain(model, rows_u).summary
+        summary_u.insert(0, "schedule", schedule)
+        summary_u.insert(1, "navigations", len(logs))
+        unseen_rows.append(summary_u)
+    unseen = pd.concat(unseen_rows, ignore_index=True)
+    cv_cols = table.set_index("variable")[["same_as_before_pct", "dbn_pct"]].rename(
+        columns={"same_as_before_pct": "cv_same_as_before_pct", "dbn_pct": "cv_dbn_pct"})
+    unseen = unseen.join(cv_cols, on="variable")
+    write_table(unseen, "table1_unseen", reports_dir)
+    for schedule, part in unseen.groupby("schedule", sort=False):
+        mean_u = part.set_index("variable").loc["mean"]
+        ahead = int((part["improvement"].iloc[:-1] > 0).sum())
+        behind = part.loc[part["improvement"] < 0, "variable"].tolist()
+        print(f"{schedule} on the test maps ({int(mean_u['navigations'])} navigations): DBN "
+              f"{mean_u['dbn_pct']:.1f} %, same-as-before {mean_u['same_as_before_pct']:.1f} % "
+              f"({mean_u['improvement']:+.2f} points; ahead on {ahead} of {len(part) - 1}"
+              + (f", behind on {', '.join(behind)}" if behind else "") + ")")
+    display_u = unseen.pivot_table(index="variable", columns="schedule", values="improvement", sort=False)
+    display_u.round(2)
+
+# %% [markdown]
 # ## Explanation: what the hidden variables discovered
 #
 # The Viterbi trajectory of the saved model (learned on all runs in notebook 04) over every run;
@@ -195,6 +240,19 @@ m.update({
     "fold_n_iter": {p: [i.get("n_iter") for i in cv.info[p]] for p in ("dbn", "flat_hmm")},
     "stages_reused": {"crossval": bool(reused_cv)},
 })
+if unseen_rows:
+    m["unseen"] = {
+        schedule: {
+            "navigations": int(part["navigations"].iloc[0]),
+            "same_as_before_pct": round(float(part["same_as_before_pct"].iloc[-1]), 2),
+            "dbn_pct": round(float(part["dbn_pct"].iloc[-1]), 2),
+            "improvement": round(float(part["improvement"].iloc[-1]), 2),
+            "dbn_ahead_on": int((part["improvement"].iloc[:-1] > 0).sum()),
+            "per_variable_improvement": {r["variable"]: round(float(r["improvement"]), 2)
+                                         for _, r in part.iloc[:-1].iterrows()},
+        }
+        for schedule, part in unseen.groupby("schedule", sort=False)
+    }
 if sensitivity:
     m["window_sensitivity"] = {
         "window_ticks": int(window_sensitivity),

@@ -42,3 +42,17 @@ def test_index_links_every_notebook(smoke_report):
     for p in NOTEBOOKS:
         assert f"{p.stem}.html" in index
     assert metrics["report"]["profile"] == "smoke"
+
+
+def test_table1_also_predicts_unseen_maps(smoke_report):
+    """Notebook 05 asks the saved model to predict navigations of the test maps under both
+    schedules and reports them beside same-as-before."""
+    out, metrics = smoke_report
+    unseen = metrics["05-table1"]["unseen"]
+    assert set(unseen) == {"random", "hand-tuned"}
+    for part in unseen.values():
+        assert part["navigations"] >= 1
+        assert 0.0 <= part["dbn_pct"] <= 100.0 and 0.0 <= part["same_as_before_pct"] <= 100.0
+        assert abs(part["improvement"] - (part["dbn_pct"] - part["same_as_before_pct"])) < 0.02
+        assert len(part["per_variable_improvement"]) == 14
+    assert (out / "table1_unseen.csv").is_file()

@@ -22,7 +22,7 @@ PROFILES: dict[str, dict[str, dict[str, Any]]] = {
                         "holdout_fraction": 0.3, "max_iter": 5, "particle_max_iter": 2,
                         "n_particles": 100, "validation_runs": 0, "calibration_runs": 1,
                         "calibration_check_runs": 0},
-        "05-table1": {"n_folds": 2, "max_iter": 5, "hmm_states": 4, "n_boot": 200},
+        "05-table1": {"n_folds": 2, "max_iter": 5, "hmm_states": 4, "n_boot": 200, "unseen_runs": 1},
         "06-table2": {"navigations": 2, "static_navigations": 4, "max_maps": 2, "max_time_s": 30.0,
                       "behaviors": ["random", "hand-tuned", "efficient", "friendly", "mixed"],
                       "settings": {"n_belief": 100, "n_particles": 16, "horizon": 15}},
@@ -49,7 +49,7 @@ PROFILES: dict[str, dict[str, dict[str, Any]]] = {
                         # against 95.8 % in 41.8 s and 97.9 % in 42.2 s); mixed drove faster
                         # (97.9 % in 55.9 s, 9.7 s aggressive, against 97.9 % in 85.5 s, 5.1 s)
                         "calibration_runs": 0, "calibration_check_runs": 0},
-        "05-table1": {"n_folds": 10, "max_iter": 40, "hmm_states": 20, "n_boot": 1000},
+        "05-table1": {"n_folds": 10, "max_iter": 40, "hmm_states": 20, "n_boot": 1000, "unseen_runs": 5},
         # the discount (0.975) is chosen on the train maps' static sweep and checked on fresh
         # generated maps, never on the test maps: see dbnlab.decision.rewards.DEFAULT_DISCOUNT
         # 120 navigations (20 per test map) for random, hand-tuned and best-static: a

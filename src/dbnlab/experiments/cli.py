@@ -114,44 +114,28 @@ def explain_command(args: argparse.Namespace) -> int:
     hidden trajectory and the predictions as timelines (``recordings/<run>.rrd``). Written
     into a staging folder and moved into ``DIR`` at the end.
     """
-    import pandas as pd
-
     from dbnlab.errors import DataError
     from dbnlab.experiments.explain import (
-        ZONE_COLUMN,
         _find_map,
         explain,
         hidden_state_profiles,
+        observe_logs,
         plot_viterbi_timeline,
         prediction_timelines,
         viterbi_timelines,
     )
-    from dbnlab.features.dataset import OnlineObserver
     from dbnlab.model.dbn import DBN
     from dbnlab.report import save_figure, write_table
     from dbnlab.stages import staged_output
 
     model = DBN.load(args.model)
-    discretisers = model.metadata.get("discretisers")
-    if not discretisers:
+    if not model.metadata.get("discretisers"):
         raise DataError(f"{args.model}: the model has no discretisers; it cannot read raw logs "
                         "(learn it with `dbnlab learn` on a `dbnlab dataset` folder)")
     logs, map_names = _read_logs(args.logs)
-    frames, zones = [], []
-    for run_id, log in logs:
-        if len(log) == 0:
-            raise DataError(f"{args.logs}: run {run_id!r} has no rows")
-        rows = OnlineObserver(discretisers).update(log)
-        rows["run"] = run_id
-        rows["t"] = log["t"].to_numpy(float)
-        frames.append(rows)
-        zones.append(log[ZONE_COLUMN].astype(object) if ZONE_COLUMN in log.columns
-                     else pd.Series(pd.NA, index=range(len(log)), dtype=object))
-    data = pd.concat(frames, ignore_index=True)
-    zone = pd.concat(zones, ignore_index=True)
+    data, zone = observe_logs(model, [log for _, log in logs])
     result = explain(model, data)
-    has_zones = bool(zone.notna().any())
-    profiles = hidden_state_profiles(model, data, result.path, zones=zone if has_zones else None)
+    profiles = hidden_state_profiles(model, data, result.path, zones=zone)
     recorded, skipped = 0, ""
     with staged_output(args.out) as out:
         steps = result.steps
@@ -163,7 +147,7 @@ def explain_command(args: argparse.Namespace) -> int:
         for run_id, _ in logs[: args.plots]:
             sel = (data["run"] == run_id).to_numpy()
             fig = plot_viterbi_timeline(model, data[sel], result.path[sel],
-                                        zones=zone[sel] if has_zones else None, title=f"{run_id}: Viterbi hidden trajectory")
+                                        zones=None if zone is None else zone[sel], title=f"{run_id}: Viterbi hidden trajectory")
             save_figure(fig, str(run_id), out)
             plt.close(fig)
         if args.maps:

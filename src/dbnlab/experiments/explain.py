@@ -294,6 +294,38 @@ class Explanation:
         return self.log_likelihood / max(len(self.steps), 1)
 
 
+def observe_logs(model: DBN, logs: Sequence[pd.DataFrame]) -> tuple[pd.DataFrame, pd.Series | None]:
+    """``(data, zones)``: the discrete rows of raw logs (one run each, the raw-log schema) through
+    the features' online path with the model's discretisers (``model.metadata["discretisers"]``),
+    with ``run`` (the log's ``run_id``) and ``t`` columns; ``zones`` the logs' ground-truth
+    ``truth_zone`` aligned with them, or ``None`` when no log carries it."""
+    from dbnlab.features.dataset import OnlineObserver
+
+    discretisers = model.metadata.get("discretisers")
+    if not discretisers:
+        raise DataError("the model has no discretisers; it cannot read raw logs "
+                        "(learn it with `dbnlab learn` on a `dbnlab dataset` folder)")
+    frames, zones = [], []
+    for k, log in enumerate(logs):
+        if len(log) == 0:
+            raise DataError(f"raw log {k} has no rows")
+        rows = OnlineObserver(discretisers).update(log)
+        rows[RUN_COLUMN] = str(log["run_id"].iloc[0]) if "run_id" in log.columns else f"run{k}"
+        rows["t"] = log["t"].to_numpy(float)
+        frames.append(rows)
+        zones.append(pd.Series(log[ZONE_COLUMN].to_numpy(object) if ZONE_COLUMN in log.columns
+                               else np.full(len(log), None, dtype=object)))
+    if not frames:
+        raise DataError("no raw logs to explain")
+    ids = [str(f[RUN_COLUMN].iloc[0]) for f in frames]
+    dup = sorted({r for r in ids if ids.count(r) > 1})
+    if dup:
+        raise DataError(f"raw logs share the run_id {dup[0]!r}: every log must be one run of its own")
+    data = pd.concat(frames, ignore_index=True)
+    zone = pd.concat(zones, ignore_index=True)
+    return data, (zone if zone.notna().any() else None)
+
+
 def explain(model: DBN, data: pd.DataFrame) -> Explanation:
     """Explain and predict ``data`` (discrete rows: a ``run`` column and the model's observed
     variables, state names as in the dataset) with ``model``: Viterbi and smoothed hidden
