@@ -101,8 +101,10 @@ def test_one_log_file_and_bad_input(pipeline, tmp_path, capsys):
     root, model = pipeline
     log = next((root / "new" / "raw").glob("*.parquet"))
     assert cli.main(["explain", "--model", str(root / "model.dbn"), "--logs", str(log),
-                     "--out", str(tmp_path / "one"), "--plots", "0"]) == 0
+                     "--out", str(tmp_path / "one"), "--plots", "0",
+                     "--maps", str(root / "maps" / "explain-map.json")]) == 0
     assert len(pd.read_csv(tmp_path / "one" / "steps.csv")) == len(pd.read_parquet(log))
+    assert [p.name for p in (tmp_path / "one" / "recordings").iterdir()] == [f"{log.stem}.rrd"]
     # a robot's own log has no ground truth: explained, not recorded
     robot = pd.read_parquet(log)
     robot = robot.drop(columns=[c for c in robot.columns if c.startswith("truth_")])
@@ -124,6 +126,13 @@ def test_one_log_file_and_bad_input(pipeline, tmp_path, capsys):
     assert cli.main(["explain", "--model", str(root / "model.dbn"), "--logs", str(tmp_path / "nothing"),
                      "--out", str(tmp_path / "o2")]) == 2
     assert "no such raw log" in capsys.readouterr().err
+    twice = tmp_path / "twice"
+    twice.mkdir()
+    for name in ("a.parquet", "b.parquet"):
+        (twice / name).write_bytes(log.read_bytes())
+    assert cli.main(["explain", "--model", str(root / "model.dbn"), "--logs", str(twice),
+                     "--out", str(tmp_path / "o4")]) == 2
+    assert "share the run_id" in capsys.readouterr().err and not (tmp_path / "o4").exists()
     # a log with a column missing: the error names it, and nothing is written
     broken = pd.read_parquet(log).drop(columns=["v"])
     broken.to_parquet(tmp_path / "broken.parquet")

@@ -72,30 +72,26 @@ def learn_command(args: argparse.Namespace) -> int:
     return 0
 
 
-def _read_logs(source: str) -> tuple[list[tuple[str, Any]], dict[str, str]]:
-    """``([(run_id, raw log)], {run_id: map name})`` from a ``dbnlab simulate`` folder
-    (``runs.csv`` + ``raw/``), a folder of raw-log parquet files, or one such file."""
+def _read_logs(source: str) -> tuple[list[Any], dict[str, str]]:
+    """``(raw logs, {run_id: map name})`` from a ``dbnlab simulate`` folder (``runs.csv`` +
+    ``raw/``, the map names from ``runs.csv``), a folder of raw-log parquet files, or one such
+    file (no map names: give ``--maps`` one map file)."""
     from dbnlab.errors import DataError
     from dbnlab.rawlog import read_raw_dir, read_raw_log
 
     path = Path(source)
     if path.is_file():
-        log = read_raw_log(path)
-        return [(str(log["run_id"].iloc[0]) if len(log) else path.stem, log)], {}
+        return [read_raw_log(path)], {}
     if not path.is_dir():
         raise DataError(f"{source}: no such raw log or folder")
     if (path / "runs.csv").is_file() and (path / "raw").is_dir():
         logs, runs = read_raw_dir(path)
-        maps = dict(zip(runs["run_id"].astype(str), runs["map"].astype(str))) if "map" in runs.columns else {}
-        return [(str(r), g) for r, g in logs.groupby("run_id", sort=False)], maps
+        return ([g for _, g in logs.groupby("run_id", sort=False)],
+                dict(zip(runs["run_id"].astype(str), runs["map"].astype(str))))
     files = sorted(path.glob("*.parquet"))
     if not files:
         raise DataError(f"{source}: no raw logs (*.parquet, or a `dbnlab simulate` folder with runs.csv)")
-    out = []
-    for f in files:
-        log = read_raw_log(f)
-        out.append((str(log["run_id"].iloc[0]) if len(log) else f.stem, log))
-    return out, {}
+    return [read_raw_log(f) for f in files], {}
 
 
 def explain_command(args: argparse.Namespace) -> int:
@@ -109,11 +105,15 @@ def explain_command(args: argparse.Namespace) -> int:
     were right, the one-step failure probability), ``summary.{csv,md}`` (one-step accuracy per
     variable beside same-as-before), ``hidden_states.{csv,md}`` (what each hidden state makes
     likely, and the zones where it occurs when the logs carry them), timelines of the first
-    ``N`` runs (``figures/<run>.png``) and, with ``MAPS`` (a folder of maps or one map file) and
-    logs that carry the simulator's ``truth_*`` columns, a rerun recording per run with the
-    hidden trajectory and the predictions as timelines (``recordings/<run>.rrd``). Written
-    into a staging folder and moved into ``DIR`` at the end.
+    ``N`` runs (``figures/<run>.png``) and, with ``MAPS`` and logs that carry the simulator's
+    ``truth_*`` columns, a rerun recording per run with the hidden trajectory and the
+    predictions as timelines (``recordings/<run>.rrd``). ``MAPS``: one map file for every
+    run, or a folder where the map that ``runs.csv`` names for the run is found. Written into
+    a staging folder and moved into ``DIR`` at the end.
     """
+    import matplotlib.pyplot as plt
+    from tqdm.auto import tqdm
+
     from dbnlab.errors import DataError
     from dbnlab.experiments.explain import (
         _find_map,
@@ -125,6 +125,7 @@ def explain_command(args: argparse.Namespace) -> int:
         viterbi_timelines,
     )
     from dbnlab.model.dbn import DBN
+    from dbnlab.navigation import load_map
     from dbnlab.report import save_figure, write_table
     from dbnlab.stages import staged_output
 
@@ -133,33 +134,31 @@ def explain_command(args: argparse.Namespace) -> int:
         raise DataError(f"{args.model}: the model has no discretisers; it cannot read raw logs "
                         "(learn it with `dbnlab learn` on a `dbnlab dataset` folder)")
     logs, map_names = _read_logs(args.logs)
-    data, zone = observe_logs(model, [log for _, log in logs])
+    one_map = load_map(args.maps) if args.maps and Path(args.maps).is_file() else None
+    data, zone = observe_logs(model, logs)
     result = explain(model, data)
     profiles = hidden_state_profiles(model, data, result.path, zones=zone)
+    run_ids = [str(log["run_id"].iloc[0]) for log in logs]
     recorded, skipped = 0, ""
     with staged_output(args.out) as out:
-        steps = result.steps
-        steps.to_csv(out / "steps.csv", index=False, float_format="%.6g", lineterminator="\n")
+        result.steps.to_csv(out / "steps.csv", index=False, float_format="%.6g", lineterminator="\n")
         write_table(result.summary, "summary", out)
         write_table(profiles, "hidden_states", out)
-        import matplotlib.pyplot as plt
-
-        for run_id, _ in logs[: args.plots]:
+        for run_id in run_ids[: args.plots]:
             sel = (data["run"] == run_id).to_numpy()
             fig = plot_viterbi_timeline(model, data[sel], result.path[sel],
-                                        zones=None if zone is None else zone[sel], title=f"{run_id}: Viterbi hidden trajectory")
-            save_figure(fig, str(run_id), out)
+                                        zones=None if zone is None else zone[sel],
+                                        title=f"{run_id}: Viterbi hidden trajectory")
+            save_figure(fig, run_id, out)
             plt.close(fig)
         if args.maps:
             from dbnlab.navigation import record_run
 
-            for run_id, log in logs:
+            for run_id, log in tqdm(list(zip(run_ids, logs)), desc="recordings", disable=not sys.stderr.isatty()):
                 if "truth_x" not in log.columns:
                     skipped = "the logs carry no truth_* columns (the robot's pose and the people)"
                     break
-                world = _find_map(map_names.get(run_id, run_id), args.maps)
-                if world is None and Path(args.maps).is_file():
-                    world = _find_map(args.maps, None)
+                world = one_map or _find_map(map_names.get(run_id, ""), args.maps)
                 if world is None:
                     skipped = f"no map for run {run_id!r} in {args.maps}"
                     continue
