@@ -11,6 +11,13 @@ paper §2.1). This module turns that into things a reader can name:
   and a few observed variables beneath;
 - :func:`zones_for` -- the ground-truth zone under the robot at every row of the dataset, read
   from the raw logs' ``truth_zone`` column. It serves this analysis only; no model reads it.
+
+And for raw logs the model has never seen (``dbnlab explain``, notebook 05's unseen maps):
+:func:`observe_logs` turns them into the model's discrete rows through the features' online path
+and the model's own discretisers; :func:`explain` gives, at every step, the Viterbi and smoothed
+hidden states and each variable's one-step prediction scored against what came and against
+same-as-before (:class:`Explanation`); :func:`prediction_timelines` puts the predictions on a
+run's recording.
 """
 
 from __future__ import annotations
