@@ -77,7 +77,7 @@ def _read_logs(source: str) -> tuple[list[Any], dict[str, str]]:
     ``raw/``, the map names from ``runs.csv``), a folder of raw-log parquet files, or one such
     file (no map names: give ``--maps`` one map file)."""
     from dbnlab.errors import DataError
-    from dbnlab.rawlog import read_raw_dir, read_raw_log
+    from dbnlab.rawlog import read_raw_log, read_runs_table
 
     path = Path(source)
     if path.is_file():
@@ -85,9 +85,10 @@ def _read_logs(source: str) -> tuple[list[Any], dict[str, str]]:
     if not path.is_dir():
         raise DataError(f"{source}: no such raw log or folder")
     if (path / "runs.csv").is_file() and (path / "raw").is_dir():
-        logs, runs = read_raw_dir(path)
-        return ([g for _, g in logs.groupby("run_id", sort=False)],
-                dict(zip(runs["run_id"].astype(str), runs["map"].astype(str))))
+        runs = read_runs_table(path / "runs.csv")
+        ids = runs["run_id"].astype(str)
+        return ([read_raw_log(path / "raw" / f"{r}.parquet") for r in ids],
+                dict(zip(ids, runs["map"].astype(str))))
     files = sorted(path.glob("*.parquet"))
     if not files:
         raise DataError(f"{source}: no raw logs (*.parquet, or a `dbnlab simulate` folder with runs.csv)")

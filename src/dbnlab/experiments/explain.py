@@ -339,8 +339,8 @@ def explain(model: DBN, data: pd.DataFrame) -> Explanation:
     states, one-step-ahead predictions scored against what happened and against
     same-as-before, and the log-likelihood (see :class:`Explanation`). Every run is processed
     at once by exact inference."""
-    from dbnlab.experiments.crossval import score_predictions, target_variables
-    from dbnlab.model.data import encode, previous_codes
+    from dbnlab.experiments.crossval import target_variables
+    from dbnlab.model.data import MISSING, encode, previous_codes
 
     frame = observed_frame(model, data)
     if len(frame) == 0:
@@ -365,35 +365,32 @@ def explain(model: DBN, data: pd.DataFrame) -> Explanation:
         best = marg.argmax(axis=1)
         cols[f"smoothed_{h}"] = states[best]
         cols[f"smoothed_{h}_p"] = marg[np.arange(len(best)), best]
-    actual = np.stack([enc.values[:, model.index(v)] for v in targets], axis=1)
+    actual = enc.values[:, [model.index(v) for v in targets]]
     predicted = np.stack([np.asarray(dist[v]).argmax(axis=1) for v in targets], axis=1)
-    lengths = np.diff(np.append(enc.starts, len(actual)))
-    scored = actual >= 0
+    # scored as in Table 1 (crossval.score_predictions): a known value, not a run's first step
+    scored = actual != MISSING
     scored[enc.starts] = False
+    hit_dbn = scored & (predicted == actual)
+    hit_sab = scored & (previous_codes(enc.values, enc.starts)[:, [model.index(v) for v in targets]] == actual)
     for j, v in enumerate(targets):
         d = np.asarray(dist[v])
         states = np.asarray(model.states(v), dtype=object)
         cols[f"predicted_{v}"] = states[predicted[:, j]]
         cols[f"predicted_{v}_p"] = d[np.arange(len(d)), predicted[:, j]]
-        hit = pd.array(np.where(scored[:, j], (predicted[:, j] == actual[:, j]).astype(int), 0), dtype="Int64")
+        hit = pd.array(hit_dbn[:, j].astype(int), dtype="Int64")
         hit[~scored[:, j]] = pd.NA
         cols[f"hit_{v}"] = hit
     if "mission_status" in targets and "fail" in model.states("mission_status"):
         cols["p_fail"] = np.asarray(dist["mission_status"])[:, model.states("mission_status").index("fail")]
     steps = pd.DataFrame(cols, index=data.index)
-    prev = previous_codes(enc.values, enc.starts)[:, [model.index(v) for v in targets]]
-    hit_dbn, counted = score_predictions(actual, predicted, enc.starts, lengths)
-    hit_sab, _ = score_predictions(actual, prev, enc.starts, lengths)
-    n = counted.sum(axis=0)
+    n = scored.sum(axis=0)
     with np.errstate(invalid="ignore", divide="ignore"):
         dbn_pct = 100.0 * hit_dbn.sum(axis=0) / n
         sab_pct = 100.0 * hit_sab.sum(axis=0) / n
-    summary = pd.DataFrame({"variable": targets, "scored": n, "dbn_pct": dbn_pct,
-                            "same_as_before_pct": sab_pct, "improvement": dbn_pct - sab_pct})
-    summary.loc[len(summary)] = {"variable": "mean", "scored": int(n.sum()),
-                                 "dbn_pct": float(np.nanmean(dbn_pct)) if n.any() else np.nan,
-                                 "same_as_before_pct": float(np.nanmean(sab_pct)) if n.any() else np.nan,
-                                 "improvement": float(np.nanmean(dbn_pct - sab_pct)) if n.any() else np.nan}
+    summary = pd.DataFrame({"variable": [*targets, "mean"], "scored": [*n, int(n.sum())],
+                            "dbn_pct": [*dbn_pct, np.nanmean(dbn_pct) if n.any() else np.nan],
+                            "same_as_before_pct": [*sab_pct, np.nanmean(sab_pct) if n.any() else np.nan]})
+    summary["improvement"] = summary["dbn_pct"] - summary["same_as_before_pct"]
     return Explanation(steps=steps, summary=summary, path=path, log_likelihood=ll)
 
 
