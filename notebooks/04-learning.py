@@ -135,7 +135,7 @@ history, em_summary, em_models, reused_em = L.compare_em_stage(
     stage_dir(data_dir, "04-em"), template, train, heldout,
     seed=int(seeds[2].generate_state(1)[0]),
     max_iter={"exact": max_iter, "particle": particle_max_iter}, tol=tol, n_particles=n_particles,
-    force=not reuse,
+    n_jobs=n_jobs, force=not reuse,
 )
 write_table(em_summary.drop(columns=list(L.WALL_CLOCK)), "learning_em", reports_dir,
             float_format="%.4f")

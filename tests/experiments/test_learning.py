@@ -33,6 +33,23 @@ def test_trace_and_compare_em(template, sticky_data):
     assert row["heldout_ll_per_step"] < 0 and 0 <= row["heldout_accuracy_pct"] <= 100
 
 
+def test_compare_em_in_parallel_gives_the_same_fits(template, sticky_data):
+    """Exact and particle EM run side by side in worker processes: the same histories, models
+    and scores as one after the other (every method has its own seed)."""
+    train, heldout = L.heldout_split(sticky_data, 0.25, seed=0)
+    kw = dict(seed=5, max_iter={"exact": 4, "particle": 2}, n_particles=50)
+    h1, s1, m1 = L.compare_em(template, train, heldout, n_jobs=1, **kw)
+    h2, s2, m2 = L.compare_em(template, train, heldout, n_jobs=2, **kw)
+    pd.testing.assert_frame_equal(h1, h2)
+    scores = ["method", "n_iter", "train_ll_per_step", "heldout_ll_per_step", "heldout_accuracy_pct"]
+    pd.testing.assert_frame_equal(s1[scores], s2[scores])
+    assert list(m1) == list(m2) == ["exact", "particle"]
+    for method in m1:
+        for v in m1[method].transition:
+            np.testing.assert_array_equal(m1[method].transition[v], m2[method].transition[v])
+    assert s1.set_index("method")["n_iter"].to_dict() == {"exact": 4, "particle": 2}  # own budgets
+
+
 def test_choose_structure_prefers_heldout_likelihood(template, sticky_data):
     train, heldout = L.heldout_split(sticky_data, 0.25, seed=0)
     small = template.copy()

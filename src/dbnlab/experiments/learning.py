@@ -287,41 +287,57 @@ def compare_em(
     max_iter: int | Mapping[str, int] = 30,
     tol: float = DEFAULT_TOL,
     n_particles: int = 500,
+    n_jobs: int = 1,
     progress: bool = False,
 ) -> tuple[pd.DataFrame, pd.DataFrame, dict[str, DBN]]:
     """Exact and particle EM from the same seed on the same runs.
 
-    ``max_iter``: one budget for both, or ``{method: budget}``.
+    ``max_iter``: one budget for both, or ``{method: budget}``. ``n_jobs``: worker processes
+    over the methods (each has its own seed, so the results do not depend on it; the
+    ``seconds`` columns are wall-clock times and do).
 
     Returns ``history`` (one row per method and iteration: ``method, iteration,
     log_likelihood, log_likelihood_per_step``), ``summary`` (one row per method: ``n_iter,
     converged, seconds, seconds_per_iter, train_ll_per_step, heldout_ll_per_step,
     heldout_accuracy_pct``, the log-likelihoods exact for both methods) and the learned models.
     """
-    rows, summary, models = [], [], {}
+    from dbnlab.parallel import parallel_map
+
+    methods = list(methods)
     seqs = np.random.SeedSequence(seed).spawn(len(methods))
     budgets = dict(max_iter) if isinstance(max_iter, Mapping) else dict.fromkeys(methods, max_iter)
-    for method, seq in zip(methods, seqs):
-        model, info = trace_fit(template, train, method, rng=np.random.default_rng(seq),
-                                max_iter=int(budgets[method]), tol=tol, n_particles=n_particles,
-                                progress=progress)
+    tasks = [(template, train, heldout, method, seq, int(budgets[method]), tol, n_particles,
+              progress and n_jobs == 1) for method, seq in zip(methods, seqs)]
+    results = parallel_map(_task_em, tasks, n_jobs=n_jobs, desc="EM", progress=False)
+    rows, summary, models = [], [], {}
+    for method, (model, info, row) in zip(methods, results):
         models[method] = model
         for k, ll in enumerate(info["history"], 1):
             rows.append({"method": method, "iteration": k, "log_likelihood": ll,
                          "log_likelihood_per_step": ll / len(train)})
-        summary.append({
-            "method": method,
-            "n_iter": info["n_iter"],
-            "converged": info["converged"],
-            "iter_to_tol": info["iter_to_tol"],
-            "iter_to_99pct": info["iter_to_99pct"],
-            "seconds": info["seconds"],
-            "seconds_per_iter": info["seconds_per_iter"],
-            "train_ll_per_step": per_step_log_likelihood(model, train),
-            "heldout_ll_per_step": per_step_log_likelihood(model, heldout),
-            "heldout_accuracy_pct": one_step_accuracy(model, heldout),
-        })
+        summary.append(row)
     return pd.DataFrame(rows), pd.DataFrame(summary), models
+
+
+def _task_em(task: tuple[Any, ...]) -> tuple[DBN, dict[str, Any], dict[str, Any]]:
+    """One method of :func:`compare_em`: the learned model, its :func:`trace_fit` info and its
+    summary row."""
+    template, train, heldout, method, seq, budget, tol, n_particles, progress = task
+    model, info = trace_fit(template, train, method, rng=np.random.default_rng(seq),
+                            max_iter=budget, tol=tol, n_particles=n_particles, progress=progress)
+    row = {
+        "method": method,
+        "n_iter": info["n_iter"],
+        "converged": info["converged"],
+        "iter_to_tol": info["iter_to_tol"],
+        "iter_to_99pct": info["iter_to_99pct"],
+        "seconds": info["seconds"],
+        "seconds_per_iter": info["seconds_per_iter"],
+        "train_ll_per_step": per_step_log_likelihood(model, train),
+        "heldout_ll_per_step": per_step_log_likelihood(model, heldout),
+        "heldout_accuracy_pct": one_step_accuracy(model, heldout),
+    }
+    return model, info, row
 
 
 def navigation_candidates(
@@ -578,6 +594,7 @@ def compare_em_stage(
     max_iter: int | Mapping[str, int] = 30,
     tol: float = DEFAULT_TOL,
     n_particles: int = 500,
+    n_jobs: int = 1,
     progress: bool = False,
     force: bool = False,
 ) -> tuple[pd.DataFrame, pd.DataFrame, dict[str, DBN], bool]:
@@ -594,7 +611,7 @@ def compare_em_stage(
     def build(folder: Path) -> None:
         history, summary, models = compare_em(template, train, heldout, seed=seed, methods=methods,
                                               max_iter=max_iter, tol=tol, n_particles=n_particles,
-                                              progress=progress)
+                                              n_jobs=n_jobs, progress=progress)
         history.to_parquet(folder / "history.parquet", index=False)
         summary.to_parquet(folder / "summary.parquet", index=False)
         files = {}
