@@ -42,7 +42,7 @@ from dbnlab.report import save_figure, write_metrics, write_table
 
 start = time.perf_counter()
 built = build_dataset(Path(data_dir) / "raw" / "train", Path(data_dir) / "processed", seed=seed,
-                      window=window)
+                      window=window, n_jobs=n_jobs)
 build_s = time.perf_counter() - start
 card = built.card
 print(f"{card['rows']} rows, {card['runs']} runs in {build_s:.1f} s -> {built.paths['dataset']}")

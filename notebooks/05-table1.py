@@ -130,7 +130,7 @@ if sensitivity:
 
     alt = build_dataset(train_raw,
                         Path(data_dir) / "interim" / f"window{window_sensitivity}", seed=seed,
-                        window=int(window_sensitivity), progress=False)
+                        window=int(window_sensitivity), progress=False, n_jobs=n_jobs)
     meta = model.metadata
     alt_template = L.default_template(meta.get("variant"), meta.get("n_env"), meta.get("n_state"),
                                       states_from=alt.discretisers,

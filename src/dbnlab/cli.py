@@ -127,6 +127,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--raw", required=True, help="folder written by `dbnlab simulate`")
     p.add_argument("--out", required=True, help="output folder (parquet dataset, discretisers, data card)")
     p.add_argument("--seed", type=_seed, default=0)
+    p.add_argument("--n-jobs", type=_n_jobs, default=-1, help="parallel processes for the features (-1: all cores)")
 
     p = sub.add_parser("learn", help="learn the navigation DBN by EM and save it")
     p.add_argument("--data", required=True, help="folder written by `dbnlab dataset`")

@@ -21,7 +21,8 @@ from dbnlab.features.structure import navigation_model
 
 def test_build_dataset_writes_dataset_card_and_is_deterministic(raw_folder, tmp_path):
     a = build_dataset(raw_folder, tmp_path / "a", seed=3, window=5, progress=False)
-    b = build_dataset(raw_folder, tmp_path / "b", seed=3, window=5, progress=False)
+    # the features of the runs in two worker processes: the same files, byte for byte
+    b = build_dataset(raw_folder, tmp_path / "b", seed=3, window=5, progress=False, n_jobs=2)
     for key, path in a.paths.items():
         assert path.read_bytes() == b.paths[key].read_bytes(), key
     data, ds = read_dataset(tmp_path / "a")
@@ -83,8 +84,10 @@ def test_bad_raw_file_names_the_file(raw_folder, tmp_path):
     rid = "train-01-001"
     raw = pd.read_parquet(bad / "raw" / f"{rid}.parquet").drop(columns=["nd_valleys"])
     raw.to_parquet(bad / "raw" / f"{rid}.parquet")
-    with pytest.raises(DataError, match=rf"{rid}\.parquet: missing column\(s\) \['nd_valleys'\]"):
-        build_dataset(bad, tmp_path / "out", seed=0, progress=False)
+    for n_jobs in (1, 2):  # a worker's error reaches the caller as it is
+        with pytest.raises(DataError, match=rf"{rid}\.parquet: missing column\(s\) \['nd_valleys'\]"):
+            build_dataset(bad, tmp_path / "out", seed=0, progress=False, n_jobs=n_jobs)
+        assert not (tmp_path / "out").exists()
     with pytest.raises(DataError, match="no runs table"):
         build_dataset(tmp_path / "nowhere", tmp_path / "out", seed=0, progress=False)
 

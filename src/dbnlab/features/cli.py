@@ -9,9 +9,9 @@ from dbnlab.features.dataset import build_dataset
 
 
 def dataset_command(args: argparse.Namespace) -> int:
-    """``dbnlab dataset --raw DIR --out DIR --seed S`` (see :func:`build_dataset`)."""
+    """``dbnlab dataset --raw DIR --out DIR --seed S [--n-jobs J]`` (see :func:`build_dataset`)."""
     start = time.perf_counter()
-    result = build_dataset(args.raw, args.out, seed=args.seed)
+    result = build_dataset(args.raw, args.out, seed=args.seed, n_jobs=getattr(args, "n_jobs", 1))
     card = result.card
     print(
         f"dbnlab dataset: {card['rows']} rows, {card['runs']} runs -> {result.paths['dataset']} "

@@ -42,11 +42,12 @@ from dbnlab.errors import DataError
 from dbnlab.features import variables as V
 from dbnlab.features.discretise import Discretisers
 from dbnlab.features.extract import (
+    CATEGORICAL_FEATURES,
     WINDOW,
     compute_features,
     mission_achieved,
-    tick_features,
-    window_features,
+    tick_columns,
+    window_columns,
 )
 from dbnlab.rawlog import TICK_S, observable_columns, read_raw_log, read_runs_table
 from dbnlab.stages import staged_output
@@ -86,26 +87,31 @@ def read_dataset(folder: str | os.PathLike) -> tuple[pd.DataFrame, Discretisers]
     return data, Discretisers.load(folder / DISCRETISERS_FILE)
 
 
-def load_features(raw_dir: str | os.PathLike, *, window: int = WINDOW, progress: bool = True
-                  ) -> tuple[pd.DataFrame, pd.DataFrame]:
+def load_features(raw_dir: str | os.PathLike, *, window: int = WINDOW, progress: bool = True,
+                  n_jobs: int = 1) -> tuple[pd.DataFrame, pd.DataFrame]:
     """Features of every run of a ``dbnlab simulate`` folder, in ``runs.csv`` order.
 
-    Returns ``(features, runs)`` (the runs table as read)."""
-    from tqdm.auto import tqdm
+    ``n_jobs``: worker processes over the runs (-1: all cores); the features do not depend on
+    it. Returns ``(features, runs)`` (the runs table as read)."""
+    from dbnlab.parallel import parallel_map
 
     raw_dir = Path(raw_dir)
     runs = read_runs_table(raw_dir / "runs.csv")
     if len(runs) == 0:
         raise DataError(f"{raw_dir / 'runs.csv'}: no runs")
-    frames = []
-    for rid in tqdm(runs["run_id"].astype(str), desc="features", disable=not progress, leave=False):
-        path = raw_dir / "raw" / f"{rid}.parquet"
-        raw = read_raw_log(path, validate=False)
-        f = compute_features(observable_columns(raw), window=window, where=str(path))
-        if set(f["run"]) != {rid}:
-            raise DataError(f"{path}: column 'run_id' holds {sorted(set(f['run']))}, expected {rid!r}")
-        frames.append(f)
+    tasks = [(str(raw_dir / "raw" / f"{rid}.parquet"), rid, int(window)) for rid in runs["run_id"].astype(str)]
+    frames = parallel_map(_run_features, tasks, n_jobs=n_jobs, desc="features", progress=progress)
     return pd.concat(frames, ignore_index=True), runs
+
+
+def _run_features(task: tuple[str, str, int]) -> pd.DataFrame:
+    """The features of one raw log (``(path, run_id, window)``), checked to hold that run."""
+    path, rid, window = task
+    raw = read_raw_log(Path(path), validate=False)
+    f = compute_features(observable_columns(raw), window=window, where=path)
+    if set(f["run"]) != {rid}:
+        raise DataError(f"{path}: column 'run_id' holds {sorted(set(f['run']))}, expected {rid!r}")
+    return f
 
 
 def _card(data: pd.DataFrame, discretisers: Discretisers, runs: pd.DataFrame, dropped: list[dict],
@@ -200,20 +206,22 @@ def build_dataset(
     window: int = WINDOW,
     discretisers: Discretisers | Mapping[str, Any] | str | None = None,
     progress: bool = True,
+    n_jobs: int = 1,
 ) -> Dataset:
     """Build the discrete navigation dataset of the runs in ``raw_dir`` into ``out_dir``
     (see the module docstring).
 
     ``seed`` seeds the k-means fits. With ``discretisers`` (e.g. a model's
     ``metadata["discretisers"]``) they are applied instead of fitted -- for held-out runs -- and
-    their window is used.
+    their window is used. ``n_jobs``: worker processes for the features of the runs
+    (:func:`load_features`); the dataset does not depend on it.
     """
     raw_dir, out_dir = Path(raw_dir), Path(out_dir)
     given = None
     if discretisers is not None:
         given = discretisers if isinstance(discretisers, Discretisers) else Discretisers.from_json(discretisers)
         window = given.window
-    features, runs = load_features(raw_dir, window=window, progress=progress)
+    features, runs = load_features(raw_dir, window=window, progress=progress, n_jobs=n_jobs)
     lengths = features.groupby("run", sort=False).size()
     short = lengths[lengths < MIN_RUN_ROWS]
     dropped = [{"run": str(r), "rows": int(n), "reason": f"fewer than {MIN_RUN_ROWS} rows"} for r, n in short.items()]
@@ -277,7 +285,7 @@ class OnlineObserver:
         self.reset()
 
     def reset(self) -> None:
-        self._ticks: pd.DataFrame | None = None  # the last rows' tick features (a window's worth)
+        self._ticks: dict[str, np.ndarray] | None = None  # the last rows' tick features (a window's worth)
         self._path = np.empty(0)  # path_remaining_m of every row so far (mission_achieved)
         self._run: str | None = None
         self._t_last: float = -np.inf
@@ -313,34 +321,47 @@ class OnlineObserver:
         if is_new.any():
             first_new = int(np.argmax(is_new))
             rows = log_so_far.iloc[first_new:] if is_new[first_new:].all() else log_so_far[is_new]
-            new = tick_features(observable_columns(rows), where=f"online log of run {run!r}")
-            if self._ticks is not None and abs(float(new["t"].iloc[0]) - self._t_last - TICK_S) > 1e-6:
+            new = tick_columns(observable_columns(rows), where=f"online log of run {run!r}")
+            if self._ticks is not None and abs(float(new["t"][0]) - self._t_last - TICK_S) > 1e-6:
                 raise DataError(
                     f"online log of run {run!r}: step from {self._t_last:.6g} s to "
-                    f"{float(new['t'].iloc[0]):.6g} s; expected {TICK_S} s ticks"
+                    f"{float(new['t'][0]):.6g} s; expected {TICK_S} s ticks"
                 )
             self._discretise_new(new)
-            self._run, self._t_last = run, float(new["t"].iloc[-1])
+            self._run, self._t_last = run, float(new["t"][-1])
         return len(self._codes)
 
-    def _discretise_new(self, new_ticks: pd.DataFrame) -> None:
+    def _discretise_new(self, new_ticks: dict[str, np.ndarray]) -> None:
         ds = self.discretisers
         done = 0 if self._codes is None else len(self._codes)
         # windows are causal: a new row needs the window - 1 rows before it, and the first of
         # those its own previous row (the changes dv, dw, goal_delta): the last window rows
         # seen are kept; only mission_achieved reaches back to the start of the run, and it is
-        # computed over the whole run's remaining path
+        # computed over the whole run's remaining path. The arithmetic is the batch path's
+        # (window_columns); the categorical features are codes into their states throughout.
         ticks = (new_ticks if self._ticks is None
-                 else pd.concat([self._ticks, new_ticks], ignore_index=True))
-        before = len(ticks) - len(new_ticks)
-        feats = window_features(ticks, window=ds.window).iloc[before:]
-        path = np.concatenate([self._path, new_ticks["path_remaining_m"].to_numpy(dtype=float)])
+                 else {k: np.concatenate([self._ticks[k], v]) for k, v in new_ticks.items()})
+        before = len(ticks["t"]) - len(new_ticks["t"])
+        feats = window_columns(ticks, window=ds.window)
+        path = np.concatenate([self._path, new_ticks["path_remaining_m"]])
         feats["mission_achieved"] = mission_achieved(path, np.zeros(len(path), dtype=np.int64))[done:]
-        new = np.column_stack([ds[name].codes(feats[name] if ds[name].kind == "categorical"
-                                              else feats[name].to_numpy()) for name in ds])
+        cols = []
+        for name in ds:
+            x = feats[name] if name == "mission_achieved" else feats[name][before:]
+            cols.append(self._state_codes(name, x) if name in CATEGORICAL_FEATURES else ds[name].codes(x))
+        new = np.column_stack(cols)
         self._codes = new if self._codes is None else np.concatenate([self._codes, new])
         self._path = path
-        self._ticks = ticks.iloc[-ds.window:].reset_index(drop=True)
+        self._ticks = {k: v[-ds.window:] for k, v in ticks.items()}
+
+    def _state_codes(self, name: str, codes: np.ndarray) -> np.ndarray:
+        """The discretiser's state indices of a categorical feature given as codes into the
+        feature's states (``V.BY_NAME[name].states``; -1: missing)."""
+        d = self.discretisers[name]
+        states = V.BY_NAME[name].states
+        if tuple(d.states) == tuple(states):
+            return codes
+        return d.codes(pd.Categorical.from_codes(codes, categories=list(states)))
 
     def frame(self, start: int = 0, *, index: pd.Index | None = None) -> pd.DataFrame:
         """The discrete rows of the run from row ``start`` on (``index``: theirs, default

@@ -55,6 +55,8 @@ tick. Missing values stay missing through discretisation (the model marginalises
 
 from __future__ import annotations
 
+from collections.abc import Mapping
+
 import numpy as np
 import pandas as pd
 
@@ -435,62 +437,98 @@ def _change(x: np.ndarray, is_start: np.ndarray, first: np.ndarray) -> np.ndarra
 
 
 # ---------------------------------------------------------------------------------- features
-def tick_features(raw: pd.DataFrame, *, where: str = "raw log") -> pd.DataFrame:
-    """Checked per-tick quantities before windowing: the raw columns the features use and the
-    per-tick scan features, one row per raw row (positional index). Used by
-    :func:`compute_features` and cached by the online path."""
+CATEGORICAL_FEATURES: dict[str, str] = {"mission_status": "status", "strategy": "nd_situation",
+                                        "adequacy": "adequacy"}
+"""The categorical features and the raw column each comes from (its states are that column's
+values, :data:`RAW_CATEGORICAL`, in the same order)."""
+
+
+def tick_columns(raw: pd.DataFrame, *, where: str = "raw log") -> dict[str, np.ndarray]:
+    """:func:`tick_features` as a dict of arrays: the categorical columns (``nd_situation``,
+    ``status``, ``adequacy``) as int64 codes into their values in :data:`RAW_CATEGORICAL`
+    (-1: missing). The online path keeps these."""
     scans, ranges = _check_raw(raw, where)
     n_beams = len(scans)
     a0 = raw["scan_angle_min"].to_numpy(dtype=float)
     da = raw["scan_angle_increment"].to_numpy(dtype=float)
     angles = a0[:, None] + da[:, None] * np.arange(n_beams)[None, :]
     scan = scan_tick_features(ranges, angles, raw["scan_range_max"].to_numpy(dtype=float))
-    cols: dict[str, object] = {"run": raw["run_id"].astype(str).to_numpy(), "t": raw["t"].to_numpy(dtype=float)}
+    cols: dict[str, np.ndarray] = {"run": raw["run_id"].astype(str).to_numpy(),
+                                   "t": raw["t"].to_numpy(dtype=float)}
     for col in ("v", "w", "path_remaining_m", "nd_valleys", *PARAMETER_COLUMNS):
         cols[col] = raw[col].to_numpy(dtype=float, na_value=np.nan)
     cols.update(scan)
     for col, allowed in RAW_CATEGORICAL.items():
-        vals = raw[col].astype(object).where(raw[col].notna(), None).to_numpy()
-        cols[col] = pd.Categorical(vals, categories=list(allowed))
+        cols[col] = _category_codes(raw[col], allowed)
+    return cols
+
+
+def _category_codes(values: pd.Series, allowed: tuple[str, ...]) -> np.ndarray:
+    """int64 index of each value in ``allowed``, -1 where missing (values checked before)."""
+    if isinstance(values.dtype, pd.CategoricalDtype) and tuple(map(str, values.cat.categories)) == allowed:
+        return values.cat.codes.to_numpy(dtype=np.int64)
+    lookup = {v: i for i, v in enumerate(allowed)}
+    vals = values.astype(object).where(values.notna(), None).to_numpy()
+    return np.fromiter((-1 if v is None else lookup[v] for v in vals), dtype=np.int64, count=len(vals))
+
+
+def tick_features(raw: pd.DataFrame, *, where: str = "raw log") -> pd.DataFrame:
+    """Checked per-tick quantities before windowing: the raw columns the features use and the
+    per-tick scan features, one row per raw row (positional index). Used by
+    :func:`compute_features`; the online path keeps the same as arrays (:func:`tick_columns`)."""
+    cols: dict[str, object] = dict(tick_columns(raw, where=where))
+    for col, allowed in RAW_CATEGORICAL.items():
+        cols[col] = pd.Categorical.from_codes(cols[col], categories=list(allowed))
     return pd.DataFrame(cols)
 
 
-def window_features(ticks: pd.DataFrame, *, window: int = WINDOW) -> pd.DataFrame:
-    """The 19 features from :func:`tick_features` output (see the module docstring)."""
+def window_columns(ticks: Mapping[str, np.ndarray], *, window: int = WINDOW) -> dict[str, np.ndarray]:
+    """The 19 features (and ``run``, ``t``) as arrays from :func:`tick_columns` output;
+    the categorical features as int64 codes into their states (-1: missing), ``mission_achieved``
+    over the rows given."""
     if window < 1:
         raise DataError(f"feature window must be at least 1 tick, got {window}")
-    run = ticks["run"].to_numpy()
+    run = ticks["run"]
     is_start = np.r_[True, run[1:] != run[:-1]]
     start_of_row = np.maximum.accumulate(np.where(is_start, np.arange(len(run)), 0))
     idx = window_index(start_of_row, window)
-    f: dict[str, object] = {"run": run, "t": ticks["t"].to_numpy()}
+    f: dict[str, np.ndarray] = {"run": run, "t": ticks["t"]}
     for p in PARAMETER_COLUMNS:
-        f[p] = ticks[p].to_numpy()
-    f["cluttering"] = window_mean(ticks["cluttering"].to_numpy(), idx)
-    f["obstacle_angle"] = window_median(ticks["obstacle_angle"].to_numpy(), idx)
-    f["obstacle_distance"] = window_mean(ticks["obstacle_distance"].to_numpy(), idx)
-    f["segments"] = window_mean(ticks["segments"].to_numpy(), idx)
-    valleys = ticks["nd_valleys"].to_numpy()
+        f[p] = ticks[p]
+    f["cluttering"] = window_mean(ticks["cluttering"], idx)
+    f["obstacle_angle"] = window_median(ticks["obstacle_angle"], idx)
+    f["obstacle_distance"] = window_mean(ticks["obstacle_distance"], idx)
+    f["segments"] = window_mean(ticks["segments"], idx)
+    valleys = ticks["nd_valleys"]
     vcodes = np.where(np.isfinite(valleys), np.nan_to_num(valleys, nan=-1.0), -1).astype(np.int64)
     vmode = window_mode(vcodes, idx)
     f["valleys"] = np.where(vmode >= 0, vmode, np.nan).astype(float)
-    v = ticks["v"].to_numpy()
-    w = ticks["w"].to_numpy()
+    v = ticks["v"]
+    w = ticks["w"]
     f["v"] = window_mean(v, idx)
     f["w"] = window_mean(w, idx)
     f["dv"] = window_max(np.abs(_change(v, is_start, v)) / TICK_S, idx)
     f["dw"] = window_max(np.abs(_change(w, is_start, w)) / TICK_S, idx)
-    p = ticks["path_remaining_m"].to_numpy()
+    p = ticks["path_remaining_m"]
     f["goal_delta"] = window_mean(_change(p, is_start, np.zeros_like(p)) / TICK_S, idx)
     f["mission_achieved"] = mission_achieved(p, start_of_row)
-    f["mission_status"] = ticks["status"].to_numpy()
-    strat = ticks["nd_situation"]
-    smode = window_mode(strat.cat.codes.to_numpy(dtype=np.int64), idx)
-    cats = np.asarray(strat.cat.categories, dtype=object)
-    f["strategy"] = pd.Categorical.from_codes(smode, categories=list(cats))
-    f["adequacy"] = ticks["adequacy"].to_numpy()
-    for c in ("mission_status", "strategy", "adequacy"):
-        f[c] = pd.Categorical(np.asarray(f[c], dtype=object), categories=list(V.BY_NAME[c].states))
+    f["mission_status"] = np.asarray(ticks["status"], dtype=np.int64)
+    f["strategy"] = window_mode(ticks["nd_situation"], idx)
+    f["adequacy"] = np.asarray(ticks["adequacy"], dtype=np.int64)
+    return f
+
+
+def window_features(ticks: pd.DataFrame, *, window: int = WINDOW) -> pd.DataFrame:
+    """The 19 features from :func:`tick_features` output (see the module docstring)."""
+    cols: dict[str, np.ndarray] = {}
+    for c in ("run", "t", *PARAMETER_COLUMNS, "cluttering", "obstacle_angle", "obstacle_distance",
+              "segments", "nd_valleys", "v", "w", "path_remaining_m"):
+        cols[c] = ticks[c].to_numpy()
+    for col, allowed in RAW_CATEGORICAL.items():
+        cols[col] = _category_codes(ticks[col], allowed)
+    f: dict[str, object] = dict(window_columns(cols, window=window))
+    for c in CATEGORICAL_FEATURES:
+        f[c] = pd.Categorical.from_codes(f[c], categories=list(V.BY_NAME[c].states))
     return pd.DataFrame({c: f[c] for c in V.FEATURE_COLUMNS}, index=ticks.index)
 
 

@@ -107,6 +107,18 @@ below build the alternatives:
     of them in 41 s); hand-tuned on the fresh maps 90.6 % in 50.1 s. The same with
     ``obstacle_angle`` for ``strategy`` and ``obstacle_distance`` (a smaller table) drove faster
     and failed more (78 % of the fresh-map navigations in 35.4 s).
+    ``strategy[t] <- size_growing[t]`` was measured and left out too. The grown size sends ND
+    from HSGR (0.5 % of the steps out of ``normal`` fail at the next) to HSNR (3.8 %): at
+    0.25 m 44 % of the steps are in HSGR, at 0 m 83 %. Without the link the projection sees
+    only the hazard's direct term. From the start of a navigation, by size growing 0 / 0.08 /
+    0.16 / 0.25 m, this model projects 58 / 67 / 63 / 67 % failure, the link 46 / 60 / 64 /
+    74 %, and the static sweep measured 35 / 50 / 54 / 59 %. With the link efficient kept size
+    growing at 0 in 99.7 % of its decisions and drove like the best static set: on the train
+    maps 23 of 24 in 35.5 s (this model: 23 of 24 in 43.3 s), on the fresh maps of seed 777
+    25 of 32 in 34.2 s (this model: 32 of 32 in 44.4 s; hand-tuned 29 of 32 in 50.1 s), and
+    at the discount 0.985 21 of 24 in 41.3 s and 28 of 32 in 39.9 s. With
+    ``security_distance[t]`` as a second parent the smallest security distance looked safest,
+    since ND's low-safety modes come with a large one.
 ``flat`` (:data:`FLAT`, not in :data:`VARIANTS`)
     no hidden variable, the links (a)-(d) as they are: only for the table sizes (§5.3), too large
     to build.
