@@ -76,6 +76,24 @@ def test_online_rows_equal_dataset_rows(raw_folder, tmp_path):
         online_observations(pd.concat([raw.iloc[:3], raw.iloc[:3].assign(run_id="x")]), built.discretisers)
 
 
+def test_online_observer_reads_categorical_states_in_any_order(raw_folder, tmp_path):
+    """Discretisers (e.g. of a model file from elsewhere) that list a categorical variable's
+    states in another order give the same values, coded in their own order."""
+    built = build_dataset(raw_folder, tmp_path / "a", seed=3, progress=False)
+    spec = built.discretisers.to_dict()
+    for v in spec["variables"]:
+        if v["name"] in ("strategy", "mission_status"):
+            v["states"] = list(reversed(v["states"]))
+    rid = "train-01-001"
+    raw = pd.read_parquet(raw_folder / "raw" / f"{rid}.parquet")
+    expected = built.data[built.data["run"] == rid].reset_index(drop=True)
+    got = OnlineObserver(spec).update(raw).reset_index(drop=True)
+    for name in ("strategy", "mission_status"):
+        assert list(got[name].cat.categories) == list(reversed(expected[name].cat.categories))
+        assert got[name].astype(object).tolist() == expected[name].astype(object).tolist()
+    assert expected["strategy"].nunique() > 1 and expected["mission_status"].nunique() > 1
+
+
 def test_bad_raw_file_names_the_file(raw_folder, tmp_path):
     import shutil
 
