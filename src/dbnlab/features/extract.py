@@ -437,10 +437,9 @@ def _change(x: np.ndarray, is_start: np.ndarray, first: np.ndarray) -> np.ndarra
 
 
 # ---------------------------------------------------------------------------------- features
-CATEGORICAL_FEATURES: dict[str, str] = {"mission_status": "status", "strategy": "nd_situation",
-                                        "adequacy": "adequacy"}
-"""The categorical features and the raw column each comes from (its states are that column's
-values, :data:`RAW_CATEGORICAL`, in the same order)."""
+CATEGORICAL_FEATURES: tuple[str, ...] = ("mission_status", "strategy", "adequacy")
+"""The categorical features; their states are the values of the raw columns ``status``,
+``nd_situation`` and ``adequacy`` (:data:`RAW_CATEGORICAL`), in the same order."""
 
 
 def tick_columns(raw: pd.DataFrame, *, where: str = "raw log") -> dict[str, np.ndarray]:
@@ -520,10 +519,7 @@ def window_columns(ticks: Mapping[str, np.ndarray], *, window: int = WINDOW) -> 
 
 def window_features(ticks: pd.DataFrame, *, window: int = WINDOW) -> pd.DataFrame:
     """The 19 features from :func:`tick_features` output (see the module docstring)."""
-    cols: dict[str, np.ndarray] = {}
-    for c in ("run", "t", *PARAMETER_COLUMNS, "cluttering", "obstacle_angle", "obstacle_distance",
-              "segments", "nd_valleys", "v", "w", "path_remaining_m"):
-        cols[c] = ticks[c].to_numpy()
+    cols = {c: ticks[c].to_numpy() for c in ticks.columns if c not in RAW_CATEGORICAL}
     for col, allowed in RAW_CATEGORICAL.items():
         cols[col] = _category_codes(ticks[col], allowed)
     f: dict[str, object] = dict(window_columns(cols, window=window))
