@@ -342,14 +342,11 @@ class OnlineObserver:
         ticks = (new_ticks if self._ticks is None
                  else {k: np.concatenate([self._ticks[k], v]) for k, v in new_ticks.items()})
         before = len(ticks["t"]) - len(new_ticks["t"])
-        feats = window_columns(ticks, window=ds.window)
+        feats = {k: v[before:] for k, v in window_columns(ticks, window=ds.window).items()}
         path = np.concatenate([self._path, new_ticks["path_remaining_m"]])
         feats["mission_achieved"] = mission_achieved(path, np.zeros(len(path), dtype=np.int64))[done:]
-        cols = []
-        for name in ds:
-            x = feats[name] if name == "mission_achieved" else feats[name][before:]
-            cols.append(self._state_codes(name, x) if name in CATEGORICAL_FEATURES else ds[name].codes(x))
-        new = np.column_stack(cols)
+        new = np.column_stack([self._state_codes(name, feats[name]) if name in CATEGORICAL_FEATURES
+                               else ds[name].codes(feats[name]) for name in ds])
         self._codes = new if self._codes is None else np.concatenate([self._codes, new])
         self._path = path
         self._ticks = {k: v[-ds.window:] for k, v in ticks.items()}
