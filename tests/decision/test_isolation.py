@@ -6,6 +6,7 @@ import ast
 from pathlib import Path
 
 import numpy as np
+import pandas as pd
 
 import dbnlab.decision as decision_pkg
 from dbnlab.decision.controller import DDNSchedule, DecisionSettings
@@ -126,3 +127,33 @@ def test_encoding_categorical_rows_equals_encoding_their_values(navigation_setup
     np.testing.assert_array_equal(a, b)
     j = model.index("adequacy")
     assert a[0, j] == -1 and a[1, j] == -1 and (a[2:, j] >= 0).all()
+
+
+def test_encoding_state_indices_equals_encoding_their_rows(navigation_setup):
+    """The online observer hands its state indices straight to the controller; a state the
+    model does not know is missing and counted, as when the rows come as a table."""
+    import json
+
+    from dbnlab.features.dataset import OnlineObserver
+
+    _, _, log, model = navigation_setup
+    meta = json.loads(json.dumps(model.metadata["discretisers"]))
+    adequacy = next(v for v in meta["variables"] if v["name"] == "adequacy")
+    adequacy["states"] = ["no-such-state", *adequacy["states"]]  # every real state one index up
+    observer = OnlineObserver(meta)
+    observer.advance(log.drop(columns=truth_columns(log.columns)).iloc[:12])
+    codes = observer.codes().copy()
+    k = list(observer.discretisers).index("adequacy")
+    codes[[1, 4], k] = 0  # the state the model does not know
+    codes[2, k] = -1  # missing
+    sch = DDNSchedule(model, "efficient", settings=SETTINGS, rng=np.random.default_rng(0))
+    got = sch._encode_codes(codes, observer.discretisers)
+    assert sch.n_unknown_values == 2
+    frame = observer.frame()
+    for c, name in enumerate(observer.discretisers):
+        frame[name] = pd.Categorical.from_codes(codes[:, c], dtype=observer.discretisers[name].dtype)
+    np.testing.assert_array_equal(got, sch._encode(frame))
+    assert sch.n_unknown_values == 4
+    j = model.index("adequacy")
+    assert (got[[1, 2, 4], j] == -1).all() and (np.delete(got[:, j], [1, 2, 4]) >= 0).all()
+    assert observer.codes().shape == (12, len(observer.discretisers))

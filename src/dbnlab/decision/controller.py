@@ -189,8 +189,10 @@ class DDNSchedule:
         Turns raw rows into discrete rows; default the features' online path with the model's
         discretisers. Anything with ``update(log_so_far) -> DataFrame`` of the run's discrete
         rows so far (state names, one column per observed variable); one that also has
-        ``advance(log_so_far) -> n_rows`` and ``frame(start)``, as
-        :class:`~dbnlab.features.dataset.OnlineObserver`, hands over only the new rows.
+        ``advance(log_so_far) -> n_rows`` and ``frame(start)`` hands over only the new rows,
+        and one with ``advance``, ``codes(start)`` and ``discretisers``, as
+        :class:`~dbnlab.features.dataset.OnlineObserver`, hands them over as the
+        discretisers' state indices (no table is built between them).
     twin
         Also apply, at every decision, the rule of the behaviour's twin (:data:`TWINS`) to the
         same projection, until the first decision where it picks another candidate
@@ -248,6 +250,7 @@ class DDNSchedule:
         self._observed = list(model.observed)
         self._lookup = {n: {st: i for i, st in enumerate(model.states(n))} for n in self._observed}
         self._category_tables: dict[tuple[str, tuple[str, ...]], np.ndarray] = {}
+        self._code_plan: tuple[Any, list[tuple[int, int, np.ndarray]]] | None = None
         self.n_unknown_values = 0
 
     def _start_candidate(self, start: Mapping[str, float] | None) -> int | None:
@@ -303,20 +306,50 @@ class DDNSchedule:
                 out[k, j] = code
         return out
 
+    def _encode_codes(self, codes: np.ndarray, discretisers: Any) -> np.ndarray:
+        """:meth:`_encode` of rows given as the observer's state indices (``(K, variables)``,
+        one column per discretiser in their order, -1: missing), with the same treatment of
+        values that are not states of the model; the index tables are built once per
+        discretisers object."""
+        plan = self._code_plan
+        if plan is None or plan[0] is not discretisers:
+            cols = []
+            for k, (name, d) in enumerate(discretisers.items()):
+                if name in self._lookup:
+                    lookup = self._lookup[name]
+                    table = np.array([lookup.get(str(st), -2) for st in d.states] + [-1], dtype=np.int64)
+                    cols.append((k, self.model.index(name), table))
+            plan = self._code_plan = (discretisers, cols)
+        out = np.full((len(codes), len(self.model.names)), -1, dtype=np.int64)
+        for k, j, table in plan[1]:
+            got = table[codes[:, k]]  # -1 (missing) picks the last entry: -1
+            unknown = got == -2
+            if unknown.any():
+                self.n_unknown_values += int(unknown.sum())
+                got = np.where(unknown, -1, got)
+            out[:, j] = got
+        return out
+
     def _feed(self, log_so_far: pd.DataFrame) -> None:
-        if hasattr(self.observer, "advance"):  # the online features: only the new rows are built
+        if hasattr(self.observer, "codes"):  # the online features' state indices, no table between
             n = self.observer.advance(log_so_far)
-            rows_from = self.observer.frame
+            observer = self.observer
+            def rows_from(start: int) -> np.ndarray:
+                return self._encode_codes(observer.codes(start), observer.discretisers)
+        elif hasattr(self.observer, "advance"):  # the online features: only the new rows are built
+            n = self.observer.advance(log_so_far)
+            def rows_from(start: int) -> np.ndarray:
+                return self._encode(self.observer.frame(start))
         else:
             obs = self.observer.update(log_so_far)
             n = len(obs)
-            def rows_from(start: int) -> pd.DataFrame:
-                return obs.iloc[start:]
+            def rows_from(start: int) -> np.ndarray:
+                return self._encode(obs.iloc[start:])
         if n < self.n_fed:  # a new run: start again
             self.filter, self.n_fed = None, 0
         if n == self.n_fed:
             return
-        rows = self._encode(rows_from(self.n_fed))
+        rows = rows_from(self.n_fed)
         for row in rows:
             if self.filter is None:
                 self.filter = self._pf_cls(self.model, self.settings.n_belief, rng=self._r_filter,

@@ -360,6 +360,16 @@ class OnlineObserver:
             return codes
         return d.codes(pd.Categorical.from_codes(codes, categories=list(states)))
 
+    def codes(self, start: int = 0) -> np.ndarray:
+        """int ``(rows, variables)``: the discrete rows of the run from row ``start`` on as
+        state indices of the discretisers (-1: missing), one column per discretiser in their
+        order -- :meth:`frame` without the table around it (read-only)."""
+        if self._codes is None:
+            return np.empty((0, len(self.discretisers)), dtype=np.int64)
+        view = self._codes[int(start):]
+        view.flags.writeable = False
+        return view
+
     def frame(self, start: int = 0, *, index: pd.Index | None = None) -> pd.DataFrame:
         """The discrete rows of the run from row ``start`` on (``index``: theirs, default
         ``start, start + 1, ...``)."""

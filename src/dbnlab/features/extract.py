@@ -56,6 +56,7 @@ tick. Missing values stay missing through discretisation (the model marginalises
 from __future__ import annotations
 
 from collections.abc import Mapping
+from typing import NamedTuple
 
 import numpy as np
 import pandas as pd
@@ -140,11 +141,21 @@ def check_raw(raw: pd.DataFrame, where: str = "raw log") -> list[str]:
     Raises :class:`DataError` naming ``where``, the column, run and row (see the module docstring
     for what is an error and what is tolerated).
     """
-    return _check_raw(raw, where)[0]
+    return _check_raw(raw, where).scans
 
 
-def _check_raw(raw: pd.DataFrame, where: str) -> tuple[list[str], np.ndarray]:
-    """:func:`check_raw`, and the checked ranges ``(n_rows, n_beams)`` float (NaN: missing)."""
+class _Checked(NamedTuple):
+    """What :func:`_check_raw` read of a raw log, checked."""
+
+    scans: list[str]  # the range_NNN columns, in beam order
+    ranges: np.ndarray  # (n_rows, n_beams) float, NaN: missing
+    numeric: dict[str, np.ndarray]  # the RAW_NUMERIC columns, float, NaN: missing
+    codes: dict[str, np.ndarray]  # the RAW_CATEGORICAL columns, int64 index into their values, -1: missing
+    run: np.ndarray  # run label per row (str)
+
+
+def _check_raw(raw: pd.DataFrame, where: str) -> _Checked:
+    """:func:`check_raw`, and the columns it checked as arrays (:class:`_Checked`)."""
     if not isinstance(raw, pd.DataFrame):
         raise DataError(f"{where}: expected a pandas DataFrame, got {type(raw).__name__}")
     if len(raw) == 0:
@@ -167,27 +178,24 @@ def _check_raw(raw: pd.DataFrame, where: str) -> tuple[list[str], np.ndarray]:
             verdict[dt] = pd.api.types.is_numeric_dtype(dt) and not pd.api.types.is_bool_dtype(dt)
         if not verdict[dt]:
             raise DataError(f"{where}: column {col!r} must be numeric, has dtype {dt}")
-    for col, allowed in RAW_CATEGORICAL.items():
-        s = raw[col]
-        if pd.api.types.is_numeric_dtype(s.dtype) and not s.isna().all():
-            raise DataError(f"{where}: column {col!r} must hold strings, has dtype {s.dtype}")
-        vals = s.astype(object).where(s.notna(), None).to_numpy()
-        bad = np.array([v is not None and v not in allowed for v in vals])
-        if bad.any():
-            i = int(np.flatnonzero(bad)[0])
-            raise DataError(
-                f"{where}: column {col!r}: unknown value {vals[i]!r} at row {i}; allowed {list(allowed)}"
-            )
+    codes = {col: _checked_codes(raw[col], allowed, col, where) for col, allowed in RAW_CATEGORICAL.items()}
     run, start = _runs(raw, where)
+    # every numeric column in one conversion (a table of a few rows costs the same per column
+    # read as one of thousands); each column and the scan then as contiguous arrays
+    block = raw[[*RAW_NUMERIC, *scans]].to_numpy(dtype=float, na_value=np.nan)
+    k = len(RAW_NUMERIC)
+    by_col = np.ascontiguousarray(block[:, :k].T)
+    numeric = {col: by_col[i] for i, col in enumerate(RAW_NUMERIC)}
+    ranges = np.ascontiguousarray(block[:, k:])
     for col in ("t", "scan_angle_min", "scan_angle_increment", "scan_range_max"):
-        a = raw[col].to_numpy(dtype=float, na_value=np.nan)
+        a = numeric[col]
         if not np.isfinite(a).all():
             i = int(np.flatnonzero(~np.isfinite(a))[0])
             raise DataError(f"{where}: column {col!r}: non-finite value at row {i} (run {run[i]!r})")
-    if (raw["scan_range_max"].to_numpy(dtype=float) <= 0).any():
-        i = int(np.flatnonzero(raw["scan_range_max"].to_numpy(dtype=float) <= 0)[0])
+    if (numeric["scan_range_max"] <= 0).any():
+        i = int(np.flatnonzero(numeric["scan_range_max"] <= 0)[0])
         raise DataError(f"{where}: column 'scan_range_max': non-positive at row {i}")
-    t = raw["t"].to_numpy(dtype=float)
+    t = numeric["t"]
     cont = start[1:] != np.arange(1, len(t))
     bad = cont & (np.abs(np.diff(t) - TICK_S) > 1e-6)
     if bad.any():
@@ -197,12 +205,11 @@ def _check_raw(raw: pd.DataFrame, where: str) -> tuple[list[str], np.ndarray]:
             f"row {i}; expected {TICK_S} s ticks (a gap in the log: split the run or fill the ticks)"
         )
     for col in ("scan_angle_min", "scan_angle_increment", "scan_range_max"):
-        a = raw[col].to_numpy(dtype=float)
+        a = numeric[col]
         bad = cont & (a[1:] != a[:-1])
         if bad.any():
             i = int(np.flatnonzero(bad)[0]) + 1
             raise DataError(f"{where}: column {col!r}: changes within run {run[i]!r} at row {i}")
-    ranges = raw[scans].to_numpy(dtype=float, na_value=np.nan)
     neg = ranges < 0
     if neg.any():
         i, j = (int(k) for k in np.argwhere(neg)[0])
@@ -210,7 +217,7 @@ def _check_raw(raw: pd.DataFrame, where: str) -> tuple[list[str], np.ndarray]:
     starts = np.flatnonzero(np.r_[True, run[1:] != run[:-1]])
     bounds = np.r_[starts, len(run)]
     for col in ("v", "w", "path_remaining_m", "nd_valleys", *PARAMETER_COLUMNS):
-        finite = np.isfinite(raw[col].to_numpy(dtype=float, na_value=np.nan))
+        finite = np.isfinite(numeric[col])
         n_finite = np.add.reduceat(finite.astype(np.int64), starts)
         if (n_finite == 0).any():
             k = int(np.flatnonzero(n_finite == 0)[0])
@@ -218,7 +225,26 @@ def _check_raw(raw: pd.DataFrame, where: str) -> tuple[list[str], np.ndarray]:
                 f"{where}: column {col!r} of run {run[starts[k]]!r} has no finite value "
                 f"(rows {bounds[k]}..{bounds[k + 1] - 1})"
             )
-    return scans, ranges
+    return _Checked(scans, ranges, numeric, codes, run)
+
+
+def _checked_codes(values: pd.Series, allowed: tuple[str, ...], col: str, where: str) -> np.ndarray:
+    """int64 index of each value of the raw column ``col`` in ``allowed``, -1 where missing;
+    :class:`DataError` at the first value that is not allowed."""
+    if pd.api.types.is_numeric_dtype(values.dtype) and not values.isna().all():
+        raise DataError(f"{where}: column {col!r} must hold strings, has dtype {values.dtype}")
+    if isinstance(values.dtype, pd.CategoricalDtype) and tuple(map(str, values.cat.categories)) == allowed:
+        return values.cat.codes.to_numpy(dtype=np.int64)
+    lookup = {v: i for i, v in enumerate(allowed)}
+    vals = values.to_numpy(dtype=object, na_value=None)
+    codes = np.fromiter((-1 if v is None else lookup.get(v, -2) for v in vals), dtype=np.int64, count=len(vals))
+    bad = codes == -2
+    if bad.any():
+        i = int(np.flatnonzero(bad)[0])
+        raise DataError(
+            f"{where}: column {col!r}: unknown value {vals[i]!r} at row {i}; allowed {list(allowed)}"
+        )
+    return codes
 
 
 # ---------------------------------------------------------------------------------- the scan
@@ -446,19 +472,15 @@ def tick_columns(raw: pd.DataFrame, *, where: str = "raw log") -> dict[str, np.n
     """:func:`tick_features` as a dict of arrays: the categorical columns (``nd_situation``,
     ``status``, ``adequacy``) as int64 codes into their values in :data:`RAW_CATEGORICAL`
     (-1: missing). The online path keeps these."""
-    scans, ranges = _check_raw(raw, where)
-    n_beams = len(scans)
-    a0 = raw["scan_angle_min"].to_numpy(dtype=float)
-    da = raw["scan_angle_increment"].to_numpy(dtype=float)
-    angles = a0[:, None] + da[:, None] * np.arange(n_beams)[None, :]
-    scan = scan_tick_features(ranges, angles, raw["scan_range_max"].to_numpy(dtype=float))
-    cols: dict[str, np.ndarray] = {"run": raw["run_id"].astype(str).to_numpy(),
-                                   "t": raw["t"].to_numpy(dtype=float)}
+    checked = _check_raw(raw, where)
+    num = checked.numeric
+    angles = num["scan_angle_min"][:, None] + num["scan_angle_increment"][:, None] * np.arange(len(checked.scans))[None, :]
+    scan = scan_tick_features(checked.ranges, angles, num["scan_range_max"])
+    cols: dict[str, np.ndarray] = {"run": checked.run, "t": num["t"]}
     for col in ("v", "w", "path_remaining_m", "nd_valleys", *PARAMETER_COLUMNS):
-        cols[col] = raw[col].to_numpy(dtype=float, na_value=np.nan)
+        cols[col] = num[col]
     cols.update(scan)
-    for col, allowed in RAW_CATEGORICAL.items():
-        cols[col] = _category_codes(raw[col], allowed)
+    cols.update(checked.codes)
     return cols
 
 
@@ -467,7 +489,7 @@ def _category_codes(values: pd.Series, allowed: tuple[str, ...]) -> np.ndarray:
     if isinstance(values.dtype, pd.CategoricalDtype) and tuple(map(str, values.cat.categories)) == allowed:
         return values.cat.codes.to_numpy(dtype=np.int64)
     lookup = {v: i for i, v in enumerate(allowed)}
-    vals = values.astype(object).where(values.notna(), None).to_numpy()
+    vals = values.to_numpy(dtype=object, na_value=None)
     return np.fromiter((-1 if v is None else lookup[v] for v in vals), dtype=np.int64, count=len(vals))
 
 
