@@ -29,6 +29,13 @@ first (projected failure probability within ``fail_tolerance`` or ``tie_z`` stan
 the lowest), then the parameters in force are kept (no switching on noise) or, when they are not
 among the equals, the candidates that change the fewest parameters (a parameter the model gives
 no effect keeps its value), then the highest utility, then the lower candidate index.
+Avoiding failure before keeping the parameters is what makes efficient safe, and it changes
+them often. With the two rules the other way round (the parameters in force kept whenever
+they are among the equals), efficient changed them 9.5 times a navigation instead of 25 on the
+train maps (24 navigations, seed 12) and 8.6 instead of 27.9 on 8 fresh maps (``dbnlab maps
+--n 8 --seed 777``, 32 navigations, seed 31), and it was faster and less safe: 21 of 24 in
+37.4 s and 25 of 32 in 36.3 s, against 23 of 24 in 43.3 s and 32 of 32 in 44.4 s (hand-tuned:
+24 of 24 in 49.6 s, 29 of 32 in 50.1 s).
 ``use_confidence=False`` (the ablation) skips steps 1-4 and takes the highest utility over all
 candidates with the same tie rules.
 """
