@@ -57,7 +57,11 @@ class DecisionSettings:
     Algorithm 4 projects them until they die; with 75 steps (30 s) a slow candidate's particles
     are cut off before they arrive and earn nothing, which favours fast, risky candidates (on
     the train maps efficient fell from 79 % to 54 % success); ``discount`` per step;
-    ``min_count``, ``thresholds``, ``fail_tolerance``: the confidence mechanism; ``tie_z``:
+    ``min_count``, ``thresholds``, ``fail_tolerance``: the confidence mechanism (with the
+    report's model every candidate is in class 0 at ``min_count=1``, and still at 20; at 50,
+    between 27 and 576 of the 576 are, decision by decision, and efficient on the train maps,
+    24 navigations, seed 12, succeeded in 23 of 24 in 48.1 s; at 20 with the thresholds
+    (0.96, 0.9, 0.8) in 23 of 24 in 48.7 s; the defaults: 23 of 24 in 43.3 s); ``tie_z``:
     estimates within this many Monte Carlo standard errors of the best are equal
     (:func:`dbnlab.decision.ddn.choose`), and the tie goes to the candidate that changes fewest
     parameters: a larger ``tie_z`` keeps the set in force longer. With the report's model, at
