@@ -116,7 +116,9 @@ below build the alternatives:
     growing at 0 in 99.7 % of its decisions and drove like the best static set: on the train
     maps 23 of 24 in 35.5 s (this model: 23 of 24 in 43.3 s), on the fresh maps of seed 777
     25 of 32 in 34.2 s (this model: 32 of 32 in 44.4 s; hand-tuned 29 of 32 in 50.1 s), and
-    at the discount 0.985 21 of 24 in 41.3 s and 28 of 32 in 39.9 s. With
+    at the discount 0.985 21 of 24 in 41.3 s and 28 of 32 in 39.9 s, with ``tie_z=1.5`` 22 of 24
+    in 37.9 s and 27 of 32 in 36.4 s. The best static set itself succeeded there in 20 of 24
+    (34.3 s) and 21 of 32 (32.1 s): the link drives about as fast and a little safer. With
     ``security_distance[t]`` as a second parent the smallest security distance looked safest,
     since ND's low-safety modes come with a large one.
 ``flat`` (:data:`FLAT`, not in :data:`VARIANTS`)
