@@ -392,7 +392,8 @@ def online_observations(log_so_far: pd.DataFrame, discretisers: Discretisers | M
     Windows are causal, so row k is the same whether computed now or from the whole run.
     ``discretisers``: fitted :class:`Discretisers` or ``model.metadata["discretisers"]``. Pass an
     :class:`OnlineObserver` (built once per run) to reuse the per-tick scan features of earlier
-    calls; without one the whole log is processed (~0.3 ms per row).
+    calls; without one the whole log is processed (about 0.4 ms per row; with one, about 5 ms an
+    update once a second, ``benchmarks/online.py``).
     """
     if observer is None:
         observer = OnlineObserver(discretisers)
