@@ -32,7 +32,13 @@ PROFILES: dict[str, dict[str, dict[str, Any]]] = {
         "common": {"seed": 2024, "data_subdir": "", "n_jobs": -1},
         # 240 runs, twice the paper's 120: with 120 the learned failure hazard is too coarse
         # for the decision layer (direct-hazard 4 x 8, efficient on the test maps: 93 % success
-        # in 42.7 s; learned on 240 runs: 100 % in 40.2 s; hand-tuned: 100 %, 48.7 s)
+        # in 42.7 s; learned on 240 runs: 100 % in 40.2 s; hand-tuned: 100 %, 48.7 s). 480 runs
+        # (seed 2024, min_rows 28000; the report's structure, 6 x 8 hidden states, EM as in
+        # notebook 04; the test maps not run) drove faster and less safely: efficient on the train
+        # maps (24 navigations, seed 12) 22 of 24 in 39.1 s and on 8 fresh maps (`dbnlab maps
+        # --n 8 --seed 777`, 32 navigations, seed 31) 29 of 32 in 39.0 s, against 23 of 24 in
+        # 43.3 s and 32 of 32 in 44.4 s with the report's 240 (hand-tuned: 24 of 24 in 49.6 s,
+        # 29 of 32 in 50.1 s)
         "01-simulate": {"n_runs": 240, "min_rows": 14000, "max_maps": None, "n_trajectories": 3},
         "02-features": {"window": 5},
         "03-structure": {"n_env": 4, "n_state": 5},
