@@ -233,16 +233,13 @@ def _checked_codes(values: pd.Series, allowed: tuple[str, ...], col: str, where:
     :class:`DataError` at the first value that is not allowed."""
     if pd.api.types.is_numeric_dtype(values.dtype) and not values.isna().all():
         raise DataError(f"{where}: column {col!r} must hold strings, has dtype {values.dtype}")
-    if isinstance(values.dtype, pd.CategoricalDtype) and tuple(map(str, values.cat.categories)) == allowed:
-        return values.cat.codes.to_numpy(dtype=np.int64)
-    lookup = {v: i for i, v in enumerate(allowed)}
-    vals = values.to_numpy(dtype=object, na_value=None)
-    codes = np.fromiter((-1 if v is None else lookup.get(v, -2) for v in vals), dtype=np.int64, count=len(vals))
+    codes = _category_codes(values, allowed)
     bad = codes == -2
     if bad.any():
         i = int(np.flatnonzero(bad)[0])
+        value = values.to_numpy(dtype=object, na_value=None)[i]
         raise DataError(
-            f"{where}: column {col!r}: unknown value {vals[i]!r} at row {i}; allowed {list(allowed)}"
+            f"{where}: column {col!r}: unknown value {value!r} at row {i}; allowed {list(allowed)}"
         )
     return codes
 
@@ -485,12 +482,12 @@ def tick_columns(raw: pd.DataFrame, *, where: str = "raw log") -> dict[str, np.n
 
 
 def _category_codes(values: pd.Series, allowed: tuple[str, ...]) -> np.ndarray:
-    """int64 index of each value in ``allowed``, -1 where missing (values checked before)."""
+    """int64 index of each value in ``allowed``, -1 where missing, -2 where not allowed."""
     if isinstance(values.dtype, pd.CategoricalDtype) and tuple(map(str, values.cat.categories)) == allowed:
         return values.cat.codes.to_numpy(dtype=np.int64)
     lookup = {v: i for i, v in enumerate(allowed)}
     vals = values.to_numpy(dtype=object, na_value=None)
-    return np.fromiter((-1 if v is None else lookup[v] for v in vals), dtype=np.int64, count=len(vals))
+    return np.fromiter((-1 if v is None else lookup.get(v, -2) for v in vals), dtype=np.int64, count=len(vals))
 
 
 def tick_features(raw: pd.DataFrame, *, where: str = "raw log") -> pd.DataFrame:
@@ -543,7 +540,7 @@ def window_features(ticks: pd.DataFrame, *, window: int = WINDOW) -> pd.DataFram
     """The 19 features from :func:`tick_features` output (see the module docstring)."""
     cols = {c: ticks[c].to_numpy() for c in ticks.columns if c not in RAW_CATEGORICAL}
     for col, allowed in RAW_CATEGORICAL.items():
-        cols[col] = _category_codes(ticks[col], allowed)
+        cols[col] = _checked_codes(ticks[col], allowed, col, "tick features")
     f: dict[str, object] = dict(window_columns(cols, window=window))
     for c in CATEGORICAL_FEATURES:
         f[c] = pd.Categorical.from_codes(f[c], categories=list(V.BY_NAME[c].states))
