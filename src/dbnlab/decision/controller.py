@@ -61,7 +61,10 @@ class DecisionSettings:
     report's model every candidate is in class 0 at ``min_count=1``, and still at 20; at 50,
     between 27 and 576 of the 576 are, decision by decision, and efficient on the train maps,
     24 navigations, seed 12, succeeded in 23 of 24 in 48.1 s; at 20 with the thresholds
-    (0.96, 0.9, 0.8) in 23 of 24 in 48.7 s; the defaults: 23 of 24 in 43.3 s); ``tie_z``:
+    (0.96, 0.9, 0.8) in 23 of 24 in 48.7 s; the defaults: 23 of 24 in 43.3 s; ``fail_tolerance=0``,
+    the Monte Carlo error alone, changed nothing: 23 of 24 in 43.1 s, and on 8 fresh maps
+    (``dbnlab maps --n 8 --seed 777``, 32 navigations, seed 31) 32 of 32 in 44.5 s against
+    44.4 s); ``tie_z``:
     estimates within this many Monte Carlo standard errors of the best are equal
     (:func:`dbnlab.decision.ddn.choose`), and the tie goes to the candidate that changes fewest
     parameters: a larger ``tie_z`` keeps the set in force longer. With the report's model, at
