@@ -233,13 +233,16 @@ def _checked_codes(values: pd.Series, allowed: tuple[str, ...], col: str, where:
     :class:`DataError` at the first value that is not allowed."""
     if pd.api.types.is_numeric_dtype(values.dtype) and not values.isna().all():
         raise DataError(f"{where}: column {col!r} must hold strings, has dtype {values.dtype}")
-    codes = _category_codes(values, allowed)
+    if isinstance(values.dtype, pd.CategoricalDtype) and tuple(map(str, values.cat.categories)) == allowed:
+        return values.cat.codes.to_numpy(dtype=np.int64)
+    lookup = {v: i for i, v in enumerate(allowed)}
+    vals = values.to_numpy(dtype=object, na_value=None)
+    codes = np.fromiter((-1 if v is None else lookup.get(v, -2) for v in vals), dtype=np.int64, count=len(vals))
     bad = codes == -2
     if bad.any():
         i = int(np.flatnonzero(bad)[0])
-        value = values.to_numpy(dtype=object, na_value=None)[i]
         raise DataError(
-            f"{where}: column {col!r}: unknown value {value!r} at row {i}; allowed {list(allowed)}"
+            f"{where}: column {col!r}: unknown value {vals[i]!r} at row {i}; allowed {list(allowed)}"
         )
     return codes
 
@@ -466,9 +469,11 @@ CATEGORICAL_FEATURES: tuple[str, ...] = ("mission_status", "strategy", "adequacy
 
 
 def tick_columns(raw: pd.DataFrame, *, where: str = "raw log") -> dict[str, np.ndarray]:
-    """:func:`tick_features` as a dict of arrays: the categorical columns (``nd_situation``,
-    ``status``, ``adequacy``) as int64 codes into their values in :data:`RAW_CATEGORICAL`
-    (-1: missing). The online path keeps these."""
+    """Checked per-tick quantities before windowing, one array per column: the raw columns the
+    features use and the per-tick scan features, one row per raw row; the categorical columns
+    (``nd_situation``, ``status``, ``adequacy``) as int64 codes into their values in
+    :data:`RAW_CATEGORICAL` (-1: missing). The batch path windows them at once
+    (:func:`compute_features`), the online path a window's worth at a time."""
     checked = _check_raw(raw, where)
     num = checked.numeric
     angles = num["scan_angle_min"][:, None] + num["scan_angle_increment"][:, None] * np.arange(len(checked.scans))[None, :]
@@ -479,25 +484,6 @@ def tick_columns(raw: pd.DataFrame, *, where: str = "raw log") -> dict[str, np.n
     cols.update(scan)
     cols.update(checked.codes)
     return cols
-
-
-def _category_codes(values: pd.Series, allowed: tuple[str, ...]) -> np.ndarray:
-    """int64 index of each value in ``allowed``, -1 where missing, -2 where not allowed."""
-    if isinstance(values.dtype, pd.CategoricalDtype) and tuple(map(str, values.cat.categories)) == allowed:
-        return values.cat.codes.to_numpy(dtype=np.int64)
-    lookup = {v: i for i, v in enumerate(allowed)}
-    vals = values.to_numpy(dtype=object, na_value=None)
-    return np.fromiter((-1 if v is None else lookup.get(v, -2) for v in vals), dtype=np.int64, count=len(vals))
-
-
-def tick_features(raw: pd.DataFrame, *, where: str = "raw log") -> pd.DataFrame:
-    """Checked per-tick quantities before windowing: the raw columns the features use and the
-    per-tick scan features, one row per raw row (positional index). Used by
-    :func:`compute_features`; the online path keeps the same as arrays (:func:`tick_columns`)."""
-    cols: dict[str, object] = dict(tick_columns(raw, where=where))
-    for col, allowed in RAW_CATEGORICAL.items():
-        cols[col] = pd.Categorical.from_codes(cols[col], categories=list(allowed))
-    return pd.DataFrame(cols)
 
 
 def window_columns(ticks: Mapping[str, np.ndarray], *, window: int = WINDOW) -> dict[str, np.ndarray]:
@@ -536,17 +522,6 @@ def window_columns(ticks: Mapping[str, np.ndarray], *, window: int = WINDOW) -> 
     return f
 
 
-def window_features(ticks: pd.DataFrame, *, window: int = WINDOW) -> pd.DataFrame:
-    """The 19 features from :func:`tick_features` output (see the module docstring)."""
-    cols = {c: ticks[c].to_numpy() for c in ticks.columns if c not in RAW_CATEGORICAL}
-    for col, allowed in RAW_CATEGORICAL.items():
-        cols[col] = _checked_codes(ticks[col], allowed, col, "tick features")
-    f: dict[str, object] = dict(window_columns(cols, window=window))
-    for c in CATEGORICAL_FEATURES:
-        f[c] = pd.Categorical.from_codes(f[c], categories=list(V.BY_NAME[c].states))
-    return pd.DataFrame({c: f[c] for c in V.FEATURE_COLUMNS}, index=ticks.index)
-
-
 def compute_features(raw: pd.DataFrame, *, window: int = WINDOW, where: str = "raw log") -> pd.DataFrame:
     """Sliding-window features of a raw log, one row per raw tick, aligned with ``raw``'s index.
 
@@ -555,7 +530,7 @@ def compute_features(raw: pd.DataFrame, *, window: int = WINDOW, where: str = "r
     categoricals for ``mission_status``, ``strategy`` and ``adequacy``. ``where`` names the input
     in error messages.
     """
-    ticks = tick_features(raw, where=where)
-    out = window_features(ticks, window=window)
-    out.index = raw.index
-    return out
+    f = window_columns(tick_columns(raw, where=where), window=window)
+    cols = {c: pd.Categorical.from_codes(f[c], categories=list(V.BY_NAME[c].states))
+            if c in CATEGORICAL_FEATURES else f[c] for c in V.FEATURE_COLUMNS}
+    return pd.DataFrame(cols, index=raw.index)
