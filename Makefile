@@ -50,4 +50,5 @@ lock:
 	  --python-platform x86_64-manylinux_2_28 --quiet -o environment.lock
 
 clean-reports:
-	rm -rf reports/*/ reports/*.html reports/*.csv reports/*.md reports/*.json
+	rm -rf reports/*/ reports/*.html reports/*.ipynb reports/*.csv reports/*.json
+	find reports -maxdepth 1 -name '*.md' ! -name README.md -delete

@@ -31,7 +31,8 @@ PROFILES: dict[str, dict[str, dict[str, Any]]] = {
     "paper": {
         "common": {"seed": 2024, "data_subdir": "", "n_jobs": -1},
         # 240 runs, twice the paper's 120: with 120 the learned failure hazard is too coarse
-        # for the decision layer (direct-hazard 4 x 8, efficient on the test maps: 93 % success
+        # for the decision layer (measured before the operator's label joined the hazard:
+        # direct-hazard 4 x 8, efficient on the test maps: 93 % success
         # in 42.7 s; learned on 240 runs: 100 % in 40.2 s; hand-tuned: 100 %, 48.7 s). 480 runs
         # (seed 2024, min_rows 28000; the report's structure, 6 x 8 hidden states, EM as in
         # notebook 04; the test maps not run) drove faster and less safely: efficient on the train

@@ -76,8 +76,8 @@ DEFAULT_VARIANT: str | None = "direct-hazard"
 at every report) from a grid of 7 variants x n_env {2, 4, 6} x n_state {3, 5, 8} on the
 paper-profile dataset (240 runs, seed 2024, 20 % of the runs held out): ``direct-sparse``
 6 x 8 has the best held-out log-likelihood, -11.611 nats per step, ``direct-hazard`` 6 x 8
--11.655, within :data:`TIE_NATS_PER_STEP`; on 24 hand-tuned validation navigations of the
-train maps, with no failure, ``direct-hazard`` forecasts 7.5 failures and ``direct-sparse``
+-11.646, within :data:`TIE_NATS_PER_STEP`; on 24 hand-tuned validation navigations of the
+train maps, with no failure, ``direct-hazard`` forecasts 7.3 failures and ``direct-sparse``
 16.5, so :func:`choose_structure` takes ``direct-hazard``. ``None`` falls back to
 :data:`dbnlab.features.structure.DEFAULT_VARIANT`."""
 

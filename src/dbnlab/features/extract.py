@@ -73,12 +73,13 @@ from dbnlab.rawlog import (
 )
 
 WINDOW: int = 5
-"""Default window length in ticks (5 x 0.4 s = 2 s), causal. Measured on the paper-profile data
-(120 random-schedule runs): the window sets how smooth the discrete signals are — same-as-before
-is right on 77 % of the steps with a 1-tick window, 82 % with 2, 86 % with 3 and 88 % with 5 (the
-paper's robot: 65 %). The one-step gain of the learned DBN over same-as-before stays below one
-point either way (+0.6 with 1 tick, +0.0 with 5), while the decision layer does better with the
-2-s window (efficient behaviour 80 % success against 60 % with 1 tick), hence the default."""
+"""Default window length in ticks (5 x 0.4 s = 2 s), causal. The window sets how smooth the
+discrete signals are. Measured first on 120 random-schedule runs: same-as-before was right on
+77 % of the steps with a 1-tick window, 82 % with 2, 86 % with 3 and 88 % with 5 (the paper's
+robot: 65 %), and the decision layer did better with the 2-s window (efficient behaviour 80 %
+success against 60 % with 1 tick), hence the default. On the report's 240 runs (Table 1 and
+``reports/table1_window1.csv``, same structure and folds) same-as-before is right on 77.2 %
+with 1 tick and 87.1 % with 5, and the learned DBN gains +2.5 and +0.6 points over it."""
 
 CLUTTER_SECTORS: int = 9
 """Sectors of the scan's field of view for the cluttering (20 degrees each for a 180-degree scan)."""

@@ -9,7 +9,7 @@ Functional links between the four sets of :mod:`dbnlab.features.variables` (Figu
 - (d) the robot state acts on the perceived environment (at the next step: within a slice it
   would close a cycle with (a)).
 
-As-is, (a)-(d) give every robot and mission variable 21 parents, tables of ~10^14 entries: the
+As-is, (a)-(d) give every robot and mission variable 21 parents, tables of 7 x 10^13 entries in all: the
 model does not fit in memory (§5.3). Two hidden variables (Figure 3) take the links over:
 ``hidden_env`` compresses the environment (3a), ``hidden_state`` abstracts robot state and mission
 (3b). The paper's figures are not available and the text leaves two choices open; the variants
