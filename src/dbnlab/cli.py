@@ -2,7 +2,10 @@
 
 Every subcommand parses its arguments here and calls a function of the package, the same function
 the notebooks call. Errors about the user's input (:class:`dbnlab.errors.InputError`) print one
-line and exit with code 2; ``--debug`` shows the traceback instead.
+line and exit with code 2; a file-system error while working (a full disk, a folder that cannot
+be written) prints one line naming the file and exits with code 1; Ctrl-C exits with 130 and a
+``SIGTERM`` with 143, each after the staged outputs are cleaned up. ``--debug`` shows the
+traceback instead.
 """
 
 from __future__ import annotations
@@ -10,8 +13,10 @@ from __future__ import annotations
 import argparse
 import contextlib
 import importlib
-import os
+import signal
 import sys
+import tempfile
+import threading
 from collections.abc import Callable, Sequence
 from pathlib import Path
 
@@ -186,9 +191,33 @@ def _check_out(args: argparse.Namespace) -> None:
         if parent.exists():
             if not parent.is_dir():
                 raise ParameterError(f"--out {out}: {parent} is a file, not a folder")
-            if not os.access(parent, os.W_OK):
-                raise ParameterError(f"--out {out}: cannot write into {parent}")
+            try:  # a real probe: permissions, read-only and virtual file systems alike
+                with tempfile.TemporaryFile(dir=parent):
+                    pass
+            except OSError as err:
+                raise ParameterError(f"--out {out}: cannot write into {parent} ({err.strerror})") from None
             break
+
+
+class Terminated(KeyboardInterrupt):
+    """``SIGTERM`` received: unwinds like Ctrl-C, so that staged outputs are cleaned up."""
+
+
+def _on_sigterm(signum: int, frame: object) -> None:
+    raise Terminated()
+
+
+@contextlib.contextmanager
+def _sigterm_unwinds():
+    """While the command runs, ``SIGTERM`` raises :class:`Terminated` (main thread only)."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    previous = signal.signal(signal.SIGTERM, _on_sigterm)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGTERM, previous)
 
 
 def _handler(command: str) -> Callable[[argparse.Namespace], int | None]:
@@ -201,14 +230,24 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
     try:
-        _check_out(args)
-        with _backend(getattr(args, "scheduler", None)):
-            code = _handler(args.command)(args)
+        with _sigterm_unwinds():
+            _check_out(args)
+            with _backend(getattr(args, "scheduler", None)):
+                code = _handler(args.command)(args)
     except (InputError, ParameterError) as err:
         if args.debug:
             raise
         print(f"dbnlab {args.command}: error: {err}", file=sys.stderr)
         return 2
+    except OSError as err:
+        if args.debug:
+            raise
+        where = f"{err.filename}: " if err.filename else ""
+        print(f"dbnlab {args.command}: error: {where}{err.strerror or err}", file=sys.stderr)
+        return 1
+    except Terminated:
+        print(f"dbnlab {args.command}: terminated", file=sys.stderr)
+        return 143
     except KeyboardInterrupt:
         print(f"dbnlab {args.command}: interrupted", file=sys.stderr)
         return 130

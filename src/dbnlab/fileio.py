@@ -11,15 +11,46 @@ import tempfile
 from collections.abc import Callable
 from pathlib import Path
 
+MAX_NAME_CHARS = 120
+"""Longest run id: it becomes a file name with a suffix and a temporary prefix, within the 255
+bytes most file systems allow."""
+
+MAX_MAP_NAME_CHARS = 100
+"""Longest map name (its runs are named ``<map>-NNN``)."""
+
+
+def name_problem(name: object, max_len: int = MAX_NAME_CHARS) -> str | None:
+    """What makes ``name`` unusable as a plain file name (map names, run ids, prefixes), or
+    ``None``: it must be a non-empty string of at most ``max_len`` characters without
+    whitespace, slashes, backslashes or control characters, not starting with a dot."""
+    if not isinstance(name, str) or not name:
+        return "must be a non-empty string"
+    if len(name) > max_len:
+        return f"has {len(name)} characters, more than {max_len}"
+    if any(ch in "/\\" or ch.isspace() or not ch.isprintable() for ch in name):
+        return "must not hold whitespace, slashes, backslashes or control characters"
+    if name.startswith("."):
+        return "must not start with a dot"
+    return None
+
+
+def _file_mode() -> int:
+    """The mode ``open`` gives a new file under the process's umask (0o644 under 022)."""
+    mask = os.umask(0)
+    os.umask(mask)
+    return 0o666 & ~mask
+
 
 def atomic_write(path: str | os.PathLike, write: Callable[[str], object]) -> Path:
-    """Call ``write(tmp_path)`` on a temporary file beside ``path``, then rename it to ``path``."""
+    """Call ``write(tmp_path)`` on a temporary file beside ``path``, then rename it to ``path``
+    (with the permissions a plain ``open`` would give it, not the temporary file's 0600)."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
     os.close(fd)
     try:
         write(tmp)
+        os.chmod(tmp, _file_mode())
         os.replace(tmp, path)
     except BaseException:
         if os.path.exists(tmp):

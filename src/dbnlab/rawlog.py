@@ -23,7 +23,7 @@ import numpy as np
 import pandas as pd
 
 from dbnlab.errors import DataError
-from dbnlab.fileio import atomic_write
+from dbnlab.fileio import atomic_write, name_problem
 
 TICK_S: float = 0.4
 """Log period (s): 2.5 Hz."""
@@ -235,6 +235,10 @@ def validate_runs_table(df: pd.DataFrame, where: str = "runs.csv") -> None:
     missing = [c for c in RUNS_COLUMNS if c not in df.columns]
     if missing:
         raise _fail(where, f"missing column(s) {missing}")
+    for i, rid in enumerate(df["run_id"].tolist()):
+        problem = name_problem(rid)
+        if problem is not None:  # it names the run's file raw/<run_id>.parquet
+            raise _fail(where, f"column 'run_id': {rid!r} at row {i} {problem}")
     dup = df["run_id"].astype(str).duplicated()
     if dup.any():
         i = _first_bad(dup.to_numpy())
@@ -290,8 +294,8 @@ def read_runs_table(path: str | os.PathLike) -> pd.DataFrame:
         df = pd.read_csv(path, dtype={"fail_cause": str, "map": str, "run_id": str, "schedule": str})
     except (ValueError, UnicodeDecodeError) as err:  # empty, binary or ragged file
         raise DataError(f"{path}: not a readable runs table ({type(err).__name__}: {err})") from None
-    df["fail_cause"] = df["fail_cause"].fillna("")
     validate_runs_table(df, where=str(path))
+    df["fail_cause"] = df["fail_cause"].fillna("")
     return df
 
 

@@ -127,7 +127,8 @@ def find_notebooks(notebooks_dir: str | os.PathLike) -> list[Path]:
     """The study's notebooks, ``NN-topic.py`` or ``NN-topic.ipynb``, in order."""
     folder = Path(notebooks_dir)
     if not folder.is_dir():
-        raise ParameterError(f"notebook folder {str(folder)!r} does not exist")
+        raise ParameterError(f"notebook folder {str(folder)!r} " + ("is a file, not a folder" if folder.exists()
+                                                                   else "does not exist"))
     found = sorted(p for p in folder.iterdir() if NOTEBOOK_PATTERN.match(p.name))
     stems = [p.stem for p in found]
     dupes = sorted({s for s in stems if stems.count(s) > 1})
@@ -298,6 +299,8 @@ def run_report(
     if profile not in PROFILES:
         raise ParameterError(f"unknown profile {profile!r}; choose one of {sorted(PROFILES)}")
     notebooks = find_notebooks(notebooks_dir)
+    if not notebooks:
+        raise ParameterError(f"no notebooks (NN-topic.py or .ipynb) in {str(notebooks_dir)!r}")
     if only is not None:
         unknown = sorted(set(only) - {p.stem for p in notebooks})
         if unknown:

@@ -112,15 +112,18 @@ def reuse_or_build(
 
 
 @contextlib.contextmanager
-def staged_output(out_dir: str | os.PathLike) -> Iterator[Path]:
+def staged_output(out_dir: str | os.PathLike, *, replaces: Iterable[str] = ()) -> Iterator[Path]:
     """Write a command's outputs into a temporary sibling folder, then move them into ``out_dir``.
 
     Yields the temporary folder. When the block ends normally, each top-level entry written there
     replaces the entry of the same name in ``out_dir`` by renames (other entries of ``out_dir`` are
-    kept); on an exception or an interrupt the temporary folder is removed and ``out_dir`` is left
-    exactly as it was. An error or an interrupt among the final renames rolls them back (the
-    previous entries are put back). Leftovers of a process killed outright (a staging folder,
-    an entry moved aside) are cleaned up, or put back, by the next call on ``out_dir``.
+    kept, but for those matching a glob pattern of ``replaces``: the command's own outputs, which
+    an earlier run may have written and this one did not, such as recordings, are removed, so
+    that ``out_dir`` holds no stale output beside the new); on an exception or an interrupt the
+    temporary folder is removed and ``out_dir`` is left exactly as it was. An error or an
+    interrupt among the final renames rolls them back (the previous entries are put back).
+    Leftovers of a process killed outright (a staging folder, an entry moved aside) are cleaned
+    up, or put back, by the next call on ``out_dir``.
     """
     out = Path(out_dir).resolve()
     out.parent.mkdir(parents=True, exist_ok=True)
@@ -134,7 +137,7 @@ def staged_output(out_dir: str | os.PathLike) -> Iterator[Path]:
     except BaseException:
         shutil.rmtree(tmp, ignore_errors=True)
         raise
-    _commit(tmp, out)
+    _commit(tmp, out, tuple(replaces))
 
 
 _ASIDE = ".old-"
@@ -163,12 +166,20 @@ def _recover_moved_aside(out: Path) -> None:
             os.replace(aside, target)
 
 
-def _commit(tmp: Path, out: Path) -> None:
-    """Move every entry of ``tmp`` into ``out`` (tables last); all or nothing."""
+def _commit(tmp: Path, out: Path, replaces: tuple[str, ...] = ()) -> None:
+    """Move every entry of ``tmp`` into ``out`` (tables last), and remove the entries of ``out``
+    matching ``replaces`` that ``tmp`` does not hold; all or nothing."""
     out.mkdir(parents=True, exist_ok=True)
     entries = sorted(tmp.iterdir(), key=lambda p: p.suffix in (".csv", ".json"))  # tables last
+    written = {e.name for e in entries}
+    stale = sorted({p for pattern in replaces for p in out.glob(pattern)
+                    if p.name not in written and _ASIDE not in p.name})
     done: list[tuple[Path, Path | None, bool]] = []  # (target, moved-aside previous, new in place)
     try:
+        for target in stale:  # moved aside like a replaced entry, removed at the end
+            old = out / f".{target.name}{_ASIDE}{os.getpid()}"
+            os.replace(target, old)
+            done.append((target, old, False))
         for entry in entries:
             target = out / entry.name
             old = None

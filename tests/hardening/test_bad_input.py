@@ -160,6 +160,33 @@ def _text(tmp_path, name, text):
     return p
 
 
+def _edit_discretisers(base, tmp_path, edit) -> Path:
+    data = copy_tree(base["data"], tmp_path / "data")
+    f = data / "discretisers.json"
+    doc = json.loads(f.read_text())
+    edit(doc)
+    f.write_text(json.dumps(doc))
+    return data
+
+
+def _discretiser(doc: dict, name: str) -> dict:
+    return next(d for d in doc["variables"] if d["name"] == name)
+
+
+def _one_log(base, tmp_path, **columns) -> Path:
+    """One raw-log file of the session's runs, with ``columns`` overwritten."""
+    log = pd.read_parquet(base["raw"] / "raw" / "tiny-000.parquet").assign(**columns)
+    p = tmp_path / "logs" / "one.parquet"
+    p.parent.mkdir(parents=True, exist_ok=True)
+    log.to_parquet(p)
+    return p
+
+
+def _explain(logs_fn, extra=()):
+    return lambda base, tmp, out: ["explain", "--model", base["model"], "--logs", logs_fn(base, tmp),
+                                   "--out", out, *extra]
+
+
 # ------------------------------------------------------------------------------------ cases
 # kind -> (function(base, tmp_path, out) -> argv, words the error line must contain)
 def _dataset(edit_raw):
@@ -225,16 +252,25 @@ CASES = {
     "raw: a log holding another run": (
         _dataset(lambda b, t: _edit_raw(b, t, lambda df: df.assign(run_id="other"))),
         ["tiny-000.parquet", "'run_id' holds ['other']", "expected 'tiny-000'"]),
+    "raw: runs.csv without fail_cause": (
+        _dataset(lambda b, t: _edit_runs_csv(b, t, lambda r: r.drop(columns=["fail_cause"]))),
+        ["runs.csv", "missing column(s) ['fail_cause']"]),
+    "raw: a run_id in runs.csv that is a path": (
+        _dataset(lambda b, t: _edit_runs_csv(b, t, lambda r: _set(r, "run_id", 0, "../escaped"))),
+        ["runs.csv", "'../escaped'", "slashes"]),
+    "raw: negative parameter in force": (
+        _dataset(lambda b, t: _edit_raw(b, t, lambda df: _set(df, "max_v", 3, -5.0).astype({"max_v": float}))),
+        ["tiny-000.parquet", "'max_v'", "negative value -5", "row 3"]),
     "raw: folder absent": (
         lambda b, t, out: ["dataset", "--raw", t / "nowhere", "--out", out],
-        ["nowhere", "no runs table"]),
+        ["nowhere", "no such folder"]),
     # discrete data frames and files (dbnlab learn)
     "data: missing column": (
         _learn(lambda b, t: _edit_data(b, t, lambda df: df.drop(columns=["max_w"]))),
-        ["'max_w'"]),
+        ["navigation.parquet", "'max_w'"]),
     "data: unknown state": (
         _learn(lambda b, t: _edit_data(b, t, lambda df: _set(df, OBS, 5, "bogus"))),
-        [f"'{OBS}'", "'bogus'", "row 5"]),
+        ["navigation.parquet", f"'{OBS}'", "'bogus'", "row 5"]),
     "data: NaN run label": (
         _learn(lambda b, t: _edit_data(b, t, lambda df: _set(df, "run", 5, None))),
         ["'run'", "missing at row 5"]),
@@ -268,6 +304,32 @@ CASES = {
     "data: discretisers of another format": (
         _learn(lambda b, t: _write_into(copy_tree(b["data"], t / "data"), "discretisers.json", "{}")),
         ["discretisers.json", "expected format 'dbnlab-discretisers/1'"]),
+    "data: discretisers with a NaN boundary": (
+        _learn(lambda b, t: _edit_discretisers(b, t, lambda d: _discretiser(d, "v")["boundaries"].__setitem__(0, None))),
+        ["discretisers.json", "'v'"]),
+    "data: discretisers with an absurd window": (
+        _learn(lambda b, t: _edit_discretisers(b, t, lambda d: d.update(window=10**9))),
+        ["discretisers.json", "window", "1000000000"]),
+    "data: discretisers with a fractional window": (
+        _learn(lambda b, t: _edit_discretisers(b, t, lambda d: d.update(window=2.5))),
+        ["discretisers.json", "window", "2.5"]),
+    "data: discretisers of an unknown variable": (
+        _learn(lambda b, t: _edit_discretisers(
+            b, t, lambda d: d["variables"].append({**_discretiser(d, "v"), "name": "bogus"}))),
+        ["discretisers.json", "unknown variable(s) ['bogus']"]),
+    "data: discretisers listing a variable twice": (
+        _learn(lambda b, t: _edit_discretisers(b, t, lambda d: d["variables"].append(_discretiser(d, "v")))),
+        ["discretisers.json", "['v'] listed more than once"]),
+    "learn: --calibrate maps absent (refused before EM)": (
+        lambda b, t, out: ["learn", "--data", b["data"], "--out", out / "m.dbn", "--calibrate", t / "nomaps"],
+        ["nomaps", "no such map"]),
+    # raw logs read by dbnlab explain
+    "explain: a run_id that is a path": (
+        _explain(lambda b, t: _one_log(b, t, run_id="../escaped")), ["one.parquet", "'run_id'", "slashes"]),
+    "explain: --maps absent": (
+        _explain(lambda b, t: b["raw"], extra=("--maps", "/nonexistent/maps")), ["--maps", "no such map"]),
+    "explain: a simulate folder without runs.csv": (
+        _explain(lambda b, t: _unlink(copy_tree(b["raw"], t / "raw"), "runs.csv")), ["without its runs.csv"]),
     # maps (dbnlab simulate)
     "map: not JSON": (_simulate("{oops"), ["m.json", "not valid JSON"]),
     "map: unknown format": (_simulate(_map(format="dbnlab-map/9")), ["m.json", "unknown format 'dbnlab-map/9'"]),
@@ -278,6 +340,11 @@ CASES = {
     "map: goal outside the bounds": (_simulate(_map(goal=[9.5, 1.5])), ["m.json", "goal [9.5, 1.5] outside the bounds"]),
     "map: unreachable goal": (_simulate(_map(walls=TINY_MAP["walls"] + [[4, 0, 4, 3]])), ["m.json", "unreachable"]),
     "map: 10^5 walls": (_simulate(_map(walls=[[0, 0, 1, 0]] * 100_000)), ["m.json", "walls has 100000 entries"]),
+    "map: a number too large for a float": (_simulate(_map(time_limit_s=10**400)), ["m.json", "time_limit_s", "too large"]),
+    "map: a name too long for a file": (_simulate(_map(name="a" * 300)), ["m.json", "300 characters"]),
+    "map: a name with a space": (_simulate(_map(name="my map")), ["m.json", "'my map'", "whitespace"]),
+    "param: --prefix with a space (maps)": (
+        lambda b, t, out: ["maps", "--n", "1", "--prefix", "has space", "--out", out], ["--prefix", "whitespace"]),
     "map: folder absent": (
         lambda b, t, out: ["simulate", "--maps", t / "nomaps", "--out", out], ["nomaps", "no such map"]),
     "map: folder without maps": (
@@ -298,6 +365,22 @@ CASES = {
     "model: unusable discretisers": (
         _behaviors(lambda b, t: _edit_doc(b, t, lambda d: d["metadata"].update(discretisers="nonsense"))),
         ["edited.dbn", "discretisers", "not JSON"]),
+    "model: 'learned' not an object": (
+        _behaviors(lambda b, t: _edit_doc(b, t, lambda d: d.update(learned=[1]))), ["edited.dbn", "'learned'"]),
+    "model: 'learned' with a non-number": (
+        _behaviors(lambda b, t: _edit_doc(b, t, lambda d: d["learned"].update(n_iter_="abc"))),
+        ["edited.dbn", "malformed model file"]),
+    "model: arrays null": (
+        _behaviors(lambda b, t: _edit_doc(b, t, lambda d: d.update(arrays=None))), ["edited.dbn", "malformed model file"]),
+    "model: no initial_parents": (
+        _behaviors(lambda b, t: _edit_doc(b, t, lambda d: d.pop("initial_parents"))),
+        ["edited.dbn", "malformed model file", "initial_parents"]),
+    "model: metadata not an object": (
+        _behaviors(lambda b, t: _edit_doc(b, t, lambda d: d.update(metadata=[1]))), ["edited.dbn", "'metadata'"]),
+    "model: a folder": (_behaviors(lambda b, t: _mkdir(t / "folder.dbn")), ["folder.dbn", "is a folder"]),
+    "model: discretisers without variables (explain)": (
+        lambda b, t, out: ["explain", "--model", _edit_doc(b, t, lambda d: d["metadata"]["discretisers"].pop("variables")),
+                           "--logs", b["raw"], "--out", out], ["edited.dbn", "discretisers", "'variables'"]),
     "model: bad map given to behaviors": (
         lambda b, t, out: ["behaviors", "--model", b["model"], "--maps", write_map(t / "maps", "{").parent,
                            "--out", out], ["m.json", "not valid JSON"]),
@@ -338,6 +421,12 @@ CASES = {
     "param: notebook folder absent": (
         lambda b, t, out: ["report", "--profile", "smoke", "--notebooks", t / "nonb", "--out", out],
         ["nonb", "does not exist"]),
+    "param: notebook folder without notebooks": (
+        lambda b, t, out: ["report", "--profile", "smoke", "--notebooks", _mkdir(t / "nonb"), "--out", out],
+        ["no notebooks", "nonb"]),
+    "param: no behaviour named": (
+        lambda b, t, out: ["behaviors", "--model", b["model"], "--maps", b["maps"], "--behaviors", ",",
+                           "--out", out], ["no behaviour named"]),
     "param: unknown structure variant": (
         lambda b, t, out: ["learn", "--data", b["data"], "--variant", "nope", "--out", out / "m.dbn"],
         ["variant 'nope'"]),

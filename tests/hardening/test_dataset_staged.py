@@ -50,8 +50,8 @@ def test_failing_last_write_leaves_the_previous_dataset(base, previous, monkeypa
         raise OSError(28, "No space left on device")
 
     monkeypatch.setattr(dataset_mod, "datacard_markdown", disk_full)  # the last of the five files
-    with pytest.raises(OSError, match="No space left"):
-        _dataset(base, out)
+    code, err = _dataset(base, out)
+    assert code == 1 and err.strip().splitlines()[-1] == "dbnlab dataset: error: No space left on device"
     assert _digest(out) == before
     assert _debris(out) == []
 

@@ -69,9 +69,11 @@ def parse_behaviors(text: str | Sequence[str] | None) -> tuple[str, ...]:
     if text is None:
         return BEHAVIORS
     names = [s.strip() for s in (text.split(",") if isinstance(text, str) else text) if s.strip()]
+    if not names:
+        raise ParameterError(f"no behaviour named; choose among {list(BEHAVIORS)}")
     bad = [n for n in names if n not in BEHAVIORS]
-    if bad or not names:
-        raise ParameterError(f"unknown behaviour(s) {bad or names}; choose among {list(BEHAVIORS)}")
+    if bad:
+        raise ParameterError(f"unknown behaviour(s) {bad}; choose among {list(BEHAVIORS)}")
     return tuple(dict.fromkeys(names))
 
 
@@ -231,7 +233,7 @@ def _load_model(path: Any) -> Any:
     if isinstance(path, DBN):
         return path
     if not os.path.isfile(path):
-        raise ModelError(f"{path}: no such model file")
+        return DBN.load(path)  # raises the error naming the fault (no such file, a folder)
     key = (os.path.abspath(path), os.path.getmtime(path))
     if key not in _MODELS:
         _MODELS.clear()

@@ -31,7 +31,10 @@ def behaviors_command(args: argparse.Namespace) -> int:
               "--behaviors to search all static sets on the train maps", file=sys.stderr)
     from dbnlab.stages import staged_output
 
-    with staged_output(args.out) as staging:  # an error or a kill leaves --out as it was
+    # an error or a kill leaves --out as it was; the outputs of an earlier run that this one
+    # does not write (recordings, timings) go
+    with staged_output(args.out, replaces=("recordings", "timings.csv", "decisions.parquet",
+                                           "tracks.parquet")) as staging:
         table, _ = run_behaviors(
             args.maps, runs=args.runs, seed=args.seed, out=staging, behaviors=names,
             model=args.model, n_jobs=args.n_jobs, sweep=sweep,

@@ -38,23 +38,39 @@ def learn_command(args: argparse.Namespace) -> int:
             Discretisers.from_json(discretisers)
         except (DataError, KeyError, TypeError, ValueError) as err:
             raise DataError(f"{dataset_paths(args.data)[1]}: unusable discretisers ({err})") from None
-    seeds = np.random.SeedSequence(args.seed).spawn(2)
-    template = default_template(args.variant, states_from=discretisers if discretisers else data,
-                                rng=np.random.default_rng(seeds[0]))
-    fit_seed = int(seeds[1].generate_state(1)[0])
-    model, info = learn_navigation(
-        template, data, method=args.method, seed=fit_seed, max_iter=args.max_iter,
-        discretisers=discretisers, progress=sys.stderr.isatty(),
-    )
-    model.metadata["learning"]["cli_seed"] = int(args.seed)
-    note = ""
-    if getattr(args, "calibrate", None):
+    if getattr(args, "calibrate", None):  # checked before EM, not after it
         from dbnlab.errors import DataError
-        from dbnlab.experiments.learning import CALIBRATION_RUNS, calibrate_hazard
+        from dbnlab.navigation import load_maps
 
         if discretisers is None:
             raise DataError(f"{args.data}: no discretisers next to the dataset; --calibrate needs them "
                             "to read the calibration navigations")
+        load_maps(args.calibrate)
+    elif discretisers is None:
+        print(f"dbnlab learn: warning: {args.data} has no discretisers beside the dataset; the model "
+              "will not read raw logs (`dbnlab explain`, `dbnlab behaviors` need them)", file=sys.stderr)
+    from dbnlab.errors import DataError
+    from dbnlab.experiments.learning import dataset_paths
+
+    seeds = np.random.SeedSequence(args.seed).spawn(2)
+    try:
+        template = default_template(args.variant, states_from=discretisers if discretisers else data,
+                                    rng=np.random.default_rng(seeds[0]))
+        fit_seed = int(seeds[1].generate_state(1)[0])
+        model, info = learn_navigation(
+            template, data, method=args.method, seed=fit_seed, max_iter=args.max_iter,
+            discretisers=discretisers, progress=sys.stderr.isatty(),
+        )
+    except DataError as err:  # about the data: name the dataset file
+        where = str(dataset_paths(args.data)[0])
+        if where in str(err):
+            raise
+        raise DataError(f"{where}: {err}") from None
+    model.metadata["learning"]["cli_seed"] = int(args.seed)
+    note = ""
+    if getattr(args, "calibrate", None):
+        from dbnlab.experiments.learning import CALIBRATION_RUNS, calibrate_hazard
+
         model, correction, _ = calibrate_hazard(model, args.calibrate, discretisers,
                                                 runs=args.calibrate_runs or CALIBRATION_RUNS,
                                                 seed=int(seeds[1].generate_state(2)[1]), n_jobs=args.n_jobs,
@@ -77,22 +93,40 @@ def _read_logs(source: str) -> tuple[list[Any], dict[str, str]]:
     ``raw/``, the map names from ``runs.csv``), a folder of raw-log parquet files, or one such
     file (no map names: give ``--maps`` one map file)."""
     from dbnlab.errors import DataError
-    from dbnlab.rawlog import read_raw_log, read_runs_table
+    from dbnlab.features.extract import check_raw
+    from dbnlab.fileio import name_problem
+    from dbnlab.rawlog import observable_columns, read_raw_log, read_runs_table
+
+    def read(p: Path) -> Any:
+        # the features' own checks apply when the log is read through them (NaN in a measured
+        # column is a missing value there, as for `dbnlab dataset`); here only what this command
+        # needs of every log: a run_id that can name its figure and recording files
+        log = read_raw_log(p, validate=False)
+        check_raw(observable_columns(log), where=str(p))
+        ids = log["run_id"].dropna().astype(str).unique()
+        for rid in ids[:1]:
+            problem = name_problem(rid)
+            if problem is not None:
+                raise DataError(f"{p}: column 'run_id': {rid!r} {problem} (it names the run's files)")
+        return log
 
     path = Path(source)
     if path.is_file():
-        return [read_raw_log(path)], {}
+        return [read(path)], {}
     if not path.is_dir():
         raise DataError(f"{source}: no such raw log or folder")
     if (path / "runs.csv").is_file() and (path / "raw").is_dir():
         runs = read_runs_table(path / "runs.csv")
         ids = runs["run_id"].astype(str)
-        return ([read_raw_log(path / "raw" / f"{r}.parquet") for r in ids],
+        return ([read(path / "raw" / f"{r}.parquet") for r in ids],
                 dict(zip(ids, runs["map"].astype(str))))
+    if (path / "raw").is_dir() and not (path / "runs.csv").exists():
+        raise DataError(f"{source}: a `dbnlab simulate` folder without its runs.csv "
+                        "(give the folder of parquet files, raw/, or restore runs.csv)")
     files = sorted(path.glob("*.parquet"))
     if not files:
         raise DataError(f"{source}: no raw logs (*.parquet, or a `dbnlab simulate` folder with runs.csv)")
-    return [read_raw_log(f) for f in files], {}
+    return [read(f) for f in files], {}
 
 
 def explain_command(args: argparse.Namespace) -> int:
@@ -125,6 +159,7 @@ def explain_command(args: argparse.Namespace) -> int:
         prediction_timelines,
         viterbi_timelines,
     )
+    from dbnlab.features.discretise import Discretisers
     from dbnlab.model.dbn import DBN
     from dbnlab.navigation import load_map
     from dbnlab.report import save_figure, write_table
@@ -134,14 +169,21 @@ def explain_command(args: argparse.Namespace) -> int:
     if not model.metadata.get("discretisers"):
         raise DataError(f"{args.model}: the model has no discretisers; it cannot read raw logs "
                         "(learn it with `dbnlab learn` on a `dbnlab dataset` folder)")
+    try:
+        Discretisers.from_json(model.metadata["discretisers"])
+    except DataError as err:
+        raise DataError(f"{args.model}: unusable discretisers in the model's metadata ({err})") from None
+    if args.maps and not Path(args.maps).exists():
+        raise DataError(f"--maps {args.maps}: no such map file or folder")
     logs, map_names = _read_logs(args.logs)
     one_map = load_map(args.maps) if args.maps and Path(args.maps).is_file() else None
     data, zone = observe_logs(model, logs)
     result = explain(model, data)
     profiles = hidden_state_profiles(model, data, result.path, zones=zone)
     run_ids = [str(log["run_id"].iloc[0]) for log in logs]
-    recorded, skipped = 0, ""
-    with staged_output(args.out) as out:
+    recorded, skipped, no_map = 0, "", []
+    # the figures and recordings of an earlier explain into --out go with it
+    with staged_output(args.out, replaces=("figures", "recordings")) as out:
         result.steps.to_csv(out / "steps.csv", index=False, float_format="%.6g", lineterminator="\n")
         write_table(result.summary, "summary", out)
         write_table(profiles, "hidden_states", out)
@@ -161,13 +203,16 @@ def explain_command(args: argparse.Namespace) -> int:
                     break
                 world = one_map or _find_map(map_names.get(run_id, ""), args.maps)
                 if world is None:
-                    skipped = f"no map for run {run_id!r} in {args.maps}"
+                    no_map.append(run_id)
                     continue
                 sel = (data["run"] == run_id).to_numpy()
                 extra = {**viterbi_timelines(model, result.path[sel], data[sel]),
                          **prediction_timelines(result, run_id)}
                 record_run(log, world, out / "recordings" / f"{run_id}.rrd", extra=extra)
                 recorded += 1
+    if no_map:
+        skipped = (f"no map for {len(no_map)} run(s) in {args.maps} (first {no_map[0]!r}; maps are "
+                   "found by the file name runs.csv gives, e.g. train-00.json)")
     mean = result.summary.iloc[-1]
     print(f"explained {len(logs)} run(s), {len(data)} steps, with {args.model}: log-likelihood "
           f"{result.log_likelihood_per_step:.3f} per step; one-step prediction {mean['dbn_pct']:.1f} % "

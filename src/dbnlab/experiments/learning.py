@@ -713,16 +713,10 @@ def learn_navigation_stage(
 
 
 def save_navigation_model(model: DBN, path: str | os.PathLike) -> Path:
-    """Write ``model`` to ``path`` atomically (a temporary file beside it, then a rename)."""
+    """Write ``model`` to ``path`` atomically (:meth:`DBN.save`: a temporary file beside it, then
+    a rename)."""
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.stem}.tmp-{os.getpid()}{path.suffix}")
-    try:
-        model.save(tmp)
-        os.replace(tmp, path)
-    finally:
-        if tmp.exists():
-            tmp.unlink()
+    model.save(path)
     return path
 
 

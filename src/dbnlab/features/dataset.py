@@ -96,6 +96,10 @@ def load_features(raw_dir: str | os.PathLike, *, window: int = WINDOW, progress:
     from dbnlab.parallel import parallel_map
 
     raw_dir = Path(raw_dir)
+    if not raw_dir.is_dir():
+        what = "is a file" if raw_dir.exists() else "no such folder"
+        raise DataError(f"{raw_dir}: {what}; expected a `dbnlab simulate` folder (runs.csv and raw/), "
+                        "so no runs table")
     runs = read_runs_table(raw_dir / "runs.csv")
     if len(runs) == 0:
         raise DataError(f"{raw_dir / 'runs.csv'}: no runs")

@@ -33,7 +33,6 @@ from __future__ import annotations
 
 import json
 import os
-import tempfile
 import warnings
 import zlib
 from collections.abc import Iterator, Mapping
@@ -115,6 +114,9 @@ class Discretiser:
                     f"discretiser of {name!r}: {len(self.states)} states, {len(self.centers)} "
                     f"centers, {len(self.boundaries)} boundaries"
                 )
+            for label, arr in (("centers", self.centers), ("boundaries", self.boundaries)):
+                if not np.all(np.isfinite(arr)):
+                    raise DataError(f"discretiser of {name!r}: {label} {arr.tolist()} are not all finite")
             if np.any(np.diff(self.boundaries) <= 0):
                 raise DataError(f"discretiser of {name!r}: boundaries not increasing")
         self.criterion = dict(criterion or {})
@@ -265,11 +267,15 @@ class Discretiser:
 
     @classmethod
     def from_dict(cls, d: Mapping[str, Any]) -> Discretiser:
+        if not isinstance(d, Mapping):
+            raise DataError(f"a discretiser must be a JSON object, got {type(d).__name__}")
         try:
             return cls(d["name"], d["kind"], d["states"], d.get("centers"), d.get("boundaries"),
                        d.get("criterion"))
         except KeyError as err:
             raise DataError(f"discretiser JSON lacks the field {err.args[0]!r}") from None
+        except (TypeError, ValueError) as err:
+            raise DataError(f"discretiser of {d.get('name')!r}: unusable field ({err})") from None
 
     def to_json(self) -> str:
         return json.dumps(self.to_dict(), sort_keys=True)
@@ -291,10 +297,21 @@ class Discretiser:
         return f"Discretiser({self.name!r}, {self.kind}, states={list(self.states)})"
 
 
+MAX_WINDOW = 250
+"""Longest feature window, in ticks (100 s: longer than any navigation's useful history)."""
+
+
 class Discretisers(Mapping[str, Discretiser]):
     """The discretisers of the navigation variables and the feature window they go with."""
 
     def __init__(self, discretisers: Mapping[str, Discretiser], *, window: int, seed: int | None = None) -> None:
+        if isinstance(window, bool) or not isinstance(window, int | np.integer) or not 1 <= window <= MAX_WINDOW:
+            raise DataError(f"discretisers: window must be a whole number of ticks in 1..{MAX_WINDOW}, "
+                            f"got {window!r}")
+        unknown = sorted(set(discretisers) - set(V.BY_NAME))
+        if unknown:
+            raise DataError(f"discretisers: unknown variable(s) {unknown}; the navigation variables are "
+                            f"{list(V.BY_NAME)}")
         self._d = dict(discretisers)
         self.window = int(window)
         self.seed = seed
@@ -370,20 +387,25 @@ class Discretisers(Mapping[str, Discretiser]):
         if not isinstance(data, Mapping) or data.get("format") != FORMAT:
             got = data.get("format") if isinstance(data, Mapping) else type(data).__name__
             raise DataError(f"discretisers: expected format {FORMAT!r}, got {got!r}")
+        for key in ("variables", "window"):
+            if key not in data:
+                raise DataError(f"discretisers: missing field {key!r}")
+        if not isinstance(data["variables"], list):
+            raise DataError(f"discretisers: 'variables' must be a list, got {type(data['variables']).__name__}")
         items = [Discretiser.from_dict(d) for d in data["variables"]]
-        return cls({d.name: d for d in items}, window=int(data["window"]), seed=data.get("seed"))
+        names = [d.name for d in items]
+        dup = sorted({n for n in names if names.count(n) > 1})
+        if dup:
+            raise DataError(f"discretisers: variable(s) {dup} listed more than once")
+        return cls({d.name: d for d in items}, window=data["window"], seed=data.get("seed"))
 
     from_dict = from_json
 
     def save(self, path: str | os.PathLike) -> Path:
         """Write :meth:`to_json` atomically."""
-        path = Path(path)
-        path.parent.mkdir(parents=True, exist_ok=True)
-        fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", dir=path.parent)
-        with os.fdopen(fd, "w", encoding="utf-8") as fh:
-            fh.write(self.to_json() + "\n")
-        os.replace(tmp, path)
-        return path
+        from dbnlab.fileio import atomic_write_text
+
+        return atomic_write_text(path, self.to_json() + "\n")
 
     @classmethod
     def load(cls, path: str | os.PathLike) -> Discretisers:

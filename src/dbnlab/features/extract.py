@@ -226,6 +226,12 @@ def _check_raw(raw: pd.DataFrame, where: str) -> _Checked:
                 f"{where}: column {col!r} of run {run[starts[k]]!r} has no finite value "
                 f"(rows {bounds[k]}..{bounds[k + 1] - 1})"
             )
+    for col in ("path_remaining_m", "nd_valleys", *PARAMETER_COLUMNS):  # lengths, counts, settings
+        neg = numeric[col] < 0  # NaN compares False: a missing value stays missing
+        if neg.any():
+            i = int(np.flatnonzero(neg)[0])
+            raise DataError(f"{where}: column {col!r}: negative value {numeric[col][i]:g} at row {i} "
+                            f"(run {run[i]!r}); it is never below 0")
     return _Checked(scans, ranges, numeric, codes, run)
 
 

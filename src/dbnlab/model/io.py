@@ -21,7 +21,6 @@ from __future__ import annotations
 import io
 import json
 import os
-import tempfile
 import zipfile
 import zlib
 from pathlib import Path
@@ -30,6 +29,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from dbnlab.errors import ModelError
+from dbnlab.fileio import atomic_write
 
 if TYPE_CHECKING:
     from dbnlab.model.dbn import DBN
@@ -86,27 +86,25 @@ def save(model: DBN, path: str | os.PathLike) -> None:
         text = json.dumps(doc, indent=1, allow_nan=True)
     except (TypeError, ValueError) as e:
         raise ModelError(f"model metadata is not JSON-serialisable: {e}") from None
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "wb") as fh, zipfile.ZipFile(fh, "w", zipfile.ZIP_DEFLATED) as zf:
+
+    def write(tmp: str) -> None:
+        with open(tmp, "wb") as fh, zipfile.ZipFile(fh, "w", zipfile.ZIP_DEFLATED) as zf:
             # Fixed member timestamps: the same model gives the same bytes.
             for fname, data in [("model.json", text), *files.items()]:
                 info = zipfile.ZipInfo(fname, date_time=_ZIP_EPOCH)
                 info.compress_type = zipfile.ZIP_DEFLATED
                 zf.writestr(info, data)
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
+
+    atomic_write(path, write)
 
 
 def load(path: str | os.PathLike) -> DBN:
     """Read a model written by :func:`save`; :class:`ModelError` names the file and the fault."""
-    from dbnlab.model.dbn import DBN, Variable
+    from dbnlab.model.dbn import Variable
 
     path = Path(path)
+    if path.is_dir():
+        raise ModelError(f"{path}: is a folder; expected a model file (a .dbn written by `dbnlab learn`)")
     if not path.is_file():
         raise ModelError(f"{path}: no such model file")
     try:
@@ -142,24 +140,39 @@ def load(path: str | os.PathLike) -> DBN:
         raise
     except (zipfile.BadZipFile, zlib.error, EOFError, OSError) as e:
         raise ModelError(f"{path}: truncated or corrupted model file ({e})") from None
-    except (KeyError, ValueError, TypeError, json.JSONDecodeError, UnicodeDecodeError) as e:
+    except (KeyError, ValueError, TypeError, AttributeError, json.JSONDecodeError, UnicodeDecodeError) as e:
         raise ModelError(f"{path}: malformed model file ({type(e).__name__}: {e})") from None
     try:
-        model = DBN(variables, parents, doc["initial_parents"], transition, initial,
-                    doc.get("metadata") or {})
+        return _build(doc, variables, parents, transition, initial, confidence, initial_confidence, path)
     except ModelError as e:
         raise ModelError(f"{path}: {e}") from None
+    except (KeyError, ValueError, TypeError, AttributeError) as e:
+        raise ModelError(f"{path}: malformed model file ({type(e).__name__}: {e})") from None
+
+
+def _build(doc: dict[str, Any], variables: list[Any], parents: dict[str, Any], transition: Any,
+           initial: Any, confidence: Any, initial_confidence: Any, path: Path) -> DBN:
+    """The model of a read ``model.json`` and its arrays (the fields' checks; errors unprefixed)."""
+    from dbnlab.model.dbn import DBN
+
+    metadata = doc.get("metadata") or {}
+    if not isinstance(metadata, dict):
+        raise ModelError(f"'metadata' must be an object, got {type(metadata).__name__}")
+    learned = doc.get("learned") or {}
+    if not isinstance(learned, dict):
+        raise ModelError(f"'learned' must be an object, got {type(learned).__name__}")
+    model = DBN(variables, parents, doc["initial_parents"], transition, initial, metadata)
     for label, table in (("confidence", confidence), ("initial_confidence", initial_confidence)):
         if table is None:
             continue
         for n, arr in table.items():
             want = model.transition[n].shape if label == "confidence" else model.initial[n].shape
-            if arr.shape != want or not np.all(np.isfinite(arr)) or np.any(arr < 0):
-                raise ModelError(f"{path}: {label} counts of {n!r} are malformed "
-                                 f"(shape {arr.shape}, expected {want})")
+            if arr.shape != want:
+                raise ModelError(f"{label} counts of {n!r} have shape {arr.shape}, expected {want}")
+            if not np.all(np.isfinite(arr)) or np.any(arr < 0):
+                raise ModelError(f"{label} counts of {n!r} hold negative or non-finite values")
     model.confidence_counts_ = confidence
     model.initial_confidence_counts_ = initial_confidence
-    learned: dict[str, Any] = doc.get("learned") or {}
     model.log_likelihood_history_ = [float(x) for x in learned.get("log_likelihood_history_", [])]
     model.n_iter_ = int(learned.get("n_iter_", 0))
     conv = learned.get("converged_")

@@ -4,10 +4,12 @@
 from __future__ import annotations
 
 import argparse
+import glob
 import os
 import sys
 
 from dbnlab.errors import ParameterError
+from dbnlab.fileio import MAX_MAP_NAME_CHARS, name_problem
 from dbnlab.navigation.generator import generate_map_set
 from dbnlab.navigation.schedules import schedule_factory
 from dbnlab.navigation.sim import simulate_many, summarize
@@ -27,7 +29,8 @@ def simulate_command(args: argparse.Namespace) -> int:
         raise ParameterError(f"--n-jobs {n_jobs}: expected a positive number or -1 (all cores)")
     if n_jobs == -1:
         n_jobs = os.cpu_count() or 1
-    with staged_output(args.out) as staging:  # an error or a kill leaves --out as it was
+    # an error or a kill leaves --out as it was; recordings of an earlier --record run go
+    with staged_output(args.out, replaces=("raw", "runs", "runs.csv")) as staging:
         runs, _ = simulate_many(
             worlds, args.runs, factory, args.seed, n_jobs=n_jobs, out=staging,
             record=bool(getattr(args, "record", False)),
@@ -36,7 +39,8 @@ def simulate_command(args: argparse.Namespace) -> int:
     causes = ", ".join(f"{c[5:]} {int(s[c])}" for c in s.index if c.startswith("fail_") and int(s[c]))
     print(
         f"dbnlab simulate: {len(runs)} runs, schedule {s['schedule']}: success {s['success_pct']:.1f} %, "
-        f"mean time {s['mean_time_s']:.1f} s; failures: {causes or 'none'}; wrote {args.out}",
+        + (f"mean time {s['mean_time_s']:.1f} s" if s["success_pct"] > 0 else "no run succeeded")
+        + f"; failures: {causes or 'none'}; wrote {args.out}",
         file=sys.stderr,
     )
     return 0
@@ -48,9 +52,12 @@ def maps_command(args: argparse.Namespace) -> int:
     and test maps, from another seed). Every map is validated by reading it back before any is
     moved into place; the same seed gives byte-identical files."""
     prefix = str(args.prefix)
-    if not prefix or any(c in prefix for c in "/\\") or prefix.startswith("."):
-        raise ParameterError(f"--prefix {prefix!r}: expected a plain file-name prefix")
-    with staged_output(args.out) as staging:
+    problem = name_problem(f"{prefix}-00", MAX_MAP_NAME_CHARS)
+    if problem is not None:
+        raise ParameterError(f"--prefix {prefix!r}: expected a plain file-name prefix (the map names "
+                             f"PREFIX-NN {problem})")
+    # maps of an earlier, larger set with this prefix go
+    with staged_output(args.out, replaces=(f"{glob.escape(prefix)}-*.json",)) as staging:
         paths = generate_map_set(staging, int(args.n), seed=int(args.seed), prefix=prefix)
         worlds = load_maps(staging)
     for w in worlds:

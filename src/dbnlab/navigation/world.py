@@ -44,6 +44,7 @@ from scipy.sparse import csr_matrix
 from scipy.sparse.csgraph import dijkstra
 
 from dbnlab.errors import MapError
+from dbnlab.fileio import MAX_MAP_NAME_CHARS, name_problem
 from dbnlab.navigation.params import ROBOT_RADIUS_M
 
 MAP_FORMAT = "dbnlab-map/1"
@@ -191,7 +192,10 @@ def _err(where: str, msg: str) -> MapError:
 def _num(v: Any, where: str, key: str) -> float:
     if isinstance(v, bool) or not isinstance(v, int | float):
         raise _err(where, f"{key} must be a number, got {v!r}")
-    f = float(v)
+    try:
+        f = float(v)
+    except OverflowError:
+        raise _err(where, f"{key} is too large to be a number") from None
     if not math.isfinite(f):
         raise _err(where, f"{key} is {v!r} (not finite)")
     return f
@@ -229,8 +233,9 @@ def parse_map(data: Any, *, where: str = "map") -> World:
     if unknown:
         raise _err(where, f"unknown key(s) {unknown}")
     name = data["name"]
-    if not isinstance(name, str) or not name or any(ch in name for ch in "/\\ \t\n"):
-        raise _err(where, f"name must be a non-empty string without spaces or slashes, got {name!r}")
+    problem = name_problem(name, MAX_MAP_NAME_CHARS)
+    if problem is not None:  # it names the map's runs and their files
+        raise _err(where, f"name {name!r} {problem}")
     x0, y0, x1, y1 = _vec(data["bounds"], 4, where, "bounds")
     if not (x1 > x0 and y1 > y0):
         raise _err(where, f"bounds {data['bounds']} must be [x0, y0, x1, y1] with x1 > x0 and y1 > y0")
