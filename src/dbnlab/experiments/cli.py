@@ -21,25 +21,23 @@ def learn_command(args: argparse.Namespace) -> int:
     (:func:`dbnlab.experiments.learning.calibrate_hazard`). The same functions as notebook 04
     (:mod:`dbnlab.experiments.learning`).
     """
+    from dbnlab.errors import DataError
     from dbnlab.experiments.learning import (
+        dataset_paths,
         default_template,
         learn_navigation,
         load_dataset,
         save_navigation_model,
     )
+    from dbnlab.features.discretise import Discretisers
 
     data, discretisers = load_dataset(args.data)
     if discretisers is not None:  # they go into the model: refuse them here, not in `behaviors`
-        from dbnlab.errors import DataError
-        from dbnlab.experiments.learning import dataset_paths
-        from dbnlab.features.discretise import Discretisers
-
         try:
             Discretisers.from_json(discretisers)
         except (DataError, KeyError, TypeError, ValueError) as err:
             raise DataError(f"{dataset_paths(args.data)[1]}: unusable discretisers ({err})") from None
     if getattr(args, "calibrate", None):  # checked before EM, not after it
-        from dbnlab.errors import DataError
         from dbnlab.navigation import load_maps
 
         if discretisers is None:
@@ -49,9 +47,6 @@ def learn_command(args: argparse.Namespace) -> int:
     elif discretisers is None:
         print(f"dbnlab learn: warning: {args.data} has no discretisers beside the dataset; the model "
               "will not read raw logs (`dbnlab explain`, `dbnlab behaviors` need them)", file=sys.stderr)
-    from dbnlab.errors import DataError
-    from dbnlab.experiments.learning import dataset_paths
-
     seeds = np.random.SeedSequence(args.seed).spawn(2)
     try:
         template = default_template(args.variant, states_from=discretisers if discretisers else data,
@@ -104,7 +99,7 @@ def _read_logs(source: str) -> tuple[list[Any], dict[str, str]]:
         log = read_raw_log(p, validate=False)
         check_raw(observable_columns(log), where=str(p))
         ids = log["run_id"].dropna().astype(str).unique()
-        for rid in ids[:1]:
+        for rid in ids:
             problem = name_problem(rid)
             if problem is not None:
                 raise DataError(f"{p}: column 'run_id': {rid!r} {problem} (it names the run's files)")

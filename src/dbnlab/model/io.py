@@ -143,7 +143,7 @@ def load(path: str | os.PathLike) -> DBN:
     except (KeyError, ValueError, TypeError, AttributeError, json.JSONDecodeError, UnicodeDecodeError) as e:
         raise ModelError(f"{path}: malformed model file ({type(e).__name__}: {e})") from None
     try:
-        return _build(doc, variables, parents, transition, initial, confidence, initial_confidence, path)
+        return _build(doc, variables, parents, transition, initial, confidence, initial_confidence)
     except ModelError as e:
         raise ModelError(f"{path}: {e}") from None
     except (KeyError, ValueError, TypeError, AttributeError) as e:
@@ -151,7 +151,7 @@ def load(path: str | os.PathLike) -> DBN:
 
 
 def _build(doc: dict[str, Any], variables: list[Any], parents: dict[str, Any], transition: Any,
-           initial: Any, confidence: Any, initial_confidence: Any, path: Path) -> DBN:
+           initial: Any, confidence: Any, initial_confidence: Any) -> DBN:
     """The model of a read ``model.json`` and its arrays (the fields' checks; errors unprefixed)."""
     from dbnlab.model.dbn import DBN
 
