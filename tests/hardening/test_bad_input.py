@@ -526,8 +526,9 @@ def test_nan_burst_and_short_runs_are_tolerated_as_documented(base, tmp_path):
     df.loc[3:12, "v"] = np.nan
     df.to_parquet(f0)
     pd.read_parquet(f1).iloc[:1].to_parquet(f1)
-    code, _, err = run_cli(["dataset", "--raw", raw, "--out", tmp_path / "data"])
+    code, out, err = run_cli(["dataset", "--raw", raw, "--out", tmp_path / "data"])
     assert code == 0, err
+    assert "1 run(s) too short to learn from left out" in out  # said, not only in the card
     data = pd.read_parquet(tmp_path / "data" / "navigation.parquet")
     assert set(data["run"].astype(str)) == {"tiny-000"}
     assert data["v"].isna().any()
