@@ -154,6 +154,21 @@ def test_interior_missing_values_match_enumeration(seed):
     assert list(model.viterbi(df).columns) == list(model.hidden)
 
 
+@pytest.mark.parametrize("seed", range(3))
+def test_predict_next_sums_out_trailing_missing_values(seed):
+    """Missing values at the end of a run, which no present value depends on, are still
+    conditioning values of the next step's forecast: summed out as interior ones are."""
+    rng = np.random.default_rng(400 + seed)
+    model = oracle.random_tiny_model(rng)
+    v = _sample_values(model, 5, rng)
+    for n in model.observed:
+        if n not in model.roots:
+            v[2:, model.index(n)] = -1
+    pred = model.predict_next(_frame(model, [v]))
+    for x, ref in oracle.predict_next(model, v).items():
+        np.testing.assert_allclose(pred[x], ref, atol=TOL, rtol=0)
+
+
 def test_missing_values_beyond_the_exact_limit_point_to_particles(monkeypatch):
     rng = np.random.default_rng(3)
     model = oracle.random_tiny_model(rng)

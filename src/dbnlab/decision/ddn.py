@@ -49,6 +49,7 @@ from typing import Any
 
 import numpy as np
 
+from dbnlab.checks import require_generator, require_int, require_real
 from dbnlab.decision.projection import DEFAULT_MIN_COUNT, CompiledModel, Projection, project
 from dbnlab.decision.rewards import Objective
 from dbnlab.errors import ParameterError
@@ -231,10 +232,13 @@ class DecisionMaker:
         candidates: np.ndarray | None = None,
         hold: int | None = None,
     ) -> None:
-        if int(n_particles) < 1:
-            raise ParameterError(f"n_particles must be >= 1, got {n_particles}")
-        if int(horizon) < 1:
-            raise ParameterError(f"horizon must be >= 1, got {horizon}")
+        require_int(n_particles, "n_particles", minimum=1)
+        require_int(horizon, "horizon", minimum=1)
+        require_real(min_count, "min_count", minimum=0)
+        require_real(fail_tolerance, "fail_tolerance", minimum=0)
+        require_real(tie_z, "tie_z", minimum=0)
+        if hold is not None:
+            require_int(hold, "hold", minimum=1)
         if use_confidence and model.confidence_counts_ is None:
             raise ParameterError(
                 "the model has no confidence counts (model.confidence_counts_, set by learning); "
@@ -302,14 +306,21 @@ class DecisionMaker:
         candidate projected after the first ``hold`` steps (needed when ``hold`` is set)."""
         if self.hold is not None and base is None:
             raise ParameterError("a decision maker with hold needs base: the candidate projected after the held steps")
+        n_cand = len(self.compiled.candidates)
+        for what, k in (("current", current), ("base", base)):
+            if k is not None and (require_int(k, what) < 0 or k >= n_cand):
+                raise ParameterError(f"{what} must be a candidate index in 0..{n_cand - 1}, got {k!r}")
         belief = np.asarray(belief)
         if belief.ndim != 2 or belief.shape[0] == 0:
             raise ParameterError(f"belief must be (N0, n_vars) with N0 >= 1, got {belief.shape}")
-        r_pick, r_proj = rng.spawn(2)
+        r_pick, r_proj = require_generator(rng).spawn(2)
         if weights is None:
             pick = r_pick.integers(0, belief.shape[0], size=self.n_particles)
         else:
             w = np.asarray(weights, dtype=float)
+            if w.shape != (belief.shape[0],) or not np.all(np.isfinite(w)) or np.any(w < 0) or w.sum() <= 0:
+                raise ParameterError(f"weights must be {belief.shape[0]} finite numbers >= 0 with a positive "
+                                     f"sum (one per belief particle), got shape {w.shape}")
             pick = r_pick.choice(belief.shape[0], size=self.n_particles, p=w / w.sum())
         proj = project(self.compiled, belief[pick], horizon=self.horizon, rng=r_proj, hold=self.hold,
                        base=None if self.hold is None else self.compiled.candidates[int(base)])

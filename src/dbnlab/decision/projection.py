@@ -39,6 +39,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
+from dbnlab.checks import require_generator, require_int
 from dbnlab.decision.rewards import CompiledObjective, Objective
 from dbnlab.errors import ModelError, ParameterError
 
@@ -352,6 +353,8 @@ def _check_particles(cm: CompiledModel, particles: np.ndarray) -> np.ndarray:
     n_vars = len(cm.model.names)
     if p.ndim != 2 or p.shape[1] != n_vars or p.shape[0] == 0:
         raise ParameterError(f"particles must have shape (N, {n_vars}) with N >= 1, got {p.shape}")
+    if not np.issubdtype(p.dtype, np.integer):
+        raise ParameterError(f"particles must hold state indices (integers), got dtype {p.dtype}")
     cards = np.asarray([cm.model.cardinality(n) for n in cm.model.names])
     if np.any(p < 0) or np.any(p >= cards):
         raise ParameterError("particles hold state indices outside the variables' cardinalities")
@@ -577,8 +580,8 @@ def project(
     the horizon -- a one-step lookahead over the candidates followed by a rollout of the base
     decision. ``None`` (default): every candidate is held for the whole horizon (Algorithm 4).
     """
-    if horizon < 1:
-        raise ParameterError(f"horizon must be >= 1 step, got {horizon}")
+    require_int(horizon, "horizon", minimum=1)
+    require_generator(rng)
     hold, base_local = _check_hold(cm, hold, base, horizon)
     p = _check_particles(cm, particles)
     n, _ = p.shape

@@ -43,6 +43,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
+from dbnlab.checks import require_int, require_real
 from dbnlab.errors import ModelError, ParameterError
 
 if TYPE_CHECKING:
@@ -89,12 +90,11 @@ class Reward:
     level: int = 0
 
     def __post_init__(self) -> None:
+        where = f"reward on {self.variable}={self.state}"
         if self.on not in ON_KINDS:
-            raise ParameterError(f"reward on {self.variable}={self.state}: on must be one of {ON_KINDS}, got {self.on!r}")
-        if not np.isfinite(self.value):
-            raise ParameterError(f"reward on {self.variable}={self.state}: value {self.value!r} is not finite")
-        if int(self.level) != self.level or self.level < 0:
-            raise ParameterError(f"reward on {self.variable}={self.state}: level must be a non-negative integer")
+            raise ParameterError(f"{where}: on must be one of {ON_KINDS}, got {self.on!r}")
+        object.__setattr__(self, "value", require_real(self.value, f"{where}: value"))
+        object.__setattr__(self, "level", require_int(self.level, f"{where}: level", minimum=0))
 
 
 @dataclasses.dataclass(frozen=True)
@@ -119,10 +119,20 @@ class Objective:
     undiscounted_levels: tuple[int, ...] = ()
 
     def __post_init__(self) -> None:
+        where = f"objective {self.name!r}"
+        if isinstance(self.rewards, Reward) or not all(isinstance(r, Reward) for r in self.rewards):
+            raise ParameterError(f"{where}: rewards must be a sequence of Reward objects, got {self.rewards!r}")
+        for field in ("terminal_states", "undiscounted_levels"):
+            if isinstance(getattr(self, field), str | bytes):
+                raise ParameterError(f"{where}: {field} must be a sequence, got {getattr(self, field)!r}")
         object.__setattr__(self, "rewards", tuple(self.rewards))
-        object.__setattr__(self, "undiscounted_levels", tuple(int(lv) for lv in self.undiscounted_levels))
-        if not 0.0 < float(self.discount) <= 1.0:
-            raise ParameterError(f"objective {self.name!r}: discount must be in (0, 1], got {self.discount!r}")
+        object.__setattr__(self, "terminal_states", tuple(self.terminal_states))
+        object.__setattr__(self, "undiscounted_levels", tuple(
+            require_int(lv, f"{where}: undiscounted level") for lv in self.undiscounted_levels))
+        discount = require_real(self.discount, f"{where}: discount")
+        if not 0.0 < discount <= 1.0:
+            raise ParameterError(f"{where}: discount must be in (0, 1], got {self.discount!r}")
+        object.__setattr__(self, "discount", discount)
         bad = [lv for lv in self.undiscounted_levels if not 0 <= lv < self.n_levels]
         if bad:
             raise ParameterError(f"objective {self.name!r}: undiscounted levels {bad} are not among its "

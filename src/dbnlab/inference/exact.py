@@ -283,18 +283,21 @@ class Layout:
         return (full.sum(axis=drop) if drop else full).reshape(n, -1)
 
 
-def layout(model: DBN, data: Any, *, hidden_evidence: bool = False, min_length: int = 1) -> Layout:
+def layout(model: DBN, data: Any, *, hidden_evidence: bool = False, min_length: int = 1,
+           predicting: tuple[str, ...] = ()) -> Layout:
     """Validate and encode ``data`` (DataFrame or :class:`Encoded`) and build its :class:`Layout`.
 
     Observed variables with a missing value that a present value depends on are *promoted*:
     treated as hidden variables clamped to their values where present (exact conditioning), so
     the joint state grows by their cardinality. ``lay.model`` is then a view of ``model`` with
-    those variables hidden (same CPD tensors); ``lay.promoted`` names them.
+    those variables hidden (same CPD tensors); ``lay.promoted`` names them. ``predicting``:
+    variables forecast at every row (:func:`predict_next`), whose parents' missing values are
+    summed out the same way.
     """
     if isinstance(data, Layout):
         return data
     enc = encode(model, data, hidden_evidence=hidden_evidence, min_length=min_length)
-    promoted = _promotion_set(model, enc)
+    promoted = _promotion_set(model, enc, predicting)
     if not promoted:
         return Layout(model, enc)
     view = _with_hidden(model, promoted)
@@ -315,9 +318,9 @@ def layout(model: DBN, data: Any, *, hidden_evidence: bool = False, min_length: 
     return lay
 
 
-def _promotion_set(model: DBN, enc: Encoded) -> list[str]:
-    """Observed variables with a missing value some present (or hidden) value depends on,
-    closed under the same rule once they count as hidden."""
+def _promotion_set(model: DBN, enc: Encoded, predicting: tuple[str, ...] = ()) -> list[str]:
+    """Observed variables with a missing value some present (or hidden, or ``predicting``)
+    value depends on, closed under the same rule once they count as hidden."""
     vals = enc.values
     is_start = np.zeros(enc.n_rows, dtype=bool)
     is_start[enc.starts] = True
@@ -328,7 +331,7 @@ def _promotion_set(model: DBN, enc: Encoded) -> list[str]:
         new: list[str] = []
         for n in model.names:
             j = model.index(n)
-            always = model.variable(n).hidden or n in promoted
+            always = model.variable(n).hidden or n in promoted or n in predicting
             for rows, refs in ((starts, [(p, 0) for p in model.initial_parents[n]]),
                                (trans, list(model.parents[n]))):
                 if not refs or rows.size == 0:
@@ -859,7 +862,8 @@ def predict_next(model: DBN, data: Any, *, hidden_evidence: bool = False) -> dic
     :class:`ModelError`. The values conditioned on (roots at t, observed variables at t-1) must
     be present (otherwise :class:`DataError`).
     """
-    lay = layout(model, data, hidden_evidence=hidden_evidence)
+    targets = tuple(n for n in model.observed if n not in model.roots)
+    lay = layout(model, data, hidden_evidence=hidden_evidence, predicting=targets)
     vm = lay.model  # promoted observed variables (see :func:`layout`) are hidden here
     owned = _prediction_plan(vm)
     T, R, K = lay.T, lay.R, lay.K

@@ -41,6 +41,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
+from dbnlab.checks import require_generator, require_int
 from dbnlab.errors import DataError, ParameterError
 from dbnlab.inference import resampling as rs
 
@@ -454,6 +455,7 @@ def run_filter(
     processed longest first, so that the runs still going at step t are a prefix.
     """
     n, thr = _check_settings(n_particles, ess_threshold)
+    require_generator(rng)
     scheme = rs.get_scheme(resampling)
     values = np.asarray(values, dtype=np.int64)
     starts = np.asarray(starts, dtype=np.int64)
@@ -572,6 +574,7 @@ def particle_filter(
     ``n_particles`` per run; ``resampling`` one of ``multinomial``, ``stratified``,
     ``systematic``, ``residual``; resampling when the ESS falls below ``ess_threshold * N``.
     """
+    require_generator(rng)
     enc = _encode(model, data, hidden_evidence)
     values = enc.values
     hidden_cols = [model.index(h) for h in model.hidden]
@@ -613,9 +616,22 @@ def filter_marginals(
     hidden_evidence: bool = False,
 ) -> dict[str, np.ndarray]:
     """``{hidden name: (T, cardinality)}``: particle estimates of the filtering marginals (what
-    ``model.filter(data)`` returns, by particles)."""
-    return particle_filter(model, data, n_particles, rng=rng, resampling=resampling,
-                           ess_threshold=ess_threshold, hidden_evidence=hidden_evidence).marginals
+    ``model.filter(data)`` returns, by particles). A run where at some step every particle
+    was impossible (the data has probability zero under the model, or far too few particles)
+    is filtered on with uniform weights from there, and a :class:`RuntimeWarning` names it."""
+    res = particle_filter(model, data, n_particles, rng=rng, resampling=resampling,
+                          ess_threshold=ess_threshold, hidden_evidence=hidden_evidence)
+    dead = np.flatnonzero(~np.isfinite(res.run_log_likelihood))
+    if dead.size:
+        import warnings
+
+        runs = _encode(model, data, hidden_evidence).runs
+        warnings.warn(
+            f"particle filter: every particle was impossible at some step of {dead.size} run(s) "
+            f"(first {runs[int(dead[0])]!r}); their marginals from there on rest on uniform weights. "
+            "The data may have probability zero under the model (the exact filter says where), or "
+            "the filter needs more particles.", RuntimeWarning, stacklevel=2)
+    return res.marginals
 
 
 # ============================================================================ online API
@@ -661,6 +677,7 @@ class ParticleFilter:
     ) -> None:
         self.model = model
         self.n_particles, self.ess_threshold = _check_settings(n_particles, ess_threshold)
+        require_generator(rng)
         self.resampling = resampling
         self._scheme = rs.get_scheme(resampling)
         self.rng = rng
@@ -806,7 +823,7 @@ class ParticleFilter:
 
     def sample(self, m: int, *, rng: np.random.Generator) -> np.ndarray:
         """``(m, n_vars)`` a resampled copy of the particles (equal weights), for projection."""
-        anc = self._scheme(self.weights, m, rng=rng)
+        anc = self._scheme(self.weights, require_int(m, "m", minimum=1), rng=require_generator(rng))
         return self.particles[anc].astype(np.int64)
 
     def copy(self) -> ParticleFilter:

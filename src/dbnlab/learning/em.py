@@ -26,6 +26,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
+from dbnlab.checks import require_int, require_real
 from dbnlab.errors import ParameterError
 from dbnlab.inference import exact
 from dbnlab.learning.pooled import confidence_counts, maximise_pooled, pooled_names
@@ -39,16 +40,12 @@ class ConvergenceWarning(UserWarning):
 
 
 def check_params(max_iter: Any, tol: Any, n_init: Any, init: Any, pseudo_count: Any) -> None:
-    if not isinstance(max_iter, (int, np.integer)) or max_iter < 1:
-        raise ParameterError(f"max_iter must be an integer >= 1, got {max_iter!r}")
-    if not np.isfinite(tol) or tol < 0:
-        raise ParameterError(f"tol must be a finite number >= 0, got {tol!r}")
-    if not isinstance(n_init, (int, np.integer)) or n_init < 1:
-        raise ParameterError(f"n_init must be an integer >= 1, got {n_init!r}")
+    require_int(max_iter, "max_iter", minimum=1)
+    require_real(tol, "tol", minimum=0)
+    require_int(n_init, "n_init", minimum=1)
     if init not in ("random", "model"):
         raise ParameterError(f"init must be 'random' or 'model', got {init!r}")
-    if not np.isfinite(pseudo_count) or pseudo_count < 0:
-        raise ParameterError(f"pseudo_count must be a finite number >= 0, got {pseudo_count!r}")
+    require_real(pseudo_count, "pseudo_count", minimum=0)
 
 
 PRIORS: tuple[str, ...] = ("uniform", "backoff")
@@ -71,9 +68,9 @@ def backoff_weights(model: DBN, data: Any, pseudo_count: float) -> dict[str, np.
     does on average from the same previous value, instead of a uniform guess; rows with data
     are pulled towards it by the same total weight as the uniform prior.
     """
-    from dbnlab.model.data import Encoded, encode, previous_codes
+    from dbnlab.model.data import encode, previous_codes
 
-    enc = data if isinstance(data, Encoded) else encode(model, data)
+    enc = encode(model, data)
     out: dict[str, np.ndarray] = {}
     hidden = set(model.hidden)
     for n in model.names:

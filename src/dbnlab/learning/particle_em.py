@@ -71,6 +71,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
+from dbnlab.checks import require_int
 from dbnlab.errors import ParameterError
 from dbnlab.inference.particle import (
     CompiledCPD,
@@ -445,7 +446,7 @@ def expected_counts(
     plans1 = _count_plans(slices[1], latent, cards)
     counts0 = {pl.cpd.col: np.zeros(pl.cpd.table.size) for pl in plans0}
     counts1 = {pl.cpd.col: np.zeros(pl.cpd.table.size) for pl in plans1}
-    n = int(n_particles)
+    n = require_int(n_particles, "n_particles", minimum=1)
     if algorithm == "smoother":
         store = _Store()
         res = run_filter(model, values, starts, lengths, n, rng=rng, resampling=resampling,
@@ -535,7 +536,7 @@ class ParticleEM:
         rng: np.random.Generator | None = None,
         progress: bool = False,
     ) -> None:
-        self.n_particles = n_particles
+        self.n_particles = require_int(n_particles, "n_particles", minimum=1)
         self.max_iter = max_iter
         self.tol = tol
         self.pseudo_count = pseudo_count

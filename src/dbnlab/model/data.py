@@ -245,11 +245,7 @@ def encode(
         split in several blocks or shorter than ``min_length`` (run named).
     """
     if isinstance(data, Encoded):
-        if data.values.ndim != 2 or data.values.shape[1] != len(model.names):
-            raise DataError(
-                f"encoded data has {data.values.shape[1:]} columns, the model has "
-                f"{len(model.names)} variables"
-            )
+        _check_encoded(model, data)
         _check_lengths(data.lengths, data.runs, min_length)
         return data
     if not isinstance(data, pd.DataFrame):
@@ -289,6 +285,31 @@ def encode(
     starts, lengths, labels = _runs(data)
     _check_lengths(lengths, labels, min_length)
     return Encoded(values, starts, lengths, labels, data.index)
+
+
+def _check_encoded(model: DBN, data: Encoded) -> None:
+    """An :class:`Encoded` made for ``model``: one column per variable, codes within each
+    variable's states (or -1), and runs that tile the rows in order."""
+    values = data.values
+    if values.ndim != 2 or values.shape[1] != len(model.names):
+        raise DataError(
+            f"encoded data has {values.shape[1:]} columns, the model has {len(model.names)} variables"
+        )
+    cards = np.array([model.cardinality(n) for n in model.names], dtype=np.int64)
+    bad = (values < MISSING) | (values >= cards[None, :])
+    if bad.any():
+        i, j = (int(k) for k in np.argwhere(bad)[0])
+        raise DataError(
+            f"encoded data has state index {int(values[i, j])} for {model.names[j]!r} at row {i}, "
+            f"outside 0..{int(cards[j]) - 1} (encoded for another model?)"
+        )
+    starts, lengths = np.asarray(data.starts), np.asarray(data.lengths)
+    if (starts.shape != lengths.shape or lengths.size == 0 or int(lengths.sum()) != len(values)
+            or np.any(starts != np.concatenate([[0], np.cumsum(lengths)[:-1]]))):
+        raise DataError(
+            f"encoded data's runs (starts {starts.tolist()[:5]}..., lengths {lengths.tolist()[:5]}...) "
+            f"do not tile its {len(values)} rows in order"
+        )
 
 
 def _check_lengths(lengths: np.ndarray, runs: np.ndarray, min_length: int) -> None:

@@ -41,6 +41,13 @@ class Variable:
     def __post_init__(self) -> None:
         if not isinstance(self.name, str) or not self.name:
             raise ModelError(f"variable name must be a non-empty string, got {self.name!r}")
+        if self.name == "run":
+            raise ModelError("'run' is the run column of the data, not a variable name")
+        if isinstance(self.states, str | bytes) or not isinstance(self.states, Iterable):
+            raise ModelError(f"states of {self.name!r} must be a sequence of state names, got {self.states!r}")
+        if not isinstance(self.hidden, bool | np.bool_):
+            raise ModelError(f"hidden of {self.name!r} must be True or False, got {self.hidden!r}")
+        object.__setattr__(self, "hidden", bool(self.hidden))
         states = tuple(str(s) for s in self.states)
         object.__setattr__(self, "states", states)
         if len(states) < 1:
@@ -55,6 +62,8 @@ class Variable:
     @classmethod
     def with_cardinality(cls, name: str, cardinality: int, hidden: bool = False) -> Variable:
         """A variable whose states are named ``"0" .. "k-1"``."""
+        if isinstance(cardinality, bool) or not isinstance(cardinality, int | np.integer):
+            raise ModelError(f"cardinality of {name!r} must be a whole number, got {cardinality!r}")
         return cls(name, tuple(str(i) for i in range(int(cardinality))), hidden)
 
 
@@ -341,6 +350,13 @@ class DBN:
 
     def randomize(self, *, rng: np.random.Generator, concentration: float = 1.0) -> DBN:
         """Redraw every CPD row from a symmetric Dirichlet(``concentration``); returns ``self``."""
+        from dbnlab.errors import ParameterError
+
+        if not isinstance(rng, np.random.Generator):
+            raise ParameterError(f"rng must be a numpy Generator, got {rng!r}")
+        if isinstance(concentration, bool) or not isinstance(concentration, int | float | np.number) \
+                or not np.isfinite(concentration) or concentration <= 0:
+            raise ParameterError(f"concentration must be a positive number, got {concentration!r}")
         for n in self.names:
             for table in (self.transition, self.initial):
                 shape = table[n].shape
@@ -440,6 +456,11 @@ class DBN:
         ``prior``: ``"uniform"`` or ``"backoff"`` Dirichlet pseudo-counts
         (:func:`dbnlab.learning.em.backoff_weights`; exact EM and counting only).
         Sets ``log_likelihood_history_``, ``n_iter_``, ``converged_``, ``confidence_counts_``.
+
+        EM maximises the log-likelihood plus the log-prior of the ``pseudo_count`` Dirichlet
+        (a MAP estimate): that objective never falls between iterations, but the plain
+        log-likelihood of ``log_likelihood_history_`` may dip by a little while the prior pulls
+        rare rows; with ``pseudo_count=0`` (maximum likelihood) it never falls either.
         """
         from dbnlab.errors import ParameterError
 
@@ -455,6 +476,9 @@ class DBN:
 
             if prior != "uniform":
                 raise ParameterError(f"prior={prior!r} is available for method='exact' only; particle EM uses 'uniform'")
+            if n_init != 1:
+                raise ParameterError(f"n_init={n_init!r} is available for method='exact' only; particle EM "
+                                     "runs one start")
             return particle_em.fit_particle_em(
                 self, data, n_particles=n_particles, max_iter=max_iter, tol=tol,
                 pseudo_count=pseudo_count, rng=rng, progress=progress, init=init,

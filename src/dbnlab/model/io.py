@@ -131,13 +131,14 @@ def load(path: str | os.PathLike) -> DBN:
                     out[v["name"]] = np.load(io.BytesIO(zf.read(fname)), allow_pickle=False)
                 return out
 
-            variables = [Variable(v["name"], tuple(v["states"]), bool(v["hidden"]))
-                         for v in doc["variables"]]
+            variables = [Variable(v["name"], v["states"], v["hidden"]) for v in doc["variables"]]
             parents = {n: [tuple(r) for r in refs] for n, refs in doc["parents"].items()}
             transition, initial = read("transition"), read("initial")
             confidence, initial_confidence = read("confidence"), read("initial_confidence")
-    except ModelError:
-        raise
+    except ModelError as e:
+        if str(e).startswith(f"{path}: "):
+            raise
+        raise ModelError(f"{path}: {e}") from None
     except (zipfile.BadZipFile, zlib.error, EOFError, OSError) as e:
         raise ModelError(f"{path}: truncated or corrupted model file ({e})") from None
     except (KeyError, ValueError, TypeError, AttributeError, json.JSONDecodeError, UnicodeDecodeError) as e:
