@@ -111,3 +111,22 @@ def test_fit_documents_that_the_map_objective_not_the_likelihood_is_monotone():
     hist = np.asarray(model.log_likelihood_history_)
     assert np.all(np.diff(hist) >= -1e-9 * np.abs(hist[1:]))
     assert "MAP" in DBN.fit.__doc__
+
+
+def test_construction_files_and_sampling_check_their_arguments(tmp_path):
+    a = Variable("a", ("x", "y"))
+    with pytest.raises(ModelError, match="not an array of numbers"):
+        DBN([a], transition={"a": ["p", "q"]})
+    with pytest.raises(ModelError, match="lag True"):
+        DBN([a, Variable("b", ("x", "y"))], {"b": [("a", True)]})
+    with pytest.raises(ModelError, match="list of names"):
+        DBN([a, Variable("b", ("x", "y"))], {"b": "a"})
+    model = _toy()
+    with pytest.raises(ModelError, match="is a folder"):
+        model.save(tmp_path)
+    with pytest.raises(ModelError, match="str or a path"):
+        DBN.load(None)
+    for lengths in ([2.5], ["a"], [True]):
+        with pytest.raises(ParameterError, match="lengths must be"):
+            model.sample(lengths, rng=G(0))
+    assert len(model.sample((2, 1), rng=G(0))) == 3

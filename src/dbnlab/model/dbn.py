@@ -77,7 +77,10 @@ def _normalise_parents(
         raise ModelError(f"parents given for unknown variable(s): {unknown}")
     for name in names:
         refs = []
-        for ref in parents.get(name, ()):
+        given = parents.get(name) or ()
+        if isinstance(given, str) or not isinstance(given, Iterable):
+            raise ModelError(f"parents of {name!r} must be a list of names or (name, lag) pairs, got {given!r}")
+        for ref in given:
             if isinstance(ref, str):
                 ref = (ref, 0)
             try:
@@ -88,7 +91,7 @@ def _normalise_parents(
                 ) from None
             if pname not in names:
                 raise ModelError(f"variable {name!r} has an unknown parent {pname!r}")
-            if lag not in (0, 1):
+            if isinstance(lag, bool) or lag not in (0, 1):
                 raise ModelError(
                     f"parent {pname!r} of {name!r} has lag {lag!r}; only 0 (same slice) and "
                     "1 (previous slice) are allowed"
@@ -273,7 +276,10 @@ class DBN:
     def _check_cpd(self, name: str, cpd: Any, shape: tuple[int, ...], label: str) -> np.ndarray:
         if cpd is None:
             return np.full(shape, 1.0 / shape[-1])
-        arr = np.array(cpd, dtype=float)
+        try:
+            arr = np.array(cpd, dtype=float)
+        except (TypeError, ValueError) as err:
+            raise ModelError(f"{label} CPD of {name!r} is not an array of numbers ({err})") from None
         if arr.shape != shape:
             raise ModelError(
                 f"{label} CPD of {name!r} has shape {arr.shape}, expected {shape} "

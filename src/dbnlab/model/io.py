@@ -48,7 +48,11 @@ def _npy(arr: np.ndarray) -> bytes:
 
 def save(model: DBN, path: str | os.PathLike) -> None:
     """Write ``model`` to ``path`` (see the module docstring)."""
+    if not isinstance(path, str | os.PathLike):
+        raise ModelError(f"a model file path must be a str or a path, got {path!r}")
     path = Path(path)
+    if path.is_dir():
+        raise ModelError(f"{path}: is a folder; give the model file's path (e.g. {path / 'model.dbn'})")
     names = list(model.names)
     files: dict[str, bytes] = {}
     arrays: dict[str, list[str] | None] = {}
@@ -102,6 +106,8 @@ def load(path: str | os.PathLike) -> DBN:
     """Read a model written by :func:`save`; :class:`ModelError` names the file and the fault."""
     from dbnlab.model.dbn import Variable
 
+    if not isinstance(path, str | os.PathLike):
+        raise ModelError(f"a model file path must be a str or a path, got {path!r}")
     path = Path(path)
     if path.is_dir():
         raise ModelError(f"{path}: is a folder; expected a model file (a .dbn written by `dbnlab learn`)")

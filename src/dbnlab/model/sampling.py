@@ -50,7 +50,10 @@ def sample(
     """
     if not isinstance(rng, np.random.Generator):
         raise ParameterError(f"rng must be a numpy Generator, got {rng!r}")
-    lengths = np.asarray(lengths, dtype=np.int64).reshape(-1)
+    raw = np.asarray(lengths).reshape(-1)
+    if raw.dtype == bool or not np.issubdtype(raw.dtype, np.integer):
+        raise ParameterError(f"lengths must be a non-empty list of integers >= 1, got {lengths!r}")
+    lengths = raw.astype(np.int64)
     if lengths.size == 0 or np.any(lengths < 1):
         raise ParameterError(f"lengths must be a non-empty list of integers >= 1, got {lengths}")
     R, T = lengths.size, int(lengths.sum())
