@@ -7,6 +7,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 import pandas as pd
 
+from dbnlab.checks import require_generator
 from dbnlab.errors import DataError, ParameterError
 from dbnlab.model.data import RUN_COLUMN, _column_codes
 
@@ -48,8 +49,7 @@ def sample(
     Returns ``(sum(lengths), ...)`` rows: observed columns (then hidden ones), and ``run``
     (0..R-1).
     """
-    if not isinstance(rng, np.random.Generator):
-        raise ParameterError(f"rng must be a numpy Generator, got {rng!r}")
+    require_generator(rng)
     raw = np.asarray(lengths).reshape(-1)
     if raw.dtype == bool or not np.issubdtype(raw.dtype, np.integer):
         raise ParameterError(f"lengths must be a non-empty list of integers >= 1, got {lengths!r}")
