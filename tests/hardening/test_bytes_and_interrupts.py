@@ -12,6 +12,8 @@ from __future__ import annotations
 import hashlib
 from pathlib import Path
 
+import pytest
+
 from .cliutil import run_cli
 
 
@@ -45,8 +47,14 @@ def test_learn_writes_byte_identical_model_files(base, tmp_path):
     assert got[0] == got[1]
 
 
-def test_interrupted_simulate_leaves_the_previous_out_folder_unchanged(base, tmp_path, monkeypatch):
+@pytest.mark.parametrize("stop, code_words", [("ctrl-c", (130, "interrupted")), ("sigterm", (143, "terminated"))])
+def test_interrupted_simulate_leaves_the_previous_out_folder_unchanged(stop, code_words, base, tmp_path, monkeypatch):
+    """Ctrl-C, or a ``SIGTERM`` (which unwinds the same way), in the middle of ``simulate``: one
+    line, the previous ``--out`` as it was, no staging folder beside it, and the signal
+    handler the command set is gone."""
+    import os
     import shutil
+    import signal
 
     from dbnlab.navigation import sim
 
@@ -59,11 +67,17 @@ def test_interrupted_simulate_leaves_the_previous_out_folder_unchanged(base, tmp
     def interrupted(*args, **kwargs):
         calls.append(1)
         if len(calls) == 2:
-            raise KeyboardInterrupt
+            if stop == "sigterm":
+                os.kill(os.getpid(), signal.SIGTERM)
+            else:
+                raise KeyboardInterrupt
         return real(*args, **kwargs)
 
     monkeypatch.setattr(sim, "_run_task", interrupted)
-    code, _, _ = run_cli(["simulate", "--maps", base["maps"], "--runs", "2", "--seed", "99", "--n-jobs", "1",
-                          "--out", out])
-    assert code == 130
+    previous = signal.getsignal(signal.SIGTERM)
+    code, _, err = run_cli(["simulate", "--maps", base["maps"], "--runs", "3", "--seed", "99", "--n-jobs", "1",
+                            "--out", out])
+    assert (code, f"dbnlab simulate: {code_words[1]}" in err) == (code_words[0], True)
     assert _digest(out) == before
+    assert [p.name for p in tmp_path.iterdir() if p.name.startswith(".out.")] == []
+    assert signal.getsignal(signal.SIGTERM) is previous

@@ -1,26 +1,18 @@
-"""What the commands leave behind: file permissions, a stopped command (``SIGTERM``), an
-``--out`` that cannot be written, a rerun into the same ``--out``, and the same rule for raw
+"""What the commands leave behind: file permissions, an ``--out`` that cannot be written, a rerun into the same ``--out``, and the same rule for raw
 logs in every command that reads them."""
 
 from __future__ import annotations
 
 import json
 import os
-import shutil
-import signal
 import stat
 import sys
-from pathlib import Path
 
 import numpy as np
 import pandas as pd
 import pytest
 
 from .cliutil import TINY_MAP, copy_tree, error_line, run_cli, write_map
-
-
-def _digest(folder: Path) -> dict[str, bytes]:
-    return {str(p.relative_to(folder)): p.read_bytes() for p in sorted(folder.rglob("*")) if p.is_file()}
 
 
 def test_written_files_get_the_permissions_of_the_umask(base, tmp_path):
@@ -40,33 +32,6 @@ def test_written_files_get_the_permissions_of_the_umask(base, tmp_path):
     assert len(files) >= 3
     for f in files:
         assert stat.S_IMODE(f.stat().st_mode) == 0o644, f
-
-
-def test_sigterm_unwinds_like_ctrl_c(base, tmp_path, monkeypatch):
-    """A ``SIGTERM`` in the middle of ``simulate`` exits 143 with one line, and leaves the
-    previous ``--out`` as it was, with no staging folder beside it."""
-    from dbnlab.navigation import sim
-
-    out = tmp_path / "out"
-    shutil.copytree(base["raw"], out)
-    before = _digest(out)
-    real = sim._run_task
-    calls = []
-
-    def killed(*args, **kwargs):
-        calls.append(1)
-        if len(calls) == 2:
-            os.kill(os.getpid(), signal.SIGTERM)
-        return real(*args, **kwargs)
-
-    monkeypatch.setattr(sim, "_run_task", killed)
-    previous = signal.getsignal(signal.SIGTERM)
-    code, _, err = run_cli(["simulate", "--maps", base["maps"], "--runs", "3", "--seed", "99",
-                            "--n-jobs", "1", "--out", out])
-    assert code == 143 and "dbnlab simulate: terminated" in err
-    assert _digest(out) == before
-    assert [p.name for p in tmp_path.iterdir() if p.name.startswith(".out.")] == []
-    assert signal.getsignal(signal.SIGTERM) is previous  # the handler is the command's only
 
 
 @pytest.mark.skipif(not sys.platform.startswith("linux"), reason="/proc is Linux's")
