@@ -130,3 +130,14 @@ def test_construction_files_and_sampling_check_their_arguments(tmp_path):
         with pytest.raises(ParameterError, match="lengths must be"):
             model.sample(lengths, rng=G(0))
     assert len(model.sample((2, 1), rng=G(0))) == 3
+
+
+@pytest.mark.parametrize("frame, match", [
+    (pd.DataFrame({"a": [0.0, np.inf]}), r"state index inf at row 1"),
+    (pd.DataFrame({"a": [0.0, 1e30]}), r"state index 1e\+30 at row 1"),
+    (pd.DataFrame({"a": ["x", "y", "x"], "run": [0, 1, 0]}), r"^run 0 appears in separate blocks"),
+])
+def test_data_errors_show_the_values_as_given(frame, match):
+    model = DBN.random([Variable("a", ("x", "y"))], rng=G(0))
+    with pytest.raises(DataError, match=match):
+        model.log_likelihood(frame)

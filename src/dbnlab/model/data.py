@@ -102,6 +102,13 @@ def _column_codes(model: DBN, name: str, col: pd.Series) -> np.ndarray:
     if pd.api.types.is_integer_dtype(dtype) or pd.api.types.is_float_dtype(dtype):
         arr = col.to_numpy(dtype=float, na_value=np.nan)
         missing = np.isnan(arr)
+        huge = ~missing & ~(np.abs(arr) < 2**62)  # inf, or beyond any state index
+        if huge.any():
+            row = int(np.flatnonzero(huge)[0])
+            raise DataError(
+                f"column {name!r} has state index {float(arr[row])!r} at row {col.index[row]!r}, "
+                f"outside 0..{card - 1} (states {list(states)})"
+            )
         good = arr[~missing]
         if good.size and not np.all(good == np.round(good)):
             bad = good[good != np.round(good)][0]
@@ -177,8 +184,9 @@ def _runs(data: pd.DataFrame) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         seen: set[int] = set()
         for c in block_codes:
             if c in seen:
+                label = uniques[c].item() if isinstance(uniques[c], np.generic) else uniques[c]
                 raise DataError(
-                    f"run {uniques[c]!r} appears in separate blocks of rows; the rows of a run "
+                    f"run {label!r} appears in separate blocks of rows; the rows of a run "
                     "must be contiguous and in time order (sort by run, then time)"
                 )
             seen.add(int(c))
