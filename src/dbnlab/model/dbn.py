@@ -493,7 +493,10 @@ class DBN:
 
     # ------------------------------------------------------------------ files and sampling
     def save(self, path: Any) -> None:
-        """Write the model to one file (a zip of ``model.json`` and ``.npy`` arrays), atomically."""
+        """Write the model to one file (a zip of ``model.json`` and ``.npy`` arrays), atomically.
+
+        ``metadata`` is stored as JSON: it must be JSON-serialisable, and it reads back as JSON
+        does (dictionary keys as strings, tuples as lists; a NaN as JSON's ``NaN`` extension)."""
         from dbnlab.model import io
 
         io.save(self, path)
