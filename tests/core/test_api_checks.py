@@ -37,7 +37,7 @@ def test_variables_refuse_what_would_be_read_otherwise(make, match):
 
 @pytest.mark.parametrize("kwargs, match", [
     ({"rng": 0}, "numpy Generator"),
-    ({"rng": G(0), "concentration": np.nan}, "positive number"),
+    ({"rng": G(0), "concentration": np.nan}, "concentration must be finite"),
     ({"rng": G(0), "concentration": -1.0}, "positive number"),
 ])
 def test_random_models_need_a_generator_and_a_positive_concentration(kwargs, match):

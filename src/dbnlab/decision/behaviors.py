@@ -45,7 +45,7 @@ import numpy as np
 import pandas as pd
 
 from dbnlab.decision.controller import TWINS, DDNSchedule, DecisionSettings
-from dbnlab.errors import DataError, ModelError, ParameterError
+from dbnlab.errors import ParameterError
 from dbnlab.fileio import atomic_write, atomic_write_text
 from dbnlab.rawlog import TICK_S
 
@@ -420,19 +420,11 @@ def run_behaviors(
     if any(b in DDN_BEHAVIORS for b in names):
         if model is None:
             raise ParameterError(f"behaviours {[b for b in names if b in DDN_BEHAVIORS]} need --model")
+        from dbnlab.features.discretise import Discretisers
         from dbnlab.model.dbn import DBN
 
         model_path = model if isinstance(model, DBN) else str(model)
-        meta = _load_model(model_path).metadata.get("discretisers")  # fail early on a bad model file
-        if meta is None:
-            raise ModelError(f"{model_path}: the model has no metadata['discretisers'] (learn it with "
-                             "`dbnlab learn`); the online features need them")
-        from dbnlab.features.discretise import Discretisers
-
-        try:
-            Discretisers.from_json(meta)
-        except (DataError, KeyError, TypeError, ValueError) as err:
-            raise ModelError(f"{model_path}: metadata['discretisers'] unusable ({err})") from None
+        Discretisers.of_model(_load_model(model_path), str(model_path))  # fail early on a bad model file
     static = None
     if "best-static" in names:
         if best_static is not None:

@@ -35,7 +35,7 @@ def learn_command(args: argparse.Namespace) -> int:
     if discretisers is not None:  # they go into the model: refuse them here, not in `behaviors`
         try:
             Discretisers.from_json(discretisers)
-        except (DataError, KeyError, TypeError, ValueError) as err:
+        except DataError as err:
             raise DataError(f"{dataset_paths(args.data)[1]}: unusable discretisers ({err})") from None
     if getattr(args, "calibrate", None):  # checked before EM, not after it
         from dbnlab.navigation import load_maps
@@ -83,21 +83,21 @@ def learn_command(args: argparse.Namespace) -> int:
     return 0
 
 
-def _read_logs(source: str) -> tuple[list[Any], dict[str, str]]:
-    """``(raw logs, {run_id: map name})`` from a ``dbnlab simulate`` folder (``runs.csv`` +
-    ``raw/``, the map names from ``runs.csv``), a folder of raw-log parquet files, or one such
-    file (no map names: give ``--maps`` one map file)."""
+def _read_logs(source: str) -> tuple[list[Any], dict[str, str], list[str]]:
+    """``(raw logs, {run_id: map name}, their files)`` from a ``dbnlab simulate`` folder
+    (``runs.csv`` + ``raw/``, the map names from ``runs.csv``), a folder of raw-log parquet
+    files, or one such file (no map names: give ``--maps`` one map file)."""
     from dbnlab.errors import DataError
-    from dbnlab.features.extract import check_raw
     from dbnlab.fileio import name_problem
-    from dbnlab.rawlog import observable_columns, read_raw_log, read_runs_table
+    from dbnlab.rawlog import read_raw_log, read_runs_table
 
     def read(p: Path) -> Any:
-        # the features' own checks apply when the log is read through them (NaN in a measured
-        # column is a missing value there, as for `dbnlab dataset`); here only what this command
-        # needs of every log: a run_id that can name its figure and recording files
+        # the features' own checks apply when the log is read through them (observe_logs: NaN
+        # in a measured column is a missing value there, as for `dbnlab dataset`); here only
+        # what this command needs of every log: a run_id that can name its files
         log = read_raw_log(p, validate=False)
-        check_raw(observable_columns(log), where=str(p))
+        if "run_id" not in log.columns:
+            raise DataError(f"{p}: missing column(s) ['run_id'] (see docs/raw-log.md)")
         ids = log["run_id"].dropna().astype(str).unique()
         for rid in ids:
             problem = name_problem(rid)
@@ -107,21 +107,21 @@ def _read_logs(source: str) -> tuple[list[Any], dict[str, str]]:
 
     path = Path(source)
     if path.is_file():
-        return [read(path)], {}
+        return [read(path)], {}, [str(path)]
     if not path.is_dir():
         raise DataError(f"{source}: no such raw log or folder")
     if (path / "runs.csv").is_file() and (path / "raw").is_dir():
         runs = read_runs_table(path / "runs.csv")
         ids = runs["run_id"].astype(str)
-        return ([read(path / "raw" / f"{r}.parquet") for r in ids],
-                dict(zip(ids, runs["map"].astype(str))))
+        files = [path / "raw" / f"{r}.parquet" for r in ids]
+        return [read(f) for f in files], dict(zip(ids, runs["map"].astype(str))), [str(f) for f in files]
     if (path / "raw").is_dir() and not (path / "runs.csv").exists():
         raise DataError(f"{source}: a `dbnlab simulate` folder without its runs.csv "
                         "(give the folder of parquet files, raw/, or restore runs.csv)")
     files = sorted(path.glob("*.parquet"))
     if not files:
         raise DataError(f"{source}: no raw logs (*.parquet, or a `dbnlab simulate` folder with runs.csv)")
-    return [read(f) for f in files], {}
+    return [read(f) for f in files], {}, [str(f) for f in files]
 
 
 def explain_command(args: argparse.Namespace) -> int:
@@ -161,18 +161,12 @@ def explain_command(args: argparse.Namespace) -> int:
     from dbnlab.stages import staged_output
 
     model = DBN.load(args.model)
-    if not model.metadata.get("discretisers"):
-        raise DataError(f"{args.model}: the model has no discretisers; it cannot read raw logs "
-                        "(learn it with `dbnlab learn` on a `dbnlab dataset` folder)")
-    try:
-        Discretisers.from_json(model.metadata["discretisers"])
-    except DataError as err:
-        raise DataError(f"{args.model}: unusable discretisers in the model's metadata ({err})") from None
+    Discretisers.of_model(model, str(args.model))
     if args.maps and not Path(args.maps).exists():
         raise DataError(f"--maps {args.maps}: no such map file or folder")
-    logs, map_names = _read_logs(args.logs)
+    logs, map_names, sources = _read_logs(args.logs)
     one_map = load_map(args.maps) if args.maps and Path(args.maps).is_file() else None
-    data, zone = observe_logs(model, logs)
+    data, zone = observe_logs(model, logs, sources=sources)
     result = explain(model, data)
     profiles = hidden_state_profiles(model, data, result.path, zones=zone)
     run_ids = [str(log["run_id"].iloc[0]) for log in logs]

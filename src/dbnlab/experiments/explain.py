@@ -301,22 +301,26 @@ class Explanation:
         return self.log_likelihood / max(len(self.steps), 1)
 
 
-def observe_logs(model: DBN, logs: Sequence[pd.DataFrame]) -> tuple[pd.DataFrame, pd.Series | None]:
+def observe_logs(model: DBN, logs: Sequence[pd.DataFrame], *,
+                 sources: Sequence[str] | None = None) -> tuple[pd.DataFrame, pd.Series | None]:
     """``(data, zones)``: the discrete rows of raw logs (one run each, the raw-log schema) through
     the features' online path with the model's discretisers (``model.metadata["discretisers"]``),
     with ``run`` (the log's ``run_id``) and ``t`` columns; ``zones`` the logs' ground-truth
-    ``truth_zone`` aligned with them, or ``None`` when no log carries it."""
+    ``truth_zone`` aligned with them, or ``None`` when no log carries it. ``sources``: a name
+    per log (its file) that the features' errors about it start with."""
     from dbnlab.features.dataset import OnlineObserver
+    from dbnlab.features.discretise import Discretisers
 
-    discretisers = model.metadata.get("discretisers")
-    if not discretisers:
-        raise DataError("the model has no discretisers; it cannot read raw logs "
-                        "(learn it with `dbnlab learn` on a `dbnlab dataset` folder)")
+    discretisers = Discretisers.of_model(model)
     frames, zones = [], []
     for k, log in enumerate(logs):
+        where = f"raw log {k}" if sources is None else str(sources[k])
         if len(log) == 0:
-            raise DataError(f"raw log {k} has no rows")
-        rows = OnlineObserver(discretisers).update(log)
+            raise DataError(f"{where}: empty raw log (no rows)")
+        try:
+            rows = OnlineObserver(discretisers).update(log)
+        except DataError as err:
+            raise DataError(f"{where}: {err}") from None
         rows[RUN_COLUMN] = str(log["run_id"].iloc[0]) if "run_id" in log.columns else f"run{k}"
         rows["t"] = log["t"].to_numpy(float)
         frames.append(rows)

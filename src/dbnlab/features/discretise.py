@@ -401,6 +401,22 @@ class Discretisers(Mapping[str, Discretiser]):
 
     from_dict = from_json
 
+    @classmethod
+    def of_model(cls, model: Any, where: str = "the model") -> Discretisers:
+        """The discretisers a learned model carries (``model.metadata["discretisers"]``), which
+        turn raw logs into its observations; :class:`ModelError` naming ``where`` (the model
+        file) when they are missing or unusable."""
+        from dbnlab.errors import ModelError
+
+        meta = model.metadata.get("discretisers")
+        if not meta:
+            raise ModelError(f"{where}: the model has no discretisers (metadata['discretisers']), so it cannot read raw "
+                             "logs (learn it with `dbnlab learn` on a `dbnlab dataset` folder)")
+        try:
+            return cls.from_json(meta)
+        except DataError as err:
+            raise ModelError(f"{where}: metadata['discretisers'] unusable ({err})") from None
+
     def save(self, path: str | os.PathLike) -> Path:
         """Write :meth:`to_json` atomically."""
         from dbnlab.fileio import atomic_write_text

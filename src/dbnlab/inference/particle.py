@@ -427,12 +427,11 @@ class FilterRun:
 
 
 def _check_settings(n_particles: Any, ess_threshold: Any) -> tuple[int, float]:
-    if isinstance(n_particles, bool) or int(n_particles) != n_particles or n_particles < 1:
-        raise ParameterError(f"n_particles must be a positive integer, got {n_particles!r}")
+    n = require_int(n_particles, "n_particles", minimum=1)
     thr = float(ess_threshold)
     if not 0.0 <= thr <= 1.0:
         raise ParameterError(f"ess_threshold must be in [0, 1], got {ess_threshold!r}")
-    return int(n_particles), thr
+    return n, thr
 
 
 def run_filter(

@@ -356,12 +356,11 @@ class DBN:
 
     def randomize(self, *, rng: np.random.Generator, concentration: float = 1.0) -> DBN:
         """Redraw every CPD row from a symmetric Dirichlet(``concentration``); returns ``self``."""
+        from dbnlab.checks import require_generator, require_real
         from dbnlab.errors import ParameterError
 
-        if not isinstance(rng, np.random.Generator):
-            raise ParameterError(f"rng must be a numpy Generator, got {rng!r}")
-        if isinstance(concentration, bool) or not isinstance(concentration, int | float | np.number) \
-                or not np.isfinite(concentration) or concentration <= 0:
+        require_generator(rng)
+        if require_real(concentration, "concentration") <= 0:
             raise ParameterError(f"concentration must be a positive number, got {concentration!r}")
         for n in self.names:
             for table in (self.transition, self.initial):
