@@ -339,6 +339,10 @@ CASES = {
     "map: start inside an obstacle": (_simulate(_map(start=[3.5, 2.2, 0.0])), ["m.json", "start [3.5, 2.2] inside"]),
     "map: goal outside the bounds": (_simulate(_map(goal=[9.5, 1.5])), ["m.json", "goal [9.5, 1.5] outside the bounds"]),
     "map: unreachable goal": (_simulate(_map(walls=TINY_MAP["walls"] + [[4, 0, 4, 3]])), ["m.json", "unreachable"]),
+    "map: goal walled into a pocket": (
+        _simulate(_map(walls=TINY_MAP["walls"] + [[5.7, 1.2, 6.3, 1.2], [6.3, 1.2, 6.3, 1.8], [6.3, 1.8, 5.7, 1.8],
+                                                  [5.7, 1.8, 5.7, 1.2]])),
+        ["m.json", "goal [6.0, 1.5] unreachable", "beyond the goal tolerance"]),
     "map: 10^5 walls": (_simulate(_map(walls=[[0, 0, 1, 0]] * 100_000)), ["m.json", "walls has 100000 entries"]),
     "map: a number too large for a float": (_simulate(_map(time_limit_s=10**400)), ["m.json", "time_limit_s", "too large"]),
     "map: a name too long for a file": (_simulate(_map(name="a" * 300)), ["m.json", "300 characters"]),

@@ -66,6 +66,26 @@ def test_malformed_maps_are_refused_naming_the_file(tmp_path, doc, match):
     assert str(p) in str(err.value)
 
 
+def _pocket(x0, y0, x1, y1):
+    return [[x0, y0, x1, y0], [x1, y0, x1, y1], [x1, y1, x0, y1], [x0, y1, x0, y0]]
+
+
+def test_a_goal_walled_into_a_pocket_is_refused_as_unreachable(tmp_path):
+    # 0.6 m x 0.6 m walls round the goal: the goal keeps the robot's radius from them, but the
+    # planner's nearest free cell is outside the pocket, where no run can end
+    walls = corridor_doc()["walls"] + _pocket(5.7, 1.2, 6.3, 1.8)
+    p = _write(tmp_path, corridor_doc(walls=walls))
+    with pytest.raises(MapError, match=r"goal \[6.0, 1.5\] unreachable .* beyond the goal tolerance") as err:
+        load_map(p)
+    assert str(p) in str(err.value)
+
+
+def test_a_goal_near_walls_but_open_loads_and_is_planned_to():
+    # the goal 0.29 m from two walls: too near them for the planner's cells, within reach of one
+    world = parse_map(corridor_doc(goal=[7.71, 2.71]))
+    assert world.planner.distance_to_goal(world.start[:2]) == pytest.approx(6.9, abs=0.3)
+
+
 def test_simulate_writes_nothing_when_one_map_is_bad(tmp_path):
     maps = tmp_path / "maps"
     maps.mkdir()

@@ -45,6 +45,7 @@ from scipy.sparse.csgraph import dijkstra
 
 from dbnlab.errors import MapError
 from dbnlab.fileio import MAX_MAP_NAME_CHARS, name_problem
+from dbnlab.navigation.operator import MONITOR
 from dbnlab.navigation.params import ROBOT_RADIUS_M
 
 MAP_FORMAT = "dbnlab-map/1"
@@ -348,6 +349,18 @@ def parse_map(data: Any, *, where: str = "map") -> World:
     s_near = int(pl.nearest[pl.cell(world.start[:2])])
     if not np.isfinite(pl.dist[s_near]) or np.hypot(*(pl.cell_center(s_near) - world.start[:2])) > 0.25:
         raise _err(where, f"goal {goal} unreachable from start {start[:2]} for a robot of radius {ROBOT_RADIUS_M} m")
+    # a goal too near a wall for the planner is planned to from the nearest free cell: the run ends
+    # there only if that cell is within the goal tolerance (a goal walled into a pocket, or deep in
+    # a passage too narrow for the planner, has it behind the wall or at the passage's mouth)
+    g_cell = pl.cell_center(int(np.argmin(pl.dist)))
+    g_gap = float(np.hypot(*(g_cell - world.goal)))
+    if g_gap >= MONITOR.goal_tolerance_m:
+        raise _err(
+            where,
+            f"goal {goal} unreachable from start {start[:2]}: the nearest space free for the robot, at "
+            f"{[round(float(c), 2) for c in g_cell]}, is {g_gap:.2f} m from it, beyond the goal tolerance "
+            f"of {MONITOR.goal_tolerance_m} m (the goal is walled in or in a passage too narrow)",
+        )
     return world
 
 
