@@ -86,6 +86,19 @@ def test_a_goal_near_walls_but_open_loads_and_is_planned_to():
     assert world.planner.distance_to_goal(world.start[:2]) == pytest.approx(6.9, abs=0.3)
 
 
+def _door(width):
+    """The corridor with a wall across it at x = 5 and a door of ``width`` m in the middle."""
+    return corridor_doc(walls=corridor_doc()["walls"] + [[5, 0, 5, 1.5 - width / 2], [5, 1.5 + width / 2, 5, 3]])
+
+
+def test_a_door_too_narrow_for_the_planner_is_refused_naming_the_clearance_it_needs(tmp_path):
+    # 0.75 m: wider than the robot (0.54 m), narrower than the planner's 2 x 0.33 m on this grid
+    p = _write(tmp_path, _door(0.75))
+    with pytest.raises(MapError, match=r"unreachable .* no path keeps 0.33 m .* a door needs 0.6 to 0.8 m"):
+        load_map(p)
+    assert parse_map(_door(0.85)).planner.distance_to_goal(np.array([1.0, 1.5])) < 6
+
+
 def test_simulate_writes_nothing_when_one_map_is_bad(tmp_path):
     maps = tmp_path / "maps"
     maps.mkdir()
