@@ -99,6 +99,29 @@ def test_a_door_too_narrow_for_the_planner_is_refused_naming_the_clearance_it_ne
     assert parse_map(_door(0.85)).planner.distance_to_goal(np.array([1.0, 1.5])) < 6
 
 
+@pytest.mark.parametrize(
+    "people, match",
+    [
+        ([{"waypoints": [[1.0, 1.5]]}], r"people\[0\] starts at \[1.0, 1.5\], on the robot at the start"),
+        ([{"waypoints": [[2, 2.5]]}, {"waypoints": [[1.3, 1.9], [7, 1.5]]}], r"people\[1\] starts at .* 0.50 m apart"),
+        ([{"waypoints": [[6.1, 1.5]], "attentive": False}], r"goal \[6.0, 1.5\] within the robot radius of people\[0\]"),
+        ([{"waypoints": [[6, 1.5], [2, 1.5]], "speed": 0, "attentive": False}], r"people\[0\], who stands"),
+    ],
+)
+def test_a_person_on_the_robot_at_the_start_or_unmoving_on_the_goal_is_refused(tmp_path, people, match):
+    p = _write(tmp_path, corridor_doc(people=people))
+    with pytest.raises(MapError, match=match) as err:
+        load_map(p)
+    assert str(p) in str(err.value)
+
+
+def test_people_crossing_the_start_or_making_way_at_the_goal_load():
+    crossing = {"waypoints": [[1.0, 0.4], [1.0, 2.6]], "loop": False}  # starts 1.1 m from the robot
+    stander = {"waypoints": [[6.0, 1.5]]}  # on the goal, but attentive: makes way
+    world = parse_map(corridor_doc(people=[crossing, stander]))
+    assert len(world.people) == 2
+
+
 def test_simulate_writes_nothing_when_one_map_is_bad(tmp_path):
     maps = tmp_path / "maps"
     maps.mkdir()

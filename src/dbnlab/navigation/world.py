@@ -25,7 +25,9 @@ and ``"loop"`` (default true; false walks back and forth). A person with one way
 
 :func:`load_map` validates everything before a run: JSON syntax, format, keys and types, finite
 numbers, sizes (at most :data:`MAX_WALLS` walls, ...), positive radii, start and goal inside
-the bounds and clear of obstacles, and a goal reachable from the start on the planner grid.
+the bounds and clear of obstacles, no person starting on the robot nor standing on the goal
+without making way (``attentive`` false), and a goal reachable from the start on the planner
+grid.
 Errors are :class:`dbnlab.errors.MapError` naming the file and the offending key.
 """
 
@@ -343,6 +345,24 @@ def parse_map(data: Any, *, where: str = "map") -> World:
         d = static_clearance(np.asarray(p[:2]), all_segments, circ, bx)
         if d < r:
             raise _err(where, f"{key} {p[:2]} inside or within the robot radius of an obstacle or wall (clearance {d:.2f} m)")
+    for i, person in enumerate(people):
+        # a person starts at its first waypoint: on the robot, every run would fail at t = 0
+        gap = float(np.hypot(*(person.waypoints[0] - start[:2])))
+        if gap < person.radius + ROBOT_RADIUS_M:
+            raise _err(
+                where,
+                f"people[{i}] starts at {person.waypoints[0].tolist()}, on the robot at the start {start[:2]} "
+                f"(centres {gap:.2f} m apart, closer than the {person.radius + ROBOT_RADIUS_M:.2f} m of their radii)",
+            )
+        # one who stays put (one waypoint or speed 0) and does not make way is an obstacle
+        if (len(person.waypoints) == 1 or person.speed == 0) and not person.attentive:
+            d = float(np.hypot(*(person.waypoints[0] - goal))) - person.radius
+            if d < ROBOT_RADIUS_M:
+                raise _err(
+                    where,
+                    f"goal {goal} within the robot radius of people[{i}], who stands at "
+                    f"{person.waypoints[0].tolist()} and does not make way (attentive false; clearance {d:.2f} m)",
+                )
     world = World(
         name=name, bounds=bounds, segments=all_segments, circles=circ, boxes=bx, people=tuple(people),
         start=np.asarray(start), goal=np.asarray(goal), time_limit_s=tl, zones=tuple(zones), source=where,
