@@ -122,6 +122,24 @@ def test_people_crossing_the_start_or_making_way_at_the_goal_load():
     assert len(world.people) == 2
 
 
+def test_the_planner_of_a_large_open_map_peaks_below_400_bytes_a_cell():
+    # the planner graph holds 8 edges a cell; a 200 m x 200 m map has 4 million cells
+    import tracemalloc
+
+    from dbnlab.navigation.world import build_planner
+
+    world = parse_map(corridor_doc(bounds=[0, 0, 40, 40], walls=[[0, 0, 40, 0], [40, 0, 40, 40], [40, 40, 0, 40], [0, 40, 0, 0]],
+                                   obstacles=[], goal=[39.0, 39.0]))
+    tracemalloc.start()
+    try:
+        planner = build_planner(world)
+        peak = tracemalloc.get_traced_memory()[1]
+    finally:
+        tracemalloc.stop()
+    assert planner.shape == (400, 400)
+    assert peak / (400 * 400) < 400
+
+
 def test_simulate_writes_nothing_when_one_map_is_bad(tmp_path):
     maps = tmp_path / "maps"
     maps.mkdir()

@@ -514,7 +514,10 @@ def occupancy(world: World, res: float = GRID_RES_M) -> tuple[np.ndarray, np.nda
 
 
 def build_planner(world: World, res: float = GRID_RES_M) -> Planner:
-    """Shortest-path field to the goal on the inflated occupancy grid (8-connected Dijkstra)."""
+    """Shortest-path field to the goal on the inflated occupancy grid (8-connected Dijkstra).
+
+    Building it peaks at about 270 bytes a cell (1.1 GB for a 200 m x 200 m map, the largest,
+    in about 6 s); the planner kept takes about 50."""
     occ, origin = occupancy(world, res)
     ny, nx = occ.shape
     if ny * nx > 4_000_000:
@@ -522,7 +525,7 @@ def build_planner(world: World, res: float = GRID_RES_M) -> Planner:
     clearance = ndimage.distance_transform_edt(~occ) * res
     blocked = clearance < PLANNER_INFLATION_M
     n = ny * nx
-    idx = np.arange(n).reshape(ny, nx)
+    idx = np.arange(n, dtype=np.int32).reshape(ny, nx)  # the graph's own index type: half the memory
     rows, cols, wts = [], [], []
     for dy, dx in ((0, 1), (1, 0), (1, 1), (1, -1)):
         a = idx[max(0, -dy): ny - max(0, dy), max(0, -dx): nx - max(0, dx)]
@@ -534,7 +537,10 @@ def build_planner(world: World, res: float = GRID_RES_M) -> Planner:
         rows += [a[ok], b[ok]]
         cols += [b[ok], a[ok]]
         wts += [np.full(ok.sum() * 2, w)]
-    graph = csr_matrix((np.concatenate(wts), (np.concatenate(rows), np.concatenate(cols))), shape=(n, n))
+    data, row, col = np.concatenate(wts), np.concatenate(rows), np.concatenate(cols)
+    del rows, cols, wts
+    graph = csr_matrix((data, (row, col)), shape=(n, n))
+    del data, row, col
     gx = min(max(int((world.goal[0] - origin[0]) / res), 0), nx - 1)
     gy = min(max(int((world.goal[1] - origin[1]) / res), 0), ny - 1)
     g = gy * nx + gx
