@@ -345,6 +345,8 @@ CASES = {
         ["m.json", "goal [6.0, 1.5] unreachable", "beyond the goal tolerance"]),
     "map: a person on the robot at the start": (
         _simulate(_map(people=[{"waypoints": [[1.2, 1.5], [7, 1.5]]}])), ["m.json", "people[0] starts at [1.2, 1.5]"]),
+    "map: a wall 10^9 m long": (
+        _simulate(_map(walls=TINY_MAP["walls"] + [[-1e9, 2.8, 1e9, 2.8]])), ["m.json", "walls[4] reaches", "outside the bounds"]),
     "map: 10^5 walls": (_simulate(_map(walls=[[0, 0, 1, 0]] * 100_000)), ["m.json", "walls has 100000 entries"]),
     "map: a number too large for a float": (_simulate(_map(time_limit_s=10**400)), ["m.json", "time_limit_s", "too large"]),
     "map: a name too long for a file": (_simulate(_map(name="a" * 300)), ["m.json", "300 characters"]),

@@ -140,6 +140,41 @@ def test_the_planner_of_a_large_open_map_peaks_below_400_bytes_a_cell():
     assert peak / (400 * 400) < 400
 
 
+def _shifted(doc, d):
+    """``doc`` moved by ``d`` metres along both axes."""
+    doc = json.loads(json.dumps(doc))
+    doc["bounds"] = [v + d for v in doc["bounds"]]
+    doc["walls"] = [[v + d for v in w] for w in doc["walls"]]
+    doc["obstacles"] = [{"circle": [o["circle"][0] + d, o["circle"][1] + d, o["circle"][2]]} for o in doc["obstacles"]]
+    doc["start"] = [doc["start"][0] + d, doc["start"][1] + d, doc["start"][2]]
+    doc["goal"] = [v + d for v in doc["goal"]]
+    return doc
+
+
+@pytest.mark.parametrize(
+    "doc, match",
+    [  # before: an allocation of 298 GiB, a ValueError from numpy, and runs that all timed out
+        (corridor_doc(walls=corridor_doc()["walls"] + [[-1e9, 2.8, 1e9, 2.8]]), r"walls\[4\] reaches \[-1000000000.0, 2.8\]"),
+        (corridor_doc(obstacles=[{"box": [-1e300, -1e300, 1e300, -1]}]), r"obstacles\[0\].box reaches .* outside the bounds"),
+        (_shifted(corridor_doc(), 1e15), r"bounds .* more than 1e\+08 m from the origin"),
+    ],
+)
+def test_geometry_far_outside_the_bounds_or_far_from_the_origin_is_refused(tmp_path, doc, match):
+    p = _write(tmp_path, doc)
+    with pytest.raises(MapError, match=match) as err:
+        load_map(p)
+    assert str(p) in str(err.value)
+
+
+def test_a_map_far_from_the_origin_plans_as_at_the_origin():
+    # 10^7 m (a geographic grid's northing) and walls that pass the bounds by a few metres
+    walls = corridor_doc()["walls"] + [[-5, 2.8, 13, 2.8]]
+    near = parse_map(corridor_doc(walls=walls))
+    far = parse_map(_shifted(corridor_doc(walls=walls), 1e7))
+    start = near.start[:2]
+    assert far.planner.distance_to_goal(start + 1e7) == pytest.approx(near.planner.distance_to_goal(start), abs=0.2)
+
+
 def test_simulate_writes_nothing_when_one_map_is_bad(tmp_path):
     maps = tmp_path / "maps"
     maps.mkdir()

@@ -24,10 +24,11 @@ and ``"loop"`` (default true; false walks back and forth). A person with one way
 ``corridor``, ``clutter``, ``crowd``, ``door``; zones are for analysis and the zone oracle only.
 
 :func:`load_map` validates everything before a run: JSON syntax, format, keys and types, finite
-numbers, sizes (at most :data:`MAX_WALLS` walls, ...), positive radii, start and goal inside
-the bounds and clear of obstacles, no person starting on the robot nor standing on the goal
-without making way (``attentive`` false), and a goal reachable from the start on the planner
-grid.
+numbers, sizes (at most :data:`MAX_WALLS` walls, ...), bounds within :data:`MAX_COORDINATE_M`
+of the origin and walls and obstacles within :data:`MAX_EXTENT_M` of the bounds, positive
+radii, start and goal inside the bounds and clear of obstacles, no person starting on the robot
+nor standing on the goal without making way (``attentive`` false), and a goal reachable from
+the start on the planner grid.
 Errors are :class:`dbnlab.errors.MapError` naming the file and the offending key.
 """
 
@@ -57,6 +58,10 @@ MAX_OBSTACLES = 2000
 MAX_PEOPLE = 64
 MAX_WAYPOINTS = 64
 MAX_EXTENT_M = 200.0
+MAX_COORDINATE_M = 1e8
+"""Bounds must lie within this of the origin (geographic grids such as UTM, up to 10^7 m, fit).
+Far beyond it positions lose the precision the simulator's steps need: at 10^15 m a double
+resolves 0.125 m, and every run timed out."""
 MAX_TIME_LIMIT_S = 3600.0
 GRID_RES_M = 0.1
 """Planner grid resolution (m)."""
@@ -247,7 +252,14 @@ def parse_map(data: Any, *, where: str = "map") -> World:
         raise _err(where, f"bounds {data['bounds']} must be [x0, y0, x1, y1] with x1 > x0 and y1 > y0")
     if x1 - x0 > MAX_EXTENT_M or y1 - y0 > MAX_EXTENT_M:
         raise _err(where, f"bounds {data['bounds']} larger than {MAX_EXTENT_M} m")
+    if max(abs(x0), abs(y0), abs(x1), abs(y1)) > MAX_COORDINATE_M:
+        raise _err(where, f"bounds {data['bounds']} more than {MAX_COORDINATE_M:g} m from the origin (shift the map nearer to it)")
     bounds = (x0, y0, x1, y1)
+
+    def near(xy: list[float], key: str) -> None:
+        # walls and obstacles may pass the bounds, not by more than a map's extent
+        if not (x0 - MAX_EXTENT_M <= xy[0] <= x1 + MAX_EXTENT_M and y0 - MAX_EXTENT_M <= xy[1] <= y1 + MAX_EXTENT_M):
+            raise _err(where, f"{key} reaches {xy}, more than {MAX_EXTENT_M} m outside the bounds {list(bounds)}")
 
     def inside(p: list[float], key: str, margin: float = 0.0) -> None:
         if not (x0 + margin <= p[0] <= x1 - margin and y0 + margin <= p[1] <= y1 - margin):
@@ -259,6 +271,8 @@ def parse_map(data: Any, *, where: str = "map") -> World:
         s = _vec(w, 4, where, f"walls[{i}]")
         if s[0] == s[2] and s[1] == s[3]:
             raise _err(where, f"walls[{i}] has zero length")
+        near(s[:2], f"walls[{i}]")
+        near(s[2:], f"walls[{i}]")
         segs.append(s)
 
     circles, boxes = [], []
@@ -272,11 +286,14 @@ def parse_map(data: Any, *, where: str = "map") -> World:
                 raise _err(where, f"{key}.circle radius {c[2]} must be positive")
             if c[2] > 10:
                 raise _err(where, f"{key}.circle radius {c[2]} larger than 10 m")
+            near(c[:2], f"{key}.circle")
             circles.append(c)
         else:
             b = _vec(ob["box"], 4, where, f"{key}.box")
             if not (b[2] > b[0] and b[3] > b[1]):
                 raise _err(where, f"{key}.box {b} must be [x0, y0, x1, y1] with x1 > x0 and y1 > y0")
+            near(b[:2], f"{key}.box")
+            near(b[2:], f"{key}.box")
             boxes.append(b)
 
     people = []
