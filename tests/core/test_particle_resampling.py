@@ -58,6 +58,30 @@ def test_residual_keeps_deterministic_copies():
     np.testing.assert_array_equal(anc, [0, 0, 1, 2])
 
 
+@pytest.mark.parametrize("name", SCHEMES)
+def test_each_row_is_resampled_from_its_own_weights(name):
+    """Rows of a batched call are independent filters with different weights (as the runs of
+    the particle filter are): each row's mean offspring counts are M times its own weights,
+    and two rows share no randomness."""
+    rng = np.random.default_rng(2)
+    w = rng.dirichlet(np.ones(6), 3)
+    w[1, 2] = 0.0
+    w[1] /= w[1].sum()
+    m, reps = 13, 3000
+    anc = rs.get_scheme(name)(np.tile(w, (reps, 1)), m, rng=rng)
+    assert anc.shape == (3 * reps, m) and np.all(np.diff(anc, axis=1) >= 0)
+    counts = np.stack([np.bincount(a, minlength=6) for a in anc]).reshape(reps, 3, 6)
+    assert np.all(counts.sum(axis=2) == m)
+    assert np.all(counts[:, 1, 2] == 0)
+    mean = counts.mean(axis=0)
+    se = counts.std(axis=0) / np.sqrt(reps) + 1e-9
+    assert np.all(np.abs(mean - m * w) < 5 * se + 1e-9), (mean, m * w)
+    for j in range(6):
+        a, b = counts[:, 0, j], counts[:, 2, j]
+        if a.std() > 0 and b.std() > 0:
+            assert abs(np.corrcoef(a, b)[0, 1]) < 0.12, j
+
+
 def test_log_weight_helpers():
     log_w = np.log(np.array([[1.0, 2.0, 1.0], [1.0, 1.0, 1.0]])) + 1000.0
     w, log_total = rs.normalise_log_weights(log_w)
@@ -65,6 +89,9 @@ def test_log_weight_helpers():
     np.testing.assert_allclose(log_total, [np.log(4) + 1000, np.log(3) + 1000])
     np.testing.assert_allclose(rs.ess(w), [1 / (0.25**2 * 2 + 0.25), 3.0])
     np.testing.assert_allclose(rs.ess_from_log_weights(log_w), rs.ess(w))
+    np.testing.assert_allclose(rs.log_sum_exp(log_w), log_total)
+    np.testing.assert_allclose(rs.log_sum_exp(log_w, axis=0), np.log([2, 3, 2]) + 1000.0)
+    assert rs.log_sum_exp(np.full(3, -np.inf)) == -np.inf
     w2, lt2 = rs.normalise_log_weights(np.full((1, 4), -np.inf))
     np.testing.assert_allclose(w2, 0.25)
     assert lt2[0] == -np.inf

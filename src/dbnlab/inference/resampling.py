@@ -197,11 +197,14 @@ def residual(weights: np.ndarray, m: int, *, rng: np.random.Generator) -> np.nda
         res = mw - copies
         res_sum = res.sum(axis=1, keepdims=True)
         res = np.where(res_sum > 0, res / np.where(res_sum > 0, res_sum, 1.0), 1.0 / n)
+        # Row r needs n_rest[r] sorted uniforms: its first n_rest[r] + 1 exponential spacings,
+        # normalised by their own sum (the first n_rest[r] of k sorted uniforms would be the
+        # smallest ones, biased towards the first particles, when rows need different numbers).
         spacings = rng.exponential(size=(r, k + 1))
         u = np.cumsum(spacings, axis=1)
-        u = u[:, :-1] / u[:, -1:]
-        extra = inverse_cdf(u, res)  # (R, k); row r uses its first n_rest[r] draws
         keep = np.arange(k)[None, :] < n_rest[:, None]
+        u = np.where(keep, u[:, :-1] / u[np.arange(r), n_rest][:, None], 0.0)
+        extra = inverse_cdf(u, res)  # (R, k); row r uses its first n_rest[r] draws
         rows = np.nonzero(keep)[0]
         pos = (n_det[:, None] + np.arange(k)[None, :])[keep]
         out[rows, pos] = extra[keep]
