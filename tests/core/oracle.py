@@ -94,6 +94,26 @@ def viterbi_score(model: DBN, values: np.ndarray, hidden_path: np.ndarray | None
     return best, best_path
 
 
+def expected_counts(model: DBN, values: np.ndarray) -> tuple[dict, dict]:
+    """E-step by enumeration: ``(transition, initial)`` arrays shaped like the CPDs, the posterior
+    expected number of times each entry is used in the run ``values`` (every free value summed
+    over, so only for data whose missing values are all hidden variables)."""
+    full = completions(model, values)
+    lp = joint_logprob(model, full)
+    w = np.exp(lp - lp.max())
+    w /= w.sum()
+    trans = {n: np.zeros(model.transition[n].shape) for n in model.names}
+    init = {n: np.zeros(model.initial[n].shape) for n in model.names}
+    for n in model.names:
+        j = model.index(n)
+        idx0 = tuple(full[:, 0, model.index(p)] for p in model.initial_parents[n])
+        np.add.at(init[n], idx0 + (full[:, 0, j],), w)
+        for t in range(1, values.shape[0]):
+            idx = tuple(full[:, t - lag, model.index(p)] for p, lag in model.parents[n])
+            np.add.at(trans[n], idx + (full[:, t, j],), w)
+    return trans, init
+
+
 def predict_next(model: DBN, values: np.ndarray) -> dict[str, np.ndarray]:
     """Row t: P(X_t | rows < t, roots at t), by enumeration over everything else."""
     T = values.shape[0]

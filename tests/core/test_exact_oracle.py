@@ -263,3 +263,151 @@ def test_pairwise_marginals_match_enumeration():
         K = pairs.shape[1]
         ours = pairs[t].reshape(c1, K // c1, c1, K // c1).sum(axis=(1, 3))
         np.testing.assert_allclose(ours, ref, atol=TOL)
+
+
+def _has_lag1_only_observed_factor(model):
+    """Some observed variable depends on hidden variables at t-1 only (a factor of h_{t-1})."""
+    for x in model.observed:
+        hid = {lag for p, lag in model.parents[x] if model.variable(p).hidden}
+        if hid == {1}:
+            return True
+    return False
+
+
+@pytest.mark.parametrize("seed", [0, 2, 3])
+def test_expected_counts_match_enumeration(seed):
+    """The E-step's expected count of every CPD entry, both slices, is the posterior family
+    count by enumeration: hidden transitions, observed children of hidden variables at t, at
+    t-1 only, and at both, over runs of several lengths (one of a single row)."""
+    rng = np.random.default_rng(seed)
+    model = oracle.random_tiny_model(rng)
+    assert _has_lag1_only_observed_factor(model)
+    runs = [_sample_values(model, T, rng) for T in (4, 3, 1)]
+    counts = exact.expected_counts(exact.layout(model, _frame(model, runs)), model)
+    ref = [oracle.expected_counts(model, v) for v in runs]
+    for n in model.names:
+        np.testing.assert_allclose(counts.transition[n], sum(r[0][n] for r in ref), atol=TOL,
+                                   rtol=0, err_msg=f"transition {n}")
+        np.testing.assert_allclose(counts.initial[n], sum(r[1][n] for r in ref), atol=TOL,
+                                   rtol=0, err_msg=f"initial {n}")
+    assert counts.log_likelihood == pytest.approx(
+        sum(oracle.log_likelihood(model, v) for v in runs), abs=TOL)
+
+
+def test_viterbi_score_is_the_best_joint_log_probability():
+    rng = np.random.default_rng(31)
+    model = oracle.random_tiny_model(rng)
+    runs = [_sample_values(model, T, rng) for T in (3, 4, 1)]
+    df = _frame(model, runs)
+    codes, score = exact.viterbi_codes(model, df)
+    assert score == pytest.approx(sum(oracle.viterbi_score(model, v)[0] for v in runs), abs=TOL)
+    # the score is that of the path returned
+    cards = [model.cardinality(h) for h in model.hidden]
+    path = np.stack(np.unravel_index(codes, cards), axis=1)
+    row, total = 0, 0.0
+    for v in runs:
+        total += oracle.viterbi_score(model, v, hidden_path=path[row : row + len(v)])[0]
+        row += len(v)
+    assert score == pytest.approx(total, abs=TOL)
+
+
+def test_per_run_log_likelihoods_follow_the_runs_of_the_data():
+    """``per_run=True``: one value per run in the order the runs appear in the data (not the
+    longest-first order the forward pass works in)."""
+    rng = np.random.default_rng(32)
+    model = oracle.random_tiny_model(rng)
+    runs = [_sample_values(model, T, rng) for T in (2, 5, 1, 3)]
+    df = _frame(model, runs)
+    per_run = exact.log_likelihood(model, df, per_run=True)
+    np.testing.assert_allclose(per_run, [oracle.log_likelihood(model, v) for v in runs],
+                               atol=TOL, rtol=0)
+
+
+def test_impossible_data_has_log_likelihood_minus_infinity_and_is_named():
+    """A row no hidden state can explain: that run's log-likelihood is -inf (not NaN), the
+    other runs keep theirs, and the posterior queries name the row and run."""
+    rng = np.random.default_rng(33)
+    model = oracle.random_tiny_model(rng)
+    x = "X1"
+    tr = model.transition[x].copy()
+    tr[..., -1] = 0.0  # the last value of X1 is impossible after the first row
+    tr /= tr.sum(axis=-1, keepdims=True)
+    model.set_cpds(transition={x: tr})
+    runs = [_sample_values(model, 4, rng), _sample_values(model, 5, rng)]
+    runs[1][2, model.index(x)] = model.cardinality(x) - 1
+    df = _frame(model, runs)
+    per_run = exact.log_likelihood(model, df, per_run=True)
+    assert per_run[0] == pytest.approx(oracle.log_likelihood(model, runs[0]), abs=TOL)
+    assert per_run[1] == -np.inf
+    assert model.log_likelihood(df) == -np.inf
+    for query in (model.filter, model.smooth, model.viterbi):
+        with pytest.raises(DataError, match="probability zero.*row 6 of run 'r1'"):
+            query(df)
+
+
+def _static_hidden_model(rng):
+    """Hidden variables without hidden parents at t-1 (no pair factors): H driven by the root
+    and an observed variable at t-1, G by H at t; Y depends on H at t-1 only."""
+    from dbnlab import DBN, Variable
+
+    variables = [
+        Variable.with_cardinality("U", 2),
+        Variable.with_cardinality("H", 3, hidden=True),
+        Variable.with_cardinality("G", 2, hidden=True),
+        Variable.with_cardinality("X", 3),
+        Variable.with_cardinality("Y", 2),
+    ]
+    parents = {"H": [("U", 0), ("X", 1)], "G": [("H", 0)], "X": [("G", 0), ("X", 1)],
+               "Y": [("H", 1)]}
+    return DBN.random(variables, parents, rng=rng)
+
+
+def test_hidden_variables_without_lag_one_hidden_parents_match_enumeration():
+    rng = np.random.default_rng(34)
+    model = _static_hidden_model(rng)
+    runs = [_sample_values(model, T, rng) for T in (4, 2, 3)]
+    df = _frame(model, runs)
+    assert exact.potentials(exact.layout(model, df), model).pair == []
+    assert model.log_likelihood(df) == pytest.approx(
+        sum(oracle.log_likelihood(model, v) for v in runs), abs=TOL)
+    filt, smooth, pred = model.filter(df), model.smooth(df), model.predict_next(df)
+    _, score = exact.viterbi_codes(model, df)
+    assert score == pytest.approx(sum(oracle.viterbi_score(model, v)[0] for v in runs), abs=TOL)
+    counts = exact.expected_counts(exact.layout(model, df), model)
+    row = 0
+    for v in runs:
+        sl = slice(row, row + len(v))
+        f_ref, s_ref = oracle.filter_marginals(model, v), oracle.smooth_marginals(model, v)
+        for h in model.hidden:
+            np.testing.assert_allclose(filt[h][sl], f_ref[h], atol=TOL, rtol=0)
+            np.testing.assert_allclose(smooth[h][sl], s_ref[h], atol=TOL, rtol=0)
+        for x, ref in oracle.predict_next(model, v).items():
+            np.testing.assert_allclose(pred[x][sl], ref, atol=TOL, rtol=0)
+        row += len(v)
+    ref = [oracle.expected_counts(model, v) for v in runs]
+    for n in model.names:
+        np.testing.assert_allclose(counts.transition[n], sum(r[0][n] for r in ref), atol=TOL)
+
+
+def test_predict_next_of_a_missing_root_is_its_distribution_given_the_past():
+    """A root missing at row t is forecast by P(U_t | rows < t): its initial CPD on the first
+    row of a run, its transition CPD afterwards (by enumeration, the past summed out)."""
+    rng = np.random.default_rng(35)
+    model = oracle.random_tiny_model(rng)
+    runs = [_sample_values(model, 4, rng), _sample_values(model, 3, rng)]
+    u = model.index("U")
+    runs[0][2, u] = -1
+    runs[1][0, u] = -1
+    df = _frame(model, runs)
+    pred = model.predict_next(df)
+    for r, t, row in ((0, 2, 2), (1, 0, 4)):
+        v = runs[r]
+        past = oracle.log_likelihood(model, v[:t]) if t else 0.0
+        ref = []
+        for c in range(model.cardinality("U")):
+            w = np.full((t + 1, v.shape[1]), -1, dtype=np.int64)
+            w[:t] = v[:t]
+            w[t, u] = c
+            ref.append(np.exp(oracle.log_likelihood(model, w) - past))
+        np.testing.assert_allclose(pred["U"][row], ref, atol=TOL, rtol=0)
+    assert not np.allclose(model.initial["U"], model.transition["U"])
