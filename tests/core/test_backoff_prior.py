@@ -74,3 +74,57 @@ def test_unknown_prior_and_particle_prior_refused():
         model.copy().fit(data, max_iter=2, prior="jeffreys", rng=rng)
     with pytest.raises(ParameterError, match="method='exact' only"):
         model.copy().fit(data, method="particle", max_iter=1, prior="backoff", rng=rng)
+
+
+def _by_hand(model, data, name, pseudo_count):
+    """The back-off weights of ``name`` counted run by run with plain loops."""
+    k = model.cardinality(name)
+
+    def values(part):
+        return [int(v) if pd.notna(v) else None for v in part[name]]
+
+    if (name, 1) in model.parents[name]:
+        cnt = np.ones((k, k))
+        for _, part in data.groupby("run", sort=False):
+            vals = values(part)
+            for a, b in zip(vals[:-1], vals[1:]):
+                if a is not None and b is not None:
+                    cnt[a, b] += 1
+        return pseudo_count * k * cnt / cnt.sum(axis=1, keepdims=True)
+    cnt = np.ones(k)
+    for v in values(data):
+        if v is not None:
+            cnt[v] += 1
+    return pseudo_count * k * cnt / cnt.sum()
+
+
+def test_weights_are_the_add_one_frequencies_within_runs():
+    """Transitions are counted within runs only (never from the last row of a run to the first
+    of the next), add-one smoothed; missing values count nowhere."""
+    rng = np.random.default_rng(5)
+    model = _model(rng)
+    data = _data(rng, n_runs=4, length=9)
+    data["X"] = data["X"].astype(object)
+    data["Y"] = data["Y"].astype(object)
+    data.loc[[3, 20], "X"] = None
+    data.loc[[7, 30], "Y"] = None
+    w = backoff_weights(model, data, 0.5)
+    own_axis = [p for p, _ in model.parents["X"]].index("X")
+    wx = np.moveaxis(np.broadcast_to(w["X"], model.transition["X"].shape), own_axis, 0)
+    for rest in np.ndindex(wx.shape[1:-1]):
+        np.testing.assert_allclose(wx[(slice(None),) + rest], _by_hand(model, data, "X", 0.5))
+    np.testing.assert_allclose(w["Y"].reshape(-1), _by_hand(model, data, "Y", 0.5))
+
+
+def test_fit_without_hidden_variables_uses_the_backoff_prior_too():
+    """``fit`` on a fully observed model is counting with the prior asked for, and its history
+    holds the log-likelihood of the fitted CPDs."""
+    rng = np.random.default_rng(6)
+    model = _model(rng)
+    data = _data(rng)
+    obs = DBN([model.variable(n) for n in ("P", "X")], {"P": [], "X": [("X", 1), "P"]})
+    fitted = obs.copy().fit(data[["run", "P", "X"]], pseudo_count=0.5, prior="backoff")
+    counted = fit_counts(obs.copy(), data[["run", "P", "X"]], pseudo_count=0.5, prior="backoff")
+    np.testing.assert_allclose(fitted.transition["X"], counted.transition["X"])
+    assert fitted.log_likelihood_history_ == pytest.approx(
+        [fitted.log_likelihood(data[["run", "P", "X"]])])

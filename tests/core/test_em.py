@@ -162,3 +162,138 @@ def test_em_with_interior_missing_values_is_monotone():
     assert np.all(np.diff(h) >= -1e-9 * np.abs(h[1:]))
     assert model.log_likelihood(df) == pytest.approx(h[-1], abs=1e-9)
     assert not model.hidden or set(model.hidden) == {"H1", "H2"}
+
+
+def _runs_of(model, df):
+    """The encoded rows of every run of ``df`` (hidden columns -1), for the oracle."""
+    from dbnlab.model.data import encode
+
+    enc = encode(model, df)
+    return [enc.values[s] for s in enc.run_slices()]
+
+
+def _enumerated_counts(model, df):
+    ref = [oracle.expected_counts(model, v) for v in _runs_of(model, df)]
+    return ({n: sum(r[0][n] for r in ref) for n in model.names},
+            {n: sum(r[1][n] for r in ref) for n in model.names})
+
+
+def _map_update(cpd, counts, alpha):
+    """normalise(counts + alpha on the non-zero entries), a row with nothing kept as it was."""
+    num = counts + alpha * (cpd > 0)
+    tot = num.sum(axis=-1, keepdims=True)
+    return np.where(tot > 0, num / np.where(tot > 0, tot, 1.0), cpd)
+
+
+@pytest.mark.parametrize("pseudo_count", [0.0, 0.7])
+def test_one_em_step_is_the_map_update_of_the_enumerated_counts(pseudo_count):
+    """One EM step from the current CPDs: enumerated expected counts plus the pseudo-count on
+    the non-zero entries only (structural zeros stay zero), normalised; a parent configuration
+    the data never reaches (here U = 1) keeps its row when it has no pseudo-count either."""
+    rng = np.random.default_rng(12)
+    model = oracle.random_tiny_model(rng)
+    tr = model.transition["H1"].copy()
+    tr[..., 0, -1] = 0.0  # a structural zero of the hidden dynamics
+    tr /= tr.sum(axis=-1, keepdims=True)
+    x3 = model.transition["X3"].copy()
+    x3[(0,) * (x3.ndim - 1)] = [1.0, 0.0]  # and of an observed CPD
+    model.set_cpds(transition={"H1": tr, "X3": x3})
+    df = model.sample([4, 3, 4], rng=rng)
+    df["U"] = "0"  # U = 1 never occurs
+    trans, init = _enumerated_counts(model, df)
+    stepped = model.copy().fit(df, max_iter=1, tol=0.0, init="model", pseudo_count=pseudo_count)
+    for n in model.names:
+        np.testing.assert_allclose(stepped.transition[n],
+                                   _map_update(model.transition[n], trans[n], pseudo_count),
+                                   atol=1e-9, rtol=0, err_msg=f"transition {n}")
+        np.testing.assert_allclose(stepped.initial[n],
+                                   _map_update(model.initial[n], init[n], pseudo_count),
+                                   atol=1e-9, rtol=0, err_msg=f"initial {n}")
+    assert np.all(stepped.transition["H1"][..., 0, -1] == 0.0)
+    assert np.all(stepped.transition["X3"][(0,) * (x3.ndim - 1)][1] == 0.0)
+    if pseudo_count == 0.0:  # rows with U = 1 saw nothing: kept, not reset
+        u_axis = [p for p, _ in model.parents["H1"]].index("U")
+        np.testing.assert_array_equal(np.take(stepped.transition["H1"], 1, axis=u_axis),
+                                      np.take(model.transition["H1"], 1, axis=u_axis))
+
+
+@pytest.mark.parametrize("prior", ["uniform", "backoff"])
+def test_the_m_step_maximises_the_expected_log_likelihood_plus_the_log_prior(prior):
+    """``maximise`` and ``log_prior`` describe one objective: the M-step's CPDs score at least
+    as high on ``sum(counts * log cpd) + log_prior`` as CPDs that differ in any one table
+    (here: that table from the M-step of another prior)."""
+    from dbnlab.learning import em
+
+    rng = np.random.default_rng(13)
+    model = oracle.random_tiny_model(rng)
+    df = model.sample([6, 5], rng=rng)
+    a = 0.8
+    lay = exact.layout(model, df)
+    counts = exact.expected_counts(lay, model)
+    weights = em.backoff_weights(model, lay.enc, a) if prior == "backoff" else None
+    best_t, best_i = em.maximise(model, counts, a, weights)
+    others = [em.maximise(model, counts, a)]  # the uniform prior's M-step
+    for f in (0.5, 2.0):  # weaker and stronger priors of the same shape
+        others.append(em.maximise(model, counts, f * a,
+                                  None if weights is None else {n: f * w for n, w in weights.items()}))
+
+    def xlogy(c, p):  # c log p, 0 where c = 0
+        with np.errstate(divide="ignore"):
+            return float(np.where(c > 0, c * np.log(np.where(c > 0, p, 1.0)), 0.0).sum())
+
+    def objective(trans, init):
+        m = model.copy()
+        m.set_cpds(transition=trans, initial=init)
+        q = sum(xlogy(counts.transition[n], trans[n]) + xlogy(counts.initial[n], init[n])
+                for n in model.names)
+        with np.errstate(divide="ignore"):
+            return q + em.log_prior(m, a, weights)
+
+    top = objective(best_t, best_i)
+    for n in model.names:
+        for other_t, other_i in others:
+            assert objective(best_t | {n: other_t[n]}, best_i) <= top + 1e-9, n
+            assert objective(best_t, best_i | {n: other_i[n]}) <= top + 1e-9, n
+    assert em.log_prior(model, 0.0) == 0.0
+
+
+def test_em_with_pseudo_counts_does_not_warn_when_only_the_likelihood_dips():
+    """Started from the maximum-likelihood fit, a strong prior pulls the CPDs away: the
+    log-likelihood falls, the MAP objective EM monitors does not (no ConvergenceWarning)."""
+    from dbnlab.learning.em import ConvergenceWarning
+
+    rng = np.random.default_rng(14)
+    truth = oracle.random_tiny_model(rng)
+    df = truth.sample([8, 8], rng=rng)
+    model = oracle.random_tiny_model(np.random.default_rng(14)).fit(
+        df, max_iter=30, tol=0.0, pseudo_count=0.0, rng=np.random.default_rng(1))
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", ConvergenceWarning)
+        model.fit(df, max_iter=3, tol=0.0, init="model", pseudo_count=3.0)
+    assert model.log_likelihood_history_[1] < model.log_likelihood_history_[0] - 1.0
+
+
+def test_restarts_keep_the_best_one_and_its_counts():
+    """``n_init`` restarts from ``rng.spawn(n_init)``: the fitted model is the restart with the
+    highest final log-likelihood, with that restart's history and confidence counts (those of
+    the fitted model)."""
+    rng = np.random.default_rng(15)
+    truth = oracle.random_tiny_model(rng)
+    df = truth.sample([10, 8], rng=rng)
+    base = oracle.random_tiny_model(np.random.default_rng(15))
+    kw = dict(max_iter=4, tol=0.0, pseudo_count=0.5)
+    singles = []
+    for child in np.random.default_rng(13).spawn(3):
+        singles.append(base.copy().randomize(rng=child).fit(df, init="model", **kw))
+    finals = [s.log_likelihood_history_[-1] for s in singles]
+    assert np.argmax(finals) == 1  # neither the first nor the last restart is the best
+    fitted = base.copy().fit(df, n_init=3, rng=np.random.default_rng(13), **kw)
+    best = singles[int(np.argmax(finals))]
+    assert fitted.log_likelihood_history_ == pytest.approx(best.log_likelihood_history_, abs=1e-9)
+    for n in base.names:
+        np.testing.assert_allclose(fitted.transition[n], best.transition[n], atol=1e-12)
+    counts = exact.expected_counts(exact.layout(fitted, df), fitted)
+    for n in base.names:
+        np.testing.assert_allclose(fitted.confidence_counts_[n], counts.transition[n], atol=1e-9)
+        np.testing.assert_allclose(fitted.initial_confidence_counts_[n], counts.initial[n],
+                                   atol=1e-9)
