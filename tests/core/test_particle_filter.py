@@ -97,12 +97,16 @@ def test_runs_of_different_lengths_and_row_order():
     assert res.ess.shape == (values.shape[0],) and np.all(res.ess > 0)
 
 
-def test_online_filter_matches_batch_and_brute_force():
+@pytest.mark.parametrize("ess_threshold", [0.5, 1.0])
+def test_online_filter_matches_batch_and_brute_force(ess_threshold):
+    """Step by step, the online filter draws, weighs and resamples as the batch engine does
+    (``ess_threshold=1``: resampling at every step)."""
     model = two_hidden_model(4)
     full, _, _ = sample_runs(model, [5], rng=np.random.default_rng(5))
     run = _hide(model, full, model.hidden)
-    batch = _batch(model, run, np.array([0]), np.array([5]), 500, seed=9)
-    pf = ParticleFilter(model, 500, rng=np.random.default_rng(9))
+    batch = _batch(model, run, np.array([0]), np.array([5]), 500, seed=9,
+                   ess_threshold=ess_threshold)
+    pf = ParticleFilter(model, 500, rng=np.random.default_rng(9), ess_threshold=ess_threshold)
     names = model.names
     first = {n: int(v) for n, v in zip(names, run[0]) if v >= 0}
     pf.start(first)
@@ -120,6 +124,8 @@ def test_online_filter_matches_batch_and_brute_force():
     assert np.all(pf.particles[:, obs_cols] == run[4, obs_cols])  # observed values clamped
     draws = pf.sample(200, rng=np.random.default_rng(0))
     assert draws.shape == (200, len(names))
+    if ess_threshold == 1.0:  # just resampled: equal weights
+        np.testing.assert_allclose(pf.log_weights, -np.log(500))
     clone = pf.copy()
     clone.step(run[4])
     assert pf.t == 5 and clone.t == 6
@@ -226,3 +232,96 @@ def test_model_filter_particle_method_matches_exact():
         model.filter(data, method="particle")
     with pytest.raises(ParameterError, match="method"):
         model.filter(data, method="magic")
+
+
+def test_online_sample_draws_by_weight():
+    """``sample`` resamples the weighted particles: its frequencies are the weighted marginals,
+    not the particles' plain frequencies."""
+    model = tiny_model(1)
+    full, _, _ = sample_runs(model, [3], rng=np.random.default_rng(7))
+    run = _hide(model, full, ["H"])
+    pf = ParticleFilter(model, 4000, rng=np.random.default_rng(1), ess_threshold=0.0)
+    pf.start(run[0])
+    pf.step(run[1])
+    h = model.index("H")
+    plain = np.bincount(pf.particles[:, h], minlength=3) / 4000
+    assert np.abs(plain - pf.marginals["H"]).max() > 0.05  # the weights matter here
+    draws = pf.sample(40000, rng=np.random.default_rng(2))
+    np.testing.assert_allclose(np.bincount(draws[:, h], minlength=3) / 40000, pf.marginals["H"],
+                               atol=0.01)
+
+
+def test_online_filter_with_a_missing_value_at_the_previous_step():
+    """A value missing at t-1 that a variable at t depends on (Y1 <- Y1[t-1]) is read from the
+    particles, where it was sampled, not from the observation row."""
+    model = tiny_model(6)
+    full, _, _ = sample_runs(model, [4], rng=np.random.default_rng(8))
+    run = _hide(model, full, ["H"])
+    run[1, model.index("Y1")] = -1
+    exact_ll, exact, _ = brute_force(model, run)
+    pf = ParticleFilter(model, 30000, rng=np.random.default_rng(3))
+    pf.start(run[0])
+    marg = [pf.marginals["H"]]
+    for t in range(1, 4):
+        pf.step(run[t])
+        marg.append(pf.marginals["H"])
+    np.testing.assert_allclose(np.array(marg), exact["H"], atol=0.02)
+    assert abs(pf.log_likelihood - exact_ll) < 0.05
+
+
+def test_runs_that_resample_and_runs_that_do_not_share_a_step():
+    """With ``ess_threshold=1`` a run whose weights are uneven resamples and one with even
+    weights does not; after resampling, the run's particles carry equal weights again (so an
+    uninformative next row leaves its ESS at N) while the other run keeps its own."""
+    model = tiny_model(3)
+    full, _, _ = sample_runs(model, [2], rng=np.random.default_rng(1))
+    informative = _hide(model, full, ["H"])
+    informative[1] = -1  # nothing observed at the second step but the root
+    informative[1, model.index("U")] = full[1, model.index("U")]
+    blank = informative.copy()
+    blank[0] = informative[1]
+    values = np.concatenate([informative, blank])
+    res = _batch(model, values, np.array([0, 2]), np.array([2, 2]), 500, seed=4,
+                 ess_threshold=1.0)
+    assert res.ess[0] < 499  # uneven: resampled
+    np.testing.assert_allclose(res.ess[[1, 2, 3]], 500.0, rtol=1e-9)
+
+
+def test_hidden_values_given_in_every_row_make_the_filter_exact():
+    """Hidden columns given at every row (``hidden_evidence=True``): nothing is sampled, the
+    marginals are one-hot on the given values and the log-likelihood estimate is exact."""
+    from dbnlab.inference import exact
+
+    model = two_hidden_model(2)
+    df = model.sample([5, 3], rng=np.random.default_rng(2), include_hidden=True)
+    res = particle_filter(model, df, 50, rng=np.random.default_rng(0), hidden_evidence=True)
+    for h in model.hidden:
+        codes = df[h].cat.codes.to_numpy()
+        np.testing.assert_array_equal(res.marginals[h], np.eye(2)[codes])
+    assert res.log_likelihood == pytest.approx(
+        exact.log_likelihood(model, df, hidden_evidence=True), abs=1e-9)
+
+
+def test_a_run_whose_particles_all_die_goes_on_with_uniform_weights():
+    """Every particle impossible at some row of one run: that run's log-likelihood is -inf and
+    it is filtered on from uniform weights (as if that row's observation were missing); the
+    other runs of the batch are untouched."""
+    import warnings
+
+    from dbnlab import DBN, Variable
+    from dbnlab.inference import exact
+
+    h, y = Variable("h", ("a", "b"), hidden=True), Variable("y", ("lo", "hi"))
+    m = DBN([h, y], {"h": [("h", 1)], "y": ["h"]},
+            transition={"h": np.array([[0.9, 0.1], [0.2, 0.8]]),
+                        "y": np.array([[1.0, 0.0], [0.3, 0.7]])},
+            initial={"h": np.array([1.0, 0.0]), "y": np.array([[1.0, 0.0], [0.3, 0.7]])})
+    data = pd.DataFrame({"y": ["hi", "lo", "hi", "lo", "hi", "hi"],
+                         "run": ["dead"] * 3 + ["alive"] * 3})
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)
+        res = particle_filter(m, data, 4000, rng=np.random.default_rng(0))
+    assert res.run_log_likelihood[0] == -np.inf and np.isfinite(res.run_log_likelihood[1])
+    dropped = data.assign(y=data["y"].where(data.index != 0, None))  # y = hi impossible at row 0
+    np.testing.assert_allclose(res.marginals["h"], exact.filter_marginals(m, dropped)["h"],
+                               atol=0.03)
