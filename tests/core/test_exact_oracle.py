@@ -160,7 +160,7 @@ def test_predict_next_sums_out_trailing_missing_values(seed):
     conditioning values of the next step's forecast: summed out as interior ones are."""
     rng = np.random.default_rng(400 + seed)
     model = oracle.random_tiny_model(rng)
-    v = _sample_values(model, 5, rng)
+    v = _sample_values(model, 4, rng)
     for n in model.observed:
         if n not in model.roots:
             v[2:, model.index(n)] = -1

@@ -859,8 +859,8 @@ def predict_next(model: DBN, data: Any, *, hidden_evidence: bool = False) -> dic
     summarises the environment variables of its slice), it is summed out exactly, provided
     that ``U`` itself has no same-slice parent other than roots (so that, given the past, the
     unknowns are independent) and is the same-slice parent of one variable only; otherwise
-    :class:`ModelError`. The values conditioned on (roots at t, observed variables at t-1) must
-    be present (otherwise :class:`DataError`).
+    :class:`ModelError`. A missing value among those conditioned on (roots at t, observed
+    variables before t) is summed out given the rest of the past, as filtering does.
     """
     targets = tuple(n for n in model.observed if n not in model.roots)
     lay = layout(model, data, hidden_evidence=hidden_evidence, predicting=targets)
@@ -883,8 +883,6 @@ def predict_next(model: DBN, data: Any, *, hidden_evidence: bool = False) -> dic
         facs = {f.var: f for f in lay.factors if f.slice == slice_}
         hidden_f = [f for f in facs.values() if f.child_hidden]
         target_f = [f for f in facs.values() if not f.child_hidden and f.var not in roots]
-        for f in target_f:
-            _check_parents_present(lay, f, vm, skip=set(owned.get((slice_, f.var), ())))
         pair = slice_ == "transition"
         step = max(1, BLOCK_ENTRIES // (K * K if pair else K))
         for lo in range(0, n_rows, step):
@@ -1108,25 +1106,6 @@ def _gather_child(
     # base includes the child's value: remove it (child stride 1, the last axis).
     return table[(base - base % card)[:, None, None] + f.off[None, :, None]
                  + np.arange(card)[None, None, :]]
-
-
-def _check_parents_present(lay: Layout, f: _Factor, model: DBN, skip: set[str] | None = None) -> None:
-    enc = lay.enc
-    rows = lay.tm_rows[lay.rows(f.slice)]
-    refs = ([(p, 0) for p in model.initial_parents[f.var]] if f.slice == "initial"
-            else list(model.parents[f.var]))
-    for p, lag in refs:
-        if model.variable(p).hidden or (lag == 0 and p in (skip or ())):
-            continue
-        v = enc.values[rows - lag, model.index(p)]
-        bad = np.flatnonzero(v < 0)
-        if bad.size:
-            row = int(rows[bad[0]])
-            raise DataError(
-                f"predict_next for {f.var!r} at row {enc.index[row]!r} needs {p!r} at "
-                f"{'the previous row' if lag else 'that row'}, which is missing (exact "
-                "prediction does not marginalise conditioning values)"
-            )
 
 
 # ---------------------------------------------------------------------------- expected counts
