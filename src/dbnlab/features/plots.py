@@ -81,8 +81,43 @@ def plot_maps(worlds: Sequence[Any], logs: Mapping[str, Sequence[pd.DataFrame]] 
             status = str(log["status"].iloc[-1])
             ax.plot(log[xc], log[yc], color=STATUS_COLOURS.get(status, "grey"), lw=1.3, zorder=3)
         ax.set_title(world.name, fontsize=9)
-    fig.tight_layout()
+        _scale_bar(ax, world.bounds)
+    fig.legend(handles=_map_legend(with_trajectories=bool(logs)), loc="lower center",
+               ncol=6, fontsize=8, frameon=False, bbox_to_anchor=(0.5, -0.01))
+    fig.tight_layout(rect=(0, 0.07 if nrows > 1 else 0.14, 1, 1))
     return fig
+
+
+def _scale_bar(ax: Any, bounds: Sequence[float], length_m: float = 5.0) -> None:
+    """A ``length_m`` bar just below the lower-left corner of a map panel (maps are to scale)."""
+    from matplotlib.transforms import blended_transform_factory
+
+    x0, _, x1, _ = (float(b) for b in bounds)
+    if x1 - x0 < 2 * length_m:
+        return
+    tr = blended_transform_factory(ax.transData, ax.transAxes)
+    ax.plot([x0, x0 + length_m], [-0.04, -0.04], color="black", lw=2, transform=tr, clip_on=False,
+            solid_capstyle="butt")
+    ax.text(x0 + length_m + 0.3, -0.04, f"{length_m:g} m", ha="left", va="center", fontsize=6,
+            transform=tr, clip_on=False)
+
+
+def _map_legend(*, with_trajectories: bool) -> list[Any]:
+    """Legend handles of :func:`draw_map` (and of the trajectories of :func:`plot_maps`)."""
+    from matplotlib.lines import Line2D
+    from matplotlib.patches import Patch
+
+    handles: list[Any] = [
+        Line2D([], [], marker="o", ls="", color="#264653", ms=6, label="start"),
+        Line2D([], [], marker="*", ls="", color="#e9c46a", mec="black", ms=11, label="goal"),
+        Patch(color="#555555", label="obstacle"),
+        Line2D([], [], ls=":", color="#9b5de5", lw=1.2, label="a person's route"),
+    ]
+    if with_trajectories:
+        handles += [Line2D([], [], color=STATUS_COLOURS["end"], lw=1.5, label="run: goal reached"),
+                    Line2D([], [], color=STATUS_COLOURS["fail"], lw=1.5, label="run: failed")]
+    handles += [Patch(color=c, label=f"zone: {z}") for z, c in ZONE_COLOURS.items()]
+    return handles
 
 
 def plot_feature_timeline(features: pd.DataFrame, data: pd.DataFrame, discretisers: Any, run: str,
@@ -107,12 +142,26 @@ def plot_feature_timeline(features: pd.DataFrame, data: pd.DataFrame, discretise
             ax.plot(t, f[name].to_numpy(dtype=float), color=colour, lw=1.2)
             for b in disc.boundaries:
                 ax.axhline(b, color="grey", lw=0.6, ls="--")
-        ax.set_ylabel(name, fontsize=7, rotation=0, ha="right", va="center")
+        unit = V.BY_NAME[name].unit
+        label = name if disc.kind == "categorical" or unit in ("", "1") else f"{name} ({unit})"
+        ax.set_ylabel(label, fontsize=7, rotation=0, ha="right", va="center")
         ax.tick_params(labelsize=6)
     axes[-1, 0].set_xlabel("t (s)")
-    fig.suptitle(f"features of run {run}", fontsize=10)
-    fig.tight_layout()
+    fig.suptitle(f"features of run {run} (dashed: the discretiser's state boundaries; "
+                 "categorical variables: their state over time)", fontsize=9)
+    groups = [g for g in ("environment", "robot", "mission")
+              if any(V.BY_NAME[n].group == g for n in variables)]
+    _group_legend(fig, groups)
+    fig.tight_layout(rect=(0, 0.02, 1, 0.98))
     return fig
+
+
+def _group_legend(fig: Any, groups: Sequence[str]) -> None:
+    """A legend of the functional-set colours along the bottom of ``fig``."""
+    from matplotlib.patches import Patch
+
+    fig.legend(handles=[Patch(color=GROUP_COLOURS[g], label=g) for g in groups], loc="lower center",
+               ncol=len(groups), fontsize=7, frameon=False, bbox_to_anchor=(0.5, 0.0))
 
 
 def plot_cluster_boundaries(features: pd.DataFrame, discretisers: Any, *, ncols: int = 4):
@@ -133,8 +182,14 @@ def plot_cluster_boundaries(features: pd.DataFrame, discretisers: Any, *, ncols:
             ax.axvline(c, color="black", lw=0.5, ymax=0.08)
         k = disc.cardinality
         ax.set_title(f"{name} ({disc.kind}, {k} states)", fontsize=8)
+        unit = V.BY_NAME[name].unit
+        ax.set_xlabel(name if unit in ("", "1") else f"{name} ({unit})", fontsize=7)
+        ax.set_ylabel("steps", fontsize=7)
         ax.tick_params(labelsize=6)
-    fig.tight_layout()
+    fig.suptitle("distribution of each feature over the training steps; dashed: state boundaries, "
+                 "short ticks at the bottom: state centres (levels, k-means centres or steps)", fontsize=9)
+    _group_legend(fig, [g for g in V.GROUPS if any(V.BY_NAME[n].group == g for n in names)])
+    fig.tight_layout(rect=(0, 0.03, 1, 0.97))
     return fig
 
 
@@ -163,8 +218,23 @@ def plot_structure(variant: str = "cause"):
     lag0 = [(u, v) for u, v, d in g.edges(data=True) if d["lag"] == 0]
     nx.draw_networkx_edges(g, pos, edgelist=lag1, ax=ax, edge_color="#999999", width=0.6, arrowsize=7,
                            connectionstyle="arc3,rad=0.0", node_size=260)
-    nx.draw_networkx_edges(g, pos, edgelist=lag0, ax=ax, edge_color="#333333", width=0.8, arrowsize=8,
-                           node_size=260)
+    # A lag-0 edge between two observed variables lies in one column: drawn straight, it would pass
+    # through every node between them and read as a chain of links. Such edges bulge towards the
+    # other slice instead (less for neighbours, more for longer edges, so they stay apart).
+    row = {n: i for i, n in enumerate(order)}
+    for u, v in lag0:
+        lo, hi = sorted((row[u[0]], row[v[0]]))
+        blocked = any(pos[(order[i], u[1])][0] == pos[u][0] for i in range(lo + 1, hi))
+        style = "arc3,rad=0.0"
+        if pos[u][0] == pos[v][0] and blocked:
+            span = hi - lo
+            down = pos[v][1] < pos[u][1]
+            towards_right = u[1] == 0  # slice t-1 bulges right, slice t bulges left
+            rad = min(0.9, (0.5 + 0.04 * span) / (0.4 * span))  # rows are about 0.4 in apart
+            rad = -rad if down == towards_right else rad
+            style = f"arc3,rad={rad:.3f}"
+        nx.draw_networkx_edges(g, pos, edgelist=[(u, v)], ax=ax, edge_color="#333333", width=0.8,
+                               arrowsize=8, node_size=260, connectionstyle=style)
     colours = [GROUP_COLOURS[g.nodes[n]["group"]] for n in g.nodes]
     edge = ["black" if g.nodes[n]["hidden"] else "white" for n in g.nodes]
     nx.draw_networkx_nodes(g, pos, ax=ax, node_color=colours, edgecolors=edge, linewidths=2.0, node_size=260)
@@ -178,8 +248,10 @@ def plot_structure(variant: str = "cause"):
     ax.text(4.8, 1.2, "slice t", ha="center", fontsize=9, weight="bold")
     handles = [Line2D([], [], marker="o", ls="", color=c, mec="black" if k == "hidden" else c, ms=8, label=k)
                for k, c in GROUP_COLOURS.items()]
-    ax.legend(handles=handles, loc="lower center", ncol=5, fontsize=7, frameon=False,
-              bbox_to_anchor=(0.5, -0.06))
+    handles += [Line2D([], [], color="#333333", lw=0.8, label="link within a slice (lag 0)"),
+                Line2D([], [], color="#999999", lw=0.6, label="link from t-1 to t (lag 1)")]
+    ax.legend(handles=handles, loc="lower center", ncol=4, fontsize=7, frameon=False,
+              bbox_to_anchor=(0.5, -0.08))
     ax.set_title(f"navigation DBN, variant {variant!r}", fontsize=10)
     ax.set_xlim(-3.0, 8.0)
     ax.axis("off")
@@ -195,7 +267,9 @@ def plot_table_sizes(comparison: pd.DataFrame):
     colours = ["#8c8c8c" if not h else "#4c72b0" for h in comparison["hidden"]]
     ax.barh(comparison["variant"], comparison["cpd_entries"].astype(float), color=colours)
     ax.set_xscale("log")
-    ax.set_xlabel("CPD entries (transition + initial slice)")
+    ax.set_xlabel("CPD entries (transition + initial slice), log scale")
+    ax.set_title("table sizes per structure variant (blue: with hidden variables; grey: flat, the\n"
+                 "same links without hidden variables); in brackets: float64 memory", fontsize=8)
     for y, (v, b) in enumerate(zip(comparison["cpd_entries"], comparison["float64_bytes"])):
         ax.text(float(v), y, f"  {float(v):.2g} ({float(b) / 2**20:.3g} MiB)", va="center", fontsize=7)
     ax.invert_yaxis()
