@@ -791,34 +791,68 @@ def plot_em_history(history: pd.DataFrame, summary: pd.DataFrame | None = None) 
     """Log-likelihood per step against the EM iteration, one line per method."""
     import matplotlib.pyplot as plt
 
-    fig, ax = plt.subplots(figsize=(6.5, 4))
+    fig, (ax, zoom) = plt.subplots(1, 2, figsize=(11, 4))
+    names = {"exact": "exact EM (exact log-likelihood)",
+             "particle": "particle EM (its particle estimate)"}
     for method, part in history.groupby("method", sort=False):
-        label = method
+        label = names.get(str(method), str(method))
         if summary is not None:
             row = summary.loc[summary["method"] == method]
             if not row.empty:
-                label = f"{method} ({row['seconds_per_iter'].iloc[0]:.2f} s/iter)"
-        ax.plot(part["iteration"], part["log_likelihood_per_step"], marker="o", ms=3, label=label)
-    ax.set_xlabel("EM iteration")
+                label = f"{label}, {row['seconds_per_iter'].iloc[0]:.2f} s/iter"
+        # the history's first value is the random initial model: 0 iterations done
+        done = part["iteration"].to_numpy() - 1
+        for a in (ax, zoom):
+            a.plot(done, part["log_likelihood_per_step"], marker="o", ms=3, label=label)
+    for a in (ax, zoom):
+        a.set_xlabel("EM iterations done (0: the random initial CPDs)")
     ax.set_ylabel("training log-likelihood per step (nats)")
     ax.set_title("EM on the navigation data")
-    ax.legend()
+    ax.legend(fontsize=8)
+    later = history.loc[history["iteration"] > 2, "log_likelihood_per_step"]
+    if len(later):
+        lo, hi = float(later.min()), float(later.max())
+        pad = max(0.05 * (hi - lo), 1e-3)
+        zoom.set_ylim(lo - pad, hi + pad)
+        zoom.set_xlim(left=1.5)
+    zoom.set_title("the same after two iterations (y zoomed)")
     fig.tight_layout()
     return fig
 
 
-def plot_structures(comparison: pd.DataFrame) -> Any:
-    """Held-out log-likelihood per step of every candidate structure (bar per candidate)."""
+def plot_structures(comparison: pd.DataFrame, *, chosen: str | None = None,
+                    tie_nats: float = TIE_NATS_PER_STEP) -> Any:
+    """Held-out log-likelihood per step of every candidate structure, best at the top, coloured
+    by structure variant; the band of ``tie_nats`` below the best (candidates counted as equal)
+    is shaded and ``chosen`` (a candidate name) is marked."""
     import matplotlib.pyplot as plt
+    from matplotlib.lines import Line2D
+    from matplotlib.patches import Patch
 
-    frame = comparison.sort_values("heldout_ll_per_step", ascending=False)
-    fig, ax = plt.subplots(figsize=(max(6.0, 0.5 * len(frame) + 2), 4))
-    ax.bar(np.arange(len(frame)), frame["heldout_ll_per_step"], color="tab:blue")
-    ax.set_xticks(np.arange(len(frame)), frame["candidate"], rotation=45, ha="right", fontsize=8)
-    ax.set_ylabel("held-out log-likelihood per step (nats)")
-    lo, hi = frame["heldout_ll_per_step"].min(), frame["heldout_ll_per_step"].max()
-    pad = max(0.05 * (hi - lo), 0.05)
-    ax.set_ylim(lo - pad, hi + pad)
-    ax.set_title("structure variants and hidden cardinalities")
+    frame = comparison.sort_values("heldout_ll_per_step", ascending=False).reset_index(drop=True)
+    variants = list(dict.fromkeys(comparison["variant"])) if "variant" in comparison else []
+    colour = {v: f"C{i % 10}" for i, v in enumerate(variants)}
+    fig, ax = plt.subplots(figsize=(7.5, 0.2 * len(frame) + 1.6))
+    y = np.arange(len(frame))
+    ll = frame["heldout_ll_per_step"].to_numpy(float)
+    best = float(np.nanmax(ll)) if len(ll) else 0.0
+    ax.axvspan(best - tie_nats, best, color="0.9", zorder=0)
+    ax.scatter(ll, y, c=[colour.get(v, "C0") for v in frame.get("variant", [""] * len(frame))], s=18,
+               zorder=2)
+    if chosen is not None and (frame["candidate"] == chosen).any():
+        k = int(np.flatnonzero(frame["candidate"].to_numpy() == chosen)[0])
+        ax.scatter([ll[k]], [k], marker="*", s=160, facecolor="none", edgecolor="black", zorder=3)
+    ax.set_yticks(y, frame["candidate"], fontsize=6)
+    ax.invert_yaxis()
+    ax.set_xlabel("held-out log-likelihood per step (nats, higher is better)")
+    ax.set_title("structure variants x hidden cardinalities (envN/stateM: N and M hidden states)",
+                 fontsize=9)
+    handles = [Line2D([], [], marker="o", ls="", color=c, label=v) for v, c in colour.items()]
+    handles.append(Patch(color="0.9", label=f"within {tie_nats:g} nats/step of the best (tied)"))
+    if chosen is not None:
+        handles.append(Line2D([], [], marker="*", ls="", mfc="none", mec="black", ms=11,
+                              label=f"chosen: {chosen}"))
+    ax.legend(handles=handles, fontsize=7, loc="upper left")
+    ax.grid(axis="x", color="0.85", lw=0.5)
     fig.tight_layout()
     return fig
