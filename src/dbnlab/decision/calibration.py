@@ -319,9 +319,9 @@ def plot_calibration(frame: pd.DataFrame, *, bins: int = 6, named: Mapping[str, 
         x = np.arange(len(decisions))
         ax.bar(x - 0.2, decisions["first_projected_fail_pct"], width=0.4, color="tab:orange",
                label="projected at the first decision")
-        ax.bar(x + 0.2, decisions["measured_fail_pct"], width=0.4, color="tab:red", label="navigations failed")
+        ax.bar(x + 0.2, decisions["measured_fail_pct"], width=0.4, color="tab:red", label="navigations that failed")
         ax.set_xticks(x, decisions["behavior"], rotation=20)
-        ax.set_ylabel("%")
+        ax.set_ylabel("failure (%)")
         ax.set_ylim(0, 100)
         ax.set_title("DDN navigations: projected against measured failure")
         ax.legend(fontsize=8)

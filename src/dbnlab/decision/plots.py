@@ -37,8 +37,8 @@ def plot_table2(table: pd.DataFrame) -> Any:
     a2.set_title("mean time ± std")
     a3.bar(x - 0.2, table["aggressive_s"], width=0.4, color="tab:red", label="aggressive")
     a3.bar(x + 0.2, table["shy_s"], width=0.4, color="tab:blue", label="shy")
-    a3.set_ylabel("seconds per run")
-    a3.set_title("operator's labels")
+    a3.set_ylabel("seconds per navigation")
+    a3.set_title("time the operator labelled aggressive / shy")
     for ax in (a1, a2, a3):
         ax.set_xticks(x)
         ax.set_xticklabels(names, rotation=30, ha="right")
@@ -69,27 +69,36 @@ def plot_side_by_side(tracks: pd.DataFrame, decisions: pd.DataFrame | None, run_
         status = tr["status"].iloc[-1] if len(tr) else "?"
         ax.set_title(f"{b}: {run_id} ({status}, {tr['t'].iloc[-1] if len(tr) else 0:.1f} s)")
         ax.set_aspect("equal")
-        ax.legend(fontsize=8, loc="best")
+        ax.set_xlabel("x (m)")
+        ax.set_ylabel("y (m)")
+        ax.legend(title="operator's label", title_fontsize=8, fontsize=8, loc="best")
         ax = axes[1, j]
-        ax.plot(tr["t"], tr["v"], label="v (odometry)")
-        ax.step(tr["t"], tr["max_v"], where="post", label="max_v chosen")
-        ax.step(tr["t"], tr["size_growing"], where="post", label="size_growing")
+        ax.plot(tr["t"], tr["v"], label="v, odometry (m/s)")
+        ax.step(tr["t"], tr["max_v"], where="post", label="max_v in force (m/s)")
+        ax.step(tr["t"], tr["size_growing"], where="post", label="size_growing in force (m)")
         ax.set_xlabel("t (s)")
+        ax.set_ylabel("m/s (speeds), m (size growing)")
         ax.legend(fontsize=8)
         ax = axes[2, j]
+        ax2 = None
         if decisions is not None and len(decisions):
             d = decisions[(decisions["behavior"] == b) & (decisions["run_id"] == run_id)]
             if len(d):
-                ax.plot(d["t"], d["confidence"], "o-", label="confidence of the choice")
-                ax.plot(d["t"], d["p_fail"], "s-", label="projected P(fail)")
+                ax.plot(d["t"], d["confidence"], "o-", label="confidence of the choice (left axis)")
+                ax.plot(d["t"], d["p_fail"], "s-", label="projected P(fail) of the choice (left axis)")
                 ax2 = ax.twinx()
-                ax2.plot(d["t"], d["utility"], "k.-", label="expected utility")
+                ax2.plot(d["t"], d["utility"], "k.-", label="expected utility of the choice (right axis)")
                 ax2.set_ylabel("expected utility")
                 avoid = d["rule"] == "avoid-failure"
                 ax.scatter(d.loc[avoid, "t"], np.zeros(int(avoid.sum())), marker="|", c="tab:red",
-                           label="avoid-failure rule")
-        ax.set_xlabel("t (s)")
+                           label="decision by the avoid-failure rule")
+        ax.set_xlabel("t (s) of each decision")
+        ax.set_ylabel("confidence, P(fail)")
         ax.set_ylim(-0.05, 1.05)
-        ax.legend(fontsize=8, loc="upper left")
+        handles, labels = ax.get_legend_handles_labels()
+        if ax2 is not None:
+            h2, l2 = ax2.get_legend_handles_labels()
+            handles, labels = handles + h2, labels + l2
+        ax.legend(handles, labels, fontsize=7, loc="center left")
     fig.tight_layout()
     return fig
