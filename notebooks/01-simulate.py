@@ -26,18 +26,30 @@ n_trajectories = 3  # trajectories drawn per map
 # # 01 — Simulated navigations: the raw training data (paper §5)
 #
 # The robot navigates the train maps with the **random** schedule of the paper's learning phase:
-# a parameter set drawn uniformly among all level combinations, held for U(2, 10) s. Each run is
-# logged at 2.5 Hz (`docs/raw-log.md`) into `data_dir/raw/train`. This notebook draws the maps
-# with a few trajectories, summarises the runs, and shows the simulator's static sweep if it is
-# committed.
+# a parameter set drawn uniformly among all level combinations of the five controller parameters
+# (576 combinations), held for U(2, 10) s. Each run is logged at 2.5 Hz (`docs/raw-log.md`) into
+# `data_dir/raw/train`. The training set has twice the paper's 120 runs (`README.md`, Results).
+# This notebook draws the maps with a few trajectories, summarises the runs, and shows the
+# simulator's static sweep (every combination held for whole navigations), which notebook 06
+# uses.
+#
+# A run ends with status `end` (goal reached) or `fail`. The fail causes that occur here:
+# `estop`, the emergency stop (the robot moves and a laser return lies in the path its body
+# sweeps, closer than its braking distance), and `fail_button`, the simulated operator's fail
+# button (a person less than 0.5 m away with a time to collision under 0.8 s). The simulator
+# also knows `collision`, `timeout` (no progress) and `time_limit`.
 
 # %%
+import warnings
 from pathlib import Path
 
 import matplotlib
 
 matplotlib.use("Agg")
 import pandas as pd
+from IPython.display import Image
+
+warnings.filterwarnings("ignore", message="IProgress not found")  # tqdm in a notebook without widgets
 
 import dbnlab.navigation
 from dbnlab.features.dataset import default_maps_dir, simulate_training_runs
@@ -55,7 +67,8 @@ raw_train = Path(data_dir) / "raw" / "train"
 _, reused = run_stage(
     raw_train,
     lambda folder: simulate_training_runs(train_maps, folder, n_runs=n_runs, seed=seed,
-                                          min_rows=min_rows, max_maps=max_maps, n_jobs=n_jobs),
+                                          min_rows=min_rows, max_maps=max_maps, n_jobs=n_jobs,
+                                          progress=False),
     params={"n_runs": n_runs, "seed": seed, "min_rows": min_rows, "max_maps": max_maps},
     inputs=[train_maps, Path(dbnlab.navigation.__file__).parent],
 )
@@ -64,7 +77,11 @@ print(f"{len(runs)} runs on {runs['map'].nunique()} maps, {int(runs['n_rows'].su
       f"-> {raw_train}{' (reused: inputs unchanged)' if reused else ''}")
 
 # %% [markdown]
-# ## The train maps and a few trajectories (green: goal reached, red: failed)
+# ## The train maps and a few trajectories
+#
+# The first runs of each map, drawn from the simulator's ground-truth pose: green when the goal
+# (star) was reached, red when the run failed. The coloured zones are the map generator's room
+# types; dotted lines are the routes people walk.
 
 # %%
 worlds = [w for w in load_maps(train_maps) if w.name in set(runs["map"])]
@@ -73,10 +90,15 @@ for name, group in runs.groupby("map", sort=True):
     logs[name] = [read_raw_log(raw_train / "raw" / f"{rid}.parquet", validate=False)
                   for rid in group["run_id"].head(n_trajectories)]
 fig = plot_maps(worlds, logs)
-save_figure(fig, "01_maps_trajectories", reports_dir)
+Image(filename=str(save_figure(fig, "01_maps_trajectories", reports_dir)))
 
 # %% [markdown]
 # ## The runs
+#
+# Per map: the number of runs, the share that reached the goal (`success_pct`), the mean duration
+# of all its runs, failed ones included (`mean_duration_s`), and the logged rows (2.5 Hz ticks).
+# Then the failed runs by cause. Under the random schedule most runs fail, nearly all by an
+# emergency stop: the failures the model learns from are of that kind.
 
 # %%
 by_map = runs.groupby("map").agg(
@@ -89,11 +111,20 @@ causes = runs.loc[runs["status"] == "fail", "fail_cause"].value_counts().rename_
 causes = causes.reset_index(name="runs")
 write_table(by_map, "01_runs_by_map", reports_dir)
 write_table(causes, "01_fail_causes", reports_dir)
-print(by_map.to_string(index=False))
+print(by_map.to_string(index=False, float_format=lambda x: f"{x:.1f}"))
+print(f"all maps: {int((runs['status'] == 'end').sum())} of {len(runs)} runs reached the goal "
+      f"({100.0 * (runs['status'] == 'end').mean():.1f} %)\n")
 print(causes.to_string(index=False))
 
 # %% [markdown]
-# ## The simulator's static sweep (from `dbnlab.navigation`'s evaluation, when committed)
+# ## The simulator's static sweep (`docs/sweep.csv`, from `dbnlab.navigation.evaluate`)
+#
+# Every one of the 576 parameter combinations held for a whole navigation on 4 train maps, one
+# run each (`runs` = 4). Columns: `success_pct` (of the 4), `mean_time_s` (mean duration of the
+# successful runs), `aggressive_pct` and `shy_pct` (share of the time the operator labelled the
+# robot so), and the failures by cause (`fail_*`). Printed below: `reports/01_sweep_top.md`, ten
+# of the combinations with the highest success (here all at 100 %, not ranked among themselves),
+# then the head of `docs/sweep.md`, which names the fastest and the friendliest.
 
 # %%
 sweep_files = sorted((maps_root.parents[1] / "docs").glob("sweep*.csv"))
@@ -105,13 +136,17 @@ if sweep_files:
         sweep_headline = {"combinations": int(len(sweep)),
                           "success_pct_min": float(sweep["success_pct"].min()),
                           "success_pct_max": float(sweep["success_pct"].max())}
-        write_table(sweep.sort_values("success_pct", ascending=False).head(10), "01_sweep_top", reports_dir)
-    print(sweep.head(10).to_string(index=False))
+        sweep_top = sweep.sort_values("success_pct", ascending=False).head(10)
+        write_table(sweep_top, "01_sweep_top", reports_dir)
+        print(sweep_top.to_string(index=False))
+    else:
+        print(sweep.head(10).to_string(index=False))
 else:
     print("no committed sweep table (docs/sweep*.csv)")
 sweep_doc = maps_root.parents[1] / "docs" / "sweep.md"
 if sweep_doc.exists():
-    print("\n".join(sweep_doc.read_text(encoding="utf-8").splitlines()[:40]))
+    head = sweep_doc.read_text(encoding="utf-8").splitlines()[:40]
+    print("\n".join(line for line in head if not line.startswith("![")))  # its figure is in docs/figures/
 
 # %%
 write_metrics("01-simulate", {
