@@ -37,15 +37,17 @@ reuse = True  # read the results of identical earlier runs (same data, parameter
 # The discrete navigation dataset (notebooks 01–02) is split by runs into a training part and a
 # held-out part. Every candidate structure — each structure variant of the navigation model with
 # each pair of hidden cardinalities — is learned by exact EM on the training runs and scored by
-# its held-out log-likelihood per step; the best becomes the default. On that structure, exact
-# EM and the paper's particle EM are run from the same seed and compared: log-likelihood per
-# iteration, iterations to convergence, time per iteration. Finally the chosen structure is
-# learned on all runs and saved, with its discretisers and confidence counts, to
-# `data/models/navigation.dbn` — the model Table 1 cross-validates and the decision layer loads.
+# its held-out log-likelihood per step; the rule below chooses one among the best. On that
+# structure, exact EM and the paper's particle EM are run from the same seed and compared:
+# log-likelihood per iteration, iterations to convergence, time per iteration. Finally the
+# chosen structure is learned on all runs and saved, with its discretisers and confidence
+# counts, to `data/models/navigation.dbn` — the model Table 1 cross-validates and the decision
+# layer loads.
 # The three are stages: their results are kept in `data/interim/stages/` and read back while the
 # dataset, the parameters and the code are unchanged.
 
 # %%
+import warnings
 from pathlib import Path
 
 import matplotlib
@@ -53,12 +55,14 @@ import matplotlib
 matplotlib.use("Agg")
 import numpy as np
 import pandas as pd
+from IPython.display import Image, display
 
 from dbnlab.experiments import learning as L
 from dbnlab.experiments.reuse import stage_dir
 from dbnlab.model.dbn import DBN
 from dbnlab.report import save_figure, write_metrics, write_table
 
+warnings.filterwarnings("ignore", message="IProgress not found")  # tqdm in a notebook without widgets
 data, discretisers = L.load_dataset(data_dir)
 train, heldout = L.heldout_split(data, holdout_fraction, seed=seed)
 print(f"{len(data)} rows in {data['run'].nunique()} runs; "
@@ -68,18 +72,21 @@ print(f"{len(data)} rows in {data['run'].nunique()} runs; "
 # ## Structure variants and hidden cardinalities
 #
 # Held-out log-likelihood per step (nats, higher is better) and the one-step accuracy Table 1
-# scores (mean over the 14 non-parameter variables). The `summary` variant gets no accuracy:
-# its hidden environment variable has the environment at t as parents, so predicting slice t
-# from the past needs the joint of the unobserved environment at t, which exact `predict_next`
-# does not marginalise; the default is chosen among the structures it can score. Held-out
+# scores (`heldout_accuracy_pct`, mean over the 14 non-parameter variables). Candidates are named
+# `variant/envN/stateM`: N states of `hidden_env`, M of `hidden_state`. Held-out
 # log-likelihoods within 0.05 nats per step of the best are treated as equal (EM's local optima
-# move them by about that much); among those, the structure that best predicts the mission
-# status one step ahead (`heldout_status_ll_per_step`: the ends and failures the decision layer
-# acts on) is chosen — with validation runs, the one whose *failure* forecasts carry over to hand-tuned
-# navigations of the train maps (`validation_fail_ll_per_step`; `validation_expected_fails`
-# against `validation_fails`): the decision layer runs the model under schedules that hold the
-# parameters, which the random training runs never do, and held-out random runs cannot tell
-# which failure hazard carries over.
+# move them by about that much). Among those, the chosen structure is the one whose *failure*
+# forecasts carry over best to hand-tuned navigations of the train maps (the validation runs:
+# `validation_fail_ll_per_step`, and `validation_expected_fails` against `validation_fails`);
+# without validation runs it would be the one that best predicts the mission status one step
+# ahead on the held-out runs (`heldout_status_ll_per_step`: the ends and failures the decision
+# layer acts on). The validation runs matter because the decision layer runs the model under
+# schedules that hold the parameters, which the random training runs never do, and held-out
+# random runs cannot tell which failure hazard carries over.
+#
+# The figure ranks every candidate (shaded: the tie band; star: the chosen one); the table
+# below it lists the 12 best by held-out log-likelihood, and `reports/learning_structures.md`
+# all 63.
 
 # %%
 from dbnlab.features import structure
@@ -106,8 +113,13 @@ print("structure comparison reused (inputs unchanged)" if reused_structures else
 chosen = L.choose_structure(comparison)
 write_table(comparison.drop(columns=list(L.WALL_CLOCK), errors="ignore"), "learning_structures",
             reports_dir, float_format="%.4f")
-save_figure(L.plot_structures(comparison), "learning_structures", reports_dir)
-comparison
+display(Image(filename=str(save_figure(L.plot_structures(comparison, chosen=chosen["candidate"]),
+                                        "learning_structures", reports_dir))))
+shown = ["candidate", "n_parameters", "heldout_ll_per_step", "heldout_accuracy_pct",
+         "heldout_status_ll_per_step", "validation_fail_ll_per_step", "validation_expected_fails",
+         "validation_fails"]
+print(comparison.sort_values("heldout_ll_per_step", ascending=False)[shown].head(12)
+      .to_string(index=False, float_format=lambda x: f"{x:.4f}"))
 
 # %%
 best_ll = comparison["heldout_ll_per_step"].max()
@@ -124,11 +136,18 @@ template = candidates[chosen["candidate"]]
 # %% [markdown]
 # ## Exact EM against the paper's particle EM, on the chosen structure
 #
-# Both start from random CPDs drawn from the same seed. The exact log-likelihood of the learned
-# models is computed for both (particle EM's own history is its particle estimate).
-# `iter_to_99pct`: the iteration by which 99 % of the run's log-likelihood gain was made (when
-# the learning "stabilised", as the paper puts it); `iter_to_tol`: the first iteration gaining
-# less than `tol` nats per step.
+# Both start from random CPDs drawn from the same seed; exact EM runs at most `max_iter` (here
+# 40) iterations, particle EM at most `particle_max_iter` (10) with `n_particles` (500)
+# particles. The exact log-likelihood of the learned models is computed for both
+# (`train_ll_per_step`, `heldout_ll_per_step`; particle EM's own history, in the figure, is its
+# particle estimate). `iter_to_99pct`: the iteration by which 99 % of the
+# run's log-likelihood gain was made (when the learning "stabilised", as the paper puts it: it
+# reports fewer than 10 iterations); `iter_to_tol`: the first iteration gaining less than `tol`
+# (0.001) nats per step, empty when none did. `converged` is EM's own stopping test, on its
+# objective (the log-likelihood plus the log-density of its Dirichlet prior): it can be met while
+# the log-likelihood alone still gains more than `tol` per step. In this report the exact run met
+# it only at its 40th and last iteration, with its log-likelihood still rising (the figure's
+# right panel); particle EM stopped at its budget.
 
 # %%
 history, em_summary, em_models, reused_em = L.compare_em_stage(
@@ -139,11 +158,18 @@ history, em_summary, em_models, reused_em = L.compare_em_stage(
 )
 write_table(em_summary.drop(columns=list(L.WALL_CLOCK)), "learning_em", reports_dir,
             float_format="%.4f")
-save_figure(L.plot_em_history(history), "learning_em_history", reports_dir)
+display(Image(filename=str(save_figure(L.plot_em_history(history), "learning_em_history", reports_dir))))
+for method, r in em_summary.set_index("method").iterrows():
+    print(f"{method} EM: {int(r['n_iter'])} iterations, 99 % of the gain by iteration "
+          f"{r['iter_to_99pct']}, {r['seconds_per_iter']:.2f} s per iteration; held-out "
+          f"{r['heldout_ll_per_step']:.4f} nats/step, one-step accuracy {r['heldout_accuracy_pct']:.2f} %")
 em_summary
 
 # %% [markdown]
 # ## The model everything downstream uses
+#
+# The chosen structure learned by exact EM on all the runs, 240 here (`*`: hidden; `[t-1]`: a
+# parent at the previous step).
 
 # %%
 final, final_info, reused_final = L.learn_navigation_stage(
@@ -170,12 +196,12 @@ print(f"{final_info['n_iter']} EM iterations, converged={final_info['converged']
 # one-step hazard against those that happened. Table 1 (notebook 05) learns its models in each
 # fold without it.
 #
-# The paper profile leaves it off. Measured on the saved model's hazard with 60 navigations
-# per train map (and 15 to check): the corrected hazard forecast the held sets' one-step
-# failures better (at 0.55 m/s 12.8 for 13 that happened, against 21.2), but the efficient
-# behaviour failed more often on the train maps (48 navigations at each of two seeds: 91.7 %
-# and 85.4 % success, against 97.9 % and 89.6 %, in the same times), for about three more
-# minutes of report (`src/dbnlab/profiles.py` has the numbers).
+# The paper profile leaves it off. Measured outside this report, on the saved model's hazard
+# with 60 navigations per train map (and 15 to check): the corrected hazard forecast the held
+# sets' one-step failures better (at 0.55 m/s 12.8 for 13 that happened, against 21.2), but the
+# efficient behaviour failed more often on the train maps (48 navigations at each of two seeds:
+# 91.7 % and 85.4 % success, against 97.9 % and 89.6 %, in the same times), for about three
+# more minutes of report (the settings and numbers are in `src/dbnlab/profiles.py`).
 
 # %%
 from dbnlab.learning import hazard as H
