@@ -30,7 +30,7 @@ maps_dir = None  # None: the project's data/maps (the unseen navigations run on 
 reuse = True  # read the folds of an identical earlier run (same data, model, parameters, code) from data_dir/interim/stages
 
 # %% [markdown]
-# # 05 — Table 1: the learned model predicts the robot's behaviour (paper §5.1)
+# # 05 — Table 1: one-step prediction of the robot's behaviour (paper §5.1)
 #
 # n-fold cross-validation over runs: every run is in exactly one test fold. In every fold the
 # DBN with the structure chosen in notebook 04 is learned by exact EM on the other folds, and at
@@ -38,14 +38,16 @@ reuse = True  # read the folds of an identical earlier run (same data, model, pa
 # ahead — the argmax of `predict_next`, given the run so far and the parameters in force — scored
 # against the value that came. Beside the paper's "same-as-before" predictor, four baselines in
 # the same folds: a DBN without hidden variables (counting), a flat HMM with one hidden variable
-# (the approach of the paper's reference [22]), a scikit-learn classifier per variable on
-# the current observed state and the next parameters, and gradient-boosted trees per variable on
-# the last three observed states and the next parameters (`history`). The last is not a model of
-# the robot: it shows how much one-step accuracy the data allow with more history than a
-# first-order model reads, so that a variable where nothing beats same-as-before can be told
-# from one where the DBN misses something. Intervals: 95 % bootstrap over runs.
+# of `hmm_states` (20) states (the approach of the paper's reference [22]), a multinomial
+# logistic-regression classifier per variable on the current observed state and the next
+# parameters, and gradient-boosted trees per variable on the last three observed states and the
+# next parameters (`history`). The last is not a model of the robot: it shows how much one-step
+# accuracy the data allow with more history than a first-order model reads, so that a variable
+# where nothing beats same-as-before can be told from one where the DBN misses something.
+# Intervals: 95 % bootstrap over runs.
 
 # %%
+import warnings
 from pathlib import Path
 
 import matplotlib
@@ -53,6 +55,7 @@ import matplotlib
 matplotlib.use("Agg")
 import numpy as np
 import pandas as pd
+from IPython.display import Image, display
 
 from dbnlab.experiments import crossval as C
 from dbnlab.experiments import explain as E
@@ -62,6 +65,7 @@ from dbnlab.experiments.reuse import stage_dir
 from dbnlab.model.dbn import DBN
 from dbnlab.report import save_figure, write_metrics, write_table
 
+warnings.filterwarnings("ignore", message="IProgress not found")  # tqdm in a notebook without widgets
 data, _ = L.load_dataset(data_dir)
 model = DBN.load(Path(data_dir) / L.MODEL_FILE)
 print(model.summary())
@@ -72,6 +76,16 @@ print(f"{len(data)} rows, {data['run'].nunique()} runs, {n_folds} folds")
 #
 # A stage: the per-run counts of every fold are kept in `data/interim/stages/05-crossval/` and
 # read back while the dataset, the model, the parameters and the code are unchanged.
+#
+# The table: well-guessed one-step predictions (%) per variable and their mean (last row).
+# `same_as_before_pct` and `dbn_pct`, the two predictors of the paper's table; `improvement`, the
+# DBN minus same-as-before in points, with its 95 % bootstrap interval (`improvement_low`,
+# `improvement_high`); the baselines `no_hidden_pct` (DBN without hidden variables),
+# `flat_hmm_pct`, `classifier_pct` (logistic regression) and `history_pct` (boosted trees on
+# the last three steps); the paper's Table 1 in the `paper_*` columns. `reports/table1.csv` has
+# every predictor's interval too. In the figure, bars are this report's predictors (error bars:
+# the 95 % intervals; the y axis does not start at 0), the star and the dash the paper's DBN
+# and same-as-before.
 
 # %%
 cv, reused_cv = C.cross_validate_stage(stage_dir(data_dir, "05-crossval"), data, model,
@@ -85,7 +99,7 @@ np.testing.assert_allclose(cv.accuracy()["same_as_before"].to_numpy(),
                            direct.loc[list(cv.variables)].to_numpy(), atol=1e-9)
 table = T1.build_table1(cv, rng=np.random.default_rng(seed), n_boot=n_boot)
 write_table(table, "table1", reports_dir)
-save_figure(T1.plot_table1(table), "table1", reports_dir)
+display(Image(filename=str(save_figure(T1.plot_table1(table), "table1", reports_dir))))
 table[["variable", "same_as_before_pct", "dbn_pct", "improvement", "improvement_low",
        "improvement_high", "no_hidden_pct", "flat_hmm_pct", "classifier_pct", "history_pct",
        "paper_same_as_before_pct", "paper_dbn_pct", "paper_improvement"]].round(1)
@@ -94,9 +108,10 @@ table[["variable", "same_as_before_pct", "dbn_pct", "improvement", "improvement_
 # ## Where persistence cannot help
 #
 # Same-as-before is right whenever a value does not change; the steps where it changes are
-# where a model must earn its keep. Per variable: the share of such steps, each predictor's
-# accuracy on them, and the mean negative log-probability (nats per step) that the predictors
-# with distributions gave to the value that came.
+# where a model must earn its keep. Per variable: the share of such steps (`changed_pct`), each
+# predictor's accuracy on them (`*_change_pct`; same-as-before's is 0 by construction), and the
+# mean negative log-probability (nats per step, all steps, lower is better) that the predictors
+# with distributions gave to the value that came (`*_nats`).
 
 # %%
 changes = T1.change_table(cv)
@@ -105,6 +120,10 @@ changes.round(2)
 
 # %% [markdown]
 # ## What the table says, plainly
+#
+# Generated from the two tables above: the mean improvement beside the paper's, the variables
+# where the DBN does not beat same-as-before, and every variable where a baseline beats the DBN
+# ("On mean" is the mean row).
 
 # %%
 lines = T1.verdict(table, changes=changes)
@@ -118,7 +137,8 @@ for line in lines:
 # same-as-before is to beat. The same table on features over a shorter window, from the same
 # raw logs, with the same structure and hidden cardinalities and the same folds (the flat HMM
 # and the two classifiers left out for time): the regime nearer the paper's, where
-# same-as-before is right less often.
+# same-as-before is right less often. Here the window is `window_sensitivity` ticks (1 tick:
+# 0.4 s, no smoothing); the table is `reports/table1_window1.md`.
 
 # %%
 train_raw = Path(data_dir) / "raw" / "train"  # written by notebook 01
@@ -146,8 +166,8 @@ if sensitivity:
     print(f"window {window_sensitivity} tick(s): same-as-before {mean_w['same_as_before_pct']:.1f} %, "
           f"DBN {mean_w['dbn_pct']:.1f} % ({mean_w['improvement']:+.1f} points; the DBN is ahead on "
           f"{wins_w} of {len(table_w) - 1} variables)")
-    table_w[["variable", "same_as_before_pct", "dbn_pct", "improvement", "no_hidden_pct",
-             "paper_same_as_before_pct", "paper_dbn_pct"]].round(1)
+    display(table_w[["variable", "same_as_before_pct", "dbn_pct", "improvement", "no_hidden_pct",
+                     "paper_same_as_before_pct", "paper_dbn_pct"]].round(1))
 
 # %% [markdown]
 # ## Beyond the training runs: unseen maps, and the parameters held
@@ -158,6 +178,9 @@ if sensitivity:
 # under the hand-tuned set held for the whole navigation (the regime the decision layer creates:
 # the parameters stay put). The navigations are simulated here and read through the features'
 # online path, as `dbnlab explain` reads any raw logs; nothing is learned or chosen on them.
+# The table below gives the DBN's improvement over same-as-before (points) per variable under
+# each schedule; `reports/table1_unseen.md` has both predictors' accuracies beside the
+# cross-validated ones.
 
 # %%
 unseen_rows = []
@@ -189,7 +212,7 @@ if unseen_runs:
               f"({mean_u['improvement']:+.2f} points; ahead on {ahead} of {len(part) - 1}"
               + (f", behind on {', '.join(behind)}" if behind else "") + ")")
     display_u = unseen.pivot_table(index="variable", columns="schedule", values="improvement", sort=False)
-    display_u.round(2)
+    display(display_u.round(2))
 
 # %% [markdown]
 # ## Explanation: what the hidden variables discovered
@@ -197,6 +220,10 @@ if unseen_runs:
 # The Viterbi trajectory of the saved model (learned on all runs in notebook 04) over every run;
 # each hidden state is profiled by the observed values it makes likely and by the zones of the
 # map where it occurs (the simulator's ground-truth `truth_zone`, read here for analysis only).
+# `steps` and `share_pct`: the training steps the Viterbi path spends in the state. `likely`:
+# up to four observed values with the largest lift, each as `variable=value p% xL` — the value
+# holds at p % of the state's steps, L times as often as over all steps (only values at 20 % of
+# the state's steps or more and a lift of 1.25 or more). `zones`: where the state occurs.
 
 # %%
 path = model.viterbi(C.observed_frame(model, data))
@@ -206,7 +233,15 @@ zones = (E.zones_for(data.assign(t=times), raw_dir)
          if raw_dir.is_dir() and times is not None else None)
 profiles = E.hidden_state_profiles(model, data, path, zones=zones)
 write_table(profiles, "hidden_states", reports_dir, float_format="%.1f")
-profiles
+with pd.option_context("display.max_colwidth", None, "display.width", 250):
+    print(profiles[["hidden", "state", "steps", "share_pct", "likely"]
+                   + (["zones"] if "zones" in profiles else [])]
+          .to_string(index=False, float_format=lambda x: f"{x:.1f}"))
+
+# %% [markdown]
+# One training run over time (the one whose ground-truth zone changes most often): the Viterbi
+# states of both hidden variables, the zone it drives through, and four observed variables.
+# A colour is a state within each band; the bands' legends are separate.
 
 # %%
 if timeline_run is None:
@@ -221,7 +256,7 @@ run_rows = data.loc[mask] if times is None else data.loc[mask].assign(t=times.lo
 fig = E.plot_viterbi_timeline(model, run_rows, path.loc[mask],
                               zones=None if zones is None else zones.loc[mask],
                               title=f"run {timeline_run}: Viterbi hidden trajectory")
-save_figure(fig, "viterbi_timeline", reports_dir)
+Image(filename=str(save_figure(fig, "viterbi_timeline", reports_dir)))
 
 # %%
 recording = E.record_viterbi(model, run_rows, path.loc[mask], run=timeline_run,
