@@ -31,35 +31,54 @@ reuse = True  # read the results of an identical earlier run from data_dir/table
 # %% [markdown]
 # # 06 — Table 2: the learned model as a dynamic decision network (paper §4, §5.2)
 #
-# The learned DBN becomes a DDN: the five controller parameters (the model's roots) are
-# controllable, rewards sit on the mission status and the operator's human adequacy. Every
-# second, the controller updates its belief (a particle filter over all the model's variables,
-# fed by the raw log through the features' online path), resamples it, projects the particles
-# under each of the 576 parameter combinations until they die (mission end or fail) or a
-# horizon, and chooses by expected discounted utility inside the most confident class (§4.3),
-# avoiding failure first when no class is confident enough.
+# The learned DBN becomes a dynamic decision network (DDN): the five controller parameters (the
+# model's roots) are controllable, rewards sit on the mission status and the operator's human
+# adequacy. Every second, the controller updates its belief (a particle filter over all the
+# model's variables, fed by the raw log through the features' online path), resamples it,
+# projects the particles under each of the 576 parameter combinations (the candidates) until
+# they die (mission end or fail) or a horizon (here 250 steps, 100 s), and chooses by expected
+# discounted utility inside the most confident class (§4.3: confidence is how often the learning
+# data visited the transitions a candidate's particles go through), avoiding failure first when
+# no class is confident enough.
 #
-# The behaviours run on the **test maps** (never used for training or tuning), each map and run
-# index with the same world (people, noise, operator) for every behaviour. `best-static` is the
-# best static combination on the **train** maps, `efficient-no-confidence` the ablation of §4.3.
-# The three behaviours that do not decide cost a simulation each, so they may run more
-# navigations (`static_navigations`): their first runs on each map are the worlds the model's
-# behaviours meet, the others new ones, and their intervals are tighter.
+# The behaviours (Table 2's columns, here its rows):
+#
+# - `random`: the training schedule (a uniform set every U(2, 10) s); `hand-tuned`: the
+#   simulator's hand-tuned set, held; `best-static`: the best set held, found by the static sweep
+#   of the **train** maps (highest success, then shortest time);
+# - `efficient`: reward +1 on reaching the goal, discounted by `discount` (here 0.975) per
+#   0.4-s step, so a quicker success is worth more;
+# - `friendly`: +1 on success, +1 per step labelled `good`, −1 per step labelled `aggressive`;
+# - `mixed`: +10^6 once on success (not discounted), +1 per step `good`, −1 per step
+#   `aggressive` or `shy`: success first, comfort among the candidates that equal it;
+# - `efficient-no-confidence`: efficient choosing by utility alone (the ablation of §4.3).
+#
+# The DDN behaviours start from the hand-tuned set. They run on the **test maps**, never used
+# for training or for choosing the structure; each map and run index has the same world
+# (people, noise, operator) for every behaviour. One caveat on the discount: efficient had been
+# run on these maps with another discount (0.97) before 0.975 was chosen (`README.md`,
+# Results), so the test maps are not unseen for it. The three behaviours that do not decide
+# cost a simulation each, so they run more navigations (`static_navigations`): their first runs
+# on each map are the worlds the model's behaviours meet, the others new ones, and their
+# intervals are tighter.
 
 # %%
 import json
+import warnings
 from pathlib import Path
 
 import matplotlib
 
 matplotlib.use("Agg")
 import numpy as np
+from IPython.display import Image, display
 
 from dbnlab.decision.behaviors import PAPER_TABLE2, run_behaviors
 from dbnlab.decision.plots import plot_table2
 from dbnlab.features.dataset import default_maps_dir
 from dbnlab.report import save_figure, write_metrics, write_table
 
+warnings.filterwarnings("ignore", message="IProgress not found")  # tqdm in a notebook without widgets
 maps_root = Path(maps_dir) if maps_dir else default_maps_dir()
 model_file = Path(model_path) if model_path else Path(data_dir) / "models" / "navigation.dbn"
 out = Path(data_dir) / "table2"
@@ -89,7 +108,7 @@ table, runs = run_behaviors(
     test_maps, runs=runs_per_map, seed=seed, out=out, behaviors=chosen,
     model=model_file, settings=settings, best_static=sweep_best,
     train_maps=maps_root / "train", best_static_runs=best_static_runs, n_jobs=n_jobs,
-    max_time_s=max_time_s, reuse=reuse, static_runs=static_runs,
+    max_time_s=max_time_s, reuse=reuse, static_runs=static_runs, progress=False,
 )
 from dbnlab.navigation.params import HAND_TUNED
 
@@ -105,6 +124,14 @@ for twin, n_shared in shared.items():
 
 # %% [markdown]
 # ## Table 2, with the paper's rows beside
+#
+# Per behaviour: `runs` (navigations), `success_pct` with its Wilson 95 % interval
+# (`success_lo`–`success_hi`), `mean_time_s` and `std_time_s` over the **successful**
+# navigations (as the figure's middle panel; the paper's "av. time"), the paper's numbers
+# (`paper_*`; it has no best-static or ablation row), `aggressive_s` and `shy_s` (mean seconds
+# per navigation the operator labelled so), `min_person_distance_m` (mean over navigations of
+# the closest approach to a person) and the failures by cause (`estop`: emergency stop;
+# `fail_button`: the operator's fail button).
 
 # %%
 cols = ["behavior", "runs", "success_pct", "success_lo", "success_hi", "mean_time_s", "std_time_s",
@@ -115,7 +142,7 @@ print(table[cols].to_string(index=False, float_format=lambda x: f"{x:.1f}"))
 
 # %%
 fig = plot_table2(table)
-save_figure(fig, "06_table2", reports_dir)
+Image(filename=str(save_figure(fig, "06_table2", reports_dir)))
 
 # %% [markdown]
 # ## Failures by cause, beside the failures the model learned from
@@ -145,10 +172,12 @@ print(causes.to_string(index=False))
 # %% [markdown]
 # ## How the decisions were made
 #
-# Seconds per decision (belief update, projection of every candidate, choice) and how often no
-# confidence class was confident enough, so that failure avoidance chose. The confidence
-# ablation's navigations that chose as efficient did throughout are efficient's, decision times
-# included (the same projections; only the choice among them, microseconds, differs).
+# Seconds per decision (belief update, projection of every candidate, choice: the mean over
+# navigations of each navigation's mean, and the longest) and the share of decisions where no
+# confidence class was confident enough, so that failure avoidance chose
+# (`share_avoid_failure`). The confidence ablation's navigations that chose as efficient did
+# throughout are efficient's, decision times included (the same projections; only the choice
+# among them, microseconds, differs).
 
 # %%
 ddn = runs[runs["n_decisions"] > 0]
@@ -170,6 +199,11 @@ print(decision_stats.to_string(index=False))
 # rate of the set: the rank correlation says whether the model orders the sets by risk, the bins
 # whether the level is right. On the right, the same for the DDN navigations above: the chosen
 # set's projected failure at the first decision against how the navigations ended.
+#
+# Printed below, in order: per DDN behaviour, the chosen set's projected failure at the first
+# decision and over all decisions against the share of navigations that failed; the 576 sets
+# in six bins of equal count by projected failure (`projected_pct` against `measured_pct`, with
+# its Wilson 95 % interval; the sweep ran each set on 4 train maps); and the summary.
 
 # %%
 from dbnlab.decision.calibration import (
@@ -196,20 +230,39 @@ if sweeps:
     bins = reliability(static_cal)
     write_table(bins, "06_calibration", reports_dir)
     print(bins.to_string(index=False, float_format=lambda x: f"{x:.1f}"))
-    print(json.dumps(calibration, indent=1))
+    print(f"\nover the {calibration['n_sets']} sets: Spearman rank correlation of projected and "
+          f"measured failure {calibration['spearman']:.2f}; mean projected {calibration['mean_projected_pct']:.1f} %, "
+          f"mean measured {calibration['mean_measured_pct']:.1f} %")
+    for name in named:
+        if calibration.get(name):
+            c = calibration[name]
+            print(f"{name}: projected {c['projected_pct']:.1f} %, measured {c['measured_pct']:.1f} % "
+                  f"in its {c['runs']} sweep navigations")
     fig = plot_calibration(static_cal, named=named, decisions=dec_cal)
-    save_figure(fig, "06_calibration", reports_dir)
+    display(Image(filename=str(save_figure(fig, "06_calibration", reports_dir))))
 else:
     print("no committed sweep table (docs/sweep*.csv): the static sets' calibration is left out")
+
+# %% [markdown]
+# In this report: the model orders the sets by risk (Spearman 0.79) and its level is right at
+# both ends — the sixth of the sets it forecasts safest, 19.1 % projected and 18.2 % measured;
+# the riskiest sixth, 91.7 % and 91.1 % — but too high between them (40.5, 64.6, 78.9 and
+# 87.0 % projected against 19.5, 35.9, 56.8 and 74.0 % measured). The hand-tuned and best
+# static sets, which never failed in the sweep, are projected to fail in 60.8 % and 69.8 % of
+# navigations. During the DDN navigations the chosen set's projected failure (efficient: 57.5 %
+# at the first decision, 41.8 % over all decisions) is far above the 6.7 % of efficient's
+# navigations that failed.
 
 # %% [markdown]
 # ### What the efficient objective asks for
 #
 # Efficient's reward is the success, discounted per step: the discount says how much risk a
 # second saved is worth. Below, by the sweep's own measurements (no model involved), the static
-# set the objective prefers at each discount, and beside it, at the report's discount, the set
-# the model prefers from a navigation's start (its projections above). A discount at which the
-# measured optimum often fails asks for speed at that risk, however good the model.
+# set the objective prefers at each discount (`utility`: the set's success rate times the
+# discount to the power of its mean successful time in 0.4-s steps), and beside it, at the
+# report's discount, the set the model prefers from a navigation's start (its projections
+# above). A discount at which the measured optimum often fails asks for speed at that risk,
+# however good the model.
 
 # %%
 from dbnlab.decision.calibration import objective_optimum, preferred_set
@@ -234,10 +287,27 @@ if sweeps:
         "smallest_discount_preferring_full_success": next(
             (float(r["discount"]) for _, r in optimum.iterrows() if r["success_pct"] >= 100), None),
     }
-    print(json.dumps(objective, indent=1))
+
+    def as_set(r):
+        return ", ".join(f"{c}={float(r[c]):g}" for c in PARAMETER_NAMES)
+
+    print(f"\nat the report's discount {discount:g}, the sweep's optimum: {as_set(at)} "
+          f"({at['success_pct']:.0f} % success in {at['mean_time_s']:.1f} s)")
+    print(f"the model's preferred set from a navigation's start: {as_set(model_pick)} (projected "
+          f"failure {float(model_pick['projected_fail_pct']):.1f} %, measured in the sweep "
+          f"{float(model_pick['measured_fail_pct']):.1f} %)")
+    print("smallest discount whose measured optimum never failed in the sweep:",
+          objective["smallest_discount_preferring_full_success"])
 
 # %% [markdown]
 # ## The claims, checked on the test maps
+#
+# The paper's Table 2 and §5.2, read as checks: efficient succeeds as often as hand-tuned (both
+# 98 % in the paper) and is faster by about a fifth (25.4 s against 32.3 s: 21 %; checked as
+# at least 20 %); friendly is more pleasant (here: fewer seconds labelled aggressive than
+# efficient); mixed keeps efficient's success (98 %; checked as at least 95 %) with friendly's
+# comfort, between the two; random fails often (40 % success; checked as at most 60 %). The raw
+# checks first (gains in %, differences in points or seconds), then each claim in words.
 
 # %%
 t = table.set_index("behavior")
@@ -272,7 +342,7 @@ def between(column):
 checks["mixed_between_on_time"] = between("mean_time_s")
 checks["mixed_between_on_aggressive_s"] = between("aggressive_s")
 for k, v in checks.items():
-    print(f"{k:45s} {v}")
+    print(f"{k:45s} {v if isinstance(v, (bool, np.bool_)) else f'{v:.2f}'}")
 
 # %% [markdown]
 # The paper's claims in words: each one holds or does not, with the numbers it rests on.
@@ -289,7 +359,9 @@ claims = [  # (claim, holds, the numbers it rests on)
     ("mixed succeeds in 95 % or more", checks["mixed_success_ge_95"], {"%": checks["mixed_success_pct"]}),
     ("mixed sits between efficient and friendly (time and aggressive seconds)",
      checks["mixed_between_on_time"] and checks["mixed_between_on_aggressive_s"],
-     {"mixed s": get(M, "mean_time_s"), "aggressive s": get(M, "aggressive_s")}),
+     {"s mixed": get(M, "mean_time_s"), "s efficient": get(E, "mean_time_s"), "s friendly": get(F, "mean_time_s"),
+      "aggressive s mixed": get(M, "aggressive_s"), "aggressive s efficient": get(E, "aggressive_s"),
+      "aggressive s friendly": get(F, "aggressive_s")}),
     ("random succeeds in 60 % or less", checks["random_le_60"], {"%": checks["random_success_pct"]}),
     ("efficient against best-static, either way", None,
      {"% faster (negative: slower)": checks["efficient_time_gain_vs_best_static_pct"],
