@@ -50,6 +50,7 @@ import matplotlib
 
 matplotlib.use("Agg")
 import pandas as pd
+from IPython.display import Image, display
 
 from dbnlab.decision.plots import plot_side_by_side
 from dbnlab.features.dataset import default_maps_dir
@@ -65,6 +66,10 @@ print(f"{len(runs)} navigations, {len(recordings)} recordings under {root / 'rec
 
 # %% [markdown]
 # ## A few navigations summarised
+#
+# The first navigations of each DDN behaviour (here two each, on the first test map): outcome, duration,
+# seconds labelled aggressive and shy, the closest approach to a person, how many times the
+# parameters changed, the decisions taken, and the share of them taken by the avoid-failure rule.
 
 # %%
 cols = ["behavior", "run_id", "status", "fail_cause", "duration_s", "aggressive_s", "shy_s",
@@ -76,7 +81,10 @@ print(summary.to_string(index=False))
 # %% [markdown]
 # ## The same navigation, efficient and friendly side by side
 #
-# The run where both behaviours went furthest (both succeeded if possible), same map and world.
+# The run where both behaviours succeeded in the shortest combined time (if no run has two
+# successes, the one with most), same map and world. Top: the trajectory coloured by the
+# operator's label; middle: the speed and two of the parameters in force; bottom: each
+# decision's confidence, projected failure probability and expected utility.
 
 # %%
 have = [b for b in pair if b in set(runs["behavior"])]
@@ -95,7 +103,7 @@ if chosen is not None:
     maps_root = Path(maps_dir) if maps_dir else default_maps_dir()
     world = next((w for w in load_maps(maps_root / "test") if w.name == map_name), None)
     fig = plot_side_by_side(tracks, decisions, chosen, have, world)
-    save_figure(fig, "07_side_by_side", reports_dir)
+    display(Image(filename=str(save_figure(fig, "07_side_by_side", reports_dir))))
     side = runs[(runs["run_id"] == chosen) & runs["behavior"].isin(have)][cols]
     write_table(side, "07_side_by_side", reports_dir)
     print(side.to_string(index=False))
@@ -114,6 +122,9 @@ if chosen is not None:
 
 # %% [markdown]
 # ## Reading a recording back
+#
+# A check that a recording opens with rerun's own reader: the first of the pair's recordings,
+# its recording id, application and number of data chunks.
 
 # %%
 decision_files = [p for p in recordings if p.parent.name in pair]
