@@ -23,8 +23,9 @@ Results do not depend on ``n_jobs``. Written into ``out``:
 ``tracks.parquet`` (every navigation's trajectory and signals, :data:`TRACK_COLUMNS`),
 ``decisions.parquet`` (every decision of the DDN behaviours), and
 ``recordings/<behavior>/<run_id>.rrd`` (the simulator's recording with the decision timelines:
-chosen candidate's utility, confidence, class, failure probability, parameters) plus
-``<run_id>-decisions.rrd`` (every candidate's utility and confidence at every decision).
+the chosen candidate's utility, confidence, class, failure probability and parameters, and
+every candidate's utility, confidence and failure probability at every decision as bar charts,
+:func:`dbnlab.decision.recording.decisions_logger`).
 
 This module is the runner: it is the only part of :mod:`dbnlab.decision` that imports the
 simulator; the controller itself sees only raw-log rows.

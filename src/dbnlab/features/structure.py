@@ -39,9 +39,10 @@ below build the alternatives:
     high speed cap, in a low-safety ND situation, with a small security distance: the braking
     that ND leaves itself); ``adequacy[t] <- v[t-1]`` (the operator judges the speed). The
     links were chosen with :func:`dbnlab.experiments.screen.parent_screen` and held-out
-    log-likelihoods of counting models on the paper-profile data: for the robot, progress and
-    operator variables each is the best single extra parent; for ``mission_status`` the set
-    that best predicts its rare ``end`` and ``fail`` transitions.
+    log-likelihoods of counting models on the paper-profile data; for ``mission_status`` the set
+    that best predicts its rare ``end`` and ``fail`` transitions. They are not all the screen's
+    first by accuracy: ``dv``, whose best is ``mission_status[t-1]``, gets none, and notebook 03
+    prints each variable's best beside the links this variant adds.
 ``direct``
     as ``cause-links``, but ``hidden_state[t] <- hidden_state[t-1], hidden_env[t],
     hidden_env[t-1]`` only: the parameters act through direct links, with two more so that each
