@@ -313,3 +313,114 @@ def test_objectives_of_one_model_share_its_sampling_tables_and_a_changed_cpd_get
     assert tab_c.lookup is not tab_a.lookup and not np.array_equal(tab_c.cdf, tab_a.cdf)
     after = _assert_same_projection(c, particles, horizon=20, seed=4)
     assert not np.allclose(after.p_fail, before.p_fail)
+
+
+def test_a_row_counted_exactly_min_count_times_is_well_learned():
+    # counting MLE gives whole-number training counts: a row seen once (count 1.0, the default
+    # min_count) is well learned, one seen in expectation 0.999 times is not
+    model = race_model(p_end=(0.05, 0.3), p_fail=(0.02, 0.01))
+    counts = np.zeros((2, 4, 4))
+    counts[0, :, 1] = 1.0  # slow: every row counted exactly once
+    counts[1, :, 1] = 0.999  # fast: just short of once
+    model.confidence_counts_ = {**model.confidence_counts_, "mission_status": counts}
+    cm = CompiledModel(model, preset("efficient"))
+    assert cm.sampled_names == ("mission_status",)
+    res = _assert_same_projection(cm, normal_state(model, 50), horizon=10, seed=3)
+    np.testing.assert_array_equal(res.confidence, [1.0, 0.0])
+    # a larger min_count puts the once-seen rows below it
+    strict = CompiledModel(model, preset("efficient"), min_count=1.5)
+    np.testing.assert_array_equal(
+        project(strict, normal_state(model, 50), horizon=10, rng=np.random.default_rng(3)).confidence, [0.0, 0.0])
+
+
+def test_integer_training_counts_on_the_threshold_match_the_reference_loop():
+    # whole-number counts, many rows exactly at min_count = 2: the compiled flags and the
+    # reference loop's own reading of the counts must agree on every one of them
+    model = _direct_model(np.random.default_rng(21))
+    rng = np.random.default_rng(22)
+    counts = {}
+    for n in model.names:
+        c = np.zeros(model.transition[n].shape)
+        c[..., 0] = rng.integers(0, 4, c.shape[:-1])  # only a row's total counts
+        counts[n] = c
+    model.confidence_counts_ = counts
+    cm = CompiledModel(model, preset("mixed"), min_count=2.0)
+    on_threshold = [np.isclose(model.confidence_counts_[n].sum(axis=-1), 2.0).mean() for n in cm.sampled_names]
+    assert min(on_threshold) > 0.1
+    a = _assert_same_projection(cm, _normal_particles(model), horizon=12, seed=6)
+    assert a.confidence.min() > 0 and a.confidence.max() < 1
+
+
+@pytest.mark.parametrize("hold", [None, 1, 2, 4])
+def test_rewards_on_a_control_match_the_reference_loop(hold):
+    # a reward read from a control itself (a value reward and an enter reward: the candidate
+    # differs from the particle's starting control, then from the base after the hand-over);
+    # the controls in every state buffer must be the ones in force at that step
+    from dbnlab.decision.rewards import Objective, Reward
+
+    model = _lagged_control_model(np.random.default_rng(13))
+    # rare deaths: no particle is dropped from the block in the first steps (dropping one
+    # copies the surviving states into every buffer)
+    status = model.transition["mission_status"]
+    status[..., 2:] *= 0.02
+    status /= status.sum(axis=-1, keepdims=True)
+    objective = Objective("custom", (
+        Reward("mission_status", "end", 5.0, on="enter"),
+        Reward("max_v", "hi", 0.5),
+        Reward("max_v", "lo", -1.0, on="enter"),
+        Reward("security_distance", "far", 0.25, on="enter", level=1),
+        Reward("security_distance", "near", 0.125, level=1),
+    ), discount=0.9)
+    cm = CompiledModel(model, objective)
+    particles = _normal_particles(model, n=30)
+    particles[:, model.index("max_v")] = np.arange(30) % 3
+    kw = {} if hold is None else {"hold": hold, "base": np.array([0, 1])}
+    a = _assert_same_projection(cm, particles, horizon=12, seed=8, **kw)
+    assert np.ptp(a.utility_levels[1]) > 0
+
+
+def test_standard_errors_are_those_of_the_per_particle_utilities(nav):
+    rng = np.random.default_rng(8)
+    cands = all_candidates((4, 3, 4, 3, 3))[rng.choice(432, size=4, replace=False)]
+    cm = CompiledModel(nav, preset("mixed"), candidates=cands)
+    n = 25
+    res = project(cm, belief_particles(nav, n, rng=rng), horizon=20, rng=np.random.default_rng(9))
+    per = res.particle_levels  # (n_levels, N, C)
+    # the standard error of a mean of N particles: sample standard deviation / sqrt(N)
+    np.testing.assert_allclose(res.utility_levels_se, per.std(axis=1, ddof=1) / np.sqrt(n), rtol=1e-12)
+    np.testing.assert_allclose(res.utility_se, per.sum(axis=0).std(axis=0, ddof=1) / np.sqrt(n), rtol=1e-12)
+    assert np.all(res.utility_se > 0)
+
+
+def test_candidates_in_any_order_share_the_projection_of_their_group():
+    # the linearity control no variable reads, candidates listed in a shuffled order: each gets
+    # the numbers of its group's projection, as the reference loop computes them one by one
+    from dbnlab.decision.rewards import Objective, Reward
+    from dbnlab.model.dbn import DBN, Variable
+
+    base = _direct_model(np.random.default_rng(11))
+    variables = [*(base.variable(n) for n in base.names), Variable("linearity", ("k0", "k1", "k2"))]
+    model = DBN.random(variables, {**base.parents, "linearity": []}, rng=np.random.default_rng(3),
+                       concentration=0.5)
+    rng = np.random.default_rng(6)
+    model.confidence_counts_ = {n: model.transition[n] * rng.uniform(0, 3, model.transition[n].shape[:-1])[..., None]
+                                for n in model.names}
+    cands = all_candidates((3, 2, 3))[rng.permutation(18)]
+    objective = Objective("custom", (Reward("mission_status", "end", 5.0, on="enter"),
+                                     Reward("adequacy", "good", 1.0)), discount=0.95)
+    cm = CompiledModel(model, objective, candidates=cands)
+    assert len(cm.projected) == 6
+    np.testing.assert_array_equal(cm.projected[cm.expand][:, :2], cands[:, :2])
+    _assert_same_projection(cm, _normal_particles(model), horizon=10, seed=2)
+
+
+def test_particle_states_must_be_below_the_cardinalities(nav):
+    cm = CompiledModel(nav, preset("efficient"), candidates=all_candidates((4, 3, 4, 3, 3))[:2])
+    particles = belief_particles(nav, 5, rng=np.random.default_rng(0))
+    for name in ("mission_status", "hidden_state", "v"):
+        bad = particles.copy()
+        bad[0, nav.index(name)] = nav.cardinality(name)
+        with pytest.raises(ParameterError, match="outside"):
+            project(cm, bad, horizon=3, rng=np.random.default_rng(0))
+        with pytest.raises(ParameterError, match="outside"):
+            project_reference(cm, bad, horizon=3, rng=np.random.default_rng(0))
