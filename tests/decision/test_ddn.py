@@ -13,7 +13,7 @@ from dbnlab.decision.rewards import preset
 from dbnlab.decision.synthetic import belief_particles, navigation_like_model
 from dbnlab.errors import ParameterError
 
-from .conftest import normal_state, race_model
+from .conftest import STATUS, normal_state, race_model
 
 
 def _proj(utility, confidence, p_fail, levels=None, levels_se=None, n_particles=10**6):
@@ -219,3 +219,96 @@ def test_hold_steps_need_a_start_set(navigation_setup):
     particles, weights = sch.belief()
     d = sch.maker.decide(particles, weights=weights, rng=np.random.default_rng(1), base=sch.base)
     assert 0 <= d.index < len(sch.maker.candidates)
+
+
+def test_min_count_sets_which_rows_count_as_well_learned():
+    # every row was counted 100 times: confident under min_count 50, not under 200
+    model = race_model(counts=(100.0, 100.0))
+    belief = normal_state(model, 20)
+    sure = DecisionMaker(model, preset("efficient"), n_particles=50, horizon=10, min_count=50.0)
+    d = sure.decide(belief, rng=np.random.default_rng(1))
+    np.testing.assert_array_equal(d.projection.confidence, [1.0, 1.0])
+    assert d.rule == "utility" and d.chosen_class == 0
+    unsure = DecisionMaker(model, preset("efficient"), n_particles=50, horizon=10, min_count=200.0)
+    d = unsure.decide(belief, rng=np.random.default_rng(1))
+    np.testing.assert_array_equal(d.projection.confidence, [0.0, 0.0])
+    assert d.rule == "avoid-failure" and d.chosen_class == unsure.confidence_classes.n_classes - 1
+
+
+def test_belief_weights_pick_the_particles_projected():
+    # half the belief particles have ended already (no utility left), half are under way: with
+    # all the weight on the latter the decision projects them alone
+    model = race_model(p_end=(0.05, 0.3), p_fail=(0.01, 0.01))
+    belief = normal_state(model, 40)
+    belief[20:, model.index("mission_status")] = STATUS.index("end")
+    weights = np.r_[np.ones(20), np.zeros(20)]
+    dm = DecisionMaker(model, preset("efficient", discount=1.0), n_particles=100, horizon=15)
+    weighted = dm.decide(belief, weights=weights, rng=np.random.default_rng(2))
+    alone = dm.decide(belief[:20], rng=np.random.default_rng(2))
+    np.testing.assert_array_equal(weighted.projection.utility, alone.projection.utility)
+    # the weights are relative: scaled, the same decision
+    scaled = dm.decide(belief, weights=3.5 * weights, rng=np.random.default_rng(2))
+    np.testing.assert_array_equal(scaled.projection.utility, weighted.projection.utility)
+
+
+def test_the_ablation_has_no_confidence_classes():
+    model = race_model()
+    assert DecisionMaker(model, preset("efficient"), use_confidence=False).classes is None
+    dm = DecisionMaker(model, preset("efficient"))
+    assert dm.classes is dm.confidence_classes
+
+
+def test_utility_ties_are_measured_against_the_best_candidate():
+    # 0 is noisy and well below; 1 is best; 2 is 1 minus 0.01 on every particle: paired with the
+    # best, 2 is clearly worse (no error at all), however noisy 0 is
+    n = 64
+    rng = np.random.default_rng(3)
+    base = rng.random(n)
+    per = np.stack([base - 0.2 + rng.normal(0, 1.0, n), base + 0.05, base + 0.04], axis=1)[None]
+    mean = per[0].mean(axis=0)
+    p = _proj(mean, [1, 1, 1], [0.0, 0.0, 0.0], mean[None], per[0].std(axis=0)[None] / np.sqrt(n - 1),
+              n_particles=n)
+    p = dataclasses.replace(p, particle_levels=per, particle_fail=np.zeros((n, 3), bool))
+    assert choose(p, classes=ConfidenceClasses(), current=2)[0] == 1
+
+
+def test_a_utility_tie_is_within_tie_z_standard_errors_of_the_paired_mean_difference():
+    # per particle, candidate 1 beats candidate 0 by (0, 0, 0, 4): a mean of 1 with a standard
+    # error of std(ddof=1) / sqrt(4) = 1; within 1.05 standard errors it ties (0, in force, is
+    # kept), within 0.95 it does not
+    per = np.array([[0.0, 0.0], [1.0, 1.0], [2.0, 2.0], [3.0, 7.0]])[None]
+    mean = per[0].mean(axis=0)
+    p = _proj(mean, [1, 1], [0.0, 0.0], mean[None], n_particles=4)
+    p = dataclasses.replace(p, particle_levels=per, particle_fail=np.zeros((4, 2), bool))
+    assert choose(p, classes=ConfidenceClasses(), current=0, tie_z=1.05)[0] == 0
+    assert choose(p, classes=ConfidenceClasses(), current=0, tie_z=0.95)[0] == 1
+
+
+def test_independent_failure_shares_tie_within_their_binomial_standard_errors():
+    # 100 particles each, no per-particle record: 0.5 and 0.6 differ by 0.1, SE of the difference
+    # sqrt(0.5 * 0.5 / 100 + 0.6 * 0.4 / 100) = 0.07: not a tie at one SE, a tie at 1.5
+    p = _proj([0.0, 0.0], [1, 1], [0.5, 0.6], n_particles=100)
+    assert choose(p, classes=ConfidenceClasses(), current=1, fail_tolerance=0.0, tie_z=1.0)[0] == 0
+    assert choose(p, classes=ConfidenceClasses(), current=1, fail_tolerance=0.0, tie_z=1.5)[0] == 1
+
+
+def test_among_equal_candidates_the_higher_utility_wins():
+    # 1.0 and 1.5 with standard errors of 1: equal within their errors; nothing else tells them
+    # apart, and the higher estimate is taken
+    p = _proj([1.0, 1.5], [1, 1], [0.0, 0.0], levels_se=[[1.0, 1.0]])
+    assert choose(p, classes=ConfidenceClasses())[0] == 1
+    p = _proj([1.5, 1.0], [1, 1], [0.0, 0.0], levels_se=[[1.0, 1.0]])
+    assert choose(p, classes=ConfidenceClasses())[0] == 0
+    # with priority levels, equal on both: the last level's utility decides
+    levels = [[1e6, 0.99e6], [2.0, 3.0]]
+    p = _proj(np.sum(levels, axis=0), [1, 1], [0.0, 0.0], levels, [[2e4, 2e4], [5.0, 5.0]])
+    assert choose(p, classes=ConfidenceClasses())[0] == 1
+
+
+def test_independent_utility_errors_add_up_in_the_difference():
+    # standard errors of 1 each: the difference has sqrt(2); 1.2 apart is a tie (0, in force,
+    # is kept), 1.6 apart is not
+    p = _proj([1.0, 2.2], [1, 1], [0.0, 0.0], levels_se=[[1.0, 1.0]])
+    assert choose(p, classes=ConfidenceClasses(), current=0)[0] == 0
+    p = _proj([1.0, 2.6], [1, 1], [0.0, 0.0], levels_se=[[1.0, 1.0]])
+    assert choose(p, classes=ConfidenceClasses(), current=0)[0] == 1

@@ -100,3 +100,30 @@ def test_bad_objectives_are_refused():
         Objective("x", (Reward("comfort", "good", 1.0),)).compile(model)
     with pytest.raises(ParameterError, match="unknown behaviour"):
         preset("lazy")
+
+
+def test_nothing_is_collected_after_the_death():
+    # per-step rewards on rows after the mission ended (or failed) are not paid
+    model = race_model()
+    obj = preset("friendly", discount=1.0)
+    for last in ("end", "fail"):
+        traj = _traj(model, [("slow", "normal", "aggressive"), ("slow", "normal", "good"),
+                             ("slow", last, "good"), ("slow", last, "good"), ("slow", last, "good")])
+        assert trajectory_utility(model, obj, traj) == pytest.approx(1 + 1 + (last == "end"))
+
+
+def test_the_utility_of_an_objective_is_the_sum_over_its_rewards():
+    # the rewards one at a time add up to the objective of them all, two rewards on the same
+    # state included (and the first of those does count)
+    model = race_model()
+    rewards = [Reward("adequacy", "good", 1.0), Reward("adequacy", "good", 0.5),
+               Reward("adequacy", "shy", -2.0, on="enter"), Reward("adequacy", "shy", 0.25),
+               Reward("mission_status", "end", 3.0, on="enter"), Reward("mission_status", "normal", -0.1)]
+    rng = np.random.default_rng(0)
+    names = [("slow", "normal", a) for a in rng.choice(["good", "aggressive", "shy"], size=8)]
+    traj = _traj(model, [*names, ("fast", "end", "shy"), ("fast", "end", "good")])
+    whole = trajectory_utility(model, Objective("all", tuple(rewards), discount=0.8), traj)
+    one_by_one = sum(trajectory_utility(model, Objective("one", (r,), discount=0.8), traj) for r in rewards)
+    assert whole == pytest.approx(one_by_one, rel=1e-12)
+    assert whole != pytest.approx(sum(trajectory_utility(model, Objective("one", (r,), discount=0.8), traj)
+                                      for r in rewards[1:]))
