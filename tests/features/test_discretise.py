@@ -105,3 +105,65 @@ def test_bad_json_is_a_data_error():
         Discretisers.from_json("{nope")
     with pytest.raises(DataError, match="no finite training value"):
         Discretiser.fit("v", [np.nan, np.nan], seed=0)
+
+
+@pytest.mark.parametrize("name,values", [
+    ("obstacle_distance", _bimodal()), ("obstacle_distance", np.random.default_rng(1).gamma(2.0, 1.0, 4000)),
+    ("obstacle_distance", [0.25, 0.45, 0.45, 0.9, 0.65, 0.3]),  # levels
+    ("mission_achieved", [0.0, 1.0]),  # steps: tenths, each stands for its middle
+])
+def test_a_value_goes_to_the_state_of_its_nearest_center(name, values):
+    d = Discretiser.fit(name, values, seed=2)
+    probe = np.random.default_rng(3).uniform(np.min(values) - 1, np.max(values) + 1, 2000)
+    nearest = np.argmin(np.abs(probe[:, None] - d.centers[None, :]), axis=1)
+    np.testing.assert_array_equal(d.codes(probe), nearest)
+
+
+def test_at_most_max_levels_distinct_values_are_kept_as_levels():
+    values = np.arange(1, V.MAX_LEVELS + 1) * 0.37
+    assert Discretiser.fit("cluttering", np.repeat(values, 3), seed=0).kind == "levels"
+    more = np.r_[values, 5.0]
+    assert Discretiser.fit("cluttering", np.repeat(more, 3), seed=0).kind == "kmeans"
+
+
+def test_outliers_do_not_claim_a_cluster():
+    # 10 values far out among 3000: winsorised at the 1st and 99th percentiles first
+    rng = np.random.default_rng(4)
+    x = np.r_[rng.normal(0.0, 1.0, 3000), np.full(10, 1000.0)]
+    d = Discretiser.fit("dv", x, seed=0)
+    lo, hi = np.percentile(x, [1, 99])
+    assert d.criterion["winsor"] == pytest.approx([lo, hi])
+    assert lo <= d.centers.min() and d.centers.max() <= hi
+
+
+def test_the_number_of_clusters_is_the_elbow_of_the_explained_variance(monkeypatch):
+    from dbnlab.features import discretise
+
+    x = np.random.default_rng(5).uniform(0.0, 1.0, 3000)  # K clusters explain 1 - 1 / K^2
+
+    def chosen(d):
+        crit = d.criterion
+        return next((k for k, e in zip(crit["k"], crit["explained_variance"]) if e >= discretise.EXPLAINED_VARIANCE),
+                    discretise.K_RANGE[1])
+
+    d = Discretiser.fit("v", x, seed=0)
+    assert d.criterion["k"] == [3, 4, 5, 6] and d.cardinality == chosen(d) == 4
+    # no K explains enough: the largest
+    monkeypatch.setattr(discretise, "EXPLAINED_VARIANCE", 0.999)
+    d = Discretiser.fit("v", x, seed=0)
+    assert d.cardinality == chosen(d) == 6
+
+
+def test_duplicate_centres_of_the_largest_k_merge_into_one_state(monkeypatch):
+    # the values of test_values_too_close_to_separate_merge_into_fewer_states_silently, with no
+    # K explaining enough: the largest K is taken, and its centres that coincide are one state
+    from dbnlab.features import discretise
+
+    monkeypatch.setattr(discretise, "EXPLAINED_VARIANCE", 1.01)
+    x = [0.0, 5e-324, 1e-323, 1.5e-323, 2e-323, 2.5e-323, 3e-323, 1.0, 1.0, 2.0]
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        d = Discretiser.fit("cluttering", x, seed=0)
+    assert d.criterion["k"][-1] == 6 and d.cardinality < 6
+    assert np.all(np.diff(d.centers) > 0)
+    assert d.codes([0.0, 1.0, 1.9]).tolist() == [0, d.cardinality - 2, d.cardinality - 1]

@@ -15,6 +15,10 @@ from dbnlab.features.extract import (
     count_segments,
     extract_segments,
     scan_tick_features,
+    window_index,
+    window_max,
+    window_mean,
+    window_median,
     window_mode,
 )
 
@@ -174,3 +178,146 @@ def test_run_shorter_than_window_gets_expanding_windows():
     assert len(f) == 2
     assert f["v"].tolist() == pytest.approx([0.2, 0.3])
     assert f["dv"].tolist() == pytest.approx([0.5, 0.5])
+
+
+def _window_oracle(ticks, window):
+    """The windowed features by the module docstring, as plain loops over each row's past ticks
+    of the same run: ``{feature: (N,)}`` (categorical ones as codes, -1 missing)."""
+    run = ticks["run"]
+    n = len(run)
+
+    def change(x, first):
+        out = np.empty(n)
+        for i in range(n):
+            out[i] = first[i] if i == 0 or run[i - 1] != run[i] else x[i] - x[i - 1]
+        return out
+
+    def stat(values, fn, missing=np.nan):
+        """fn of the known values among the row's window, most recent first (codes: >= 0)."""
+        out = np.empty(n, dtype=np.asarray(missing).dtype)
+        for i in range(n):
+            past = [values[j] for j in range(i, max(i - window, -1), -1) if run[j] == run[i]]
+            kept = [x for x in past if (x >= 0 if missing == -1 else np.isfinite(x))]
+            out[i] = fn(kept) if kept else missing
+        return out
+
+    def mode(kept):  # kept: most recent first; ties go to the most recent
+        best = max(kept.count(x) for x in kept)
+        return next(x for x in kept if kept.count(x) == best)
+
+    v, w, p = ticks["v"], ticks["w"], ticks["path_remaining_m"]
+    valleys = np.where(np.isfinite(ticks["nd_valleys"]), ticks["nd_valleys"], -1)
+    return {
+        "cluttering": stat(ticks["cluttering"], np.mean),
+        "obstacle_distance": stat(ticks["obstacle_distance"], np.mean),
+        "segments": stat(ticks["segments"], np.mean),
+        "obstacle_angle": stat(ticks["obstacle_angle"], np.median),
+        "v": stat(v, np.mean),
+        "w": stat(w, np.mean),
+        "dv": stat(np.abs(change(v, v)) / 0.4, max),
+        "dw": stat(np.abs(change(w, w)) / 0.4, max),
+        "goal_delta": stat(change(p, np.zeros(n)) / 0.4, np.mean),
+        "valleys": np.where(stat(valleys, mode, -1) >= 0, stat(valleys, mode, -1), np.nan),
+        "strategy": stat(ticks["nd_situation"], mode, -1),
+    }
+
+
+@pytest.mark.parametrize("window", [1, 2, 4, 5])
+def test_window_features_are_statistics_of_each_rows_own_past_ticks(window):
+    from dbnlab.features.extract import tick_columns, window_columns
+
+    rng = np.random.default_rng(window)
+    runs = []
+    for k, n in enumerate((2, 9, 13)):
+        # the nearest return jumps around (the angle's median has something to do), one tick
+        # sees nothing at all (a missing angle)
+        scan = rng.uniform(0.4, RANGE_MAX, size=(n, N_BEAMS))
+        raw = make_raw(n, run_id=f"r{k}", rng=rng, scan=scan, path=10 - np.cumsum(rng.uniform(0, 0.3, n)))
+        raw["nd_valleys"] = rng.integers(0, 3, n).astype(float)
+        runs.append(raw)
+    raw = pd.concat(runs, ignore_index=True)
+    raw.loc[5, [c for c in raw.columns if c.startswith("range_")]] = RANGE_MAX
+    raw.loc[[6, 7, 12], "v"] = np.nan
+    raw.loc[[8, 9, 10, 11], "w"] = np.nan  # a burst as long as most windows
+    raw.loc[[3, 15], "path_remaining_m"] = np.nan
+    raw.loc[[4, 13], "nd_valleys"] = np.nan
+    raw.loc[[10, 11, 20], "nd_situation"] = None
+    ticks = tick_columns(raw)
+    angle = ticks["obstacle_angle"]
+    assert np.isnan(angle[5]) and np.unique(angle[np.isfinite(angle)]).size > 10
+    got = window_columns(ticks, window=window)
+    for name, expected in _window_oracle(ticks, window).items():
+        np.testing.assert_allclose(np.asarray(got[name], dtype=float), np.asarray(expected, dtype=float),
+                                   rtol=1e-12, atol=1e-12, err_msg=name)
+
+
+def test_window_statistics_of_signed_values_with_gaps():
+    # the statistics themselves, on values of both signs with missing ones, over the windows of
+    # three runs (one shorter than the window)
+    rng = np.random.default_rng(7)
+    run = np.repeat([0, 1, 2], [3, 11, 8])
+    start = np.maximum.accumulate(np.where(np.r_[True, run[1:] != run[:-1]], np.arange(len(run)), 0))
+    x = rng.normal(-1.0, 2.0, len(run))
+    x[rng.random(len(run)) < 0.25] = np.nan
+    codes = rng.integers(-1, 3, len(run))
+    for window in (1, 4, 6):
+        idx = window_index(start, window)
+        got = {"mean": window_mean(x, idx), "max": window_max(x, idx), "median": window_median(x, idx)}
+        for i in range(len(run)):
+            rows = [j for j in range(i, i - window, -1) if j >= 0 and run[j] == run[i]]
+            assert [j for j in idx[i] if j >= 0] == rows
+            known = x[rows][np.isfinite(x[rows])]
+            for name, fn in (("mean", np.mean), ("max", np.max), ("median", np.median)):
+                if known.size:
+                    assert got[name][i] == pytest.approx(fn(known), rel=1e-12), (name, window, i)
+                else:
+                    assert np.isnan(got[name][i]), (name, window, i)
+            valid = [c for c in codes[rows] if c >= 0]
+            top = max((valid.count(c) for c in valid), default=0)
+            want = next((c for c in valid if valid.count(c) == top), -1)  # most recent of the most frequent
+            assert window_mode(codes, idx)[i] == want, (window, i)
+
+
+def test_cluttering_weighs_each_sectors_nearest_return_by_its_bearing():
+    from dbnlab.features.extract import CLUTTER_RANGE_M, CLUTTER_SECTORS
+
+    width = np.pi / CLUTTER_SECTORS  # the 180-degree scan in sectors of 20 degrees
+    centres = ANGLES[0] + (np.arange(CLUTTER_SECTORS) + 0.5) * width
+    weight = (1 + np.cos(centres)) / 2
+
+    def clutter(ranges):
+        return scan_tick_features(np.asarray(ranges)[None, :], ANGLES, np.array([RANGE_MAX]))["cluttering"][0]
+
+    def one_sector(s, *distances):
+        """Returns in sector s only, at the given distances (the rest no return)."""
+        r = np.full(N_BEAMS, RANGE_MAX)
+        inside = np.flatnonzero(np.abs(ANGLES - centres[s]) < width / 2 - np.deg2rad(2))
+        r[inside] = distances[0]
+        for k, d in enumerate(distances[1:]):
+            r[inside[k::len(distances)]] = d
+        return r
+
+    # the same distance all around: 1 - d / cap, whatever the weights
+    for d in (0.0, 0.75, 1.5, CLUTTER_RANGE_M, 5.0):
+        assert clutter(np.full(N_BEAMS, d)) == pytest.approx(max(0.0, 1 - d / CLUTTER_RANGE_M), abs=1e-12)
+    # one sector alone: its weight times 1 - d / cap, over the sum of the weights
+    for s in range(CLUTTER_SECTORS):
+        assert clutter(one_sector(s, 1.2)) == pytest.approx(weight[s] * (1 - 1.2 / 3.0) / weight.sum(), rel=1e-9)
+        # only the sector's nearest return counts
+        assert clutter(one_sector(s, 1.2, 2.5, 7.0)) == pytest.approx(clutter(one_sector(s, 1.2)), rel=1e-12)
+    # left and right alike: a mirrored scan is as cluttered (no return on the beams that lie
+    # on a sector edge, each counted in the sector to its left)
+    r = np.random.default_rng(3).uniform(0.3, RANGE_MAX, N_BEAMS)
+    r[::N_BEAMS // CLUTTER_SECTORS] = RANGE_MAX
+    assert clutter(r[::-1]) == pytest.approx(clutter(r), rel=1e-12)
+
+
+def test_a_run_that_starts_at_the_goal_has_achieved_its_mission():
+    # no path left from the start: mission achieved 1 throughout (not 0 / 0)
+    f = compute_features(make_raw(4, path=np.zeros(4)), window=W)
+    assert f["mission_achieved"].tolist() == [1.0, 1.0, 1.0, 1.0]
+    # the first finite remaining path is the reference when the log starts without one
+    f = compute_features(make_raw(4, path=[np.nan, 8.0, 6.0, 2.0]), window=W)
+    m = f["mission_achieved"].to_numpy()
+    assert np.isnan(m[0]) and m[1:].tolist() == pytest.approx([0.0, 0.25, 0.75])
+
