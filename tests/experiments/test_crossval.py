@@ -29,6 +29,8 @@ def test_every_run_in_exactly_one_test_fold(n_runs, n_folds):
     flat = [r for f in folds for r in f]
     assert sorted(flat) == sorted(runs)
     assert len(flat) == len(set(flat))
+    order = {r: i for i, r in enumerate(runs)}
+    assert all(np.all(np.diff([order[r] for r in f]) > 0) for f in folds)  # in the order given
     sizes = [len(f) for f in folds]
     assert max(sizes) - min(sizes) <= 1 and min(sizes) >= 1
     again = make_folds(runs, n_folds, seed=11)
@@ -211,3 +213,66 @@ def test_change_steps_and_log_loss(template):
     loss = res.log_loss()
     assert list(loss.columns) == ["dbn", "flat_hmm"]
     assert np.all(np.isfinite(loss.to_numpy())) and np.all(loss.to_numpy() > 0)
+
+
+def test_bootstrap_resamples_whole_runs_at_the_given_level():
+    # 400 runs of 10 steps, each all right or all wrong: resampling runs, the pooled accuracy of
+    # a draw is a binomial share of the 400 runs (steps resampled alone would spread 3x less)
+    from scipy.stats import binom
+
+    n_runs = 400
+    right = np.random.default_rng(5).permutation(np.repeat([0, 1], n_runs // 2))
+    counted = np.full((n_runs, 1), 10)
+    correct = 10 * right[:, None]
+    for level in (0.95, 0.8):
+        out = bootstrap_accuracy(correct, counted, rng=np.random.default_rng(6), n_boot=4000, level=level)
+        tail = (1 - level) / 2
+        exact = 100 * binom.ppf([tail, 1 - tail], n_runs, 0.5) / n_runs
+        assert out["point"][0] == 50.0
+        np.testing.assert_allclose([out["low"][0], out["high"][0]], exact, atol=0.4)
+
+
+def test_bootstrap_pairs_each_draw_across_variables_and_predictors():
+    rng = np.random.default_rng(7)
+    counted = rng.integers(5, 80, size=(30, 3))  # runs of very different lengths
+    # always right: every draw of runs gives exactly 100 %, whatever the draw's length
+    out = bootstrap_accuracy(counted, counted, rng=np.random.default_rng(1), n_boot=300)
+    np.testing.assert_array_equal(out["low"], 100.0)
+    np.testing.assert_array_equal(out["high"], 100.0)
+    # a reference right on the same steps but one run: the difference is that run's, in every
+    # draw that holds it, and 0 on the variables where the two agree
+    correct = rng.binomial(counted, 0.7)
+    reference = correct.copy()
+    reference[4, 0] -= 1
+    out = bootstrap_accuracy(correct, counted, rng=np.random.default_rng(1), n_boot=300, reference=reference)
+    assert out["diff_point"][0] == pytest.approx(100 / counted[:, 0].sum())
+    assert out["diff_low"][0] >= 0 and out["diff_high"][0] > 0
+    np.testing.assert_array_equal(out["diff_low"][1:3], 0.0)
+    np.testing.assert_array_equal(out["diff_high"][1:3], 0.0)
+
+
+def test_change_steps_need_a_known_previous_value():
+    # a missing value at t-1 is not a change at t (same-as-before has no prediction there: it is
+    # scored wrong, but not among the changes)
+    actual = np.array([[0, 1], [0, -1], [1, 1], [1, 1], [-1, 0], [2, 0], [2, 1]])
+    starts = np.array([0, 4])
+    np.testing.assert_array_equal(cvm.change_steps(actual, starts),
+                                  [[False, False], [False, False], [True, False], [False, False],
+                                   [False, False], [False, False], [False, True]])
+
+
+def test_log_probability_sums_the_log_of_the_actual_values_probability():
+    rng = np.random.default_rng(8)
+    n, cards = 9, (3, 2)
+    actual = np.stack([rng.integers(0, k, n) for k in cards], axis=1)
+    actual[[2, 6], 0] = -1  # missing: not scored
+    dist = [rng.dirichlet(np.ones(k), size=n) for k in cards]
+    starts, lengths = np.array([0, 4]), np.array([4, 5])
+    got = cvm.log_probability(dist, actual, starts, lengths)
+    want = np.zeros((2, 2))
+    for r, (s, m) in enumerate(zip(starts, lengths)):
+        for t in range(s + 1, s + m):  # a run's first step is not scored
+            for j in range(2):
+                if actual[t, j] >= 0:
+                    want[r, j] += np.log(dist[j][t, actual[t, j]])
+    np.testing.assert_allclose(got, want, rtol=1e-12)
