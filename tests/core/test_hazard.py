@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+import dataclasses
+import json
+
 import numpy as np
 import pandas as pd
 import pytest
@@ -10,6 +13,7 @@ from dbnlab.errors import DataError, ModelError, ParameterError
 from dbnlab.learning.hazard import (
     HazardCorrection,
     apply_hazard_correction,
+    controllable_parents,
     correction_table,
     fit_hazard_correction,
 )
@@ -139,3 +143,95 @@ def test_bad_input_is_refused():
     other = HazardCorrection((("power",),), (np.zeros(2),), 1.0, 1, 1, 0, 0.0, 0.0)
     with pytest.raises(ModelError, match="power"):
         apply_hazard_correction(model, other)
+
+
+def _oracle_steps(model: DBN, data: pd.DataFrame) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Plain loop over each run: the steps from an under-way status (begin/normal) to normal or
+    fail, as (offset, failed, speed, margin); the offset read off the true table (every status
+    parent is observed, so the one-step forecast is the table row)."""
+    table = model.transition["mission_status"]
+    offset, failed, speed, margin = [], [], [], []
+    for _, run in data.groupby("run", sort=False):
+        rows = run.to_dict("records")
+        for before, row in zip(rows, rows[1:]):
+            if before["mission_status"] not in ("begin", "normal") or row["mission_status"] not in ("normal", "fail"):
+                continue
+            s, m = int(row["speed"][1]), ("near", "far").index(row["margin"])
+            p = table[STATUS.index(before["mission_status"]), s, m]
+            offset.append(np.log(p[3] / p[1]))
+            failed.append(row["mission_status"] == "fail")
+            speed.append(s)
+            margin.append(m)
+    return np.array(offset), np.array(failed), np.array(speed), np.array(margin)
+
+
+def _hand_runs() -> pd.DataFrame:
+    """Runs that start mid-mission after a run cut while under way, that keep logging ``fail``
+    after failing, and that end: each steps' status as one letter (b n e f)."""
+    runs = {"r0": ("bnnf", 0, 0), "r1": ("bnn", 1, 1), "r2": ("nnf", 2, 0), "r3": ("nfff", 2, 1),
+            "r4": ("bnne", 1, 0), "r5": ("bf", 0, 1)}
+    code = dict(zip("bnef", STATUS))
+    rows = [{"run": r, "speed": f"s{s}", "margin": ("near", "far")[m], "mission_status": code[c], "x": "a"}
+            for r, (seq, s, m) in runs.items() for c in seq]
+    return pd.DataFrame(rows)
+
+
+def test_the_fitted_steps_are_the_under_way_steps_of_each_run():
+    model = _model(FLAT)
+    model.initial["mission_status"] = np.broadcast_to([0.5, 0.5, 0.0, 0.0], (3, 2, 4)).copy()  # may start mid-mission
+    for data in (_hand_runs(), _held_runs(_model(TRUE), 200, 60, np.random.default_rng(5))):
+        corr = fit_hazard_correction(model, data, penalty=1.0)
+        _, failed, _, _ = _oracle_steps(model, data)
+        assert (corr.n_rows, corr.n_failures, corr.n_runs) == (failed.size, int(failed.sum()), data["run"].nunique())
+
+
+def test_the_correction_is_the_optimum_of_the_penalised_likelihood():
+    model = _model(FLAT)
+    data = _held_runs(_model(TRUE), 300, 60, np.random.default_rng(6))
+    penalty = 2.0
+    corr = fit_hazard_correction(model, data, penalty=penalty)
+    offset, failed, speed, margin = _oracle_steps(model, data)
+    by_block = dict(zip(corr.blocks, corr.terms))
+    z = offset + by_block[("speed",)][speed] + by_block[("margin",)][margin] + by_block[("speed", "margin")][2 * speed + margin]
+    y = failed.astype(float)
+    np.testing.assert_allclose(corr.nll_before, np.sum(np.logaddexp(0.0, offset) - y * offset), rtol=1e-9)
+    np.testing.assert_allclose(corr.nll_after, np.sum(np.logaddexp(0.0, z) - y * z), rtol=1e-9)
+    # stationary point of nll + penalty / 2 * |beta|^2: per term, residuals + penalty * term = 0
+    resid = 1.0 / (1.0 + np.exp(-z)) - y
+    for block, idx in ((("speed",), speed), (("margin",), margin), (("speed", "margin"), 2 * speed + margin)):
+        grad = np.bincount(idx, weights=resid, minlength=by_block[block].size) + penalty * by_block[block]
+        np.testing.assert_allclose(grad, 0.0, atol=2e-3)
+    # and the corrected table gives the fitted probabilities (every status parent observed)
+    fixed = apply_hazard_correction(model, corr).transition["mission_status"]
+    prev = np.array([0 if np.isclose(o, offset[0]) else 1 for o in offset])  # begin and normal rows share their law here
+    q = fixed[prev, speed, margin, 3] / (fixed[prev, speed, margin, 3] + fixed[prev, speed, margin, 1])
+    np.testing.assert_allclose(q, 1.0 / (1.0 + np.exp(-z)), rtol=1e-9)
+
+
+def test_a_missing_control_value_on_a_fitted_step_is_refused():
+    data = _hand_runs()
+    data = data[data["run"].isin(["r0", "r1", "r4", "r5"])].reset_index(drop=True)  # runs from begin
+    data.loc[2, "speed"] = None  # r0's second normal step
+    with pytest.raises(DataError, match="miss values of the control 'speed'"):
+        fit_hazard_correction(_model(FLAT), data)
+
+
+def test_the_correction_json_round_trip_keeps_every_field():
+    corr = fit_hazard_correction(_model(FLAT), _held_runs(_model(TRUE), 100, 60, np.random.default_rng(7)))
+    back = HazardCorrection.from_json(json.loads(json.dumps(corr.to_json())))
+    for field in dataclasses.fields(HazardCorrection):
+        a, b = getattr(back, field.name), getattr(corr, field.name)
+        if field.name == "terms":
+            assert len(a) == len(b) and all(np.array_equal(x, y) for x, y in zip(a, b))
+        else:
+            assert a == b, field.name
+
+
+def test_only_root_same_slice_parents_are_controllable():
+    model = _model(FLAT)
+    parents = {**model.parents, "mission_status": [*model.parents["mission_status"], ("x", 0)]}
+    table = np.repeat(model.transition["mission_status"][..., None, :], 2, axis=-2)
+    init = np.repeat(model.initial["mission_status"][..., None, :], 2, axis=-2)
+    with_x = DBN(list(model.variables), parents, transition={**model.transition, "mission_status": table},
+                 initial={**model.initial, "mission_status": init})
+    assert controllable_parents(with_x) == ("speed", "margin")
