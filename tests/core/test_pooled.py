@@ -159,3 +159,85 @@ def test_pooled_metadata_survives_save_and_load(tmp_path):
     model = _family()
     model.save(tmp_path / "m.dbn")
     assert DBN.load(tmp_path / "m.dbn").metadata[POOLED_KEY] == ["S"]
+
+
+def _repeated_fit(counts_g, C):
+    """sklearn on one sample per count (the integer counts of one group), one-hot A then B."""
+    cells = np.argwhere(counts_g > 0)
+    reps = counts_g[tuple(cells.T)].astype(int)
+    a, b, s = (np.repeat(cells[:, j], reps) for j in range(3))
+    z = np.zeros((a.size, 7))
+    z[np.arange(a.size), a] = 1
+    z[np.arange(a.size), 3 + b] = 1
+    lr = LogisticRegression(C=C, max_iter=2000, tol=1e-8).fit(z, s)
+    grid = np.zeros((12, 7))
+    aa, bb = np.meshgrid(np.arange(3), np.arange(4), indexing="ij")
+    grid[np.arange(12), aa.ravel()] = 1
+    grid[np.arange(12), 3 + bb.ravel()] = 1
+    out = np.zeros((12, 3))
+    out[:, lr.classes_] = lr.predict_proba(grid)
+    return out.reshape(3, 4, 3)
+
+
+def test_a_group_that_saw_two_values_is_the_binary_logistic_model_with_the_prior_floor():
+    rng = np.random.default_rng(7)
+    model = _family()
+    counts = rng.integers(0, 6, model.transition["S"].shape).astype(float)
+    counts[0, ..., 2] = 0.0  # from S = 0 only values 0 and 1 were seen
+    a = 0.7
+    table = fit_pooled(model, "S", counts, a, C=1.5)
+    n = counts[0].sum()
+    want = (n * _repeated_fit(counts[0], 1.5) + a) / (n + 3 * a)  # u uniform, total pseudo-count 3a
+    np.testing.assert_allclose(table[0], want, atol=2e-4)
+    np.testing.assert_allclose(table[0, ..., 2], a / (n + 3 * a))
+
+
+def test_a_structural_zero_of_one_row_stays_zero_and_the_prior_avoids_it():
+    rng = np.random.default_rng(8)
+    model = _family()
+    cpd = model.transition["S"].copy()
+    cpd[1, ..., 2] = 0.0  # S: 1 -> 2 impossible everywhere
+    cpd[2, 0, 0, 1] = 0.0  # and S: 2 -> 1 only when A = 0 and B = 0
+    cpd /= cpd.sum(-1, keepdims=True)
+    model.set_cpds(transition={"S": cpd})
+    counts = rng.integers(0, 6, cpd.shape).astype(float) * (cpd > 0)
+    counts[1, ..., 1] = 0.0  # from S = 1 only value 0 seen: the allowed unseen value 1 takes the floor
+    a = 0.5
+    table = fit_pooled(model, "S", counts, a)
+    np.testing.assert_allclose(table.sum(-1), 1.0)
+    assert table[2, 0, 0, 1] == 0 and np.all(table[2].reshape(-1, 3)[1:, 1] > 0)
+    assert np.all(table[1, ..., 2] == 0)
+    n = counts[1].sum()  # two allowed values: total pseudo-count 2a, u = (1/2, 1/2)
+    np.testing.assert_allclose(table[1, ..., 1], a / (n + 2 * a))
+
+
+def test_a_cpd_pooled_over_its_own_previous_value_alone_is_the_smoothed_frequency():
+    model = DBN([Variable.with_cardinality("S", 3)], {"S": [("S", 1)]}, metadata={POOLED_KEY: ["S"]})
+    counts = np.array([[5.0, 3.0, 0.0], [0.0, 4.0, 4.0], [1.0, 1.0, 6.0]])
+    table = fit_pooled(model, "S", counts, 0.5)
+    want = (counts + 0.5) / (counts.sum(-1, keepdims=True) + 1.5)
+    np.testing.assert_allclose(table, want)
+
+
+def test_the_fit_is_the_same_fresh_or_from_the_cache():
+    from dbnlab.learning import pooled
+
+    rng = np.random.default_rng(9)
+    model = _family()
+    counts = rng.integers(1, 6, model.transition["S"].shape).astype(float)
+    cases = [(counts, 0.5, 1.0), (counts * 3.0, 0.5, 1.0), (counts, 2.0, 1.0), (counts, 0.5, 0.05)]
+    pooled._CACHE.clear()
+    fresh = []
+    for c, a, C in cases:
+        fresh.append(fit_pooled(model, "S", c, a, C=C))
+        pooled._CACHE.clear()
+    for (c, a, C), want in zip(cases, fresh):  # now each after the others, the cache filled
+        got = fit_pooled(model, "S", c, a, C=C)
+        np.testing.assert_array_equal(got, want)
+        got[...] = 0.0  # the caller's copy: changing it leaves the cached fit alone
+        hit = fit_pooled(model, "S", c, a, C=C)
+        np.testing.assert_array_equal(hit, want)
+        hit[...] = 0.0  # also a copy when it came from the cache
+        np.testing.assert_array_equal(fit_pooled(model, "S", c, a, C=C), want)
+    assert not np.allclose(fresh[0], fresh[1]) and not np.allclose(fresh[0], fresh[2])
+    assert not np.allclose(fresh[0], fresh[3])
