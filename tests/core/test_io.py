@@ -155,3 +155,67 @@ def test_same_model_gives_same_bytes(tmp_path):
     time.sleep(2.1)  # zip timestamps have a 2 s resolution: the clock has moved on
     model.save(tmp_path / "two.dbn")
     assert (tmp_path / "one.dbn").read_bytes() == (tmp_path / "two.dbn").read_bytes()
+
+
+def _edit_array(name, change):
+    """An ``edit`` for :func:`_rewrite` that passes the array ``name`` through ``change``."""
+    import io
+
+    def edit(item, data):
+        if item == name:
+            buf = io.BytesIO()
+            np.save(buf, change(np.load(io.BytesIO(data))))
+            return buf.getvalue()
+        return data
+
+    return edit
+
+
+@pytest.mark.parametrize("label", ["confidence", "initial_confidence"])
+@pytest.mark.parametrize("change, match", [
+    (lambda a: a - a.max() - 1.0, "negative or non-finite"),
+    (lambda a: np.where(a == a.max(), np.nan, a), "negative or non-finite"),
+    (lambda a: np.where(a == a.max(), np.inf, a), "negative or non-finite"),
+    (lambda a: np.concatenate([a, a], axis=0), "shape"),  # same number of axes, one too long
+])
+def test_edited_confidence_counts_are_refused(tmp_path, fitted, label, change, match):
+    model, _ = fitted
+    model.save(tmp_path / "m.dbn")
+    j = model.index("X1")
+    _rewrite(tmp_path / "m.dbn", tmp_path / "c.dbn", _edit_array(f"arrays/{label}/{j}.npy", change))
+    with pytest.raises(ModelError, match=f"{label} counts of 'X1'.*{match}"):
+        DBN.load(tmp_path / "c.dbn")
+
+
+@pytest.mark.parametrize("key", ["format", "version"])
+def test_a_file_without_format_or_version_is_refused(tmp_path, fitted, key):
+    model, _ = fitted
+    model.save(tmp_path / "m.dbn")
+
+    def edit(item, data):
+        if item == "model.json":
+            doc = json.loads(data)
+            del doc[key]
+            return json.dumps(doc)
+        return data
+
+    _rewrite(tmp_path / "m.dbn", tmp_path / "k.dbn", edit)
+    with pytest.raises(ModelError, match="not a dbnlab model" if key == "format" else "version None"):
+        DBN.load(tmp_path / "k.dbn")
+
+
+@pytest.mark.parametrize("label", ["transition", "initial", "confidence"])
+def test_an_array_list_shorter_than_the_variables_is_refused(tmp_path, fitted, label):
+    model, _ = fitted
+    model.save(tmp_path / "m.dbn")
+
+    def edit(item, data):
+        if item == "model.json":
+            doc = json.loads(data)
+            doc["arrays"][label] = doc["arrays"][label][:-1]
+            return json.dumps(doc)
+        return data
+
+    _rewrite(tmp_path / "m.dbn", tmp_path / "s.dbn", edit)
+    with pytest.raises(ModelError, match="malformed"):
+        DBN.load(tmp_path / "s.dbn")
