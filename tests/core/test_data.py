@@ -111,3 +111,68 @@ def test_add_counts_equals_a_full_bincount():
         add_counts(unweighted, idx)
         np.testing.assert_array_equal(weighted, start + np.bincount(idx, weights=w, minlength=size))
         np.testing.assert_array_equal(unweighted, start + np.bincount(idx, minlength=size))
+
+
+@pytest.mark.parametrize("column", [
+    pd.Series([0, -1, 1, 0, 1]),  # -1 is not a missing-value code in the data
+    pd.Series([0, 1, 2, 0, 1]),  # U has two states
+    pd.Series([0, 1, 2, 0, 1], dtype=object),
+    pd.Series([0, -1, 1, 0, 1], dtype=object),
+])
+def test_an_integer_code_outside_the_states_is_refused(model, frame, column):
+    with pytest.raises(DataError, match="'U' has state index"):
+        encode(model, frame.assign(U=column))
+
+
+def test_every_missing_marker_encodes_as_missing(model, frame):
+    for na in (None, np.nan, pd.NA, float("nan")):
+        enc = encode(model, frame.assign(X=pd.Series(["x", na, "y", na, "z"], dtype=object)))
+        np.testing.assert_array_equal(enc.values[:, 1], [0, -1, 1, -1, 2])
+
+
+def _runs_frame(lengths):
+    rng = np.random.default_rng(sum(lengths))
+    n = sum(lengths)
+    return pd.DataFrame({"X": rng.choice(["x", "y", "z"], n), "U": rng.integers(0, 2, n),
+                         "run": np.repeat([f"r{i}" for i in range(len(lengths))], lengths)})
+
+
+def test_run_positions_previous_codes_and_subsets_follow_the_runs(model):
+    from dbnlab.model.data import previous_codes
+
+    frame = _runs_frame([3, 1, 5, 2])
+    enc = encode(model, frame)
+    x = enc.values[:, 1]
+    run, t, prev = [], [], []  # plain loop over the rows
+    for i, label in enumerate(frame["run"]):
+        first = i == 0 or frame["run"][i - 1] != label
+        run.append(0 if i == 0 else run[-1] + first)
+        t.append(0 if first else t[-1] + 1)
+        prev.append(-1 if first else x[i - 1])
+    np.testing.assert_array_equal(enc.run_of_row(), run)
+    np.testing.assert_array_equal(enc.time_in_run(), t)
+    for _ in range(3):  # a fresh buffer each time: the first row must not be left uninitialised
+        np.testing.assert_array_equal(previous_codes(x, enc.starts), prev)
+        np.testing.assert_array_equal(previous_codes(enc.values, enc.starts)[:, 1], prev)
+    sub = enc.subset([2, 0])
+    assert list(sub.runs) == ["r2", "r0"]
+    np.testing.assert_array_equal(sub.lengths, [5, 3])
+    np.testing.assert_array_equal(sub.values, np.concatenate([enc.values[4:9], enc.values[0:3]]))
+
+
+def test_an_encoded_that_does_not_fit_the_model_is_refused(model):
+    import dataclasses
+
+    enc = encode(model, _runs_frame([3, 2]))
+    bad_value = enc.values.copy()
+    bad_value[1, 1] = 3  # X has three states
+    cases = {
+        "state index 3 for 'X'": dataclasses.replace(enc, values=bad_value),
+        "do not tile": dataclasses.replace(enc, starts=np.array([0, 2])),
+        "has 0 row": dataclasses.replace(enc, starts=np.array([0, 3, 3]), lengths=np.array([3, 0, 2]),
+                                          runs=np.array(["r0", "empty", "r1"], dtype=object)),
+    }
+    for match, bad in cases.items():
+        with pytest.raises(DataError, match=match):
+            encode(model, bad, min_length=0)
+    assert encode(model, enc) is enc
