@@ -125,3 +125,49 @@ def test_block_mode_equals_in_memory_mode(monkeypatch):
         for k in a:
             np.testing.assert_allclose(a[k], b[k], atol=1e-9)
     pd.testing.assert_frame_equal(got[4], ref[4])
+
+
+def test_sampling_reads_each_parent_at_its_lag():
+    """Deterministic CPDs: A flips each step (reads A[t-1]); B copies A[t] (lag 0); C copies
+    A[t-1] (lag 1); at t = 0 the initial slice has its own order: A copies B, which is drawn."""
+    v = [Variable.with_cardinality(n, 2) for n in ("A", "B", "C")]
+    flip, copy = np.array([[0.0, 1.0], [1.0, 0.0]]), np.eye(2)
+    model = DBN(v, {"A": [("A", 1)], "B": ["A"], "C": [("A", 1)]}, {"A": ["B"], "B": [], "C": []},
+                transition={"A": flip, "B": copy, "C": copy},
+                initial={"A": copy, "B": [0.5, 0.5], "C": [1.0, 0.0]})
+    df = model.sample([6, 1, 4], rng=np.random.default_rng(0))
+    for _, run in df.groupby("run"):
+        a, b, c = (run[n].cat.codes.to_numpy() for n in "ABC")
+        assert a[0] == b[0] and c[0] == 0
+        np.testing.assert_array_equal(a[1:], 1 - a[:-1])
+        np.testing.assert_array_equal(b[1:], a[1:])
+        np.testing.assert_array_equal(c[1:], a[:-1])
+
+
+class _FixedUniforms:
+    """Stands in for a generator inside :func:`draw`: every uniform is ``u``."""
+
+    def __init__(self, u):
+        self.u = u
+
+    def random(self, n):
+        return np.full(n, self.u)
+
+
+def test_a_draw_never_lands_on_a_state_of_probability_zero():
+    from dbnlab.model.sampling import draw
+
+    probs = np.array([[0.0, 1.0, 0.0], [0.0, 0.0, 1.0], [0.5, 0.0, 0.5]])
+    for u in (0.0, 0.5, np.nextafter(1.0, 0.0)):  # the uniforms' ends and an exact CDF value
+        got = draw(probs, rng=_FixedUniforms(u))
+        assert np.all(probs[np.arange(3), got] > 0), (u, got)
+    # ten states of 0.1 sum to a little under one: a draw near one still lands on the last state
+    assert draw(np.full((1, 10), 0.1), rng=_FixedUniforms(np.nextafter(1.0, 0.0)))[0] == 9
+
+
+def test_sampling_refuses_missing_roots_and_empty_runs():
+    model = oracle.random_tiny_model(np.random.default_rng(0))
+    with pytest.raises(DataError, match="'U' is missing"):
+        model.sample([3], rng=np.random.default_rng(1), roots=pd.DataFrame({"U": ["1", None, "0"]}))
+    with pytest.raises(ParameterError, match="lengths"):
+        model.sample([3, 0], rng=np.random.default_rng(1))

@@ -16,11 +16,14 @@ if TYPE_CHECKING:
 
 
 def draw(probs: np.ndarray, *, rng: np.random.Generator) -> np.ndarray:
-    """One categorical draw per row of ``probs (n, k)`` (inverse CDF); int64 ``(n,)``."""
+    """One categorical draw per row of ``probs (n, k)`` (inverse CDF); int64 ``(n,)``.
+
+    State ``k`` is drawn when ``cdf[k-1] <= u < cdf[k]``, so a state of probability zero (an
+    empty interval) is never drawn, not even at ``u = 0`` or at ``u`` equal to a CDF value."""
     u = rng.random(probs.shape[0])
     cdf = np.cumsum(probs, axis=1)
     cdf[:, -1] = np.inf  # rounding never sends a draw past the last state
-    return (cdf < u[:, None]).sum(axis=1)
+    return (cdf <= u[:, None]).sum(axis=1)
 
 
 def sample(
