@@ -135,7 +135,7 @@ def test_sampling_reads_each_parent_at_its_lag():
     model = DBN(v, {"A": [("A", 1)], "B": ["A"], "C": [("A", 1)]}, {"A": ["B"], "B": [], "C": []},
                 transition={"A": flip, "B": copy, "C": copy},
                 initial={"A": copy, "B": [0.5, 0.5], "C": [1.0, 0.0]})
-    df = model.sample([6, 1, 4], rng=np.random.default_rng(0))
+    df = model.sample([6, 1, 4] + [2] * 20, rng=np.random.default_rng(0))
     for _, run in df.groupby("run"):
         a, b, c = (run[n].cat.codes.to_numpy() for n in "ABC")
         assert a[0] == b[0] and c[0] == 0
