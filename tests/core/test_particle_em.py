@@ -162,3 +162,49 @@ def test_bad_parameters():
                         rng=np.random.default_rng(0))
     with pytest.raises(ParameterError, match="n_particles"):
         ParticleEM(n_particles=0, rng=np.random.default_rng(0)).fit(model.copy(), enc)
+
+
+def _fixed_lag_counts(model, run, lag):
+    """Exact fixed-lag counts of the transitions: step s given the observations up to s + lag
+    (enumeration on the run cut after s + lag), summed over s."""
+    tr = {n: np.zeros(model.transition[n].shape) for n in model.names}
+    for s in range(1, run.shape[0]):
+        step = _step_counts(model, run[: s + lag + 1], s)
+        for n in model.names:
+            tr[n] += step[n]
+    return tr
+
+
+def _step_counts(model, run, s):
+    """Exact expected counts of the transitions at step s alone, given all of ``run``."""
+    cards = [model.cardinality(n) for n in model.names]
+    free = [(t, j) for t in range(run.shape[0]) for j in range(len(cards)) if run[t, j] < 0]
+    fulls, lps = [], []
+    for combo in itertools.product(*[range(cards[j]) for _, j in free]):
+        f = run.copy()
+        for (t, j), v in zip(free, combo):
+            f[t, j] = v
+        fulls.append(f)
+        lps.append(joint_log_prob(model, f))
+    p = np.exp(np.array(lps) - max(lps))
+    p /= p.sum()
+    idx = {n: i for i, n in enumerate(model.names)}
+    out = {n: np.zeros(model.transition[n].shape) for n in model.names}
+    for w, f in zip(p, fulls):
+        for n in model.names:
+            pa = tuple(f[s - lag, idx[q]] for q, lag in model.parents[n])
+            out[n][pa + (f[s, idx[n]],)] += w
+    return out
+
+
+def test_fixed_lag_counts_condition_on_exactly_lag_steps_ahead():
+    model = two_hidden_model(3)
+    values, starts, lengths = _hidden_data(model, [5], seed=0)
+    want0, want1 = _fixed_lag_counts(model, values, 0), _fixed_lag_counts(model, values, 1)
+    gap = max(np.abs(want0[n] - want1[n]).max() for n in model.names)
+    assert gap > 0.1  # the two lags differ enough for the check to tell them apart
+    for lag, want in ((0, want0), (1, want1)):
+        tr, _, _ = expected_counts(model, values, starts, lengths, n_particles=20000,
+                                   rng=np.random.default_rng(2), lag=lag)
+        for n in model.names:
+            np.testing.assert_allclose(tr[n], want[n], atol=gap / 3)
