@@ -208,3 +208,31 @@ def test_fixed_lag_counts_condition_on_exactly_lag_steps_ahead():
                                    rng=np.random.default_rng(2), lag=lag)
         for n in model.names:
             np.testing.assert_allclose(tr[n], want[n], atol=gap / 3)
+
+
+@pytest.mark.parametrize("max_iter, history, n_iter, converged", [
+    # tol 0, patience 2: -90 again is no gain (stale 1), -95 stale 2: stop without an M-step
+    (10, [-100.0, -90.0, -90.0, -95.0], 3, True),
+    # stopped by max_iter: one more E-step scores the returned CPDs
+    (2, [-100.0, -90.0, -90.0], 2, False),
+])
+def test_convergence_counts_stale_iterations_and_m_steps(monkeypatch, max_iter, history, n_iter, converged):
+    from dbnlab.learning import particle_em
+
+    script = iter([-100.0, -90.0, -90.0, -95.0, -91.0, -80.0, -70.0])
+    real_counts, real_m_step = particle_em.expected_counts, particle_em.m_step
+    m_steps = []
+
+    def scripted(*args, **kwargs):
+        trans, init, _ = real_counts(*args, **kwargs)
+        return trans, init, next(script)
+
+    monkeypatch.setattr(particle_em, "expected_counts", scripted)
+    monkeypatch.setattr(particle_em, "m_step", lambda *a: m_steps.append(1) or real_m_step(*a))
+    model = tiny_model(4)
+    values, starts, lengths = _hidden_data(model, [6] * 2, seed=3)
+    est = ParticleEM(n_particles=20, max_iter=max_iter, tol=0.0, patience=2, rng=np.random.default_rng(0))
+    est.fit(model, _encoded(values, starts, lengths))
+    assert est.log_likelihood_history_ == history
+    assert est.n_iter_ == model.n_iter_ == len(m_steps) == n_iter
+    assert est.converged_ is model.converged_ is converged
