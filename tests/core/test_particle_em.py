@@ -236,3 +236,36 @@ def test_convergence_counts_stale_iterations_and_m_steps(monkeypatch, max_iter, 
     assert est.log_likelihood_history_ == history
     assert est.n_iter_ == model.n_iter_ == len(m_steps) == n_iter
     assert est.converged_ is model.converged_ is converged
+
+
+def test_m_step_is_counts_plus_pseudo_counts_keeping_zeros_and_unseen_rows():
+    from dbnlab import DBN, Variable
+    from dbnlab.learning.particle_em import m_step
+    from dbnlab.learning.pooled import POOLED_KEY, fit_pooled
+
+    v = [Variable.with_cardinality("U", 2), Variable.with_cardinality("S", 3),
+         Variable.with_cardinality("X", 3)]
+    model = DBN.random(v, {"U": [], "S": [("S", 1), "U"], "X": [("X", 1)]}, rng=np.random.default_rng(0),
+                       metadata={POOLED_KEY: ["S"]})
+    cur = model.transition["X"].copy()
+    cur[0, 2] = 0.0  # X: 0 -> 2 impossible
+    cur /= cur.sum(-1, keepdims=True)
+    model.set_cpds(transition={"X": cur})
+    rng = np.random.default_rng(1)
+    trans = {n: rng.integers(0, 5, model.transition[n].shape).astype(float) for n in model.names}
+    trans["X"][0, 2] = 7.0  # a count on the structural zero is ignored
+    init = {n: rng.integers(0, 5, model.initial[n].shape).astype(float) for n in model.names}
+    before = model.copy()
+    for pseudo in (0.5, 0.0):
+        m = before.copy()
+        t = {n: a.copy() for n, a in trans.items()}
+        t["X"][1] = 0.0  # no count from X = 1: with no pseudo-count the row is kept
+        m_step(m, t, init, pseudo)
+        num = np.where(cur > 0, t["X"] + pseudo, 0.0)
+        want_x = cur.copy()  # row X = 1 kept when it has nothing to normalise
+        seen = num.sum(-1) > 0
+        want_x[seen] = num[seen] / num[seen].sum(-1, keepdims=True)
+        assert seen[1] == (pseudo > 0)
+        np.testing.assert_allclose(m.transition["X"], want_x)
+        np.testing.assert_allclose(m.initial["S"], (init["S"] + pseudo) / (init["S"] + pseudo).sum(-1, keepdims=True))
+        np.testing.assert_allclose(m.transition["S"], fit_pooled(before, "S", t["S"], pseudo))
