@@ -67,3 +67,52 @@ def test_scan_noise_dropouts_and_dtype():
     ok = r[front] < spec.range_max
     err = r[front][ok] - 2.0 / np.cos(spec.angles[front][ok])
     assert abs(err.mean()) < 0.01 and 0.005 < err.std() < 0.03
+
+
+def test_beam_layout_runs_right_to_left_through_straight_ahead():
+    a = LaserSpec().angles
+    assert a[0] == -np.pi / 2 and a[90] == 0.0 and a[-1] == np.pi / 2  # exact, not just close
+
+
+def test_a_ray_from_inside_a_circle_reads_zero():
+    circ = np.array([[0.1, 0.0, 0.5], [3.0, 0.0, 0.5]])
+    r = cast_rays(np.zeros(2), np.array([0.0, np.pi / 2, np.pi]), np.zeros((0, 4)), circ, 8.0)
+    np.testing.assert_array_equal(r, [0.0, 0.0, 0.0])
+
+
+def test_a_ray_through_either_end_of_a_segment_or_starting_on_it_hits_it():
+    none = np.zeros((0, 3))
+    ray = np.array([0.0])
+    for seg in ([2.0, 0.0, 2.0, -1.0], [2.0, 1.0, 2.0, 0.0]):  # the ray meets the first, then the last end
+        np.testing.assert_array_equal(cast_rays(np.zeros(2), ray, np.array([seg]), none, 8.0), [2.0])
+    on_wall = cast_rays(np.array([2.0, 0.0]), ray, np.array([[2.0, -1.0, 2.0, 1.0]]), none, 8.0)
+    np.testing.assert_array_equal(on_wall, [0.0])
+
+
+def test_scan_beams_turn_with_the_robot_heading():
+    # one small circle to the world's +y; the robot faces +y, then -x: it is ahead, then to the right
+    circ = np.array([[0.0, 2.0, 0.1]])
+    spec = LaserSpec(noise_std=0.0, dropout_p=0.0)
+    none = np.zeros((0, 4))
+    ahead = scan(np.array([0.0, 0.0, np.pi / 2]), spec, none, circ, rng=np.random.default_rng(0))
+    right = scan(np.array([0.0, 0.0, np.pi]), spec, none, circ, rng=np.random.default_rng(0))
+    assert int(np.argmin(ahead)) == 90 and ahead[90] == np.float32(1.9)
+    assert int(np.argmin(right)) == 0 and right[0] == np.float32(1.9)
+
+
+def test_scan_no_return_beams_read_exactly_range_max_and_dropouts_occur():
+    spec = LaserSpec(dropout_p=0.2)
+    segs = np.array([[2.0, -0.5, 2.0, 0.5]])  # only the beams within ±14° see the wall
+    rng = np.random.default_rng(3)
+    rs = np.stack([scan(np.zeros(3), spec, segs, np.zeros((0, 3)), rng=rng) for _ in range(50)])
+    sees = np.abs(spec.angles) < math.atan(0.5 / 2.0)  # beams -14° .. 14°
+    assert (rs[:, ~sees] == np.float32(spec.range_max)).all()  # no noise on a no-return beam
+    dropped = (rs[:, sees] == np.float32(spec.range_max)).mean()
+    assert 0.12 < dropped < 0.28  # dropouts read range_max, at about their rate
+
+
+def test_scan_noise_never_reads_below_zero():
+    spec = LaserSpec(noise_std=0.05, dropout_p=0.0)
+    circ = np.array([[0.3, 0.0, 0.295]])  # 5 mm ahead: noise would often go negative
+    r = scan(np.zeros(3), spec, np.zeros((0, 4)), circ, rng=np.random.default_rng(0))
+    assert r[90] >= 0.0 and (r >= 0).all() and (r[85:96] == 0).any()
