@@ -86,3 +86,53 @@ def test_ls1_sign_is_stable_for_an_obstacle_dead_ahead():
         r = cast_rays(np.zeros(2), LASER.angles, segs, circ, LASER.range_max)
         dirs.append(nd_step(r, LASER.angles, LASER.range_max, np.array([3.0, 0.0]), PARAMS, state, 0.0).direction)
     assert len({np.sign(d) for d in dirs}) == 1
+
+
+@pytest.mark.parametrize("goal", [(0.0, 3.0), (0.0, -3.0), (-3.0, 0.1)])
+def test_angular_speed_never_exceeds_max_w_free_or_stopped(goal):
+    for segs in (_box(-5, -5, 8, 5), _box(-0.5, -0.5, 0.5, 0.5)):  # open (HSGR), enclosed (STOP)
+        for max_w in (0.3, 0.9):
+            out = _nd(segments=segs, goal=goal, params=dict(PARAMS, max_w=max_w))
+            assert out.w == pytest.approx(math.copysign(max_w, out.direction))  # saturated towards the goal
+            assert abs(out.v) <= 1e-9  # a goal at 90° or behind: turn in place
+
+
+def test_linear_speed_is_max_v_times_cos_of_the_heading_error_to_the_linearity_power():
+    goal = (3 * math.cos(0.7), 3 * math.sin(0.7))  # in free sight, 0.7 rad to the left
+    for k in (0.5, 1.0, 3.0):
+        for max_v in (0.15, 0.9):
+            out = _nd(segments=_box(-5, -5, 8, 5), goal=goal, params=dict(PARAMS, linearity=k, max_v=max_v))
+            assert out.situation == "HSGR" and out.direction == pytest.approx(0.7)
+            assert out.v == pytest.approx(max_v * math.cos(0.7) ** k)
+
+
+def test_the_security_distance_decides_whether_a_near_obstacle_means_low_safety():
+    # the obstacle's surface is 0.44 m from the centre, 0.11 m from the grown body (R = 0.33 m)
+    circle = [[0.3, -0.45, 0.1]]
+    small = _nd(segments=_box(-5, -5, 8, 5), circles=circle, params=dict(PARAMS, security_distance=0.1))
+    big = _nd(segments=_box(-5, -5, 8, 5), circles=circle, params=dict(PARAMS, security_distance=0.2))
+    assert small.situation == "HSGR" and small.v == pytest.approx(0.45)
+    assert big.situation == "LS1"
+
+
+@pytest.mark.parametrize("ds", [0.2, 0.35, 0.8])
+def test_low_safety_speed_is_bounded_by_the_nearest_front_return_over_the_security_distance(ds):
+    params = dict(PARAMS, security_distance=ds)
+    circle = [[0.3, -0.45, 0.1]]
+    out = _nd(segments=_box(-5, -5, 8, 5), circles=circle, params=params)
+    assert out.situation == "LS1"
+    r = cast_rays(np.zeros(2), LASER.angles, np.asarray(_box(-5, -5, 8, 5), float), np.asarray(circle), LASER.range_max)
+    front = r[np.abs(LASER.angles) < math.radians(60)].min()  # the obstacle's surface, 0.44 m
+    c_front = min(max((front - 0.27) / ds, 0.15), 1.0)
+    assert 0 < out.v <= params["max_v"] * c_front + 1e-9
+
+
+@pytest.mark.parametrize("ds", [0.35, 0.8])
+def test_hswr_passes_the_wall_end_at_the_grown_radius_plus_security_distance(ds):
+    walls = [[2, -4, 2, 0.5], [-5, -5, 8, -5], [-5, 5, 8, 5], [8, -5, 8, 5]]
+    out = _nd(segments=walls, goal=(4.0, 0.0), params=dict(PARAMS, security_distance=ds))
+    assert out.situation == "HSWR"
+    R = 0.27 + PARAMS["size_growing"]
+    end = math.hypot(2.0, 0.5)
+    expected = math.atan2(0.5, 2.0) + math.atan2(R + ds, end)  # tangent-like offset past the end
+    assert abs(out.direction - expected) < math.radians(2) + 0.01  # the region edge is a 2° sector's border
