@@ -186,3 +186,27 @@ def test_release_recordings_frees_dropped_streams(tmp_path):
         release_recordings()
     assert proc.num_threads() - before <= 2
     assert all((tmp_path / f"{k}.rrd").stat().st_size > 0 for k in range(5))
+
+
+def test_recorded_scan_points_lie_on_the_walls_and_the_robot_on_its_true_pose(tiny_map, tmp_path):
+    from rerun.chunk import RrdReader
+
+    from dbnlab.navigation.world import point_segment_distance
+
+    world = load_map(tiny_map)
+    log, _ = simulate_run(world, StaticSchedule(HAND_TUNED), rng=np.random.default_rng(0), max_time_s=4)
+    path = record_run(log, world, tmp_path / "r.rrd")
+
+    def positions(entity):
+        chunks = [ch.to_record_batch() for ch in RrdReader(str(path)).store().stream() if str(ch.entity_path) == entity]
+        rows = [row for rb in chunks for row in rb.column("Points2D:positions").to_pylist() if row is not None]
+        return rows
+
+    pts = np.array([p for row in positions("/world/scan") for p in row], dtype=float)
+    assert len(pts) > 100
+    d_wall = point_segment_distance(pts, world.segments)[0].min(axis=1)
+    c = world.circles
+    d_circ = (np.hypot(pts[:, None, 0] - c[:, 0], pts[:, None, 1] - c[:, 1]) - c[:, 2]).min(axis=1)
+    assert np.minimum(d_wall, d_circ).max() < 0.1  # laser noise is 1.5 cm
+    robot = np.array([row[0] for row in positions("/world/robot")])
+    np.testing.assert_allclose(robot, log[["truth_x", "truth_y"]].to_numpy(), atol=1e-5)
