@@ -136,3 +136,10 @@ def test_hswr_passes_the_wall_end_at_the_grown_radius_plus_security_distance(ds)
     end = math.hypot(2.0, 0.5)
     expected = math.atan2(0.5, 2.0) + math.atan2(R + ds, end)  # tangent-like offset past the end
     assert abs(out.direction - expected) < math.radians(2) + 0.01  # the region edge is a 2° sector's border
+
+
+def test_a_goal_behind_in_unseen_space_is_not_in_free_sight():
+    # the laser sees only the front half; unknown space is no passage: turn towards the goal, in place
+    out = _nd(segments=_box(-5, -5, 8, 5), goal=(-3.0, 0.5))
+    assert out.situation != "HSGR"
+    assert out.v == 0.0 and out.w == pytest.approx(PARAMS["max_w"])
