@@ -201,3 +201,166 @@ def test_policy_validation_gives_dataset_rows_of_hand_tuned_runs(tmp_path):
     assert (rows["max_v"].astype(str) == "0.55").all()  # the hand-tuned cap throughout
     again = L.policy_validation(tmp_path, ds.to_dict(), runs=2, seed=0)
     pd.testing.assert_frame_equal(rows, again)
+
+
+def test_split_runs_holds_out_at_least_one_run_and_trains_on_at_least_one():
+    runs = ["c", "a", "e", "b", "d"]
+    train, test = L.split_runs(runs, 0.01, seed=0)
+    assert len(test) == 1 and len(train) == 4
+    train, test = L.split_runs(runs, 0.99, seed=0)
+    assert len(test) == 4 and len(train) == 1
+    for seed in range(5):
+        train, test = L.split_runs(runs, 0.4, seed=seed)
+        assert list(train) == [r for r in runs if r in set(train)]
+        assert list(test) == [r for r in runs if r in set(test)]
+
+
+def test_iteration_counts_at_their_boundaries():
+    assert L.iterations_to_fraction([-10.0], 0.99) is None
+    assert L.iterations_to_fraction([-10.0, -10.0, -12.0], 0.99) == 0
+    # per step: 0, 1, 1.25 -- the second gain equals the tolerance, which is not less than it
+    assert L.iterations_to_tolerance([0.0, 4.0, 5.0], n_rows=4, tol=0.25) is None
+    assert L.iterations_to_tolerance([0.0, 4.0, 5.0], n_rows=4, tol=0.5) == 2
+
+
+def test_one_step_scores_average_per_variable_over_the_scored_steps(template, sticky_data):
+    model = template.copy().randomize(rng=np.random.default_rng(0))
+    data = sticky_data.copy()
+    rng = np.random.default_rng(2)
+    data.loc[rng.random(len(data)) < 0.5, "x"] = None
+    data.loc[rng.random(len(data)) < 0.1, "z"] = None
+    acc, ll = L.one_step_scores(model, data, decision_variable="z")
+    dist = model.predict_next(L.observed_frame(model, data))
+    runs = data["run"].tolist()
+    per_variable, z_logs = [], []
+    for v in ("x", "y", "z"):
+        states = list(model.states(v))
+        rows = [i for i in range(len(data)) if i and runs[i] == runs[i - 1] and pd.notna(data[v].iloc[i])]
+        right = [states[int(dist[v][i].argmax())] == data[v].iloc[i] for i in rows]
+        per_variable.append(100.0 * np.mean(right))
+        if v == "z":
+            z_logs = [np.log(dist[v][i, states.index(data[v].iloc[i])]) for i in rows]
+    assert acc == pytest.approx(np.mean(per_variable))
+    assert ll == pytest.approx(np.mean(z_logs))
+    assert L.per_step_log_likelihood(model, data) == pytest.approx(
+        model.log_likelihood(L.observed_frame(model, data)) / len(data))
+
+
+def test_failure_scores_need_a_failure_state():
+    from dbnlab.errors import ModelError
+    from dbnlab.model.dbn import Variable
+
+    model = DBN([Variable("mission_status", ("running", "done"))],
+                {"mission_status": [("mission_status", 1)]})
+    data = pd.DataFrame({"run": ["a"] * 3, "mission_status": ["running", "running", "done"]})
+    with pytest.raises(ModelError, match="'fail'"):
+        L.failure_scores(model, data)
+
+
+def test_choose_structure_boundaries():
+    rows = pd.DataFrame({
+        "candidate": ["a", "b", "c", "d"], "heldout_ll_per_step": [-11.5, -11.75, -11.75, -11.0],
+        "heldout_status_ll_per_step": [-0.5, -0.25, -0.25, -0.1],
+        "heldout_accuracy_pct": [80.0, 80.0, 80.0, np.nan], "n_parameters": [10, 30, 20, 5],
+    })
+    # d predicts no step exactly; b and c are exactly tie_nats below a, c has fewer parameters
+    assert L.choose_structure(rows, tie_nats=0.25)["candidate"] == "c"
+    assert L.choose_structure(rows, tie_nats=0.125)["candidate"] == "a"
+    assert L.choose_structure(rows.assign(heldout_accuracy_pct=np.nan))["candidate"] == "d"
+    val = rows.assign(validation_fail_ll_per_step=[np.nan, -0.5, np.nan, np.nan])
+    assert L.choose_structure(val, tie_nats=0.25)["candidate"] == "b"
+
+
+def test_structure_scores_are_those_of_the_candidate_learned_from_its_own_seed(template, sticky_data):
+    train, heldout = L.heldout_split(sticky_data, 0.25, seed=0)
+    candidates = {"one": template, "two": template.copy()}
+    table = L.compare_structures(candidates, train, heldout, seed=4, max_iter=2).set_index("candidate")
+    for (label, cand), seq in zip(candidates.items(), np.random.SeedSequence(4).spawn(2)):
+        model, info = L.trace_fit(cand, train, "exact", rng=np.random.default_rng(seq), max_iter=2)
+        row = table.loc[label]
+        assert row["train_ll_per_step"] == pytest.approx(L.per_step_log_likelihood(model, train))
+        assert row["heldout_ll_per_step"] == pytest.approx(L.per_step_log_likelihood(model, heldout))
+        assert row["heldout_accuracy_pct"] == pytest.approx(L.one_step_accuracy(model, heldout))
+        assert row["n_iter"] == info["n_iter"]
+    assert table.loc["one", "heldout_ll_per_step"] != table.loc["two", "heldout_ll_per_step"]
+    assert table["validation_fail_ll_per_step"].isna().all()
+
+
+def test_em_history_is_per_training_step_from_iteration_one(template, sticky_data):
+    train, heldout = L.heldout_split(sticky_data, 0.25, seed=0)
+    history, summary, models = L.compare_em(template, train, heldout, seed=3, methods=("exact",),
+                                            max_iter=4, tol=0.2)
+    model, info = L.trace_fit(template, train, "exact", max_iter=4, tol=0.2,
+                              rng=np.random.default_rng(np.random.SeedSequence(3).spawn(1)[0]))
+    assert history["log_likelihood"].tolist() == pytest.approx(info["history"])
+    assert history["iteration"].tolist() == list(range(1, len(info["history"]) + 1))
+    np.testing.assert_allclose(history["log_likelihood_per_step"], history["log_likelihood"] / len(train))
+    row = summary.iloc[0]
+    assert row["n_iter"] == model.n_iter_ and row["iter_to_tol"] == info["iter_to_tol"]
+    assert info["iter_to_tol"] is not None
+    assert info["iter_to_tol"] == L.iterations_to_tolerance(info["history"], len(train), 0.2)
+    assert row["train_ll_per_step"] == pytest.approx(L.per_step_log_likelihood(model, train))
+    assert row["heldout_ll_per_step"] == pytest.approx(L.per_step_log_likelihood(model, heldout))
+    assert row["heldout_accuracy_pct"] == pytest.approx(L.one_step_accuracy(model, heldout))
+
+
+def test_learned_model_records_runs_and_rows(template, sticky_data):
+    model, info = L.learn_navigation(template, sticky_data, seed=1, max_iter=2)
+    learning = model.metadata["learning"]
+    assert learning["n_runs"] == 12 and learning["n_rows"] == len(sticky_data)
+    assert learning["n_iter"] == info["n_iter"] and learning["max_iter"] == 2
+    assert learning["log_likelihood_per_step"] == pytest.approx(
+        L.per_step_log_likelihood(model, sticky_data))
+
+
+def test_timings_table_has_a_row_per_fit():
+    comparison = pd.DataFrame({"candidate": ["a/env2/state3"], "n_iter": [4], "seconds": [2.0]})
+    em = pd.DataFrame({"method": ["exact"], "n_iter": [5], "seconds": [3.0], "seconds_per_iter": [0.6]})
+    table = L.timings_table(comparison, em, {"n_iter": 0, "seconds": 1.5, "seconds_per_iter": 1.5})
+    assert table.to_dict(orient="list") == {
+        "step": ["structure a/env2/state3", "exact EM", "final model"], "n_iter": [4, 5, 0],
+        "seconds": [2.0, 3.0, 1.5], "seconds_per_iter": [0.5, 0.6, 1.5]}
+    assert len(L.timings_table(comparison.assign(n_iter=0), em)) == 2
+    assert L.timings_table(comparison.assign(n_iter=0), em)["seconds_per_iter"].iloc[0] == 2.0
+
+
+def test_dataset_paths_prefer_the_processed_folder_and_the_first_discretisers(tmp_path, sticky_data):
+    proc = tmp_path / "processed"
+    proc.mkdir()
+    sticky_data.to_parquet(proc / "navigation.parquet")
+    sticky_data.iloc[:5].to_parquet(tmp_path / "navigation.parquet")
+    (proc / "b-discretisers.json").write_text('{"b": 1}')
+    (proc / "a-discretisers.json").write_text('{"a": 1}')
+    assert L.dataset_paths(tmp_path) == (proc / "navigation.parquet", proc / "a-discretisers.json")
+    data, disc = L.load_dataset(tmp_path)
+    assert len(data) == len(sticky_data) and disc == {"a": 1}
+    sticky_data.iloc[:0].to_parquet(proc / "navigation.parquet")
+    with pytest.raises(DataError, match="no rows"):
+        L.load_dataset(tmp_path)
+
+
+def test_dataset_times_come_from_the_features_only_when_the_rows_line_up(tmp_path, sticky_data):
+    proc = tmp_path / "processed"
+    proc.mkdir()
+    sticky_data.to_parquet(proc / "navigation.parquet")
+    feats = pd.DataFrame({"run": sticky_data["run"], "t": np.arange(len(sticky_data)) * 0.4})
+    feats.to_parquet(proc / "features.parquet")
+    t = L.dataset_times(tmp_path, sticky_data)
+    assert t.tolist() == feats["t"].tolist() and t.index.equals(sticky_data.index)
+    feats.assign(run=feats["run"].to_numpy()[::-1]).to_parquet(proc / "features.parquet")
+    assert L.dataset_times(tmp_path, sticky_data) is None
+    feats.iloc[1:].to_parquet(proc / "features.parquet")
+    assert L.dataset_times(tmp_path, sticky_data) is None
+
+
+def test_candidates_and_the_default_template_carry_their_cardinalities():
+    cands = L.navigation_candidates(["direct-sparse"], [2], [3], rng=np.random.default_rng(0))
+    assert list(cands) == ["direct-sparse/env2/state3"]
+    model = cands["direct-sparse/env2/state3"]
+    assert {k: model.metadata[k] for k in ("variant", "n_env", "n_state")} == {
+        "variant": "direct-sparse", "n_env": 2, "n_state": 3}
+    assert sorted(model.cardinality(h) for h in model.hidden) == [2, 3]
+    default = L.default_template(n_env=3, n_state=2, rng=np.random.default_rng(0))
+    assert {k: default.metadata[k] for k in ("variant", "n_env", "n_state")} == {
+        "variant": L.DEFAULT_VARIANT, "n_env": 3, "n_state": 2}
+    assert sorted(default.cardinality(h) for h in default.hidden) == [2, 3]
