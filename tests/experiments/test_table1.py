@@ -252,3 +252,48 @@ def test_change_verdict_leaves_out_persistence_and_names_the_lowest_loss(cv):
     assert "same as before" not in share.split("right: ")[1]
     assert "DBN (hidden variables, EM)" in share and "classifier per variable" in share
     assert lines[-1].endswith("best: DBN without hidden variables.")
+
+
+def test_change_table_rows_follow_the_paper_order():
+    from dbnlab.experiments.table1 import change_table
+
+    variables = ("dbn_only_var", "v", "cluttering")
+    counted = np.array([[40, 50, 60], [20, 30, 40]])
+    cv = CVResult(variables, np.array(["r0", "r1"], dtype=object), np.array([0, 1]),
+                  {"same_as_before": counted // 2, "dbn": counted // 4}, counted, {}, {},
+                  changed_correct={"same_as_before": np.zeros((2, 3), int),
+                                   "dbn": np.array([[1, 2, 3], [1, 2, 3]])},
+                  changed_counted=np.array([[6, 10, 20], [6, 10, 20]]),
+                  log_prob={"dbn": -np.array([[60.0, 40.0, 10.0], [60.0, 40.0, 10.0]])})
+    table = change_table(cv).set_index("variable")
+    assert table.index.tolist() == ["cluttering", "v", "dbn_only_var", MEAN_ROW]
+    assert table["changed_pct"].tolist()[:3] == pytest.approx([40.0, 25.0, 20.0])
+    assert table["dbn_change_pct"].tolist()[:3] == pytest.approx([15.0, 20.0, 2 / 12 * 100])
+    assert table["dbn_nats"].tolist()[:3] == pytest.approx([0.2, 1.0, 2.0])
+    assert table.loc[MEAN_ROW, "dbn_nats"] == pytest.approx(3.2 / 3)
+    m = metrics(build_table1(cv, rng=np.random.default_rng(0), n_boot=20), cv, change_table(cv))
+    assert m["mean_changed_pct"] == pytest.approx(85 / 3)
+    assert m["mean_change_accuracy_pct"] == pytest.approx(
+        {"same_as_before": 0.0, "dbn": (15 + 20 + 100 / 6) / 3})
+
+
+def test_verdict_and_metrics_report_the_mean_row(cv):
+    table = build_table1(cv, rng=np.random.default_rng(2), n_boot=200)
+    mean = table.iloc[-1]
+    assert mean["improvement_low"] < mean["improvement_high"] - 0.1
+    assert verdict(table)[0] == (
+        f"Mean improvement of the DBN over same-as-before: {mean['improvement']:+.1f} points "
+        f"(95 % interval {mean['improvement_low']:+.1f} to {mean['improvement_high']:+.1f}); "
+        "the paper: +14.4.")
+    m = metrics(table, cv)
+    assert (m["mean_improvement"], m["mean_improvement_low"], m["mean_improvement_high"]) == (
+        mean["improvement"], mean["improvement_low"], mean["improvement_high"])
+    assert (m["mean_dbn_pct"], m["mean_same_as_before_pct"]) == (mean["dbn_pct"], mean["same_as_before_pct"])
+
+
+def test_verdict_when_the_dbn_wins_everywhere():
+    cv = _fixed_cv(("a", "b"), {"same_as_before": [30, 30], "dbn": [40, 45], "history": [35, 40]},
+                   [50, 50])
+    lines = verdict(build_table1(cv, rng=np.random.default_rng(0), n_boot=20))
+    assert lines[1:] == ["the DBN beats same-as-before on all 2 variables.",
+                         "No baseline beats the DBN on any variable."]
