@@ -182,3 +182,20 @@ def test_a_state_of_one_step_is_profiled(template, sticky_data):
     assert one["steps"] == 1
     values = sorted(s.split(" ")[0] for s in one["likely"].split("; "))
     assert values == [f"{v}={sticky_data[v].iloc[5]}" for v in ("x", "y", "z")]
+
+
+def test_explain_steps_carry_the_models_own_inference(template, sticky_data):
+    from dbnlab.experiments.explain import explain
+
+    model = template.copy().randomize(rng=np.random.default_rng(5))
+    ex = explain(model, sticky_data)
+    frame = sticky_data[["run", *model.observed]]
+    assert (ex.steps["viterbi_h"].to_numpy() == model.viterbi(frame)["h"].to_numpy()).all()
+    marg = model.smooth(frame)["h"]
+    assert ex.steps["smoothed_h"].tolist() == [model.states("h")[k] for k in marg.argmax(axis=1)]
+    np.testing.assert_allclose(ex.steps["smoothed_h_p"], marg.max(axis=1))
+    dist = model.predict_next(frame)
+    for v in ("x", "y", "z"):
+        np.testing.assert_allclose(ex.steps[f"predicted_{v}_p"], dist[v].max(axis=1))
+    assert ex.log_likelihood == pytest.approx(model.log_likelihood(frame))
+    assert ex.log_likelihood_per_step == pytest.approx(ex.log_likelihood / len(sticky_data))

@@ -364,3 +364,17 @@ def test_candidates_and_the_default_template_carry_their_cardinalities():
     assert {k: default.metadata[k] for k in ("variant", "n_env", "n_state")} == {
         "variant": L.DEFAULT_VARIANT, "n_env": 3, "n_state": 2}
     assert sorted(default.cardinality(h) for h in default.hidden) == [2, 3]
+
+
+def test_trace_fit_learns_a_copy_and_times_each_iteration(template, sticky_data):
+    before = {n: template.transition[n].copy() for n in template.names}
+    discretisers = {"v": {"edges": [0.1]}}
+    model, info = L.learn_navigation(template, sticky_data, seed=0, max_iter=2,
+                                     discretisers=discretisers)
+    for n in template.names:
+        np.testing.assert_array_equal(template.transition[n], before[n])
+    assert info["seconds_per_iter"] == pytest.approx(info["seconds"] / info["n_iter"])
+    discretisers["v"]["edges"].append(0.5)
+    assert model.metadata["discretisers"] == {"v": {"edges": [0.1]}}
+    with pytest.raises(ParameterError, match="'exact' or 'particle'"):
+        L.trace_fit(template, sticky_data, "gibbs", rng=np.random.default_rng(0))
