@@ -360,9 +360,9 @@ def test_candidates_and_the_default_template_carry_their_cardinalities():
     assert {k: model.metadata[k] for k in ("variant", "n_env", "n_state")} == {
         "variant": "direct-sparse", "n_env": 2, "n_state": 3}
     assert sorted(model.cardinality(h) for h in model.hidden) == [2, 3]
-    default = L.default_template(n_env=3, n_state=2, rng=np.random.default_rng(0))
+    default = L.default_template("direct-sparse", n_env=3, n_state=2, rng=np.random.default_rng(0))
     assert {k: default.metadata[k] for k in ("variant", "n_env", "n_state")} == {
-        "variant": L.DEFAULT_VARIANT, "n_env": 3, "n_state": 2}
+        "variant": "direct-sparse", "n_env": 3, "n_state": 2}
     assert sorted(default.cardinality(h) for h in default.hidden) == [2, 3]
 
 
