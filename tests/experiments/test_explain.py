@@ -199,3 +199,13 @@ def test_explain_steps_carry_the_models_own_inference(template, sticky_data):
         np.testing.assert_allclose(ex.steps[f"predicted_{v}_p"], dist[v].max(axis=1))
     assert ex.log_likelihood == pytest.approx(model.log_likelihood(frame))
     assert ex.log_likelihood_per_step == pytest.approx(ex.log_likelihood / len(sticky_data))
+
+
+def test_profiles_and_zones_refuse_misaligned_input(template, sticky_data, tmp_path):
+    from dbnlab.errors import DataError
+
+    path = pd.DataFrame({"h": ["0"] * (len(sticky_data) - 1)})
+    with pytest.raises(DataError, match="Viterbi path has"):
+        hidden_state_profiles(template, sticky_data, path)
+    with pytest.raises(DataError, match="'t' column"):
+        zones_for(sticky_data, tmp_path)

@@ -378,3 +378,21 @@ def test_trace_fit_learns_a_copy_and_times_each_iteration(template, sticky_data)
     assert model.metadata["discretisers"] == {"v": {"edges": [0.1]}}
     with pytest.raises(ParameterError, match="'exact' or 'particle'"):
         L.trace_fit(template, sticky_data, "gibbs", rng=np.random.default_rng(0))
+
+
+def test_learning_helpers_refuse_bad_input(tmp_path, sticky_data):
+    rows = pd.DataFrame({"candidate": ["a"], "heldout_ll_per_step": [-1.0],
+                         "heldout_accuracy_pct": [50.0], "n_parameters": [3]})
+    for tie in (np.nan, np.inf):
+        with pytest.raises(ParameterError, match="tie_nats"):
+            L.choose_structure(rows, tie_nats=tie)
+    with pytest.raises(ParameterError, match="no candidate"):
+        L.choose_structure(rows.iloc[:0])
+    with pytest.raises(ParameterError, match="at least 2 runs"):
+        L.split_runs(["only"], 0.5, seed=0)
+    sticky_data.drop(columns="run").to_parquet(tmp_path / "navigation.parquet")
+    with pytest.raises(DataError, match="no 'run' column"):
+        L.load_dataset(tmp_path)
+    sticky_data.to_parquet(tmp_path / "navigation.parquet")
+    data, disc = L.load_dataset(tmp_path)
+    assert disc is None and len(data) == len(sticky_data)

@@ -138,3 +138,15 @@ def test_an_unseen_context_falls_back_to_the_previous_value():
     assert [row[f"parent_{i}_pct"] for i in (1, 2, 3)] == [0.0, 0.0, 0.0]
     assert "parent_4" not in row.index
     assert row["gain"] == pytest.approx(100 * 11 / 13)
+
+
+def test_a_fold_with_nothing_to_score_is_skipped():
+    w = [None] * 6 + ["0", "0", "1", "1", "1", "0"]
+    run = ["a"] * 6 + ["b"] * 6
+    const = ["0"] * 12
+    data = pd.DataFrame({"run": run, "p": const, "z": const, "y": [None] * 12, "u": const, "w": w})
+    table = parent_screen(data, _model(), n_folds=2, seed=0).set_index("variable")
+    # run b is scored from nothing learned: every context is unseen, the guess is w[t-1]
+    assert table.loc["w", "own_previous_pct"] == pytest.approx(60.0)
+    assert table.loc["w", "same_as_before_pct"] == pytest.approx(60.0)
+    assert np.isnan(table.loc["y", "same_as_before_pct"]) and np.isnan(table.loc["y", "own_previous_pct"])
