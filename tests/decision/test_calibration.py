@@ -70,6 +70,12 @@ def test_projected_failure_matches_the_exact_probability():
         assert abs(row["projected_fail_pct"] / 100 - p) < 4 * se + 1e-9, (row.to_dict(), p)
     # fail + end <= 1, and an unfinished particle is a failed one or one still going
     assert (out["projected_unfinished_pct"] >= out["projected_fail_pct"] - 1e-9).all()
+    for _, row in out.iterrows():
+        s = SPEEDS.index(row["max_v"])
+        e, f = P_END[s], P_FAIL[s]
+        p = 1.0 - e / (e + f) * (1.0 - (1.0 - e - f) ** HORIZON)
+        se = np.sqrt(p * (1 - p) / 4000)
+        assert abs(row["projected_unfinished_pct"] / 100 - p) < 4 * se + 1e-9, (row.to_dict(), p)
     # the control that acts on nothing: the same numbers for both of its levels
     g = out.groupby("max_v")["projected_fail_pct"].agg(["min", "max"])
     assert (g["min"] == g["max"]).all()
@@ -92,6 +98,9 @@ def test_rows_keep_their_own_set_whatever_the_order():
     (lambda df: df.assign(max_v=df["max_v"].where(df.index != 3, 0.7)), "row 3 has max_v=0.7"),
     (lambda df: df.assign(success_pct=df["success_pct"].where(df.index != 2, np.nan)), "success_pct"),
     (lambda df: df.assign(runs=0), "runs must be a whole number"),
+    (lambda df: df.assign(runs=df["runs"].where(df.index != 4, 2.5)), "row 4 has runs=2.5"),
+    (lambda df: df.assign(success_pct=df["success_pct"].where(df.index != 1, 100.5)), "row 1 has runs=10.0, success_pct=100.5"),
+    (lambda df: df.assign(success_pct=df["success_pct"].where(df.index != 5, -1.0)), "row 5 has"),
     (lambda df: df.iloc[:0], "no rows"),
 ])
 def test_bad_sweeps_are_named(edit, message):
@@ -189,3 +198,81 @@ def test_preferred_set_breaks_exact_ties_by_fewest_changes():
     assert preferred_set(f, column="max_v")["linearity"] == 0.5
     with pytest.raises(DataError, match="no sets"):
         preferred_set(f.iloc[:0])
+
+
+def test_confidence_and_hold_steps_of_the_projection():
+    model = speed_model()
+    # few counts behind the fast speed's transitions: no confidence in it
+    model.confidence_counts_["mission_status"] = model.confidence_counts_["mission_status"] * np.array([1.0, 1.0, 0.001])[:, None, None]
+    out = static_calibration(model, sweep_frame([4, 0, 2, 5, 1, 3]), rng=np.random.default_rng(1), n_particles=50,
+                             settings=SETTINGS)
+    conf = out.groupby("max_v")["confidence"].agg(["min", "max"])
+    assert (conf["min"] == conf["max"]).all()
+    assert conf.loc[0.9, "max"] < conf.loc[0.3, "min"] and conf.loc[0.9, "max"] < conf.loc[0.6, "min"]
+    # the sets are held for the whole projection whatever the settings' hold_steps
+    held = static_calibration(model, sweep_frame([4, 0, 2, 5, 1, 3]), rng=np.random.default_rng(1), n_particles=50,
+                              settings={**SETTINGS, "hold_steps": 5, "start": {"max_v": 0.3, "linearity": 0.5}})
+    pd.testing.assert_frame_equal(held, out)
+    from dbnlab.errors import ParameterError
+
+    with pytest.raises(ParameterError, match="n_particles"):
+        static_calibration(model, sweep_frame(), rng=np.random.default_rng(1), n_particles=0, settings=SETTINGS)
+
+
+def test_measured_utility_defaults_to_the_log_tick_and_accepts_no_discount():
+    from dbnlab.decision.calibration import measured_utility, objective_optimum
+    from dbnlab.rawlog import TICK_S
+
+    sweep = pd.DataFrame({"max_v": [0.3, 0.9], "success_pct": [100.0, 80.0], "mean_time_s": [40.0, 20.0]})
+    u = measured_utility(sweep, 0.99)
+    assert u.tolist() == pytest.approx([0.99 ** (40.0 / TICK_S), 0.8 * 0.99 ** (20.0 / TICK_S)])
+    assert measured_utility(sweep, 1.0).tolist() == pytest.approx([1.0, 0.8])
+    # at one step a second the safe set wins (0.99 ** 40 > 0.8 * 0.99 ** 20); at the log's tick the fast one
+    opt = objective_optimum(sweep, [0.99], controls=("max_v",), step_s=1.0)
+    assert opt["max_v"].tolist() == [0.3]
+    assert opt["utility"].tolist() == pytest.approx([0.99 ** 40])
+    opt = objective_optimum(sweep, [0.99, 1.0], controls=("max_v",))
+    assert opt["max_v"].tolist() == [0.9, 0.3]
+    assert opt["mean_time_s"].tolist() == [20.0, 40.0]
+    assert opt["utility"].tolist() == pytest.approx([0.8 * 0.99 ** (20.0 / TICK_S), 1.0])
+    assert opt["discount"].tolist() == [0.99, 1.0]
+
+
+def test_summary_rank_correlation_with_ties_is_spearmans_on_average_ranks():
+    pr = np.array([10.0, 10.0, 30.0, 20.0, 20.0, 50.0])
+    me = np.array([0.0, 25.0, 50.0, 25.0, 75.0, 75.0])
+
+    def avg_ranks(x):
+        return np.array([np.sum(x < v) + (np.sum(x == v) + 1) / 2 for v in x])
+
+    ra, rb = avg_ranks(pr), avg_ranks(me)
+    expected = np.sum((ra - ra.mean()) * (rb - rb.mean())) / np.sqrt(np.sum((ra - ra.mean()) ** 2) * np.sum((rb - rb.mean()) ** 2))
+    assert calibration_summary(frame(pr, me))["spearman"] == pytest.approx(expected)
+    import warnings
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        assert np.isnan(calibration_summary(frame([5, 6, 7], [20, 20, 20]))["spearman"])
+    assert np.isnan(calibration_summary(frame([5], [20]))["spearman"])
+    assert calibration_summary(frame([1, 2], [30, 10]))["spearman"] == pytest.approx(-1.0)
+
+
+def test_summary_of_a_named_set_is_its_first_row():
+    f = frame([10, 20, 30], [0, 25, 50], runs=[4, 6, 8]).assign(linearity=[0.5, 2.5, 2.5])
+    s = calibration_summary(f, named={"smooth": {"linearity": 2.5}})
+    assert s["smooth"] == {"projected_pct": 20.0, "measured_pct": 25.0, "runs": 6}
+
+
+def test_reliability_weights_by_runs_and_rounds_failed_runs():
+    # 3 runs at 33.33 % failure (a rate written with four digits): 1 failed run
+    f = frame([10, 30, 20, 40], [33.33, 0, 50, 100], runs=[3, 2, 6, 1])
+    rel = reliability(f, bins=2)
+    assert rel["runs"].tolist() == [9, 3]
+    assert rel["projected_pct"].tolist() == pytest.approx([(10 * 3 + 20 * 6) / 9, (30 * 2 + 40 * 1) / 3])
+    assert rel["measured_pct"].tolist() == pytest.approx([100 * 4 / 9, 100 * 1 / 3])
+    lo, hi = wilson_interval(4, 9)
+    assert (rel.loc[0, "measured_lo"], rel.loc[0, "measured_hi"]) == pytest.approx((lo, hi))
+    # more bins than sets: one set a bin
+    many = reliability(f, bins=6)
+    assert many["sets"].tolist() == [1, 1, 1, 1]
+    assert many["projected_pct"].tolist() == [10.0, 20.0, 30.0, 40.0]
