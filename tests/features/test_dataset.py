@@ -19,6 +19,12 @@ from dbnlab.features.dataset import (
 from dbnlab.features.structure import navigation_model
 
 
+@pytest.fixture(scope="module")
+def seed3(raw_folder, tmp_path_factory):
+    """The dataset of the raw folder with discretisers fitted at seed 3."""
+    return build_dataset(raw_folder, tmp_path_factory.mktemp("seed3"), seed=3, progress=False)
+
+
 def test_build_dataset_writes_dataset_card_and_is_deterministic(raw_folder, tmp_path):
     a = build_dataset(raw_folder, tmp_path / "a", seed=3, window=5, progress=False)
     # the features of the runs in two worker processes: the same files, byte for byte
@@ -52,16 +58,16 @@ def test_other_seed_can_change_discretisers_but_not_shape(raw_folder, tmp_path):
     assert len(c.data) == 119
 
 
-def test_given_discretisers_are_applied_not_refitted(raw_folder, tmp_path):
-    a = build_dataset(raw_folder, tmp_path / "a", seed=3, progress=False)
+def test_given_discretisers_are_applied_not_refitted(raw_folder, seed3, tmp_path):
+    a = seed3
     b = build_dataset(raw_folder, tmp_path / "b", seed=99, discretisers=a.discretisers.to_dict(), progress=False)
     assert b.discretisers == a.discretisers
     assert b.card["discretisers"] == "given"
     pd.testing.assert_frame_equal(a.data, b.data)
 
 
-def test_online_rows_equal_dataset_rows(raw_folder, tmp_path):
-    built = build_dataset(raw_folder, tmp_path / "a", seed=3, progress=False)
+def test_online_rows_equal_dataset_rows(raw_folder, seed3):
+    built = seed3
     rid = "train-00-000"
     raw = pd.read_parquet(raw_folder / "raw" / f"{rid}.parquet")
     expected = built.data[built.data["run"] == rid].reset_index(drop=True)
@@ -76,10 +82,10 @@ def test_online_rows_equal_dataset_rows(raw_folder, tmp_path):
         online_observations(pd.concat([raw.iloc[:3], raw.iloc[:3].assign(run_id="x")]), built.discretisers)
 
 
-def test_online_observer_reads_categorical_states_in_any_order(raw_folder, tmp_path):
+def test_online_observer_reads_categorical_states_in_any_order(raw_folder, seed3):
     """Discretisers (e.g. of a model file from elsewhere) that list a categorical variable's
     states in another order give the same values, coded in their own order."""
-    built = build_dataset(raw_folder, tmp_path / "a", seed=3, progress=False)
+    built = seed3
     spec = built.discretisers.to_dict()
     for v in spec["variables"]:
         if v["name"] in ("strategy", "mission_status"):
@@ -118,8 +124,8 @@ def test_cli_dataset(raw_folder, tmp_path, capsys):
     assert main(["dataset", "--raw", str(tmp_path / "none"), "--out", str(tmp_path / "x")]) == 2
 
 
-def test_online_observer_accepts_trailing_rows(raw_folder, tmp_path):
-    built = build_dataset(raw_folder, tmp_path / "a", seed=3, progress=False)
+def test_online_observer_accepts_trailing_rows(raw_folder, seed3):
+    built = seed3
     rid = "train-00-004"
     raw = pd.read_parquet(raw_folder / "raw" / f"{rid}.parquet")
     expected = built.data[built.data["run"] == rid].reset_index(drop=True)
@@ -133,10 +139,10 @@ def test_online_observer_accepts_trailing_rows(raw_folder, tmp_path):
     pd.testing.assert_frame_equal(again.reset_index(drop=True), expected.iloc[:4])
 
 
-def test_online_observer_in_many_small_updates_equals_the_dataset(raw_folder, tmp_path):
+def test_online_observer_in_many_small_updates_equals_the_dataset(raw_folder, seed3):
     """Updated one to three rows at a time (only the new rows' windows are computed), the
     observer still gives every row of the run as the dataset has it."""
-    built = build_dataset(raw_folder, tmp_path / "a", seed=3, progress=False)
+    built = seed3
     rng = np.random.default_rng(5)
     for rid in ("train-00-000", "train-01-001", "train-00-004"):
         raw = pd.read_parquet(raw_folder / "raw" / f"{rid}.parquet")
