@@ -285,3 +285,44 @@ def test_sweep_runs_each_combination_on_each_map_with_the_map_seed(tmp_path, cor
             log, summary = simulate_run(w, StaticSchedule(params), rng=np.random.default_rng(seeds[wi * 2 + r]))
             assert d["duration_s"].iloc[r] == summary["duration_s"]
             assert d["corridor_progress_m"].iloc[r] == pytest.approx(E._zone_stats(log)["corridor_progress_m"])
+
+
+def test_extend_runs_only_the_new_combinations_and_keeps_the_old_rows(tmp_path, monkeypatch):
+    combos = all_combinations()
+    new = {5, 400}
+    kept = [c for c in range(len(combos)) if c not in new]
+    per = pd.DataFrame(combos[kept], columns=list(PARAMETER_NAMES))
+    per.insert(0, "combo", kept)
+    per = per.assign(runs=1, success_pct=100.0, mean_time_s=[30.0 + c % 7 for c in kept], aggressive_pct=1.0,
+                     shy_pct=0.0, **{f"fail_{c}": 0 for c in rawlog.FAIL_CAUSES})
+    zones = pd.concat([per[["combo", *PARAMETER_NAMES]].assign(zone=z, progress_rate_mps=0.5, fails=0,
+                                                                aggressive_pct=4.0, time_s=10.0 * (z == "room"))
+                       for z in E.ZONES], ignore_index=True)
+    out = tmp_path / "docs"
+    out.mkdir()
+    per.to_csv(out / "sweep.csv", index=False)
+    zones.to_csv(out / "sweep_zones.csv", index=False)
+    seen = {}
+
+    def fake_sweep(maps, *, seed, n_jobs, runs, n_maps, skip):
+        seen["skip"] = skip
+        return pd.DataFrame([_run(c, "fail", "estop", 9.0, 50.0, 0.0, "door", door=(4.0, 1.0, 5, 10))
+                             for c in sorted(new)]).assign(map="m")
+
+    monkeypatch.setattr(E, "sweep", fake_sweep)
+    monkeypatch.setattr(E, "plot_sweep", lambda *a, **k: None)
+    assert E.main(["sweep", "--train", str(tmp_path), "--extend", "--out", str(out)]) == 0
+    assert seen["skip"] == {tuple(map(float, combos[c])) for c in range(len(combos)) if c not in new}
+    merged = pd.read_csv(out / "sweep.csv")
+    assert merged["combo"].tolist() == list(range(len(combos)))
+    for c in range(len(combos)):
+        assert tuple(merged.loc[c, list(PARAMETER_NAMES)]) == tuple(combos[c])
+    assert merged.loc[5, "success_pct"] == 0.0 and merged.loc[5, "fail_estop"] == 1
+    assert merged.loc[6, "success_pct"] == 100.0 and merged.loc[6, "mean_time_s"] == 30.0 + 6 % 7
+    z = pd.read_csv(out / "sweep_zones.csv")
+    assert len(z) == len(combos) * len(E.ZONES)
+    assert z[["zone", "combo"]].equals(z[["zone", "combo"]].sort_values(["zone", "combo"]).reset_index(drop=True))
+    door = z[(z["zone"] == "door")].set_index("combo")
+    assert door.loc[400, "fails"] == 1 and door.loc[401, "fails"] == 0
+    assert json.loads((out / "sweep_meta.json").read_text())["maps"] == 1
+    assert (out / "sweep.md").exists()
