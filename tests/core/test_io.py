@@ -57,6 +57,20 @@ def _rewrite(src, dst, edit):
                 zout.writestr(item, data)
 
 
+def _edit_doc(change):
+    """An ``edit`` for :func:`_rewrite` that passes ``model.json``'s document through ``change``
+    (which edits it in place)."""
+
+    def edit(item, data):
+        if item == "model.json":
+            doc = json.loads(data)
+            change(doc)
+            return json.dumps(doc)
+        return data
+
+    return edit
+
+
 def test_truncated_file(tmp_path, fitted):
     model, _ = fitted
     model.save(tmp_path / "m.dbn")
@@ -81,15 +95,7 @@ def test_not_ours(tmp_path):
 def test_wrong_version(tmp_path, fitted):
     model, _ = fitted
     model.save(tmp_path / "m.dbn")
-
-    def edit(item, data):
-        if item == "model.json":
-            doc = json.loads(data)
-            doc["version"] = 99
-            return json.dumps(doc)
-        return data
-
-    _rewrite(tmp_path / "m.dbn", tmp_path / "v.dbn", edit)
+    _rewrite(tmp_path / "m.dbn", tmp_path / "v.dbn", _edit_doc(lambda doc: doc.update(version=99)))
     with pytest.raises(ModelError, match="version 99"):
         DBN.load(tmp_path / "v.dbn")
 
@@ -191,15 +197,7 @@ def test_edited_confidence_counts_are_refused(tmp_path, fitted, label, change, m
 def test_a_file_without_format_or_version_is_refused(tmp_path, fitted, key):
     model, _ = fitted
     model.save(tmp_path / "m.dbn")
-
-    def edit(item, data):
-        if item == "model.json":
-            doc = json.loads(data)
-            del doc[key]
-            return json.dumps(doc)
-        return data
-
-    _rewrite(tmp_path / "m.dbn", tmp_path / "k.dbn", edit)
+    _rewrite(tmp_path / "m.dbn", tmp_path / "k.dbn", _edit_doc(lambda doc: doc.pop(key)))
     with pytest.raises(ModelError, match="not a dbnlab model" if key == "format" else "version None"):
         DBN.load(tmp_path / "k.dbn")
 
@@ -208,14 +206,6 @@ def test_a_file_without_format_or_version_is_refused(tmp_path, fitted, key):
 def test_an_array_list_shorter_than_the_variables_is_refused(tmp_path, fitted, label):
     model, _ = fitted
     model.save(tmp_path / "m.dbn")
-
-    def edit(item, data):
-        if item == "model.json":
-            doc = json.loads(data)
-            doc["arrays"][label] = doc["arrays"][label][:-1]
-            return json.dumps(doc)
-        return data
-
-    _rewrite(tmp_path / "m.dbn", tmp_path / "s.dbn", edit)
+    _rewrite(tmp_path / "m.dbn", tmp_path / "s.dbn", _edit_doc(lambda doc: doc["arrays"][label].pop()))
     with pytest.raises(ModelError, match="malformed"):
         DBN.load(tmp_path / "s.dbn")

@@ -28,8 +28,8 @@ def _hidden_data(model, lengths, seed):
     return values, starts, lengths
 
 
-def brute_counts(model, run):
-    """Exact expected counts of every CPD entry for one run, by enumeration."""
+def _completions(model, run):
+    """Every completion of ``run``'s missing values and its posterior probability, by enumeration."""
     cards = [model.cardinality(n) for n in model.names]
     free = [(t, j) for t in range(run.shape[0]) for j in range(len(cards)) if run[t, j] < 0]
     fulls, lps = [], []
@@ -41,7 +41,12 @@ def brute_counts(model, run):
         lps.append(joint_log_prob(model, f))
     lps = np.array(lps)
     p = np.exp(lps - lps.max())
-    p /= p.sum()
+    return fulls, p / p.sum()
+
+
+def brute_counts(model, run):
+    """Exact expected counts of every CPD entry for one run, by enumeration."""
+    fulls, p = _completions(model, run)
     idx = {n: i for i, n in enumerate(model.names)}
     tr = {n: np.zeros(model.transition[n].shape) for n in model.names}
     ini = {n: np.zeros(model.initial[n].shape) for n in model.names}
@@ -177,17 +182,7 @@ def _fixed_lag_counts(model, run, lag):
 
 def _step_counts(model, run, s):
     """Exact expected counts of the transitions at step s alone, given all of ``run``."""
-    cards = [model.cardinality(n) for n in model.names]
-    free = [(t, j) for t in range(run.shape[0]) for j in range(len(cards)) if run[t, j] < 0]
-    fulls, lps = [], []
-    for combo in itertools.product(*[range(cards[j]) for _, j in free]):
-        f = run.copy()
-        for (t, j), v in zip(free, combo):
-            f[t, j] = v
-        fulls.append(f)
-        lps.append(joint_log_prob(model, f))
-    p = np.exp(np.array(lps) - max(lps))
-    p /= p.sum()
+    fulls, p = _completions(model, run)
     idx = {n: i for i, n in enumerate(model.names)}
     out = {n: np.zeros(model.transition[n].shape) for n in model.names}
     for w, f in zip(p, fulls):

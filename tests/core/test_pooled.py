@@ -60,6 +60,17 @@ def _counts(model, data):
     return exact.expected_counts(exact.layout(model, data), model).transition["S"]
 
 
+def _one_hot(a, b):
+    """The logistic model's design: A (3 values) one-hot, then B (4 values)."""
+    z = np.zeros((a.size, 7))
+    z[np.arange(a.size), a] = 1
+    z[np.arange(a.size), 3 + b] = 1
+    return z
+
+
+_GRID = _one_hot(*(g.ravel() for g in np.meshgrid(np.arange(3), np.arange(4), indexing="ij")))
+
+
 def test_table_is_the_logistic_model_on_every_configuration():
     rng = np.random.default_rng(1)
     model = _family()
@@ -71,16 +82,9 @@ def test_table_is_the_logistic_model_on_every_configuration():
     prev[data["run"].ne(data["run"].shift()).to_numpy()] = -1
     for g in range(3):
         rows = prev == g
-        z = np.zeros((rows.sum(), 7))
-        z[np.arange(rows.sum()), a[rows]] = 1
-        z[np.arange(rows.sum()), 3 + b[rows]] = 1
-        lr = LogisticRegression(C=2.0, max_iter=2000, tol=1e-8).fit(z, s[rows])
-        grid = np.zeros((12, 7))
-        aa, bb = np.meshgrid(np.arange(3), np.arange(4), indexing="ij")
-        grid[np.arange(12), aa.ravel()] = 1
-        grid[np.arange(12), 3 + bb.ravel()] = 1
+        lr = LogisticRegression(C=2.0, max_iter=2000, tol=1e-8).fit(_one_hot(a[rows], b[rows]), s[rows])
         want = np.zeros((12, 3))
-        want[:, lr.classes_] = lr.predict_proba(grid)
+        want[:, lr.classes_] = lr.predict_proba(_GRID)
         # the rows' own counts are the sample weights: same fit as one sample per row
         np.testing.assert_allclose(table[g].reshape(12, 3), want, atol=2e-4)
 
@@ -166,16 +170,9 @@ def _repeated_fit(counts_g, C):
     cells = np.argwhere(counts_g > 0)
     reps = counts_g[tuple(cells.T)].astype(int)
     a, b, s = (np.repeat(cells[:, j], reps) for j in range(3))
-    z = np.zeros((a.size, 7))
-    z[np.arange(a.size), a] = 1
-    z[np.arange(a.size), 3 + b] = 1
-    lr = LogisticRegression(C=C, max_iter=2000, tol=1e-8).fit(z, s)
-    grid = np.zeros((12, 7))
-    aa, bb = np.meshgrid(np.arange(3), np.arange(4), indexing="ij")
-    grid[np.arange(12), aa.ravel()] = 1
-    grid[np.arange(12), 3 + bb.ravel()] = 1
+    lr = LogisticRegression(C=C, max_iter=2000, tol=1e-8).fit(_one_hot(a, b), s)
     out = np.zeros((12, 3))
-    out[:, lr.classes_] = lr.predict_proba(grid)
+    out[:, lr.classes_] = lr.predict_proba(_GRID)
     return out.reshape(3, 4, 3)
 
 
