@@ -246,6 +246,20 @@ def test_one_step_scores_average_per_variable_over_the_scored_steps(template, st
         model.log_likelihood(L.observed_frame(model, data)) / len(data))
 
 
+def test_a_variable_never_observed_is_left_out_of_the_mean_accuracy(template, sticky_data):
+    model = template.copy().randomize(rng=np.random.default_rng(0))
+    both = L.one_step_scores(model, sticky_data, decision_variable="z")[0]
+    without_x = L.one_step_scores(model, sticky_data.assign(x=None), decision_variable="z")[0]
+    dist = model.predict_next(L.observed_frame(model, sticky_data.assign(x=None)))
+    runs = sticky_data["run"].tolist()
+    rows = [i for i in range(len(runs)) if i and runs[i] == runs[i - 1]]
+    per_variable = [100.0 * np.mean([list(model.states(v))[int(dist[v][i].argmax())] == sticky_data[v].iloc[i]
+                                     for i in rows]) for v in ("y", "z")]
+    assert without_x == pytest.approx(np.mean(per_variable)) and without_x != pytest.approx(2 / 3 * np.mean(per_variable))
+    assert not np.isnan(both)
+    assert np.isnan(L.one_step_scores(model, sticky_data.assign(x=None, y=None, z=None), decision_variable="z")[0])
+
+
 def test_failure_scores_need_a_failure_state():
     from dbnlab.errors import ModelError
     from dbnlab.model.dbn import Variable

@@ -223,7 +223,8 @@ def per_step_log_likelihood(model: DBN, data: pd.DataFrame) -> float:
 
 def one_step_scores(model: DBN, data: pd.DataFrame, decision_variable: str = DECISION_VARIABLE) -> tuple[float, float]:
     """``(accuracy, decision_ll)``: the mean over the target variables of the one-step accuracy
-    (%) of ``predict_next``'s argmax, steps t >= 1 of every run (as Table 1 scores), and the
+    (%) of ``predict_next``'s argmax, steps t >= 1 of every run where the variable is observed
+    (as Table 1 scores; a variable with no such step is left out, NaN if none has one), and the
     one-step log-likelihood per step (nats) of ``decision_variable`` under ``predict_next``
     (NaN when the model has no such variable), from one call of ``predict_next``."""
     frame = observed_frame(model, data)
@@ -233,7 +234,9 @@ def one_step_scores(model: DBN, data: pd.DataFrame, decision_variable: str = DEC
     predicted = np.stack([np.asarray(dist[v]).argmax(axis=1) for v in targets], axis=1)
     actual = enc.values[:, [model.index(v) for v in targets]]
     correct, counted = score_predictions(actual, predicted, enc.starts, enc.lengths)
-    accuracy = float(np.mean(100.0 * correct.sum(0) / np.maximum(counted.sum(0), 1)))
+    n = counted.sum(0)
+    # a variable never observed at t >= 1 has no accuracy: left out of the mean, as explain does
+    accuracy = float(np.mean(100.0 * correct.sum(0)[n > 0] / n[n > 0])) if n.any() else float("nan")
     decision_ll = float("nan")
     if decision_variable in dist:
         rows, codes = _scored_rows(model, enc, decision_variable)

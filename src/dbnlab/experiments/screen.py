@@ -65,8 +65,8 @@ def parent_screen(data: pd.DataFrame, model: DBN, *, n_folds: int = 5, seed: int
     Returns one row per target variable (non-root observed, model order): ``variable``,
     ``same_as_before_pct``, ``own_previous_pct``, and for the ``top`` best extra parents
     ``parent_<i>`` (``"name[t-1]"`` or ``"name[t]"``) and ``parent_<i>_pct``; ``gain`` is the
-    best accuracy minus same-as-before, in points. Steps whose value is missing, and the first
-    step of each run, are not scored.
+    best accuracy minus same-as-before, in points. Steps whose value or previous value is
+    missing, and the first step of each run, are not scored.
     """
     if RUN_COLUMN not in data.columns:
         raise DataError(f"the parent screen needs a {RUN_COLUMN!r} column (folds are over runs)")
