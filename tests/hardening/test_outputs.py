@@ -142,3 +142,40 @@ def test_map_names_and_run_ids_are_plain_file_names(tmp_path):
     code, _, err = run_cli(["simulate", "--maps", write_map(tmp_path / "maps", doc).parent,
                             "--out", tmp_path / "out"])
     assert code == 2 and "'../up'" in error_line(err) and not (tmp_path / "out").exists()
+
+
+def test_name_limits_are_inclusive_and_control_characters_are_refused():
+    from dbnlab.fileio import MAX_NAME_CHARS, name_problem
+
+    assert name_problem("x" * MAX_NAME_CHARS) is None
+    assert name_problem("x" * 10, max_len=10) is None
+    assert name_problem("x" * 11, max_len=10) is not None
+    for bad in ("a\x00b", "a\x7fb", "a\x1bb"):
+        assert name_problem(bad) is not None, repr(bad)
+
+
+def test_atomic_write_keeps_the_previous_file_on_an_error_or_an_interrupt(tmp_path):
+    from dbnlab.fileio import atomic_write, atomic_write_text
+
+    target = atomic_write_text(tmp_path / "t.txt", "previous")
+    for exc in (OSError("disk full"), KeyboardInterrupt()):
+        def write(tmp, exc=exc):
+            with open(tmp, "w") as fh:
+                fh.write("half")
+            raise exc
+
+        with pytest.raises(type(exc)):
+            atomic_write(target, write)
+        assert target.read_text() == "previous"
+        assert [p.name for p in tmp_path.iterdir()] == ["t.txt"]
+
+
+def test_atomic_write_follows_a_strict_umask(tmp_path):
+    from dbnlab.fileio import atomic_write_text
+
+    old = os.umask(0o077)
+    try:
+        path = atomic_write_text(tmp_path / "private.txt", "x")
+    finally:
+        os.umask(old)
+    assert stat.S_IMODE(path.stat().st_mode) == 0o600
