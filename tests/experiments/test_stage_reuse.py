@@ -112,3 +112,52 @@ def test_learning_stages_reuse_and_recompute_to_the_same_model_file(template, st
     reloaded = DBN.load(tmp_path / "navigation-0.dbn")
     assert reloaded.metadata["discretisers"] == {"window": 5}
     assert reloaded.confidence_counts_ is not None
+
+
+def test_frame_digest_tells_apart_values_names_dtypes_and_index(sticky_data):
+    from dbnlab.experiments.reuse import frame_digest
+
+    key = frame_digest(sticky_data)
+    assert frame_digest(sticky_data.copy()) == key
+    changed = sticky_data.copy()
+    changed.loc[changed.index[0], "x"] = "q2" if changed.loc[changed.index[0], "x"] != "q2" else "q0"
+    variants = [changed, sticky_data.rename(columns={"x": "x2"}), sticky_data.astype({"x": "category"}),
+                sticky_data.set_axis(sticky_data.index + 1)]
+    digests = [frame_digest(v) for v in variants]
+    assert key not in digests and len(set(digests)) == len(variants)
+
+
+def test_model_digest_tells_apart_hidden_flags_cpds_and_metadata(template):
+    from dbnlab.experiments.reuse import model_digest
+
+    model = DBN.random(template.variables, template.parents, rng=np.random.default_rng(0))
+    key = model_digest(model)
+    assert model_digest(model.copy()) == key
+    shown = DBN([v if v.name != "h" else type(v)(v.name, v.states, False) for v in model.variables],
+                model.parents, model.initial_parents, model.transition, model.initial)
+    initial = model.copy()
+    initial.initial["y"] = initial.initial["y"][..., ::-1].copy()
+    transition = model.copy()
+    transition.transition["z"] = transition.transition["z"][..., ::-1].copy()
+    meta = model.copy()
+    meta.metadata["variant"] = "other"
+    digests = [model_digest(m) for m in (shown, initial, transition, meta)]
+    assert key not in digests and len(set(digests)) == 4
+
+
+def test_code_inputs_name_existing_parts_of_the_package():
+    from dbnlab.experiments.reuse import code_inputs
+
+    parts = code_inputs()
+    assert parts and all(p.exists() for p in parts), [p for p in parts if not p.exists()]
+
+
+def test_jsonable_turns_numpy_values_into_python_ones():
+    import json
+
+    from dbnlab.experiments.reuse import jsonable
+
+    got = jsonable({1: np.int64(2), "f": (np.float32(1.5), [np.bool_(True)]), "a": np.arange(3).reshape(1, 3)})
+    assert got == {"1": 2, "f": [1.5, [True]], "a": [[0, 1, 2]]}
+    assert type(got["1"]) is int and type(got["f"][1][0]) is bool
+    assert json.loads(json.dumps(got)) == got
