@@ -21,6 +21,7 @@ def test_same_results_across_backends():
     with LocalCluster(n_workers=1, threads_per_worker=2, processes=False, dashboard_address=None) as cluster, \
             Client(cluster) as client:
         on_dask = parallel_map(_draw, seeds, scheduler=client, progress=False)
+        assert client.status == "running"  # a given client is the caller's to close
         by_address = parallel_map(_draw, seeds, scheduler=cluster.scheduler_address, progress=False)
     assert on_dask == serial and by_address == serial
 
@@ -29,6 +30,11 @@ def test_spawn_seeds_stable_and_distinct():
     a, b = spawn_seeds(5, 4), spawn_seeds(5, 4)
     assert a == b and len(set(a)) == 4
     assert spawn_seeds(5, 5)[:4] == a
+
+
+def test_spawn_seeds_keep_their_values():
+    assert spawn_seeds(5, 3) == [15658875773272509128, 6924645418555453511, 1725439304048894018]
+    assert spawn_seeds(6, 3) != spawn_seeds(5, 3)
 
 
 def _fragment_and_free(n: int) -> int:
