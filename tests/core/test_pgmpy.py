@@ -91,3 +91,30 @@ def test_initial_parents_that_pgmpy_cannot_express():
     m = DBN(v, {"B": [("A", 0)]}, initial_parents={"B": []})
     with pytest.raises(ModelError, match="initial"):
         m.to_pgmpy()
+
+
+def test_from_pgmpy_keeps_the_slice0_cpd_of_a_variable_without_a_slice1_cpd():
+    from pgmpy.factors.discrete import TabularCPD
+    from pgmpy.models import DynamicBayesianNetwork
+
+    d = DynamicBayesianNetwork()
+    for n in ("Y", "U", "X"):
+        d.add_node(n)
+    d.add_edges_from([(("U", 0), ("X", 0)), (("U", 0), ("Y", 0)), (("Y", 0), ("Y", 1))])
+    y1 = [[0.5, 0.1, 0.2, 0.2, 0.6, 0.3], [0.25, 0.1, 0.2, 0.3, 0.2, 0.3], [0.25, 0.8, 0.6, 0.5, 0.2, 0.4]]
+    d.add_cpds(
+        TabularCPD(("U", 0), 2, [[0.3], [0.7]], state_names={("U", 0): ["off", "on"]}),
+        TabularCPD(("X", 0), 2, [[0.9, 0.4], [0.1, 0.6]], evidence=[("U", 0)], evidence_card=[2]),
+        TabularCPD(("Y", 0), 3, [[0.5, 0.1], [0.25, 0.1], [0.25, 0.8]], evidence=[("U", 0)],
+                   evidence_card=[2]),
+        TabularCPD(("Y", 1), 3, y1, evidence=[("Y", 0), ("U", 1)], evidence_card=[3, 2]),
+    )
+    m = DBN.from_pgmpy(d)
+    assert m.names == tuple(str(n) for n, _ in d.get_slice_nodes(0))
+    assert m.states("U") == ("off", "on") and m.states("Y") == ("0", "1", "2")
+    assert m.parents["X"] == (("U", 0),) and m.parents["U"] == ()
+    np.testing.assert_array_equal(m.transition["X"], [[0.9, 0.1], [0.4, 0.6]])
+    np.testing.assert_array_equal(m.transition["U"], [0.3, 0.7])
+    assert m.parents["Y"] == (("Y", 1), ("U", 0)) and m.initial_parents["Y"] == ("U",)
+    for y, u in np.ndindex(3, 2):
+        np.testing.assert_array_equal(m.transition["Y"][y, u], np.asarray(y1)[:, 2 * y + u])
