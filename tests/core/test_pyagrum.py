@@ -227,3 +227,14 @@ def test_one_exact_em_step_equals_pyagrum_expected_counts(case):
             num = counts[kind][n] + a
             expected = num / num.sum(axis=-1, keepdims=True)
             np.testing.assert_allclose(getattr(stepped, kind)[n], expected, atol=1e-10, err_msg=f"{kind} {n}")
+
+
+def test_evidence_defaults_to_the_observed_cells_of_the_rows_asked_for(case):
+    model, _ = case
+    run = model.sample([6], rng=np.random.default_rng(2), include_hidden=True).drop(columns="run")
+    assert set(model.hidden) <= set(run.columns)
+    ev = evidence(model, run)
+    assert ev == {node_name(c, t): str(run[c].iloc[t]) for c in model.observed for t in range(6)}
+    assert evidence(model, run, until=2) == {k: v for k, v in ev.items() if int(k.split("#")[1]) < 2}
+    assert evidence(model, run, until=99) == ev
+    assert evidence(model, run, columns=["he"]) == {node_name("he", t): str(run["he"].iloc[t]) for t in range(6)}
