@@ -158,3 +158,120 @@ def test_unknown_notebook_parameter_is_refused_before_anything_runs(tmp_path):
         run_report("smoke", notebooks_dir=nbs, out_dir=out, data_dir=tmp_path / "data",
                    overrides={"01-good": {"windw": 3}}, progress=False)
     assert not out.exists() and not list(tmp_path.glob(".reports.build-*"))
+
+
+def test_metrics_are_strict_json_whatever_the_values(tmp_path):
+    import numpy as np
+
+    from dbnlab.report import _merge_metrics
+
+    write_metrics("01-a", {"inf": float("inf"), "pair": (1, float("-inf")), "np": np.float64("nan"),
+                           "arr": np.array([0.5, np.inf]), "path": tmp_path / "x"}, tmp_path)
+    write_metrics("02-b", {"n": np.int64(3)}, tmp_path)
+    merged = _merge_metrics(tmp_path, {"profile": "smoke", "total_seconds": float("nan")})
+
+    def refuse(name):
+        raise AssertionError(f"{name} in metrics.json")
+
+    on_disk = json.loads((tmp_path / "metrics.json").read_text(), parse_constant=refuse)
+    assert on_disk == {
+        "01-a": {"inf": None, "pair": [1, None], "np": None, "arr": [0.5, None], "path": str(tmp_path / "x")},
+        "02-b": {"n": 3},
+        "report": {"profile": "smoke", "total_seconds": None},
+    }
+    assert merged["01-a"] == on_disk["01-a"] and merged["report"]["profile"] == "smoke"
+
+
+def test_index_links_every_output_escaped_and_leaves_out_the_readme(tmp_path):
+    from dbnlab.report import _write_index
+
+    build = tmp_path / "build"
+    (build / "figures").mkdir(parents=True)
+    (build / "runs" / "nav").mkdir(parents=True)
+    for rel in ("r&d.csv", "r&d.md", "README.md", "figures/a<b>.png", "runs/x.rrd", "runs/nav/y.rrd"):
+        (build / rel).write_text("x")
+    page = _write_index(build, [Path("01-s&p.py")], {"profile": "<smoke>", "seed": 7}).read_text()
+    assert 'href="01-s&amp;p.html"' in page and 'href="01-s&amp;p.ipynb"' in page
+    assert 'href="r&amp;d.csv"' in page and 'href="r&amp;d.md"' in page and "r&d" not in page
+    assert 'src="figures/a&lt;b&gt;.png"' in page and "<b>.png" not in page
+    assert 'href="runs/x.rrd"' in page and 'href="runs/nav/y.rrd"' in page
+    assert "README.md" not in page and "&lt;smoke&gt;" in page and "<smoke>" not in page
+
+    empty = tmp_path / "empty"
+    empty.mkdir()
+    page = _write_index(empty, [], {"profile": "smoke"}).read_text()
+    assert page.count("<em>none</em>") == 3
+
+
+def test_swap_in_replaces_the_report_whole_and_carries_the_committed_readme(tmp_path):
+    from dbnlab.report import _swap_in
+
+    out = tmp_path / "reports"
+    out.mkdir()
+    (out / "README.md").write_text("committed\n")
+    (out / "gone.csv").write_text("old")
+    for own_readme in (False, True):
+        build = tmp_path / ".reports.build-1"
+        build.mkdir()
+        (build / "index.html").write_text("new")
+        if own_readme:
+            (build / "README.md").write_text("from the build\n")
+        _swap_in(build, out)
+        assert {p.name: p.read_text() for p in out.iterdir()} == {
+            "index.html": "new", "README.md": "from the build\n" if own_readme else "committed\n"}
+        assert sorted(p.name for p in tmp_path.iterdir()) == ["reports"]
+
+
+def test_stale_builds_are_the_build_and_old_folders_of_that_report(tmp_path):
+    from dbnlab.report import _stale_builds
+
+    out = tmp_path / "reports"
+    for name in (".reports.build-1", ".reports.old-2", ".reports-failed", ".other.build-3", "reports"):
+        (tmp_path / name).mkdir()
+    (tmp_path / ".reports.build-4").write_text("a file")
+    assert sorted(p.name for p in _stale_builds(out)) == [".reports.build-1", ".reports.old-2"]
+
+
+def test_a_failed_build_replaces_the_previous_failed_one_even_when_its_html_fails(tmp_path, monkeypatch):
+    from dbnlab import report
+
+    def unreadable(ipynb):
+        raise ValueError(f"{ipynb.name} is not a notebook")
+
+    monkeypatch.setattr(report, "_render_html", unreadable)
+    out = tmp_path / "reports"
+    for k in (1, 2):
+        build = tmp_path / f".reports.build-{k}"
+        build.mkdir()
+        (build / f"from-{k}.txt").write_text("x")
+        target = build / "02-bad.ipynb"
+        target.write_text("{not a notebook")
+        report._keep_failed(build, out, target)
+    failed = tmp_path / ".reports-failed"
+    assert sorted(p.name for p in failed.iterdir()) == ["02-bad.ipynb", "from-2.txt"]
+    assert sorted(p.name for p in tmp_path.iterdir()) == [".reports-failed"]
+
+
+def test_find_notebooks_refuses_a_notebook_in_both_forms_and_ignores_other_names(tmp_path):
+    for name in ("01-a.py", "02-b.ipynb", "1-c.py", "03-d.txt", "x04-e.py", "05 f.py"):
+        (tmp_path / name).write_text("")
+    assert [p.name for p in find_notebooks(tmp_path)] == ["01-a.py", "02-b.ipynb"]
+    (tmp_path / "01-a.ipynb").write_text("")
+    with pytest.raises(ParameterError, match=r"\['01-a'\] exist both"):
+        find_notebooks(tmp_path)
+
+
+def test_a_notebooks_own_parameters_override_the_common_ones(monkeypatch):
+    from dbnlab import report
+
+    monkeypatch.setitem(report.PROFILES, "t", {"common": {"a": 1, "b": 1}, "01-x": {"b": 2}})
+    assert report.profile_parameters("t", "01-x") == {"a": 1, "b": 2}
+    assert report.profile_parameters("t", "02-y") == {"a": 1, "b": 1}
+
+
+def test_markdown_table_shows_the_index_when_asked_and_blanks_missing_values(tmp_path):
+    import pandas as pd
+
+    df = pd.DataFrame({"k": ["x", "y"], "v": [1.0, float("nan")]}).set_index("k")
+    _, md = write_table(df, "t", tmp_path, index=True)
+    assert md.read_text() == "| k | v |\n|---|---|\n| x | 1.00 |\n| y |  |\n"
