@@ -183,3 +183,28 @@ def test_staged_output_moves_tables_in_last(tmp_path, monkeypatch):
             (tmp / name).write_text("x")
     assert sorted(placed[:3]) == ["model.dbn", "runs", "z.parquet"]
     assert sorted(placed[3:]) == ["a.csv", "b.json"]
+
+
+def test_staged_output_interrupted_among_the_renames_takes_back_new_entries(tmp_path, monkeypatch):
+    import dbnlab.stages as stages
+
+    out = tmp_path / "out"
+    (out / "runs").mkdir(parents=True)
+    (out / "runs" / "a.rrd").write_text("old")
+    (out / "a.csv").write_text("old")
+    real = stages.os.replace
+
+    def replace(src, dst):
+        if Path(src).name == "a.csv" and ".staged-" in str(src):
+            raise KeyboardInterrupt
+        return real(src, dst)
+
+    monkeypatch.setattr(stages.os, "replace", replace)
+    with pytest.raises(KeyboardInterrupt), stages.staged_output(out) as tmp:
+        (tmp / "runs").mkdir()
+        (tmp / "runs" / "b.rrd").write_text("new")
+        (tmp / "model.dbn").write_text("new")
+        (tmp / "a.csv").write_text("new")
+    assert sorted(str(p.relative_to(out)) for p in out.rglob("*")) == ["a.csv", "runs", "runs/a.rrd"]
+    assert (out / "a.csv").read_text() == "old" and (out / "runs" / "a.rrd").read_text() == "old"
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["out"]
