@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 
 import numpy as np
 import pytest
@@ -214,3 +215,137 @@ def test_committed_maps_load():
     train, test = load_maps(root / "train"), load_maps(root / "test")
     assert len(train) + len(test) >= 12 and len(test) >= 4
     assert not {w.name for w in train} & {w.name for w in test}
+
+
+_WALLS = corridor_doc()["walls"]
+
+
+@pytest.mark.parametrize(
+    "doc, match",
+    [
+        ({k: v for k, v in corridor_doc().items() if k != "format"}, r"missing key 'format' \(expected 'dbnlab-map/1'\)"),
+        (corridor_doc(bounds=[0, 3, 8, 0]), r"bounds \[0, 3, 8, 0\] must be \[x0, y0, x1, y1\] with x1 > x0 and y1 > y0"),
+        (corridor_doc(bounds=[0, 0, 8, 250]), r"bounds \[0, 0, 8, 250\] larger than 200.0 m"),
+        (corridor_doc(bounds=[0, 2e8, 8, 2e8 + 3]), r"bounds .* more than 1e\+08 m from the origin"),
+        (corridor_doc(walls=_WALLS + [[2, 2, 2, 2]]), r"walls\[4\] has zero length"),
+        (corridor_doc(walls=_WALLS + [[1, 2.8, 1e9, 2.8]]), r"walls\[4\] reaches \[1000000000.0, 2.8\]"),
+        (corridor_doc(walls=_WALLS + [[1, -1e9, 1, 2.8]]), r"walls\[4\] reaches \[1.0, -1000000000.0\]"),
+        (corridor_doc(obstacles=[{"circle": [3.5, 2.2, 0.3], "box": [1, 1, 2, 2]}]), r"obstacles\[0\] must be \{'circle'"),
+        (corridor_doc(obstacles=[{"circle": [3.5, 2.2, 0]}]), r"obstacles\[0\].circle radius 0.0 must be positive"),
+        (corridor_doc(obstacles=[{"circle": [3.5, 2.2, 10.5]}]), r"obstacles\[0\].circle radius 10.5 larger than 10 m"),
+        (corridor_doc(obstacles=[{"box": [2, 2, 3, 1]}]), r"obstacles\[0\].box \[2.0, 2.0, 3.0, 1.0\] must be"),
+        (corridor_doc(people=[{"waypoints": [[5, 1]], "colour": "red"}]), r"people\[0\]: unknown key\(s\) \['colour'\]"),
+        (corridor_doc(people=[{"speed": 1}]), r"people\[0\]: missing key 'waypoints'"),
+        (corridor_doc(people=[{"waypoints": []}]), r"people\[0\].waypoints is empty"),
+        (corridor_doc(people=[{"waypoints": [[5, 1], [9, 1]]}]), r"people\[0\].waypoints\[1\] \[9.0, 1.0\] outside the bounds"),
+        (corridor_doc(people=[{"waypoints": [[5, 1]], "speed": 3.5}]), r"people\[0\].speed 3.5 outside \[0, 3\] m/s"),
+        (corridor_doc(people=[{"waypoints": [[5, 1]], "radius": 0}]), r"people\[0\].radius 0.0 must be in \(0, 1\] m"),
+        (corridor_doc(people=[{"waypoints": [[5, 1]], "pause_s": -0.5}]), r"people\[0\].pause_s -0.5 must be >= 0"),
+        (corridor_doc(people=[{"waypoints": [[5, 1]], "notice_m": -0.5}]), r"people\[0\].notice_m -0.5 must be >= 0"),
+        (corridor_doc(people=[{"waypoints": [[5, 1]], "loop": "yes"}]), r"people\[0\].loop must be true or false"),
+        (corridor_doc(people=[{"waypoints": [[5, 1]], "attentive": 1}]), r"people\[0\].attentive must be true or false"),
+        (corridor_doc(zones=[{"type": "room", "box": [0, 0, 1, 1], "name": "hall"}]), r"zones\[0\] must be \{'type'"),
+        (corridor_doc(zones=[{"type": "room", "box": [0, 1, 1, 0]}]), r"zones\[0\].box \[0.0, 1.0, 1.0, 0.0\] must have x1 > x0"),
+        (corridor_doc(time_limit_s=3601), r"time_limit_s 3601.0 outside \(0, 3600.0\]"),
+        (corridor_doc(walls=[], start=[0.1, 1.5, 0.0]), r"start \[0.1, 1.5\] outside the bounds"),
+        (corridor_doc(goal=[3.5, 1.75]), r"goal \[3.5, 1.75\] inside or within the robot radius .* \(clearance 0.15 m\)"),
+        (corridor_doc(people=[{"waypoints": [[6.5, 1.5]], "attentive": False}]), r"people\[0\], who stands .* clearance 0.25 m"),
+        (corridor_doc(walls=_WALLS + [[2, 0, 2, 3]]), r"goal \[6.0, 1.5\] unreachable from start \[1.0, 1.5\]: no path"),
+    ],
+)
+def test_each_malformed_key_is_refused_with_its_name_and_value(doc, match):
+    with pytest.raises(MapError, match=match) as err:
+        parse_map(doc, where="m.json")
+    assert str(err.value).startswith("m.json: ")
+
+
+def test_a_person_gets_the_documented_defaults():
+    world = parse_map(corridor_doc(people=[{"waypoints": [[5, 1]]}]))
+    (p,) = world.people
+    np.testing.assert_array_equal(p.waypoints, [[5.0, 1.0]])
+    assert (p.speed, p.radius, p.loop, p.pause_s, p.attentive, p.notice_m) == (0.8, 0.25, True, 0.0, True, 3.0)
+
+
+def test_files_that_are_not_maps_are_refused_naming_the_fault(tmp_path):
+    from dbnlab.navigation.world import map_files
+
+    p = tmp_path / "latin1.json"
+    p.write_bytes(b'{"name": "caf\xe9"}')
+    with pytest.raises(MapError, match=r"latin1.json: not a UTF-8 text file"):
+        load_map(p)
+    with pytest.raises(MapError, match=r"not valid JSON \(Expecting value at line 2, column 8\)"):
+        load_map(_write(tmp_path, '{\n  "a": }'))
+    with pytest.raises(MapError, match=r"absent.json: no such map file$"):
+        load_map(tmp_path / "absent.json")
+    with pytest.raises(MapError, match=r"no such map file or folder"):
+        map_files(tmp_path / "absent")
+    (tmp_path / "empty").mkdir()
+    with pytest.raises(MapError, match=r"empty: no \*.json map files in this folder"):
+        map_files(tmp_path / "empty")
+    assert map_files(p) == [p]
+
+
+def test_zone_at_prefers_doors_then_the_first_zone_listed():
+    zones = [{"type": "room", "box": [0, 0, 4, 3]}, {"type": "corridor", "box": [2, 0, 8, 1]}, {"type": "door", "box": [2.5, 0, 3, 3]}]
+    world = parse_map(corridor_doc(zones=zones))
+    at = {xy: world.zone_at(np.array(xy)) for xy in [(1, 2), (3.5, 0.5), (2.7, 2), (6, 2), (6, 0.5), (4, 3)]}
+    assert at == {(1, 2): "room", (3.5, 0.5): "room", (2.7, 2): "door", (6, 2): "", (6, 0.5): "corridor", (4, 3): "room"}
+
+
+def test_planner_cells_centres_distances_and_paths():
+    world = parse_map(corridor_doc())
+    pl = world.planner
+    assert pl.shape == (30, 80) and pl.res == 0.1
+    assert pl.cell(np.array([0.05, 0.05])) == 0
+    assert pl.cell(np.array([-5.0, -5.0])) == 0
+    assert pl.cell(np.array([0.25, 0.15])) == 80 + 2
+    assert pl.cell(np.array([100.0, 100.0])) == 30 * 80 - 1
+    np.testing.assert_allclose(pl.cell_center(0), [0.05, 0.05])
+    np.testing.assert_allclose(pl.cell_center(np.array([82, 2399])), [[0.25, 0.15], [7.95, 2.95]])
+    # the goal (6.0, 1.5) lies in the cell centred at (6.05, 1.55), where the path ends
+    assert pl.distance_to_goal(world.goal) == pytest.approx(0.05 * math.sqrt(2))
+    assert pl.distance_to_goal(world.start[:2]) == pytest.approx(5.0 + 0.05 * math.sqrt(2))
+    full = pl.path_from(world.start[:2], 1e6)
+    np.testing.assert_allclose(full[[0, -1]], [[1.05, 1.55], [6.05, 1.55]])
+    part = pl.path_from(world.start[:2], 1.0)
+    assert len(part) == 11  # ten 0.1 m steps along the straight corridor
+    np.testing.assert_allclose(part[[0, -1]], [[1.05, 1.55], [2.05, 1.55]])
+
+
+def test_line_free_ignores_the_first_30_cm_and_sees_obstacles():
+    pl = parse_map(corridor_doc()).planner
+    # from 0.35 m off the bottom wall (less clearance than the line needs) up and across the pillar
+    free = pl.line_free(np.array([1.0, 0.35]), np.array([[1.0, 1.5], [3.5, 2.2]]))
+    assert free.tolist() == [True, False]
+
+
+def test_geometry_helpers_exact_values():
+    from dbnlab.navigation.world import box_edges, point_segment_distance, static_clearance
+
+    np.testing.assert_array_equal(box_edges(np.array([[0.0, 0.0, 2.0, 1.0]])), [[0, 0, 2, 0], [2, 0, 2, 1], [2, 1, 0, 1], [0, 1, 0, 0]])
+    assert box_edges(np.zeros((0, 4))).shape == (0, 4)
+    d, closest = point_segment_distance(np.array([[3.0, 1.0], [1.0, 2.0]]), np.array([[0.0, 0.0, 2.0, 0.0]]))
+    np.testing.assert_allclose(d, [[math.sqrt(2)], [2.0]])
+    np.testing.assert_allclose(closest, [[[2.0, 0.0]], [[1.0, 0.0]]])
+    none, circle = np.zeros((0, 4)), np.array([[3.5, 2.2, 0.3]])
+    box = np.array([[0.0, 0.0, 4.0, 4.0]])
+    assert static_clearance(np.array([2.0, 2.0]), box_edges(box), np.zeros((0, 3)), box) == 0.0  # inside the box
+    assert static_clearance(np.array([3.5, 2.2]), none, circle, np.zeros((0, 4))) == 0.0  # inside the circle
+    assert static_clearance(np.array([3.5, 3.0]), none, circle, np.zeros((0, 4))) == pytest.approx(0.5)
+
+
+def test_occupancy_marks_the_border_circles_and_boxes():
+    from dbnlab.navigation.world import occupancy
+
+    world = parse_map(corridor_doc(walls=[], obstacles=[{"circle": [3.5, 2.2, 0.3]}, {"box": [4.5, 0.2, 5.2, 0.9]}]))
+    occ, origin = occupancy(world)
+    assert occ.shape == (30, 80)
+    np.testing.assert_array_equal(origin, [0.0, 0.0])
+    assert occ[0].all() and occ[-1].all() and occ[:, 0].all() and occ[:, -1].all()
+    assert not occ[1, 1] and not occ[15, 10]
+
+    def at(x, y):
+        return bool(occ[int(y / 0.1), int(x / 0.1)])
+
+    # cell centres 0.25 m (inside) and 0.45 m (outside) from the circle's centre; in and out of the box
+    assert (at(3.75, 2.25), at(3.95, 2.25), at(4.85, 0.55), at(5.35, 0.55), at(4.35, 0.55)) == (True, False, True, False, False)
