@@ -201,3 +201,74 @@ def test_oracle_table_is_the_one_the_report_describes():
         assert ORACLE_TABLE[zone]["max_v"] == 0.55, zone
     assert ORACLE_TABLE[""] == HAND_TUNED
     assert set(ORACLE_TABLE) == {"room", "corridor", "crowd", "door", "clutter", ""}
+
+
+def test_parameter_levels_and_their_combinations():
+    from dbnlab.navigation import params
+
+    assert params.PARAMETERS == {
+        "size_growing": (0.0, 0.08, 0.16, 0.25),
+        "security_distance": (0.05, 0.15, 0.35, 0.6),
+        "max_v": (0.3, 0.55, 0.9, 1.2),
+        "max_w": (0.5, 0.9, 1.4),
+        "linearity": (0.5, 1.0, 2.5),
+    }
+    assert params.ROBOT_RADIUS_M == 0.27
+    assert params.N_COMBINATIONS == 4 * 4 * 4 * 3 * 3 == 576
+    combos = all_combinations()
+    assert combos.shape == (576, 5)
+    # row i holds the levels of i written in the mixed radix (4, 4, 4, 3, 3), the last digit fastest
+    for i in (0, 1, 2, 3, 9, 35, 575):
+        digits, rest = [], i
+        for n in (3, 3, 4, 4, 4):
+            digits.insert(0, rest % n)
+            rest //= n
+        expected = {name: params.PARAMETERS[name][d] for name, d in zip(PARAMETER_NAMES, digits)}
+        assert params.combination(i) == expected
+        assert combos[i].tolist() == [expected[n] for n in PARAMETER_NAMES]
+    assert params.combination(1) == {"size_growing": 0.0, "security_distance": 0.05, "max_v": 0.3, "max_w": 0.5, "linearity": 1.0}
+    for bad in (-1, 576):
+        with pytest.raises(ParameterError, match=rf"combination index {bad} outside 0..575"):
+            params.combination(bad)
+
+
+def test_snap_takes_the_nearest_level_and_refuses_unknown_missing_or_nan():
+    from dbnlab.navigation.params import HAND_TUNED, snap
+
+    assert snap({"size_growing": 0.11, "security_distance": 0.3, "max_v": 5.0, "max_w": -1.0, "linearity": 1.6}) == {
+        "size_growing": 0.08, "security_distance": 0.35, "max_v": 1.2, "max_w": 0.5, "linearity": 1.0}
+    with pytest.raises(ParameterError, match=r"here: unknown parameter\(s\) \['speed'\]"):
+        snap({**HAND_TUNED, "speed": 1.0}, where="here")
+    with pytest.raises(ParameterError, match=r"here: parameter 'max_w' missing"):
+        snap({k: v for k, v in HAND_TUNED.items() if k != "max_w"}, where="here")
+    with pytest.raises(ParameterError, match=r"schedule: parameter 'max_v' is nan"):
+        snap({**HAND_TUNED, "max_v": float("nan")})
+
+
+def test_parse_static_reads_values_in_order_or_by_name():
+    from dbnlab.navigation.params import HAND_TUNED, parse_static
+
+    assert parse_static("0, 0.15, 0.55, 1.4, 2.5,") == HAND_TUNED
+    named = parse_static(" linearity = 2.4 ,max_w=1.4, max_v=0.6,security_distance=0.1, size_growing=0.25 ")
+    assert named == {"size_growing": 0.25, "security_distance": 0.15, "max_v": 0.55, "max_w": 1.4, "linearity": 2.5}
+    assert parse_static("size_growing=0.2500000001,security_distance=0.05,max_v=0.3,max_w=0.5,linearity=0.5")["size_growing"] == 0.25
+
+
+@pytest.mark.parametrize(
+    "text, match",
+    [
+        ("size_growing=-0.1,security_distance=0.15,max_v=0.55,max_w=1.4,linearity=2.5",
+         r"^static schedule: size_growing=-0.1 outside its levels \[0, 0.25\]$"),
+        ("size_growing=0.3,security_distance=0.15,max_v=0.55,max_w=1.4,linearity=2.5", r"size_growing=0.3 outside its levels"),
+        ("0,0.15,0.55,1.4,3", r"^static schedule '0,0.15,0.55,1.4,3': linearity=3 outside its levels \[0.5, 2.5\]$"),
+        ("0,0.15,0.55,1.4,2.5,1", r"expected 5 values \(size_growing, security_distance, max_v, max_w, linearity\), got 6"),
+        ("0,0.15,0.55,1.4,linearity=2.5", r"values must be numbers"),
+        ("size_growing=nan,security_distance=0.15,max_v=0.55,max_w=1.4,linearity=2.5", r"parameter 'size_growing' is nan"),
+        ("size_growing=0,max_v=x", r"max_v='x' is not a number"),
+    ],
+)
+def test_parse_static_refuses_values_off_the_levels_miscounted_or_not_numbers(text, match):
+    from dbnlab.navigation.params import parse_static
+
+    with pytest.raises(ParameterError, match=match):
+        parse_static(text)
