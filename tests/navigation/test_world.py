@@ -349,3 +349,104 @@ def test_occupancy_marks_the_border_circles_and_boxes():
 
     # cell centres 0.25 m (inside) and 0.45 m (outside) from the circle's centre; in and out of the box
     assert (at(3.75, 2.25), at(3.95, 2.25), at(4.85, 0.55), at(5.35, 0.55), at(4.35, 0.55)) == (True, False, True, False, False)
+
+
+def _furniture(doc):
+    """Centres and radii (a box's half diagonal) of a map document's obstacles."""
+    out = [tuple(o["circle"]) for o in doc["obstacles"] if "circle" in o]
+    for o in doc["obstacles"]:
+        if "box" in o:
+            x0, y0, x1, y1 = o["box"]
+            out.append(((x0 + x1) / 2, (y0 + y1) / 2, math.hypot(x1 - x0, y1 - y0) / 2))
+    return np.array(out, dtype=float).reshape(-1, 3)
+
+
+def test_generated_layouts_keep_their_documented_geometry():
+    from dbnlab.navigation.world import static_clearance
+
+    notices, crowd_standers = [], 0
+    for seed in range(10):
+        doc = generate_map(rng=np.random.default_rng(100 + seed), name=f"g{seed}")
+        world = parse_map(doc)
+        zones = [z for z in doc["zones"] if z["type"] != "door"]
+        kinds = [z["type"] for z in zones]
+        assert sorted(kinds) == ["clutter", "corridor", "crowd", "room"]
+        assert doc["description"] == "generated: " + " -> ".join(kinds)
+        # zones chained along x from 0, sizes within their ranges
+        assert zones[0]["box"][0] == 0.0
+        for a, b in zip(zones, zones[1:]):
+            assert a["box"][2] == pytest.approx(b["box"][0], abs=2e-3)
+        for z in zones:
+            x0, y0, x1, y1 = z["box"]
+            lo_l, hi_l, lo_h, hi_h = {"corridor": (6, 10, 2.6, 3.2), "clutter": (5.5, 8, 5, 7)}.get(z["type"], (5.5, 8, 6, 8))
+            assert lo_l - 2e-3 <= x1 - x0 <= hi_l + 2e-3 and lo_h - 2e-3 <= y1 - y0 <= hi_h + 2e-3
+        last = zones[-1]["box"]
+        assert doc["bounds"] == [-0.5, -0.5, pytest.approx(last[2] + 0.5, abs=2e-3), 8.5]
+        first = zones[0]["box"]
+        assert [0.0, first[1], 0.0, first[3]] in doc["walls"]  # the first zone's far wall
+        start, goal = doc["start"], doc["goal"]
+        assert start == [pytest.approx(first[0] + 0.8, abs=2e-3), pytest.approx((first[1] + first[3]) / 2, abs=2e-3), 0.0]
+        assert goal[0] == pytest.approx(last[2] - 1.0, abs=2e-3) and last[1] + 1 - 2e-3 <= goal[1] <= last[3] - 1 + 2e-3
+        length = math.hypot(goal[0] - start[0], goal[1] - start[1])
+        assert abs(doc["time_limit_s"] - min(300, max(90, round(length / 0.18)))) <= 1
+        # doors: 1.2 m deep annotations centred on the zone boundaries
+        doors = [z["box"] for z in doc["zones"] if z["type"] == "door"]
+        assert len(doors) == 3
+        door_pts = np.array([((d[0] + d[2]) / 2, (d[1] + d[3]) / 2) for d in doors])
+        for d, a in zip(doors, zones):
+            assert d[2] - d[0] == pytest.approx(1.2, abs=2e-3) and (d[0] + d[2]) / 2 == pytest.approx(a["box"][2], abs=2e-3)
+        # people: none starts within 2.5 m of the robot; walkers keep 1 m from doors, standers
+        # 1 m from the static shortest path and 0.5 m from furniture and walls
+        path = world.planner.path_from(world.start[:2], 1e6)
+        for p in doc["people"]:
+            wps = np.array(p["waypoints"], dtype=float)
+            assert np.hypot(*(wps[0] - start[:2])) > 2.5
+            if len(wps) > 1:
+                assert np.hypot(*(wps[:, None, :] - door_pts[None]).transpose(2, 0, 1)).min() >= 1.0 - 1e-3
+            else:
+                assert np.hypot(*(path - wps[0]).T).min() >= 1.0
+                assert static_clearance(wps[0], world.segments, world.circles, world.boxes) >= 0.5
+                crowd_standers += world.zone_at(wps[0]) == "crowd"
+            if "notice_m" in p:
+                notices.append((p["notice_m"], p["speed"]))
+        # furniture: room pillars off the start's line; clutter gaps of at least MIN_GAP_M, 1.3 m from doors and goal
+        furn = _furniture(doc)
+        in_zone = [world.zone_at(c[:2]) for c in furn]
+        for c, z in zip(furn, in_zone):
+            if z == "room":
+                assert abs(c[1] - start[1]) > 0.8
+        clutter = furn[[z == "clutter" for z in in_zone]]
+        keep_free = np.vstack([door_pts, [goal]])
+        for i, c in enumerate(clutter):
+            assert np.hypot(*(keep_free - c[:2]).T).min() > 1.3 - 3e-3
+            others = np.delete(clutter, i, axis=0)
+            if len(others):
+                assert (np.hypot(*(others[:, :2] - c[:2]).T) - others[:, 2] - c[2]).min() >= 0.72 - 6e-3
+    # some crowd visitors are distracted (they notice the robot at 0.7 m and walk slowly), some stand
+    assert notices and all(n == 0.7 and 0.4 <= s <= 0.7 for n, s in notices)
+    assert crowd_standers > 0
+
+
+def test_generated_zone_choice_people_scale_and_time_limits():
+    from dbnlab.errors import ParameterError
+
+    doc = generate_map(rng=np.random.default_rng(1), zones=("corridor", "room"), people_scale=0.0)
+    assert [z["type"] for z in doc["zones"]] == ["corridor", "room", "door"]
+    assert doc["people"] == []
+    assert generate_map(rng=np.random.default_rng(2), zones=("room",))["time_limit_s"] == 90.0  # a short mission
+    assert generate_map(rng=np.random.default_rng(3), zones=("corridor",) * 8)["time_limit_s"] == 300.0  # a long one
+    with pytest.raises(ParameterError, match=r"zone type 'lake' unknown; known: \['room', 'corridor', 'clutter', 'crowd'\]"):
+        generate_map(rng=np.random.default_rng(0), zones=("room", "lake"))
+    with pytest.raises(MapError, match=r"generated map 'x': no valid layout in 0 tries"):
+        generate_map(rng=np.random.default_rng(0), name="x", max_tries=0)
+
+
+def test_generate_map_set_writes_indented_maps_from_spawned_seeds(tmp_path):
+    from dbnlab.navigation.generator import generate_map_set
+
+    paths = generate_map_set(tmp_path / "set", 2, seed=5, prefix="m")
+    assert [p.name for p in paths] == ["m-00.json", "m-01.json"]
+    assert sorted(p.name for p in (tmp_path / "set").iterdir()) == ["m-00.json", "m-01.json"]
+    for i, ss in enumerate(np.random.SeedSequence(5).spawn(2)):
+        doc = generate_map(rng=np.random.default_rng(ss), name=f"m-{i:02d}")
+        assert paths[i].read_text(encoding="utf-8") == json.dumps(doc, indent=1) + "\n"
