@@ -210,3 +210,109 @@ def test_recorded_scan_points_lie_on_the_walls_and_the_robot_on_its_true_pose(ti
     assert np.minimum(d_wall, d_circ).max() < 0.1  # laser noise is 1.5 cm
     robot = np.array([row[0] for row in positions("/world/robot")])
     np.testing.assert_allclose(robot, log[["truth_x", "truth_y"]].to_numpy(), atol=1e-5)
+
+
+def _recorded(path, entity, column):
+    """The values of ``column`` logged on ``entity`` in the recording at ``path``, in frame or
+    simulated-time order, with their index (None for static data)."""
+    from rerun.chunk import RrdReader
+
+    rows = []
+    for ch in RrdReader(str(path)).store().stream():
+        if str(ch.entity_path) != entity:
+            continue
+        d = ch.to_record_batch().to_pydict()
+        if column not in d:
+            continue
+        index = d.get("frame") or d.get("sim_time") or [None] * len(d[column])
+        rows += [(i, v) for i, v in zip(index, d[column]) if v is not None]
+    return sorted(rows, key=lambda r: (r[0] is not None, r[0] if r[0] is not None else 0))
+
+
+def test_recording_holds_the_map_the_moving_entities_and_the_series_of_the_log(corridor_doc, tmp_path):
+    world = parse_map(corridor_doc(obstacles=[{"circle": [3.5, 2.2, 0.3]}, {"box": [4.5, 0.2, 5.2, 0.9]}],
+                                   people=[{"waypoints": [[6, 2.5], [7, 2.5]], "speed": 0.5}]))
+    short, _ = simulate_run(world, StaticSchedule(HAND_TUNED), rng=np.random.default_rng(0), max_time_s=1.5)
+    log = pd.concat([short] * 12, ignore_index=True)  # 60 rows: longer than the robot's 20 s trail
+    n = len(log)
+    log["t"] = np.arange(n) * rawlog.TICK_S
+    log["truth_x"] = 1.0 + 0.01 * np.arange(n)
+    log["truth_theta"] = np.linspace(0.0, 3.0, n)
+    log["truth_person_00_x"] = 6.0 + 0.02 * np.arange(n)
+    log["nd_situation"] = [rawlog.ND_SITUATIONS[i % 6] for i in range(n)]
+    log["adequacy"] = [rawlog.ADEQUACIES[i % 3] for i in range(n)]
+    log["event"] = ""
+    log.loc[7, "event"], log.loc[9, "event"] = "collision", "replanned"
+    log["status"] = "run"
+    log.loc[n - 1, "status"] = "end"
+    extra = {"u": pd.Series(np.arange(n) / 10, index=log["t"]), "note": pd.Series(["a"] + [""] * (n - 2) + ["b"], index=log["t"])}
+    path = record_run(log, world, tmp_path / "r.rrd", extra=extra, recording_id="mine")
+
+    from rerun.chunk import RrdReader
+
+    assert [r.recording_id for r in RrdReader(str(path)).recordings()] == ["mine"]
+
+    def values(entity, column):
+        return [v for _, v in _recorded(path, entity, column)]
+
+    def index(entity, column):
+        return [i for i, _ in _recorded(path, entity, column)]
+
+    # the static map
+    np.testing.assert_allclose(values("/world/map/walls", "LineStrips2D:strips")[0], world.segments.reshape(-1, 2, 2), atol=1e-6)
+    assert len(world.segments) == 8  # 4 walls and the box's 4 edges
+    np.testing.assert_allclose(values("/world/map/obstacles", "Points2D:positions")[0], [[3.5, 2.2]], atol=1e-6)
+    np.testing.assert_allclose(values("/world/map/obstacles", "Points2D:radii")[0], [0.3], atol=1e-6)
+    np.testing.assert_allclose(values("/world/map/boxes", "Boxes2D:centers")[0], [[4.85, 0.55]], atol=1e-6)
+    np.testing.assert_allclose(values("/world/map/boxes", "Boxes2D:half_sizes")[0], [[0.35, 0.35]], atol=1e-6)
+    assert values("/world/map/zones", "Boxes2D:labels") == [["corridor"]]
+    np.testing.assert_allclose(values("/world/map/goal", "Points2D:positions")[0], [[6.0, 1.5]], atol=1e-6)
+    # the robot on its true pose, its heading and trail
+    xy = log[["truth_x", "truth_y"]].to_numpy()
+    th = log["truth_theta"].to_numpy()
+    assert index("/world/robot", "Points2D:positions") == list(range(n))
+    np.testing.assert_allclose([p[0] for p in values("/world/robot", "Points2D:positions")], xy, atol=1e-5)
+    np.testing.assert_allclose(np.concatenate(values("/world/robot", "Points2D:radii")), np.full(n, 0.27), atol=1e-6)
+    np.testing.assert_allclose([v[0] for v in values("/world/robot/heading", "Arrows2D:vectors")],
+                               0.5 * np.column_stack([np.cos(th), np.sin(th)]), atol=1e-5)
+    trails = values("/world/robot/trail", "LineStrips2D:strips")
+    assert len(trails) == n - 1 and len(trails[-1][0]) == 20.0 / 0.4 + 1
+    np.testing.assert_allclose(trails[-1][0], xy[n - 51:], atol=1e-5)
+    assert len(trails[4][0]) == 6
+    # people: true positions, 5 s trails
+    pxy = log[["truth_person_00_x", "truth_person_00_y"]].to_numpy()
+    np.testing.assert_allclose([p[0] for p in values("/world/people", "Points2D:positions")], pxy, atol=1e-5)
+    np.testing.assert_allclose(np.concatenate(values("/world/people", "Points2D:radii")), np.full(n, 0.25), atol=1e-6)
+    ptrails = values("/world/people/trails", "LineStrips2D:strips")
+    np.testing.assert_allclose(ptrails[-1][0], pxy[n - 13:], atol=1e-5)
+    # the series on the simulated-time timeline
+    t = [i.total_seconds() for i in index("/params/max_v", "Scalars:scalars")]
+    np.testing.assert_allclose(t, log["t"], atol=1e-9)
+    for name in PARAMETERS:
+        np.testing.assert_allclose(np.concatenate(values(f"/params/{name}", "Scalars:scalars")), log[name])
+    for entity, col in (("v", "v"), ("nd_valleys", "nd_valleys"), ("nearest_person_m", "truth_nearest_person_m")):
+        np.testing.assert_allclose(np.concatenate(values(f"/signals/{entity}", "Scalars:scalars")), log[col].astype(float))
+    np.testing.assert_array_equal(np.concatenate(values("/signals/nd_situation", "Scalars:scalars")), np.arange(n) % 6)
+    np.testing.assert_array_equal(np.concatenate(values("/signals/adequacy", "Scalars:scalars")), np.arange(n) % 3)
+    assert values("/signals/adequacy", "SeriesLines:names") == [["adequacy (good, aggressive, shy)"]]
+    # events: failures warn, the final status closes the log
+    assert values("/events", "TextLog:text") == [["collision"], ["replanned"], ["status end"]]
+    assert values("/events", "TextLog:level") == [["WARN"], ["INFO"], ["INFO"]]
+    assert index("/events", "TextLog:text")[:2] == [7, 9]
+    # the extra series: numbers as scalars, non-empty strings as text
+    np.testing.assert_allclose(np.concatenate(values("/extra/u", "Scalars:scalars")), np.arange(n) / 10)
+    assert values("/extra/note", "TextLog:text") == [["a"], ["b"]]
+
+
+def test_recording_an_empty_log_calls_the_extra_logger(tiny_map, tmp_path):
+    import rerun as rr
+
+    world = load_map(tiny_map)
+    log, _ = simulate_run(world, StaticSchedule(HAND_TUNED), rng=np.random.default_rng(0), max_time_s=1.0)
+    path = record_run(log.iloc[:0], world, tmp_path / "e.rrd", extra=lambda rec: rec.log("mine/x", rr.TextLog("hello")))
+    from rerun.chunk import RrdReader
+
+    assert [r.recording_id for r in RrdReader(str(path)).recordings()] == ["run"]
+    assert [v for _, v in _recorded(path, "/mine/x", "TextLog:text")] == [["hello"]]
+    assert _recorded(path, "/world/robot", "Points2D:positions") == []
+    assert not list(tmp_path.glob(".*.tmp"))
