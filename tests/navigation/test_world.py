@@ -195,6 +195,16 @@ def test_duplicate_map_names_are_refused(tmp_path):
         load_maps(tmp_path)
 
 
+def test_maps_of_a_folder_load_in_file_name_order_and_a_duplicate_names_the_first_file(tmp_path):
+    (tmp_path / "set").mkdir()
+    for i in (3, 0, 4, 1, 2):
+        _write(tmp_path / "set", corridor_doc(name=f"m{i}"), f"m{i}.json")
+    assert [w.name for w in load_maps(tmp_path / "set")] == ["m0", "m1", "m2", "m3", "m4"]
+    _write(tmp_path / "set", corridor_doc(name="m1"), "z.json")
+    with pytest.raises(MapError, match=r"z.json: map name 'm1' already used by .*m1.json"):
+        load_maps(tmp_path / "set")
+
+
 def test_generated_maps_are_valid_and_annotated():
     for seed in range(3):
         doc = generate_map(rng=np.random.default_rng(seed), name=f"g{seed}")
@@ -251,6 +261,13 @@ _WALLS = corridor_doc()["walls"]
         (corridor_doc(goal=[3.5, 1.75]), r"goal \[3.5, 1.75\] inside or within the robot radius .* \(clearance 0.15 m\)"),
         (corridor_doc(people=[{"waypoints": [[6.5, 1.5]], "attentive": False}]), r"people\[0\], who stands .* clearance 0.25 m"),
         (corridor_doc(walls=_WALLS + [[2, 0, 2, 3]]), r"goal \[6.0, 1.5\] unreachable from start \[1.0, 1.5\]: no path"),
+        (corridor_doc(start=[True, 1.5, 0.0]), r"start\[0\] must be a number, got True"),
+        (corridor_doc(start=[1.0, 1.5]), r"start must be a list of 3 numbers, got \[1.0, 1.5\]"),
+        (corridor_doc(walls="none"), r"walls must be a list, got str"),
+        (corridor_doc(people=[{"waypoints": [[5, 1]]}] * 65), r"people has 65 entries, more than the limit of 64"),
+        (corridor_doc(people=[{"waypoints": [[5, 1]] * 65}]), r"people\[0\].waypoints has 65 entries, more than the limit of 64"),
+        (corridor_doc(zones=[{"type": "room", "box": [0, 0, 1, 1]}] * 501), r"zones has 501 entries, more than the limit of 500"),
+        (corridor_doc(people=[[5, 1]]), r"people\[0\] must be an object"),
     ],
 )
 def test_each_malformed_key_is_refused_with_its_name_and_value(doc, match):
