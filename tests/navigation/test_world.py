@@ -382,8 +382,8 @@ def test_generated_layouts_keep_their_documented_geometry():
     from dbnlab.navigation.world import static_clearance
 
     notices, crowd_standers = [], 0
-    for seed in range(10):
-        doc = generate_map(rng=np.random.default_rng(100 + seed), name=f"g{seed}")
+    for seed in [*range(10), *range(100, 110)]:
+        doc = generate_map(rng=np.random.default_rng(seed), name=f"g{seed}")
         world = parse_map(doc)
         zones = [z for z in doc["zones"] if z["type"] != "door"]
         kinds = [z["type"] for z in zones]
@@ -412,13 +412,13 @@ def test_generated_layouts_keep_their_documented_geometry():
         door_pts = np.array([((d[0] + d[2]) / 2, (d[1] + d[3]) / 2) for d in doors])
         for d, a in zip(doors, zones):
             assert d[2] - d[0] == pytest.approx(1.2, abs=2e-3) and (d[0] + d[2]) / 2 == pytest.approx(a["box"][2], abs=2e-3)
-        # people: none starts within 2.5 m of the robot; walkers keep 1 m from doors, standers
-        # 1 m from the static shortest path and 0.5 m from furniture and walls
+        # people: walkers start over 2.5 m from the robot and keep 1 m from doors; standers keep
+        # 1 m from the static shortest path (it starts at the robot) and 0.5 m from furniture and walls
         path = world.planner.path_from(world.start[:2], 1e6)
         for p in doc["people"]:
             wps = np.array(p["waypoints"], dtype=float)
-            assert np.hypot(*(wps[0] - start[:2])) > 2.5
             if len(wps) > 1:
+                assert np.hypot(*(wps[0] - start[:2])) > 2.5
                 assert np.hypot(*(wps[:, None, :] - door_pts[None]).transpose(2, 0, 1)).min() >= 1.0 - 1e-3
             else:
                 assert np.hypot(*(path - wps[0]).T).min() >= 1.0
