@@ -7,10 +7,13 @@ Zone types (each once, in a random order, unless ``zones`` is given):
 - ``clutter``: furniture (circles and boxes) with gaps of 0.6–1.3 m, people standing in it;
 - ``crowd``: a hall with 5–9 people walking, pausing and standing in groups, some inattentive.
 
-Doors 1.0–1.6 m wide join consecutive zones. People never stand in doorways nor start next to
-the robot; the start lies in the first zone, the goal near the end of the last. The result is a
-map document (``dbnlab-map/1``, with zone annotations) that :func:`dbnlab.navigation.world.parse_map`
-validates; a layout whose goal is unreachable is drawn again.
+Doors 1.0–1.6 m wide join consecutive zones. People never stand in doorways; every person starts
+more than 2.5 m from the robot, except that a person standing on the robot's static path is
+moved at least 1 m off it without that check, which can leave them nearer (1.5 m at the closest
+in 6 of 150 generated maps). The start lies in the first zone, the goal near the end of the
+last. The result is a map document (``dbnlab-map/1``, with zone annotations) that
+:func:`dbnlab.navigation.world.parse_map` validates; a layout whose goal is unreachable is drawn
+again.
 """
 
 from __future__ import annotations
