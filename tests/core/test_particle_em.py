@@ -60,8 +60,14 @@ def brute_counts(model, run):
     return tr, ini
 
 
-@pytest.mark.parametrize("lag", [None, 4])
-def test_smoothed_counts_match_enumeration(lag):
+@pytest.mark.parametrize("lag, joint_coder", [(None, True), (4, True), (None, False)])
+def test_smoothed_counts_match_enumeration(lag, joint_coder, monkeypatch):
+    """Without the joint coder (past ``JointCoder.MAX_SIZE`` joint states) the particles' codes
+    are read column by column; the counts are the same."""
+    from dbnlab.inference.particle import JointCoder
+
+    if not joint_coder:
+        monkeypatch.setattr(JointCoder, "MAX_SIZE", 0)
     model = two_hidden_model(3)
     values, starts, lengths = _hidden_data(model, [5], seed=0)
     values[2, model.index("Z")] = -1  # a missing observation
@@ -264,21 +270,6 @@ def test_m_step_is_counts_plus_pseudo_counts_keeping_zeros_and_unseen_rows():
         np.testing.assert_allclose(m.transition["X"], want_x)
         np.testing.assert_allclose(m.initial["S"], (init["S"] + pseudo) / (init["S"] + pseudo).sum(-1, keepdims=True))
         np.testing.assert_allclose(m.transition["S"], fit_pooled(before, "S", t["S"], pseudo))
-
-
-def test_counts_without_the_joint_coder_match_enumeration(monkeypatch):
-    """Past ``JointCoder.MAX_SIZE`` joint states the particles' codes are read column by column."""
-    from dbnlab.inference.particle import JointCoder
-
-    monkeypatch.setattr(JointCoder, "MAX_SIZE", 0)
-    model = two_hidden_model(3)
-    values, starts, lengths = _hidden_data(model, [5], seed=0)
-    exact_t, exact_i = brute_counts(model, values)
-    tr, ini, _ = expected_counts(model, values, starts, lengths, n_particles=20000,
-                                 rng=np.random.default_rng(1), lag=None)
-    for n in model.names:
-        np.testing.assert_allclose(tr[n], exact_t[n], atol=0.04)
-        np.testing.assert_allclose(ini[n], exact_i[n], atol=0.03)
 
 
 def test_the_e_step_log_likelihood_is_the_sum_over_runs():
