@@ -251,6 +251,28 @@ def test_bootstrap_pairs_each_draw_across_variables_and_predictors():
     np.testing.assert_array_equal(out["diff_high"][1:3], 0.0)
 
 
+def test_a_variable_without_scored_steps_has_no_accuracy_and_stays_out_of_the_mean():
+    # variable 1 is never scored; variable 2 only in run 0, so some draws of runs hold none of it
+    counted = np.array([[10, 0, 4], [10, 0, 0], [10, 0, 0], [10, 0, 0]])
+    correct = np.array([[7, 0, 3], [8, 0, 0], [9, 0, 0], [6, 0, 0]])
+    out = bootstrap_accuracy(correct, counted, rng=np.random.default_rng(3), n_boot=400)
+    assert out["point"][0] == 75.0 and np.isnan(out["point"][1]) and out["point"][2] == 75.0
+    assert out["point"][3] == 75.0  # the mean of the two variables with an accuracy
+    assert np.isnan(out["low"][1]) and np.isnan(out["high"][1])
+    # a draw holding run 0 gives variable 2 exactly 75 %; draws without it are left out
+    assert out["low"][2] == 75.0 and out["high"][2] == 75.0
+    assert np.isfinite(out["low"][3]) and out["low"][3] <= 75.0 <= out["high"][3]
+    # every draw's mean is over the variables it scored: at least run 3's 60 % (counting the
+    # unscored variables as 0 % would put it near 25 %)
+    assert out["low"][3] >= 60.0
+    # the pooled tables agree: NaN where nothing was scored, not 0
+    np.testing.assert_array_equal(cvm.pooled_pct(correct.sum(0), counted.sum(0)), [75.0, np.nan, 75.0])
+    np.testing.assert_array_equal(cvm.per_scored_step(np.array([3.0, 0.0]), np.array([2, 0])), [1.5, np.nan])
+    np.testing.assert_array_equal(cvm.mean_over_variables(np.array([[np.nan, np.nan], [np.nan, 4.0]])), [np.nan, 4.0])
+    data = pd.DataFrame({"run": [0, 0, 1, 1], "a": ["u", "u", "v", "u"], "b": [None, None, "u", None]})
+    np.testing.assert_array_equal(cvm.same_as_before_accuracy(data, ["a", "b"]).to_numpy(), [50.0, np.nan])
+
+
 def test_change_steps_need_a_known_previous_value():
     # a missing value at t-1 is not a change at t (same-as-before has no prediction there: it is
     # scored wrong, but not among the changes)

@@ -36,6 +36,7 @@ import dataclasses
 import json
 import os
 import time
+import warnings
 from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
 from typing import Any
@@ -112,7 +113,8 @@ def same_as_before_accuracy(data: pd.DataFrame, variables: Sequence[str]) -> pd.
     """Percentage of steps t >= 1 where each variable equals its value at t-1 (pandas, direct).
 
     Independent of the encoded path used by :class:`SameAsBefore`; the two must agree. Steps
-    where the value at t is missing are skipped; a missing value at t-1 counts as wrong.
+    where the value at t is missing are skipped; a missing value at t-1 counts as wrong; NaN for
+    a variable without a scored step.
     """
     out = {}
     runs = data[RUN_COLUMN] if RUN_COLUMN in data.columns else pd.Series(0, index=data.index)
@@ -126,7 +128,8 @@ def same_as_before_accuracy(data: pd.DataFrame, variables: Sequence[str]) -> pd.
         equal = np.zeros(len(col), dtype=bool)
         both = scored & prev_known
         equal[both] = col.to_numpy()[both] == prev.to_numpy()[both]
-        out[v] = 100.0 * equal.sum() / max(int(scored.sum()), 1)
+        n = int(scored.sum())
+        out[v] = 100.0 * equal.sum() / n if n else np.nan
     return pd.Series(out, name="same_as_before_pct")
 
 
@@ -442,6 +445,25 @@ def _one_hot(codes: np.ndarray, card: int) -> np.ndarray:
 
 
 # ------------------------------------------------------------------------------------ scoring
+def per_scored_step(total: np.ndarray, counted: np.ndarray) -> np.ndarray:
+    """``total / counted`` elementwise, NaN where nothing was counted: a variable without a
+    scored step has no accuracy or loss (not 0)."""
+    total, counted = np.asarray(total, dtype=float), np.asarray(counted, dtype=float)
+    return np.where(counted > 0, total / np.where(counted > 0, counted, 1.0), np.nan)
+
+
+def pooled_pct(hits: np.ndarray, counted: np.ndarray) -> np.ndarray:
+    """Accuracy in percent, ``100 * hits / counted``, NaN where nothing was counted."""
+    return per_scored_step(100.0 * np.asarray(hits, dtype=float), counted)
+
+
+def mean_over_variables(pct: np.ndarray) -> np.ndarray:
+    """Mean over the last axis of the entries that are not NaN; NaN where all are."""
+    known = ~np.isnan(pct)
+    k = known.sum(axis=-1)
+    return np.where(k > 0, np.where(known, pct, 0.0).sum(axis=-1) / np.maximum(k, 1), np.nan)
+
+
 def score_predictions(
     actual: np.ndarray, predicted: np.ndarray, starts: np.ndarray, lengths: np.ndarray
 ) -> tuple[np.ndarray, np.ndarray]:
@@ -539,28 +561,30 @@ class CVResult:
 
     def accuracy(self) -> pd.DataFrame:
         """Percentages, one row per variable, one column per predictor (steps of all runs
-        pooled)."""
+        pooled; NaN for a variable without a scored step)."""
         counted = self.counted.sum(axis=0)
-        data = {p: 100.0 * c.sum(axis=0) / np.maximum(counted, 1) for p, c in self.correct.items()}
+        data = {p: pooled_pct(c.sum(axis=0), counted) for p, c in self.correct.items()}
         return pd.DataFrame(data, index=pd.Index(self.variables, name="variable"))
 
     def change_accuracy(self) -> pd.DataFrame:
         """Per variable: ``changed_pct`` (share of scored steps whose value changed) and every
-        predictor's accuracy (%) on those steps (same-as-before: 0 by construction)."""
+        predictor's accuracy (%) on those steps (same-as-before: 0 by construction); NaN where
+        there is no such step."""
         if self.changed_counted is None:
             raise ValueError("this cross-validation kept no change-step counts")
         counted = self.counted.sum(axis=0)
         changed = self.changed_counted.sum(axis=0)
-        data = {"changed_pct": 100.0 * changed / np.maximum(counted, 1)}
+        data = {"changed_pct": pooled_pct(changed, counted)}
         for p, c in self.changed_correct.items():
-            data[p] = 100.0 * c.sum(axis=0) / np.maximum(changed, 1)
+            data[p] = pooled_pct(c.sum(axis=0), changed)
         return pd.DataFrame(data, index=pd.Index(self.variables, name="variable"))
 
     def log_loss(self) -> pd.DataFrame:
         """Mean negative log-probability (nats per step) of the actual values, per variable,
-        for the predictors that give distributions (lower is better)."""
-        counted = np.maximum(self.counted.sum(axis=0), 1)
-        data = {p: -lp.sum(axis=0) / counted for p, lp in self.log_prob.items()}
+        for the predictors that give distributions (lower is better; NaN for a variable without
+        a scored step)."""
+        counted = self.counted.sum(axis=0)
+        data = {p: per_scored_step(-lp.sum(axis=0), counted) for p, lp in self.log_prob.items()}
         return pd.DataFrame(data, index=pd.Index(self.variables, name="variable"))
 
     # -------------------------------------------------------------- files
@@ -852,7 +876,8 @@ def bootstrap_accuracy(
 
     Returns ``{"point": (V + 1,), "low": (V + 1,), "high": (V + 1,)}`` in percent, the last entry
     the mean over variables; and ``"diff_point"``, ``"diff_low"``, ``"diff_high"`` with
-    ``reference``.
+    ``reference``. A variable without a scored step has no accuracy (NaN) and is left out of the
+    mean; a draw without one of its steps is left out of its interval.
     """
     correct = np.asarray(correct, dtype=float)
     counted = np.asarray(counted, dtype=float)
@@ -863,8 +888,8 @@ def bootstrap_accuracy(
     n_runs = correct.shape[0]
 
     def pct(c: np.ndarray, n: np.ndarray) -> np.ndarray:
-        acc = 100.0 * c / np.maximum(n, 1)
-        return np.concatenate([acc, acc.mean(axis=-1, keepdims=True)], axis=-1)
+        acc = pooled_pct(c, n)
+        return np.concatenate([acc, mean_over_variables(acc)[..., None]], axis=-1)
 
     idx = rng.integers(0, n_runs, size=(n_boot, n_runs))  # (B, R)
     n_b = counted[idx].sum(axis=1)  # (B, V)
@@ -872,14 +897,24 @@ def bootstrap_accuracy(
     alpha = (1.0 - level) / 2.0
     out = {
         "point": pct(correct.sum(axis=0), counted.sum(axis=0)),
-        "low": np.quantile(acc_b, alpha, axis=0),
-        "high": np.quantile(acc_b, 1.0 - alpha, axis=0),
+        "low": _quantile(acc_b, alpha),
+        "high": _quantile(acc_b, 1.0 - alpha),
     }
     if reference is not None:
         reference = np.asarray(reference, dtype=float)
         ref_b = pct(reference[idx].sum(axis=1), n_b)
         diff_b = acc_b - ref_b
         out["diff_point"] = out["point"] - pct(reference.sum(axis=0), counted.sum(axis=0))
-        out["diff_low"] = np.quantile(diff_b, alpha, axis=0)
-        out["diff_high"] = np.quantile(diff_b, 1.0 - alpha, axis=0)
+        out["diff_low"] = _quantile(diff_b, alpha)
+        out["diff_high"] = _quantile(diff_b, 1.0 - alpha)
     return out
+
+
+def _quantile(draws: np.ndarray, q: float) -> np.ndarray:
+    """Per column, the ``q`` quantile of the draws in which the column has an accuracy (a draw
+    of runs without a scored step of a variable has none); NaN if no draw has one."""
+    if not np.isnan(draws).any():
+        return np.quantile(draws, q, axis=0)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)  # all-NaN columns: NaN, as documented
+        return np.nanquantile(draws, q, axis=0)

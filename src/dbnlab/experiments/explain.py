@@ -32,7 +32,7 @@ import numpy as np
 import pandas as pd
 
 from dbnlab.errors import DataError
-from dbnlab.experiments.crossval import observed_frame
+from dbnlab.experiments.crossval import mean_over_variables, observed_frame, pooled_pct
 from dbnlab.model.data import RUN_COLUMN
 from dbnlab.model.dbn import DBN
 
@@ -388,12 +388,10 @@ def explain(model: DBN, data: pd.DataFrame) -> Explanation:
         cols["p_fail"] = np.asarray(dist["mission_status"])[:, model.states("mission_status").index("fail")]
     steps = pd.DataFrame(cols, index=data.index)
     n = scored.sum(axis=0)
-    with np.errstate(invalid="ignore", divide="ignore"):
-        dbn_pct = 100.0 * hit_dbn.sum(axis=0) / n
-        sab_pct = 100.0 * hit_sab.sum(axis=0) / n
+    dbn_pct, sab_pct = pooled_pct(hit_dbn.sum(axis=0), n), pooled_pct(hit_sab.sum(axis=0), n)
     summary = pd.DataFrame({"variable": [*targets, "mean"], "scored": [*n, int(n.sum())],
-                            "dbn_pct": [*dbn_pct, np.nanmean(dbn_pct) if n.any() else np.nan],
-                            "same_as_before_pct": [*sab_pct, np.nanmean(sab_pct) if n.any() else np.nan]})
+                            "dbn_pct": [*dbn_pct, mean_over_variables(dbn_pct)],
+                            "same_as_before_pct": [*sab_pct, mean_over_variables(sab_pct)]})
     summary["improvement"] = summary["dbn_pct"] - summary["same_as_before_pct"]
     return Explanation(steps=steps, summary=summary, path=path, log_likelihood=ll)
 

@@ -38,7 +38,9 @@ from dbnlab.experiments.crossval import (
     DEFAULT_PSEUDO_COUNT,
     DEFAULT_TOL,
     core_tol,
+    mean_over_variables,
     observed_frame,
+    pooled_pct,
     run_labels,
     score_predictions,
     select_runs,
@@ -234,9 +236,7 @@ def one_step_scores(model: DBN, data: pd.DataFrame, decision_variable: str = DEC
     predicted = np.stack([np.asarray(dist[v]).argmax(axis=1) for v in targets], axis=1)
     actual = enc.values[:, [model.index(v) for v in targets]]
     correct, counted = score_predictions(actual, predicted, enc.starts, enc.lengths)
-    n = counted.sum(0)
-    # a variable never observed at t >= 1 has no accuracy: left out of the mean, as explain does
-    accuracy = float(np.mean(100.0 * correct.sum(0)[n > 0] / n[n > 0])) if n.any() else float("nan")
+    accuracy = float(mean_over_variables(pooled_pct(correct.sum(0), counted.sum(0))))
     decision_ll = float("nan")
     if decision_variable in dist:
         rows, codes = _scored_rows(model, enc, decision_variable)
