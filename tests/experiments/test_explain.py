@@ -162,6 +162,8 @@ def test_explain_scores_by_plain_loops_with_missing_values(template, sticky_data
             assert summary.loc[v, "dbn_pct"] == pytest.approx(dbn)
             assert summary.loc[v, "same_as_before_pct"] == pytest.approx(same)
     assert np.isnan(summary.loc["y", "dbn_pct"])
+    # plain float columns, so the tables written from them round and format as numbers
+    assert {str(summary[c].dtype) for c in ("dbn_pct", "same_as_before_pct", "improvement")} == {"float64"}
     assert summary.loc["mean", "scored"] == summary.loc[["x", "y", "z"], "scored"].sum()
     assert summary.loc["mean", "dbn_pct"] == pytest.approx(summary.loc[["x", "z"], "dbn_pct"].mean())
     assert summary.loc["mean", "improvement"] == pytest.approx(

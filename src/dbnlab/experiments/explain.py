@@ -390,8 +390,8 @@ def explain(model: DBN, data: pd.DataFrame) -> Explanation:
     n = scored.sum(axis=0)
     dbn_pct, sab_pct = pooled_pct(hit_dbn.sum(axis=0), n), pooled_pct(hit_sab.sum(axis=0), n)
     summary = pd.DataFrame({"variable": [*targets, "mean"], "scored": [*n, int(n.sum())],
-                            "dbn_pct": [*dbn_pct, mean_over_variables(dbn_pct)],
-                            "same_as_before_pct": [*sab_pct, mean_over_variables(sab_pct)]})
+                            "dbn_pct": [*dbn_pct, float(mean_over_variables(dbn_pct))],
+                            "same_as_before_pct": [*sab_pct, float(mean_over_variables(sab_pct))]})
     summary["improvement"] = summary["dbn_pct"] - summary["same_as_before_pct"]
     return Explanation(steps=steps, summary=summary, path=path, log_likelihood=ll)
 
