@@ -68,3 +68,46 @@ def test_releasing_passes_results_and_errors_through_and_hands_memory_back():
     assert task(300_000) == 10  # the same, then handed back
     left = proc.memory_info().rss - base
     assert left < kept / 2, (kept, left)
+
+
+def _pid(_: int) -> int:
+    import os
+
+    return os.getpid()
+
+
+def test_fresh_workers_start_new_processes():
+    first = set(parallel_map(_pid, range(4), n_jobs=2, progress=False))
+    again = set(parallel_map(_pid, range(4), n_jobs=2, progress=False))
+    assert again & first  # joblib keeps its workers for the next call ...
+    fresh = set(parallel_map(_pid, range(4), n_jobs=2, progress=False, fresh_workers=True))
+    assert fresh and not fresh & (first | again)  # ... unless told to start new ones
+
+
+_HELD: list = []
+
+
+def _grow(_: int) -> int:
+    """The first call in a worker keeps 350 MB there (as a fold's caches do) and lasts past
+    loky's 1-s interval between two memory checks; later calls add nothing."""
+    import time
+
+    if not _HELD:
+        _HELD.append(np.ones(350_000_000 // 8))
+        time.sleep(1.1)
+    return 0
+
+
+def test_heavy_items_after_light_ones_restart_no_worker_with_fresh_workers():
+    import warnings
+
+    def heavy(fresh: bool) -> list[str]:
+        parallel_map(_pid, range(2), n_jobs=2, progress=False, fresh_workers=True)  # light first
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always")
+            parallel_map(_grow, range(4), n_jobs=2, progress=False, fresh_workers=fresh)
+        return [str(w.message) for w in caught if "worker stopped" in str(w.message)]
+
+    assert heavy(False)  # the leak guard restarts the workers the light items measured
+    assert not heavy(True)
+    parallel_map(_pid, range(2), n_jobs=2, progress=False, fresh_workers=True)  # hand the memory back

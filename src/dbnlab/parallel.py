@@ -26,6 +26,7 @@ def parallel_map(
     scheduler: Any = None,
     desc: str | None = None,
     progress: bool = True,
+    fresh_workers: bool = False,
 ) -> list[R]:
     """``[func(item) for item in items]``, in parallel.
 
@@ -38,6 +39,10 @@ def parallel_map(
         items on that cluster instead of local processes.
     desc, progress
         The tqdm progress bar's label, and whether to show it.
+    fresh_workers
+        Local processes only: start new worker processes for these items instead of reusing
+        the workers of an earlier call (see :func:`fresh_local_workers`). For items that grow a
+        worker's memory by hundreds of MB (a cross-validation fold) after lighter work.
     """
     from tqdm.auto import tqdm
 
@@ -61,11 +66,30 @@ def parallel_map(
             finally:
                 if own:
                     client.close()
+        if fresh_workers:
+            fresh_local_workers()
         task = Releasing(func)
         gen = joblib.Parallel(n_jobs=n_jobs, return_as="generator")(joblib.delayed(task)(i) for i in items)
         return _collect(gen, bar)
     finally:
         bar.close()
+
+
+def fresh_local_workers() -> None:
+    """Shut down the local worker processes that joblib keeps for reuse, so that the next
+    :func:`parallel_map` starts new ones.
+
+    joblib's process pool (loky) measures each worker's memory after its first task and restarts
+    a worker that has grown by 300 MB from it, warning "A worker stopped while some jobs were
+    given to the executor". Workers first used for light tasks (feature extraction) and then
+    given heavy ones (a cross-validation fold of the navigation DBN: 400-750 MB) trip that guard
+    on every heavy task; new workers take their reference after a heavy one. Idle workers exit;
+    none is started until the next call."""
+    from joblib.externals.loky import get_reusable_executor
+
+    # reuse=False replaces the current pool by a new one, which starts its processes only when
+    # given work; shutting that one down leaves nothing behind, and joblib builds its own next
+    get_reusable_executor(reuse=False).shutdown(wait=True)
 
 
 def release_memory() -> None:

@@ -789,7 +789,10 @@ def cross_validate(
     folds = make_folds(runs, n_folds, seed=seed)
     seqs = np.random.SeedSequence(seed).spawn(n_folds)
     tasks = [(data, template, f, predictors, s) for f, s in zip(folds, seqs)]
-    results = parallel_map(_run_fold_task, tasks, n_jobs=n_jobs, desc="folds", progress=progress)
+    # new workers: a fold grows a worker by hundreds of MB, which trips joblib's leak guard in
+    # workers whose first task was light (dbnlab.parallel.fresh_local_workers)
+    results = parallel_map(_run_fold_task, tasks, n_jobs=n_jobs, desc="folds", progress=progress,
+                           fresh_workers=True)
 
     position = {r: i for i, r in enumerate(runs.tolist())}
     targets = target_variables(template)
