@@ -138,7 +138,8 @@ cols = ["behavior", "runs", "success_pct", "success_lo", "success_hi", "mean_tim
         "paper_success_pct", "paper_mean_time_s", "paper_std_time_s", "aggressive_s", "shy_s",
         "min_person_distance_m", "fail_causes"]
 write_table(table[cols], "table2", reports_dir)
-print(table[cols].to_string(index=False, float_format=lambda x: f"{x:.1f}"))
+print(table[cols].to_string(index=False, float_format=lambda x: f"{x:.1f}", na_rep="–",
+                                formatters={"min_person_distance_m": "{:.2f}".format}))
 
 # %%
 fig = plot_table2(table)

@@ -76,7 +76,7 @@ cols = ["behavior", "run_id", "status", "fail_cause", "duration_s", "aggressive_
         "min_person_distance_m", "n_param_changes", "n_decisions", "share_avoid_failure"]
 summary = runs[runs["n_decisions"] > 0].groupby("behavior").head(max(1, n_summary // 3))[cols].head(n_summary)
 write_table(summary, "07_runs", reports_dir)
-print(summary.to_string(index=False))
+print(summary.to_string(index=False, na_rep="", float_format=lambda x: f"{x:.2f}"))
 
 # %% [markdown]
 # ## The same navigation, efficient and friendly side by side
@@ -106,7 +106,7 @@ if chosen is not None:
     display(Image(filename=str(save_figure(fig, "07_side_by_side", reports_dir))))
     side = runs[(runs["run_id"] == chosen) & runs["behavior"].isin(have)][cols]
     write_table(side, "07_side_by_side", reports_dir)
-    print(side.to_string(index=False))
+    print(side.to_string(index=False, na_rep="", float_format=lambda x: f"{x:.2f}"))
     metrics["side_by_side"] = {r["behavior"]: {"status": r["status"], "duration_s": float(r["duration_s"]),
                                                "aggressive_s": float(r["aggressive_s"])}
                                for r in side.to_dict("records")}
