@@ -30,3 +30,34 @@ def test_readme_python_example_runs(k, tmp_path, monkeypatch):
         assert loaded.variables == model.variables
         for name in model.transition:
             assert (loaded.transition[name] == model.transition[name]).all()
+
+
+def _cli_lines() -> list[str]:
+    """The commands of the README's ``sh`` blocks that call ``dbnlab``, continuations joined and
+    trailing comments dropped."""
+    lines = []
+    for block in re.findall(r"^```sh\n(.*?)^```", README.read_text(encoding="utf-8"), flags=re.M | re.S):
+        joined = re.sub(r"\\\s*(#[^\n]*)?\n\s*", " ", block)
+        for line in joined.splitlines():
+            line = line.split("#", 1)[0].strip()
+            if line.startswith("dbnlab "):
+                lines.append(line)
+    return lines
+
+
+def test_the_readme_lists_every_command():
+    from dbnlab.cli import build_parser
+
+    sub = next(a for a in build_parser()._actions if a.dest == "command")
+    listed = {line.split()[1] for line in _cli_lines()}
+    assert set(sub.choices) <= listed, sorted(set(sub.choices) - listed)
+
+
+@pytest.mark.parametrize("line", _cli_lines())
+def test_readme_command_line_parses(line):
+    import shlex
+
+    from dbnlab.cli import build_parser
+
+    args = build_parser().parse_args(shlex.split(line)[1:])  # exits (SystemExit) on a bad flag
+    assert args.command == line.split()[1]
