@@ -56,3 +56,26 @@ def test_table1_also_predicts_unseen_maps(smoke_report):
         assert abs(part["improvement"] - (part["dbn_pct"] - part["same_as_before_pct"])) < 0.02
         assert len(part["per_variable_improvement"]) == 14
     assert (out / "table1_unseen.csv").is_file()
+
+
+def test_a_notebook_finds_the_project_folders_from_notebooks_dir(smoke_report, tmp_path):
+    """JupyterLab (``make lab``) runs a notebook with ``notebooks/`` as its working directory:
+    relative ``data_dir`` and ``reports_dir`` are still taken from the project's root."""
+    import os
+
+    import papermill
+
+    from dbnlab.report import _read_notebook, profile_parameters
+
+    out, _ = smoke_report
+    data = out.parent / "data"  # the smoke build's data folder
+    reports = tmp_path / "lab-reports"
+    path = ROOT / "notebooks" / "03-structure.py"
+    params = profile_parameters("smoke", path.stem)
+    params.pop("data_subdir", None)
+    params.update(profile="smoke", data_dir=os.path.relpath(data, ROOT), reports_dir=os.path.relpath(reports, ROOT))
+    papermill.execute_notebook(_read_notebook(path), str(tmp_path / "out.ipynb"), parameters=params,
+                               kernel_name="python3", cwd=str(ROOT / "notebooks"), progress_bar=False,
+                               log_output=False, extra_arguments=["--IPKernelApp.log_level=50"])
+    assert (reports / "03_table_sizes.csv").is_file()
+    assert not (ROOT / "notebooks" / os.path.relpath(reports, ROOT)).exists()

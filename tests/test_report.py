@@ -275,3 +275,13 @@ def test_markdown_table_shows_the_index_when_asked_and_blanks_missing_values(tmp
     df = pd.DataFrame({"k": ["x", "y"], "v": [1.0, float("nan")]}).set_index("k")
     _, md = write_table(df, "t", tmp_path, index=True)
     assert md.read_text() == "| k | v |\n|---|---|\n| x | 1.00 |\n| y |  |\n"
+
+
+def test_project_path_takes_relative_paths_from_the_project_root(tmp_path):
+    from dbnlab.report import PROJECT_DIR, project_path
+
+    assert (PROJECT_DIR / "notebooks").is_dir() and (PROJECT_DIR / "pyproject.toml").is_file()
+    assert project_path("data") == PROJECT_DIR / "data"
+    assert project_path(Path("reports") / "x") == PROJECT_DIR / "reports" / "x"
+    assert project_path(tmp_path) == tmp_path and project_path(str(tmp_path)) == tmp_path
+    assert project_path("~/d") == Path.home() / "d"

@@ -10,7 +10,8 @@ report whole, keeps the partial build in ``.reports-failed/`` for inspection, an
 notebook, the cell and the error.
 
 Inside a notebook, :func:`save_figure`, :func:`write_table` and :func:`write_metrics` put their
-output where the runner collects it (``reports_dir`` is one of the injected parameters).
+output where the runner collects it (``reports_dir`` is one of the injected parameters), and
+:func:`project_path` resolves the notebook's folders from the project's root.
 """
 
 from __future__ import annotations
@@ -34,6 +35,21 @@ from dbnlab.profiles import PROFILES
 
 NOTEBOOK_PATTERN = re.compile(r"^\d\d-[\w-]+\.(py|ipynb)$")
 METRICS_SUBDIR = "metrics"
+PROJECT_DIR = Path(__file__).resolve().parents[2]
+"""The project's root (``src/dbnlab/report.py`` is two folders below it): ``notebooks/``,
+``data/`` and ``reports/`` are here."""
+
+
+def project_path(path: str | os.PathLike) -> Path:
+    """``path`` made absolute: a relative path is taken from the project's root
+    (:data:`PROJECT_DIR`), not from the working directory.
+
+    The notebooks pass their ``data_dir`` and ``reports_dir`` through it: the report runner
+    gives them absolute paths, but JupyterLab (``make lab``) runs a notebook in ``notebooks/``,
+    where the defaults ``"data"`` and ``"reports"`` would name folders that do not exist."""
+    p = Path(path).expanduser()
+    return p if p.is_absolute() else PROJECT_DIR / p
+
 
 
 class NotebookFailed(RuntimeError):
