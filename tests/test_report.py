@@ -285,3 +285,14 @@ def test_project_path_takes_relative_paths_from_the_project_root(tmp_path):
     assert project_path(Path("reports") / "x") == PROJECT_DIR / "reports" / "x"
     assert project_path(tmp_path) == tmp_path and project_path(str(tmp_path)) == tmp_path
     assert project_path("~/d") == Path.home() / "d"
+
+
+def test_executed_notebooks_name_the_report_folder_not_the_build(built):
+    import nbformat
+
+    _, _, out = built
+    nb = nbformat.read(out / "01-good.ipynb", as_version=4)
+    injected = [c.source for c in nb.cells if "injected-parameters" in c.metadata.get("tags", [])]
+    assert len(injected) == 1
+    assert f"reports_dir = {json.dumps(str(out))}" in injected[0]
+    assert ".build-" not in injected[0]

@@ -192,6 +192,24 @@ def _declared_parameters(nb: Any) -> set[str]:
     return set()
 
 
+def _point_at_report(ipynb: Path, build: Path, out: Path) -> None:
+    """In the executed notebook's injected parameters, name the report folder its outputs end
+    up in (``out``) instead of the build folder it wrote to, which is renamed to ``out`` at the
+    end: the notebook, opened from the report and run again, writes to the report."""
+    import nbformat
+
+    nb = nbformat.read(ipynb, as_version=4)
+    old, new = f"reports_dir = {json.dumps(str(build))}", f"reports_dir = {json.dumps(str(out))}"
+    changed = False
+    for cell in nb.cells:
+        if "injected-parameters" in cell.get("metadata", {}).get("tags", []) and old in cell.source:
+            cell.source = cell.source.replace(
+                old, f"{new}  # the run wrote to the build folder that became this report")
+            changed = True
+    if changed:
+        atomic_write_text(ipynb, nbformat.writes(nb))
+
+
 def _render_html(ipynb: Path) -> Path:
     import nbformat
     from nbconvert import HTMLExporter
@@ -394,6 +412,7 @@ def run_report(
                 print(" FAILED", file=sys.stderr)
             _keep_failed(build, out, target)
             raise NotebookFailed(path.name, None, type(err).__name__, str(err)) from err
+        _point_at_report(target, build, out)
         _render_html(target)
         timings[path.stem] = round(time.perf_counter() - t0, 2)
         if progress:
