@@ -84,6 +84,14 @@ def test_fresh_workers_start_new_processes():
     assert fresh and not fresh & (first | again)  # ... unless told to start new ones
 
 
+def _pid_slow(_: int) -> int:
+    import os
+    import time
+
+    time.sleep(0.2)
+    return os.getpid()
+
+
 _HELD: list = []
 
 
@@ -102,7 +110,13 @@ def test_heavy_items_after_light_ones_restart_no_worker_with_fresh_workers():
     import warnings
 
     def heavy(fresh: bool) -> list[str]:
-        parallel_map(_pid, range(2), n_jobs=2, progress=False, fresh_workers=True)  # light first
+        # light items first, until each of the two new workers has run one (its reference)
+        seen = set(parallel_map(_pid, range(2), n_jobs=2, progress=False, fresh_workers=True))
+        for _ in range(20):
+            if len(seen) == 2:
+                break
+            seen |= set(parallel_map(_pid_slow, range(4), n_jobs=2, progress=False))
+        assert len(seen) == 2
         with warnings.catch_warnings(record=True) as caught:
             warnings.simplefilter("always")
             parallel_map(_grow, range(4), n_jobs=2, progress=False, fresh_workers=fresh)

@@ -81,6 +81,7 @@ def test_report_builds_index_metrics_figures(built):
     assert metrics["01-good"]["profile"] == "smoke"
     assert Path(metrics["01-good"]["data_dir"]) == (tmp / "data").resolve()
     assert metrics["report"]["notebooks"] == ["01-good.py"]
+    assert metrics["report"]["data_dir"] == "data"  # inside the project: named from its root
     assert (out / "README.md").read_text() == "committed readme\n"
     assert (out / "tiny.md").read_text().startswith("| a | b |")
 

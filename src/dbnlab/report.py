@@ -427,7 +427,8 @@ def run_report(
         "notebooks": [p.name for p in notebooks],
         "seconds": timings,
         "total_seconds": round(time.perf_counter() - started, 2),
-        "data_dir": str(data_root),
+        # relative to the project when inside it: the report names no folder of the machine it ran on
+        "data_dir": str(data_root.relative_to(project)) if data_root.is_relative_to(project) else str(data_root),
     }
     _merge_metrics(build, summary)
     _write_index(build, notebooks, summary)
