@@ -82,9 +82,9 @@ def fresh_local_workers() -> None:
     joblib's process pool (loky) measures each worker's memory after its first task and restarts
     a worker that has grown by 300 MB from it, warning "A worker stopped while some jobs were
     given to the executor". Workers first used for light tasks (feature extraction) and then
-    given heavy ones (a cross-validation fold of the navigation DBN: 400-750 MB) trip that guard
-    on every heavy task; new workers take their reference after a heavy one. Idle workers exit;
-    none is started until the next call."""
+    given heavy ones (a fold of Table 1's cross-validation leaves a worker at 400-750 MB) trip
+    that guard on every heavy task; new workers take their reference after a heavy one. Idle
+    workers exit; none is started until the next call."""
     from joblib.externals.loky import get_reusable_executor
 
     # reuse=False replaces the current pool by a new one, which starts its processes only when

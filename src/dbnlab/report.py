@@ -51,7 +51,6 @@ def project_path(path: str | os.PathLike) -> Path:
     return p if p.is_absolute() else PROJECT_DIR / p
 
 
-
 class NotebookFailed(RuntimeError):
     """A notebook raised while the report was built."""
 
@@ -197,9 +196,11 @@ def _point_at_report(ipynb: Path, build: Path, out: Path) -> None:
     up in (``out``) instead of the build folder it wrote to, which is renamed to ``out`` at the
     end: the notebook, opened from the report and run again, writes to the report."""
     import nbformat
+    from papermill.translators import PythonTranslator
 
     nb = nbformat.read(ipynb, as_version=4)
-    old, new = f"reports_dir = {json.dumps(str(build))}", f"reports_dir = {json.dumps(str(out))}"
+    # the assignments as papermill writes them into the injected cell
+    old, new = (f"reports_dir = {PythonTranslator.translate_str(str(d))}" for d in (build, out))
     changed = False
     for cell in nb.cells:
         if "injected-parameters" in cell.get("metadata", {}).get("tags", []) and old in cell.source:
