@@ -56,7 +56,8 @@ from dbnlab.features.dataset import default_maps_dir, simulate_training_runs
 from dbnlab.features.plots import plot_maps
 from dbnlab.navigation.world import load_maps
 from dbnlab.rawlog import read_raw_log, read_runs_table
-from dbnlab.report import project_path, save_figure, write_metrics, write_table
+from dbnlab.paths import project_path
+from dbnlab.report import save_figure, write_metrics, write_table
 from dbnlab.stages import run_stage
 
 reports_dir, data_dir = project_path(reports_dir), project_path(data_dir)  # from the project root

@@ -53,7 +53,8 @@ from IPython.display import Image, display
 
 from dbnlab.features.dataset import build_dataset
 from dbnlab.features.plots import plot_cluster_boundaries, plot_feature_timeline
-from dbnlab.report import project_path, save_figure, write_metrics, write_table
+from dbnlab.paths import project_path
+from dbnlab.report import save_figure, write_metrics, write_table
 
 reports_dir, data_dir = project_path(reports_dir), project_path(data_dir)  # from the project root
 

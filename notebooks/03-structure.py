@@ -43,7 +43,8 @@ from IPython.display import Image, display
 from dbnlab.features import structure
 from dbnlab.features.dataset import read_dataset
 from dbnlab.features.plots import plot_structure, plot_table_sizes
-from dbnlab.report import project_path, save_figure, write_metrics, write_table
+from dbnlab.paths import project_path
+from dbnlab.report import save_figure, write_metrics, write_table
 
 reports_dir, data_dir = project_path(reports_dir), project_path(data_dir)  # from the project root
 

@@ -60,7 +60,8 @@ from IPython.display import Image, display
 from dbnlab.experiments import learning as L
 from dbnlab.experiments.reuse import stage_dir
 from dbnlab.model.dbn import DBN
-from dbnlab.report import project_path, save_figure, write_metrics, write_table
+from dbnlab.paths import project_path
+from dbnlab.report import save_figure, write_metrics, write_table
 
 reports_dir, data_dir = project_path(reports_dir), project_path(data_dir)  # from the project root
 

@@ -76,7 +76,8 @@ from IPython.display import Image, display
 from dbnlab.decision.behaviors import PAPER_TABLE2, run_behaviors
 from dbnlab.decision.plots import plot_table2
 from dbnlab.features.dataset import default_maps_dir
-from dbnlab.report import project_path, save_figure, write_metrics, write_table
+from dbnlab.paths import project_path
+from dbnlab.report import save_figure, write_metrics, write_table
 
 reports_dir, data_dir = project_path(reports_dir), project_path(data_dir)  # from the project root
 

@@ -55,7 +55,8 @@ from IPython.display import Image, display
 from dbnlab.decision.plots import plot_side_by_side
 from dbnlab.features.dataset import default_maps_dir
 from dbnlab.navigation.world import load_maps
-from dbnlab.report import project_path, save_figure, write_metrics, write_table
+from dbnlab.paths import project_path
+from dbnlab.report import save_figure, write_metrics, write_table
 
 reports_dir, data_dir = project_path(reports_dir), project_path(data_dir)  # from the project root
 

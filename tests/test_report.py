@@ -279,7 +279,7 @@ def test_markdown_table_shows_the_index_when_asked_and_blanks_missing_values(tmp
 
 
 def test_project_path_takes_relative_paths_from_the_project_root(tmp_path):
-    from dbnlab.report import PROJECT_DIR, project_path
+    from dbnlab.paths import PROJECT_DIR, project_path
 
     assert (PROJECT_DIR / "notebooks").is_dir() and (PROJECT_DIR / "pyproject.toml").is_file()
     assert project_path("data") == PROJECT_DIR / "data"

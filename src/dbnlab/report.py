@@ -11,7 +11,7 @@ notebook, the cell and the error.
 
 Inside a notebook, :func:`save_figure`, :func:`write_table` and :func:`write_metrics` put their
 output where the runner collects it (``reports_dir`` is one of the injected parameters), and
-:func:`project_path` resolves the notebook's folders from the project's root.
+:func:`~dbnlab.paths.project_path` resolves the notebook's folders from the project's root.
 """
 
 from __future__ import annotations
@@ -35,22 +35,6 @@ from dbnlab.profiles import PROFILES
 
 NOTEBOOK_PATTERN = re.compile(r"^\d\d-[\w-]+\.(py|ipynb)$")
 METRICS_SUBDIR = "metrics"
-PROJECT_DIR = Path(__file__).resolve().parents[2]
-"""The project's root (``src/dbnlab/report.py`` is two folders below it): ``notebooks/``,
-``data/`` and ``reports/`` are here."""
-
-
-def project_path(path: str | os.PathLike) -> Path:
-    """``path`` made absolute: a relative path is taken from the project's root
-    (:data:`PROJECT_DIR`), not from the working directory.
-
-    The notebooks pass their ``data_dir`` and ``reports_dir`` through it: the report runner
-    gives them absolute paths, but JupyterLab (``make lab``) runs a notebook in ``notebooks/``,
-    where the defaults ``"data"`` and ``"reports"`` would name folders that do not exist."""
-    p = Path(path).expanduser()
-    return p if p.is_absolute() else PROJECT_DIR / p
-
-
 class NotebookFailed(RuntimeError):
     """A notebook raised while the report was built."""
 
@@ -191,10 +175,11 @@ def _declared_parameters(nb: Any) -> set[str]:
     return set()
 
 
-def _point_at_report(ipynb: Path, build: Path, out: Path) -> None:
+def _point_at_report(ipynb: Path, build: Path, out: Path) -> Any:
     """In the executed notebook's injected parameters, name the report folder its outputs end
     up in (``out``) instead of the build folder it wrote to, which is renamed to ``out`` at the
-    end: the notebook, opened from the report and run again, writes to the report."""
+    end: the notebook, opened from the report and run again, writes to the report. Returns the
+    notebook."""
     import nbformat
     from papermill.translators import PythonTranslator
 
@@ -209,13 +194,16 @@ def _point_at_report(ipynb: Path, build: Path, out: Path) -> None:
             changed = True
     if changed:
         atomic_write_text(ipynb, nbformat.writes(nb))
+    return nb
 
 
-def _render_html(ipynb: Path) -> Path:
+def _render_html(ipynb: Path, nb: Any = None) -> Path:
+    """``ipynb`` as HTML beside it; ``nb``: the notebook already read from it."""
     import nbformat
     from nbconvert import HTMLExporter
 
-    nb = nbformat.read(ipynb, as_version=4)
+    if nb is None:
+        nb = nbformat.read(ipynb, as_version=4)
     body, _ = HTMLExporter().from_notebook_node(nb)
     out = ipynb.with_suffix(".html")
     atomic_write_text(out, body)
@@ -413,8 +401,7 @@ def run_report(
                 print(" FAILED", file=sys.stderr)
             _keep_failed(build, out, target)
             raise NotebookFailed(path.name, None, type(err).__name__, str(err)) from err
-        _point_at_report(target, build, out)
-        _render_html(target)
+        _render_html(target, _point_at_report(target, build, out))
         timings[path.stem] = round(time.perf_counter() - t0, 2)
         if progress:
             print(

@@ -48,6 +48,7 @@ import pandas as pd
 from dbnlab.decision.controller import TWINS, DDNSchedule, DecisionSettings
 from dbnlab.errors import ParameterError
 from dbnlab.fileio import atomic_write, atomic_write_text
+from dbnlab.paths import PROJECT_DIR
 from dbnlab.rawlog import TICK_S
 
 DDN_BEHAVIORS: tuple[str, ...] = ("efficient", "friendly", "mixed", "efficient-no-confidence")
@@ -164,12 +165,11 @@ def best_static_search(
 
 
 TIME_COLUMNS = ("mean_time_s", "mean_duration_s", "time_s", "duration_s")
-PROJECT = Path(__file__).resolve().parents[3]
 
 
 def project_sweep_table() -> Path | None:
     """The simulator's committed static sweep of the train maps (``docs/sweep*.csv``), if any."""
-    found = sorted((PROJECT / "docs").glob("sweep*.csv"))
+    found = sorted((PROJECT_DIR / "docs").glob("sweep*.csv"))
     return found[0] if found else None
 
 
@@ -435,7 +435,9 @@ def run_behaviors(
         elif sweep is not None and best_static_from_sweep(sweep) is not None:
             static = best_static_from_sweep(sweep)
         else:
-            tm = Path(train_maps) if train_maps is not None else PROJECT / "data" / "maps" / "train"
+            from dbnlab.features.dataset import default_maps_dir
+
+            tm = Path(train_maps) if train_maps is not None else default_maps_dir() / "train"
             cache = (Path(out) if out is not None else Path(tempfile.gettempdir())) / "best_static.json"
             static = load_or_search_best_static(cache, tm, runs=best_static_runs, seed=seed,
                                                 n_jobs=n_jobs, progress=progress)

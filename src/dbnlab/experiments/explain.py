@@ -264,7 +264,9 @@ def _find_map(name: str, maps_dir: str | os.PathLike | None) -> Any:
     candidate = Path(name)
     if candidate.is_file():
         return load_map(candidate)
-    root = Path(maps_dir) if maps_dir is not None else Path(__file__).resolve().parents[3] / "data" / "maps"
+    from dbnlab.features.dataset import default_maps_dir
+
+    root = Path(maps_dir) if maps_dir is not None else default_maps_dir()
     stem = candidate.stem
     for p in sorted(root.rglob("*.json")) if root.is_dir() else []:
         if p.stem == stem:

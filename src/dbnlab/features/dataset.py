@@ -407,7 +407,9 @@ def online_observations(log_so_far: pd.DataFrame, discretisers: Discretisers | M
 # ---------------------------------------------------------------------------------- training runs
 def default_maps_dir() -> Path:
     """The project's committed maps, ``<project>/data/maps`` (``train/`` and ``test/``)."""
-    return Path(__file__).resolve().parents[3] / "data" / "maps"
+    from dbnlab.paths import PROJECT_DIR
+
+    return PROJECT_DIR / "data" / "maps"
 
 
 def simulate_training_runs(
