@@ -56,8 +56,18 @@ def _barren_na(model, v, rng):
     return v
 
 
+@pytest.fixture(params=["whole", "gathered"])
+def log_mode(request, monkeypatch):
+    """Run a test with each CPD's logarithm taken on the whole table (the default for small
+    tables) and on the entries the gathers read (the path of tables beyond
+    ``exact.LOG_WHOLE_ENTRIES`` entries)."""
+    if request.param == "gathered":
+        monkeypatch.setattr(exact, "LOG_WHOLE_ENTRIES", 0)
+    return request.param
+
+
 @pytest.mark.parametrize("seed", range(8))
-def test_all_queries_match_enumeration(seed):
+def test_all_queries_match_enumeration(seed, log_mode):
     rng = np.random.default_rng(seed)
     model = oracle.random_tiny_model(rng)
     runs = [_sample_values(model, int(rng.integers(2, 6)), rng) for _ in range(3)]
@@ -127,7 +137,7 @@ def test_hidden_evidence_clamps_the_state():
 
 
 @pytest.mark.parametrize("seed", range(4))
-def test_interior_missing_values_match_enumeration(seed):
+def test_interior_missing_values_match_enumeration(seed, log_mode):
     """Missing values that present ones depend on (a root, an observed parent at t-1) are summed
     out exactly (their variables are promoted to clamped hidden variables)."""
     rng = np.random.default_rng(300 + seed)
@@ -275,7 +285,7 @@ def _has_lag1_only_observed_factor(model):
 
 
 @pytest.mark.parametrize("seed", [0, 2, 3])
-def test_expected_counts_match_enumeration(seed):
+def test_expected_counts_match_enumeration(seed, log_mode):
     """The E-step's expected count of every CPD entry, both slices, is the posterior family
     count by enumeration: hidden transitions, observed children of hidden variables at t, at
     t-1 only, and at both, over runs of several lengths (one of a single row)."""
@@ -323,7 +333,7 @@ def test_per_run_log_likelihoods_follow_the_runs_of_the_data():
                                atol=TOL, rtol=0)
 
 
-def test_impossible_data_has_log_likelihood_minus_infinity_and_is_named():
+def test_impossible_data_has_log_likelihood_minus_infinity_and_is_named(log_mode):
     """A row no hidden state can explain: that run's log-likelihood is -inf (not NaN), the
     other runs keep theirs, and the posterior queries name the row and run."""
     rng = np.random.default_rng(33)
@@ -411,3 +421,30 @@ def test_predict_next_of_a_missing_root_is_its_distribution_given_the_past():
             ref.append(np.exp(oracle.log_likelihood(model, w) - past))
         np.testing.assert_allclose(pred["U"][row], ref, atol=TOL, rtol=0)
     assert not np.allclose(model.initial["U"], model.transition["U"])
+
+
+def test_logarithms_of_gathered_entries_are_those_of_the_whole_table(monkeypatch):
+    """The log-likelihood, the posteriors and the expected counts are bit for bit the same
+    whether each CPD's logarithm is taken on the whole table or on the entries read."""
+    rng = np.random.default_rng(5)
+    model = oracle.random_tiny_model(rng)
+    tr = model.transition["X1"].copy()
+    tr[..., 0] = 0.0  # structural zeros: log 0 = -inf on both paths
+    tr /= tr.sum(axis=-1, keepdims=True)
+    model.set_cpds(transition={"X1": tr})
+    runs = [_barren_na(model, _sample_values(model, T, rng), rng) for T in (6, 4, 5)]
+    df = _frame(model, runs)
+
+    def queries():
+        counts = exact.expected_counts(exact.layout(model, df), model)
+        return (exact.log_likelihood(model, df, per_run=True), model.smooth(df),
+                model.predict_next(df), counts.transition, counts.initial)
+
+    whole = queries()
+    monkeypatch.setattr(exact, "LOG_WHOLE_ENTRIES", 0)
+    gathered = queries()
+    np.testing.assert_array_equal(gathered[0], whole[0])
+    for a, b in zip(gathered[1:], whole[1:]):
+        assert a.keys() == b.keys()
+        for k in a:
+            np.testing.assert_array_equal(a[k], b[k], err_msg=str(k))

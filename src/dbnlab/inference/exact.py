@@ -360,12 +360,36 @@ def _with_hidden(model: DBN, names: list[str]) -> DBN:
 
 
 # ---------------------------------------------------------------------------- potentials
-def _log_tables(model: DBN) -> dict[tuple[str, str], np.ndarray]:
-    with np.errstate(divide="ignore"):
-        out = {}
-        for n in model.names:
-            out[(n, "transition")] = np.log(model.transition[n]).ravel()
-            out[(n, "initial")] = np.log(model.initial[n]).ravel()
+LOG_WHOLE_ENTRIES = 1 << 16
+"""A CPD with more entries than this has its logarithm taken on the entries a gather reads, not
+on the whole table (a pooled failure hazard has ~10^7 entries, of which the data read a few
+thousand); the values are the same either way."""
+
+
+class _LogTable:
+    """The logarithm of one CPD's entries, ravelled, read by fancy indexing (``table[idx]``)."""
+
+    __slots__ = ("_raw", "_log")
+
+    def __init__(self, cpd: np.ndarray) -> None:
+        self._raw = np.asarray(cpd).ravel()
+        self._log = None
+        if self._raw.size <= LOG_WHOLE_ENTRIES:
+            with np.errstate(divide="ignore"):
+                self._log = np.log(self._raw)
+
+    def __getitem__(self, idx: np.ndarray) -> np.ndarray:
+        if self._log is not None:
+            return self._log[idx]
+        with np.errstate(divide="ignore"):
+            return np.log(self._raw[idx])
+
+
+def _log_tables(model: DBN) -> dict[tuple[str, str], _LogTable]:
+    out = {}
+    for n in model.names:
+        out[(n, "transition")] = _LogTable(model.transition[n])
+        out[(n, "initial")] = _LogTable(model.initial[n])
     return out
 
 
@@ -387,7 +411,7 @@ class Potentials(NamedTuple):
     shift: np.ndarray
 
 
-def _gather(table: np.ndarray, f: _Factor, lo: int = 0, hi: int | None = None) -> np.ndarray:
+def _gather(table: _LogTable, f: _Factor, lo: int = 0, hi: int | None = None) -> np.ndarray:
     """``(hi-lo, n_sub)`` values of ``table`` for factor ``f`` on its slice rows ``lo:hi``."""
     idx = f.idx[lo:hi] if f.idx is not None else f.base[lo:hi, None] + f.off[None, :]
     g = table[idx]
