@@ -57,7 +57,8 @@ def _data(truth, rng, n_runs, length, hidden=False):
 def _counts(model, data):
     from dbnlab.inference import exact
 
-    return exact.expected_counts(exact.layout(model, data), model).transition["S"]
+    # a copy: the E-step's counts of a family without hidden variables are read-only
+    return exact.expected_counts(exact.layout(model, data), model).transition["S"].copy()
 
 
 def _one_hot(a, b):
@@ -238,3 +239,47 @@ def test_the_fit_is_the_same_fresh_or_from_the_cache():
         np.testing.assert_array_equal(fit_pooled(model, "S", c, a, C=C), want)
     assert not np.allclose(fresh[0], fresh[1]) and not np.allclose(fresh[0], fresh[2])
     assert not np.allclose(fresh[0], fresh[3])
+
+
+def test_counts_without_hidden_variables_are_kept_read_only_and_still_right():
+    """The E-step keeps the counts of a family without hidden variables (they do not depend on
+    the model): on one layout, the same read-only arrays at every call, equal to a fresh
+    layout's under another model; the families with hidden variables still follow the model."""
+    from dbnlab.inference import exact
+
+    rng = np.random.default_rng(8)
+    model = _family(hidden=True, rng=rng)
+    data = _data(_additive_truth(), rng, 6, 12, hidden=True)
+    lay = exact.layout(model, data)
+    first = exact.expected_counts(lay, model)
+    other = model.copy()
+    other.randomize(rng=np.random.default_rng(9))
+    again = exact.expected_counts(lay, other)
+    fresh = exact.expected_counts(exact.layout(other, data), other)
+    assert ("S", "transition") in lay.fixed_keys and ("Y", "transition") not in lay.fixed_keys
+    assert again.transition["S"] is first.transition["S"]
+    assert not again.transition["S"].flags.writeable
+    for table in ("transition", "initial"):
+        for n in other.names:
+            np.testing.assert_array_equal(getattr(again, table)[n], getattr(fresh, table)[n],
+                                          err_msg=f"{table} {n}")
+    assert not np.array_equal(again.transition["H"], first.transition["H"])
+    assert again.log_likelihood == fresh.log_likelihood
+
+
+def test_a_read_only_counts_array_is_fitted_like_a_writeable_copy():
+    """fit_pooled remembers the key of a read-only counts array (no rescan at every EM
+    iteration); the fit is the same as for a writeable copy, and a writeable array changed in
+    place between two fits is fitted anew."""
+    rng = np.random.default_rng(4)
+    model = _family()
+    counts = _counts(model, _data(_additive_truth(), rng, 10, 30))
+    frozen = counts.copy()
+    frozen.flags.writeable = False
+    a = fit_pooled(model, "S", frozen, 1.0)
+    b = fit_pooled(model, "S", frozen, 1.0)
+    np.testing.assert_array_equal(a, b)
+    np.testing.assert_array_equal(fit_pooled(model, "S", counts, 1.0), a)
+    counts[0, 0, 0] += 5.0
+    changed = fit_pooled(model, "S", counts, 1.0)
+    assert not np.array_equal(changed, a)

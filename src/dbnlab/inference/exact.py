@@ -39,6 +39,7 @@ Hidden-variable columns given as evidence (``hidden_evidence=True`` in
 
 from __future__ import annotations
 
+import collections
 import dataclasses
 from typing import TYPE_CHECKING, Any, NamedTuple
 
@@ -173,6 +174,13 @@ class Layout:
         else:
             self.hstates = np.zeros((1, 0), dtype=np.int64)
         self._work: dict[str, np.ndarray] = {}
+        # CPDs whose every factor has no hidden parent or child: their expected counts do not
+        # depend on the model, and the first E-step keeps them (see expected_counts)
+        sig = collections.defaultdict(list)
+        for f in self.factors:
+            sig[(f.var, f.slice)].append(bool(f.prev_sig or f.cur_sig))
+        self.fixed_keys = frozenset(k for k, hid in sig.items() if not any(hid))
+        self._fixed: dict[tuple[str, str], tuple[np.ndarray, np.ndarray]] | None = None
 
     def buffer(self, name: str, shape: tuple[int, ...], fill: float | None = None) -> np.ndarray:
         """A float64 working array kept with the layout between calls (filled with ``fill``
@@ -1138,7 +1146,9 @@ class Counts(NamedTuple):
 
     ``transition[name]`` / ``initial[name]``: arrays shaped like the CPDs, the expected number
     of times each entry was used (parent configuration and child value); ``log_likelihood`` the
-    exact log-likelihood of the data under the model the expectations were taken with.
+    exact log-likelihood of the data under the model the expectations were taken with. The
+    counts of a CPD whose family has no hidden variable (they do not depend on the model) are
+    read-only arrays, the same ones at every E-step on one layout.
     """
 
     transition: dict[str, np.ndarray]
@@ -1162,7 +1172,9 @@ def expected_counts(lay: Layout, model: DBN) -> Counts:
     sizes = {
         (n, "transition"): int(np.prod(model.transition_shape(n))) for n in model.names
     } | {(n, "initial"): int(np.prod(model.initial_shape(n))) for n in model.names}
-    acc = {k: np.zeros(v) for k, v in sizes.items()}
+    fixed = lay._fixed
+    acc = {k: fixed[k][0] if fixed is not None and k in fixed else np.zeros(v)
+           for k, v in sizes.items()}
 
     def add(f: _Factor, w: np.ndarray, lo: int, hi: int) -> None:
         """Add weights ``w (hi-lo, n_sub)`` of factor ``f``'s slice rows ``lo:hi``."""
@@ -1177,7 +1189,8 @@ def expected_counts(lay: Layout, model: DBN) -> Counts:
     pair_factors = [f for f in lay.factors if f.prev_sig and f.cur_sig]
     for slice_ in ("initial", "transition"):
         rows = lay.rows(slice_)
-        fs = [f for f in lay.factors if f.slice == slice_ and not (f.prev_sig and f.cur_sig)]
+        fs = [f for f in lay.factors if f.slice == slice_ and not (f.prev_sig and f.cur_sig)
+              and (fixed is None or (f.var, f.slice) not in fixed)]
         if not fs:
             continue
         for lo, hi in _chunks(rows.stop - rows.start, K):
@@ -1246,6 +1259,23 @@ def expected_counts(lay: Layout, model: DBN) -> Counts:
                 ok = keys >= 0
                 idx2 = (keys[ok][:, None] + f.off[None, :]).ravel()
                 add_counts(acc[(f.var, f.slice)], idx2, xi_u[key2][ok].ravel())
-    trans = {n: acc[(n, "transition")].reshape(model.transition_shape(n)) for n in model.names}
-    init = {n: acc[(n, "initial")].reshape(model.initial_shape(n)) for n in model.names}
+    if fixed is None:
+        # the same read-only arrays at every later E-step on this layout (what a pooled CPD's
+        # fit recognises without reading them again: dbnlab.learning.pooled)
+        fixed = lay._fixed = {}
+        for k in lay.fixed_keys:
+            name, slice_ = k
+            flat = acc[k]
+            shaped = flat.reshape(model.transition_shape(name) if slice_ == "transition"
+                                  else model.initial_shape(name))
+            flat.flags.writeable = False
+            shaped.flags.writeable = False
+            fixed[k] = (flat, shaped)
+
+    def shaped(name: str, slice_: str, shape: tuple[int, ...]) -> np.ndarray:
+        k = (name, slice_)
+        return fixed[k][1] if k in fixed else acc[k].reshape(shape)
+
+    trans = {n: shaped(n, "transition", model.transition_shape(n)) for n in model.names}
+    init = {n: shaped(n, "initial", model.initial_shape(n)) for n in model.names}
     return Counts(trans, init, float(fw.ll_runs.sum()))

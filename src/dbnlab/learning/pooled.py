@@ -27,6 +27,7 @@ in the same group, of the values its parents take (:func:`confidence_counts`).
 from __future__ import annotations
 
 import hashlib
+import weakref
 from collections import OrderedDict
 from collections.abc import Mapping
 from typing import TYPE_CHECKING, Any
@@ -83,11 +84,8 @@ def fit_pooled(model: DBN, name: str, counts: np.ndarray, prior: Any, *, C: floa
         raise ModelError(f"counts of {name!r} have shape {counts.shape}, its CPD {cur.shape}")
     prior_arr = np.asarray(prior, dtype=float)
     mask = cur > 0
-    # the key reads the counts' nonzero entries only: a pooled table has ~10^6 rows, of which
-    # the data visit a few thousand, and the key is computed at every EM iteration
-    nz = np.flatnonzero(counts)
-    digest = hashlib.sha256()
-    for a in (nz, counts.ravel()[nz], np.packbits(mask), prior_arr):
+    digest = hashlib.sha256(_counts_digest(counts))
+    for a in (np.packbits(mask), prior_arr):
         digest.update(np.ascontiguousarray(a).tobytes())
     digest.update(repr((name, cur.shape, prior_arr.shape, float(C))).encode())
     key = digest.hexdigest()
@@ -103,6 +101,44 @@ def fit_pooled(model: DBN, name: str, counts: np.ndarray, prior: Any, *, C: floa
     while len(_CACHE) > _CACHE_SIZE:
         _CACHE.popitem(last=False)
     return out.copy()
+
+
+_DIGESTS: dict[int, tuple[weakref.ref, bytes]] = {}
+
+
+def _read_only(a: np.ndarray) -> bool:
+    """Whether nothing can write ``a``'s entries: it and every array it views are read-only."""
+    while isinstance(a, np.ndarray):
+        if a.flags.writeable:
+            return False
+        a = a.base
+    return True
+
+
+def _counts_digest(counts: np.ndarray) -> bytes:
+    """sha256 of ``counts``' nonzero entries (positions and values): a pooled table has ~10^6
+    rows, of which the data visit a few thousand. Remembered for a read-only array, which is
+    what the exact E-step hands at every EM iteration for a family without hidden variables
+    (:func:`dbnlab.inference.exact.expected_counts`), so that scanning its ~10^7 entries
+    happens once per fit, not once per iteration."""
+    frozen = _read_only(counts)
+    if frozen:
+        hit = _DIGESTS.get(id(counts))
+        if hit is not None and hit[0]() is counts:
+            return hit[1]
+    nz = np.flatnonzero(counts)
+    digest = hashlib.sha256(nz.tobytes())
+    digest.update(np.ascontiguousarray(counts.ravel()[nz]).tobytes())
+    out = digest.digest()
+    if frozen:
+        key = id(counts)
+
+        def forget(ref: weakref.ref, key: int = key) -> None:
+            if _DIGESTS.get(key, (None,))[0] is ref:
+                del _DIGESTS[key]
+
+        _DIGESTS[key] = (weakref.ref(counts, forget), out)
+    return out
 
 
 def _fit_group(counts: np.ndarray, alpha: np.ndarray, allowed: np.ndarray, *, C: float) -> np.ndarray:
