@@ -116,3 +116,29 @@ def test_scan_noise_never_reads_below_zero():
     circ = np.array([[0.3, 0.0, 0.295]])  # 5 mm ahead: noise would often go negative
     r = scan(np.zeros(3), spec, np.zeros((0, 4)), circ, rng=np.random.default_rng(0))
     assert r[90] >= 0.0 and (r >= 0).all() and (r[85:96] == 0).any()
+
+
+def test_leaving_out_objects_beyond_the_range_reads_the_same_ranges(monkeypatch):
+    """Beyond PREFILTER_MIN objects, those wholly out of range are left out before casting:
+    the ranges are bit for bit those of casting against every object (random scenes, objects
+    on both sides of the range, long and short segments)."""
+    from dbnlab.navigation import laser
+
+    rng = np.random.default_rng(0)
+    left_out = 0
+    for trial in range(60):
+        n_seg, n_circ = (int(x) for x in rng.integers(65, 300, 2))
+        seg = rng.uniform(-20, 20, (n_seg, 4))
+        if trial % 2:
+            seg[:, 2:] = seg[:, :2] + rng.uniform(-1, 1, (n_seg, 2))
+        circles = np.c_[rng.uniform(-20, 20, (n_circ, 2)), rng.uniform(0.05, 1.5, n_circ)]
+        origin = rng.uniform(-10, 10, 2)
+        angles = rng.uniform(-np.pi, np.pi) + LaserSpec().angles
+        range_max = float(rng.uniform(1, 10))
+        left_out += n_seg - int(laser._segments_within(origin, seg, range_max).sum())
+        filtered = cast_rays(origin, angles, seg, circles, range_max)
+        monkeypatch.setattr(laser, "PREFILTER_MIN", 10**9)
+        every = cast_rays(origin, angles, seg, circles, range_max)
+        monkeypatch.undo()
+        np.testing.assert_array_equal(filtered, every, err_msg=f"scene {trial}")
+    assert left_out > 1000  # the scenes exercise the filter

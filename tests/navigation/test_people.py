@@ -53,3 +53,56 @@ def test_an_attentive_walker_meeting_the_robot_steps_to_its_own_right(corridor_d
         crowd, world = _crowd(corridor_doc, {"waypoints": [[7.0, 1.5], [1.0, 1.5]], "speed": 1.0, "loop": False}, seed)
         pos, _ = _walk(crowd, world, 4.0, robot=np.array([3.5, 1.5]), seed=seed)
         assert pos[-1, 1] > 1.5 + 0.4 and pos[:, 1].min() > 1.5 - 0.1  # sidesteps to +y, never to -y
+
+
+def _every_pair_wall_forces(pos, radius, segments):
+    """The wall forces on every (person, segment) pair, as the crowd computes them on small
+    maps."""
+    from dbnlab.navigation import people
+    from dbnlab.navigation.world import point_segment_distance
+
+    d, cp = point_segment_distance(pos, segments)
+    diff = pos[:, None, :] - cp
+    mag = people.A_WALL * np.exp((radius[:, None] - d) / people.B_WALL)
+    mag = np.where(d < people.WALL_REACH_M, mag, 0.0)
+    return (mag[..., None] * diff / np.maximum(d, 1e-6)[..., None]).sum(axis=1)
+
+
+def test_wall_forces_from_the_near_pairs_are_those_of_every_pair():
+    """Large maps: the wall forces computed on the pairs within reach equal those of every
+    pair (random people, long walls and short edges, people on and beside the walls)."""
+    from dbnlab.navigation.people import wall_forces_near
+
+    rng = np.random.default_rng(1)
+    for trial in range(40):
+        n_people, n_seg = int(rng.integers(1, 64)), int(rng.integers(1, 600))
+        pos = rng.uniform(0, 30, (n_people, 2))
+        radius = rng.uniform(0.2, 0.3, n_people)
+        seg = rng.uniform(0, 30, (n_seg, 4))
+        if trial % 2:
+            seg[:, 2:] = seg[:, :2] + rng.uniform(-2, 2, (n_seg, 2))
+        seg[0, :2] = pos[0] + 0.1  # one person beside a wall's end
+        ref = _every_pair_wall_forces(pos, radius, seg)
+        assert np.abs(ref).max() > 0
+        np.testing.assert_allclose(wall_forces_near(pos, radius, seg), ref, rtol=1e-12,
+                                   atol=1e-12, err_msg=f"scene {trial}")
+
+
+def test_a_crowd_walks_the_same_with_and_without_the_near_pairs(corridor_doc, monkeypatch):
+    """The crowd's update takes the near-pairs path beyond PAIRS_NEAR_MIN pairs: the people of
+    a corridor walk the same way through both paths."""
+    from dbnlab.navigation import people
+
+    walkers = [{"waypoints": [[3.0, 0.4 + 0.3 * i], [7.0, 2.6 - 0.3 * i]], "speed": 1.0,
+                "radius": 0.25, "loop": True} for i in range(4)]
+    world = parse_map(corridor_doc(people=walkers))
+    paths = []
+    for threshold in (10**9, 0):
+        monkeypatch.setattr(people, "PAIRS_NEAR_MIN", threshold)
+        crowd = Crowd.from_world(world, rng=np.random.default_rng(3))
+        rng = np.random.default_rng(4)
+        for _ in range(100):
+            crowd.update(0.1, world.segments, world.circles, FAR, np.zeros(2), 0.3, rng=rng)
+        paths.append(crowd.pos.copy())
+    assert len(world.people) and len(world.segments)
+    np.testing.assert_allclose(paths[1], paths[0], rtol=0, atol=1e-9)

@@ -26,6 +26,24 @@ class LaserSpec:
         return self.angle_min + self.increment * np.arange(self.n_beams)
 
 
+PREFILTER_MIN = 64
+"""Beyond this many segments (circles), those wholly farther than ``range_max`` from the
+origin are left out before the rays are cast: a ray would meet them beyond ``range_max``, which
+the reading is capped at, so the ranges are the same."""
+
+
+def _segments_within(origin: np.ndarray, segments: np.ndarray, range_max: float) -> np.ndarray:
+    """bool ``(S,)``: the segments whose bounding box comes within ``range_max`` of ``origin``
+    (a superset of those that do)."""
+    x0 = np.minimum(segments[:, 0], segments[:, 2])
+    x1 = np.maximum(segments[:, 0], segments[:, 2])
+    y0 = np.minimum(segments[:, 1], segments[:, 3])
+    y1 = np.maximum(segments[:, 1], segments[:, 3])
+    gx = np.maximum(np.maximum(x0 - origin[0], origin[0] - x1), 0.0)
+    gy = np.maximum(np.maximum(y0 - origin[1], origin[1] - y1), 0.0)
+    return gx * gx + gy * gy <= range_max * range_max
+
+
 def cast_rays(
     origin: np.ndarray,
     angles: np.ndarray,
@@ -42,6 +60,11 @@ def cast_rays(
     dx = np.cos(angles)
     dy = np.sin(angles)
     best = np.full(angles.shape, float(range_max))
+    if len(segments) > PREFILTER_MIN:
+        segments = segments[_segments_within(origin, segments, range_max)]
+    if len(circles) > PREFILTER_MIN:
+        circles = circles[np.hypot(circles[:, 0] - origin[0], circles[:, 1] - origin[1])
+                          - circles[:, 2] <= range_max]
     if len(segments):
         ax = segments[:, 0] - origin[0]
         ay = segments[:, 1] - origin[1]

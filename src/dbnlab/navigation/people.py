@@ -25,6 +25,43 @@ WAYPOINT_REACHED_M = 0.35
 MAX_SPEED_FACTOR = 1.3
 
 
+WALL_REACH_M = 2.0
+"""Walls and box edges push a person only from nearer than this."""
+PAIRS_NEAR_MIN = 8192
+"""Beyond this many person x segment pairs (large maps: the format allows 2,000 walls and 64
+people), the wall forces are computed on the pairs that can be within :data:`WALL_REACH_M`
+only (:func:`wall_forces_near`); below it, on every pair."""
+
+
+def wall_forces_near(pos: np.ndarray, radius: np.ndarray, segments: np.ndarray) -> np.ndarray:
+    """``(P, 2)``: the sum of the wall repulsions on each person at ``pos (P, 2)`` (radii
+    ``(P,)``) from the segments ``(S, 4)``, evaluated on the (person, segment) pairs whose
+    bounding-box distance is below :data:`WALL_REACH_M` (the others push with 0). The same
+    forces as on every pair, summed in another order."""
+    x0 = np.minimum(segments[:, 0], segments[:, 2])
+    x1 = np.maximum(segments[:, 0], segments[:, 2])
+    y0 = np.minimum(segments[:, 1], segments[:, 3])
+    y1 = np.maximum(segments[:, 1], segments[:, 3])
+    px, py = pos[:, :1], pos[:, 1:]
+    gx = np.maximum(np.maximum(x0 - px, px - x1), 0.0)
+    gy = np.maximum(np.maximum(y0 - py, py - y1), 0.0)
+    pi, si = np.nonzero(gx * gx + gy * gy < WALL_REACH_M * WALL_REACH_M)
+    out = np.zeros((len(pos), 2))
+    if pi.size == 0:
+        return out
+    a = segments[si, :2]
+    ab = segments[si, 2:] - a
+    p = pos[pi]
+    t = np.clip(((p - a) * ab).sum(-1) / np.maximum((ab * ab).sum(-1), 1e-12), 0.0, 1.0)
+    diff = p - (a + t[:, None] * ab)
+    d = _norm(diff, axis=1)
+    mag = np.where(d < WALL_REACH_M, A_WALL * np.exp((radius[pi] - d) / B_WALL), 0.0)
+    push = mag[:, None] * diff / np.maximum(d, 1e-6)[:, None]
+    out[:, 0] = np.bincount(pi, weights=push[:, 0], minlength=len(pos))
+    out[:, 1] = np.bincount(pi, weights=push[:, 1], minlength=len(pos))
+    return out
+
+
 def _norm(x: np.ndarray, axis: int = -1) -> np.ndarray:
     """Euclidean norms along ``axis``: ``np.linalg.norm(x, axis=axis)`` of a float array, the
     same arithmetic without its dispatch."""
@@ -128,11 +165,13 @@ class Crowd:
             mag = A_PEOPLE * np.exp((rr - dd) / B_PEOPLE)
             force += (mag[..., None] * diff / np.maximum(dd, 1e-6)[..., None]).sum(axis=1)
         # walls and box edges
-        if len(segments):
+        if len(segments) and P * len(segments) > PAIRS_NEAR_MIN:
+            force += wall_forces_near(self.pos, self.radius, segments)
+        elif len(segments):
             d, cp = point_segment_distance(self.pos, segments)
             diff = self.pos[:, None, :] - cp
             mag = A_WALL * np.exp((self.radius[:, None] - d) / B_WALL)
-            mag = np.where(d < 2.0, mag, 0.0)
+            mag = np.where(d < WALL_REACH_M, mag, 0.0)
             force += (mag[..., None] * diff / np.maximum(d, 1e-6)[..., None]).sum(axis=1)
         if len(circles):
             diff = self.pos[:, None, :] - circles[None, :, :2]
