@@ -123,6 +123,7 @@ def test_leaving_out_objects_beyond_the_range_reads_the_same_ranges(monkeypatch)
     the ranges are bit for bit those of casting against every object (random scenes, objects
     on both sides of the range, long and short segments)."""
     from dbnlab.navigation import laser
+    from dbnlab.navigation.world import segment_box_gap_sq
 
     rng = np.random.default_rng(0)
     left_out = 0
@@ -135,7 +136,7 @@ def test_leaving_out_objects_beyond_the_range_reads_the_same_ranges(monkeypatch)
         origin = rng.uniform(-10, 10, 2)
         angles = rng.uniform(-np.pi, np.pi) + LaserSpec().angles
         range_max = float(rng.uniform(1, 10))
-        left_out += n_seg - int(laser._segments_within(origin, seg, range_max).sum())
+        left_out += int((segment_box_gap_sq(origin, seg) > range_max * range_max).sum())
         filtered = cast_rays(origin, angles, seg, circles, range_max)
         monkeypatch.setattr(laser, "PREFILTER_MIN", 10**9)
         every = cast_rays(origin, angles, seg, circles, range_max)

@@ -39,7 +39,6 @@ Hidden-variable columns given as evidence (``hidden_evidence=True`` in
 
 from __future__ import annotations
 
-import collections
 import dataclasses
 from typing import TYPE_CHECKING, Any, NamedTuple
 
@@ -176,10 +175,8 @@ class Layout:
         self._work: dict[str, np.ndarray] = {}
         # CPDs whose every factor has no hidden parent or child: their expected counts do not
         # depend on the model, and the first E-step keeps them (see expected_counts)
-        sig = collections.defaultdict(list)
-        for f in self.factors:
-            sig[(f.var, f.slice)].append(bool(f.prev_sig or f.cur_sig))
-        self.fixed_keys = frozenset(k for k, hid in sig.items() if not any(hid))
+        hidden = {(f.var, f.slice) for f in self.factors if f.prev_sig or f.cur_sig}
+        self.fixed_keys = frozenset((f.var, f.slice) for f in self.factors) - hidden
         self._fixed: dict[tuple[str, str], tuple[np.ndarray, np.ndarray]] | None = None
 
     def buffer(self, name: str, shape: tuple[int, ...], fill: float | None = None) -> np.ndarray:

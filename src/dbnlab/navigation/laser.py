@@ -7,6 +7,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from dbnlab.navigation.world import segment_box_gap_sq
+
 
 @dataclass(frozen=True)
 class LaserSpec:
@@ -32,18 +34,6 @@ origin are left out before the rays are cast: a ray would meet them beyond ``ran
 the reading is capped at, so the ranges are the same."""
 
 
-def _segments_within(origin: np.ndarray, segments: np.ndarray, range_max: float) -> np.ndarray:
-    """bool ``(S,)``: the segments whose bounding box comes within ``range_max`` of ``origin``
-    (a superset of those that do)."""
-    x0 = np.minimum(segments[:, 0], segments[:, 2])
-    x1 = np.maximum(segments[:, 0], segments[:, 2])
-    y0 = np.minimum(segments[:, 1], segments[:, 3])
-    y1 = np.maximum(segments[:, 1], segments[:, 3])
-    gx = np.maximum(np.maximum(x0 - origin[0], origin[0] - x1), 0.0)
-    gy = np.maximum(np.maximum(y0 - origin[1], origin[1] - y1), 0.0)
-    return gx * gx + gy * gy <= range_max * range_max
-
-
 def cast_rays(
     origin: np.ndarray,
     angles: np.ndarray,
@@ -61,7 +51,7 @@ def cast_rays(
     dy = np.sin(angles)
     best = np.full(angles.shape, float(range_max))
     if len(segments) > PREFILTER_MIN:
-        segments = segments[_segments_within(origin, segments, range_max)]
+        segments = segments[segment_box_gap_sq(origin, segments) <= range_max * range_max]
     if len(circles) > PREFILTER_MIN:
         circles = circles[np.hypot(circles[:, 0] - origin[0], circles[:, 1] - origin[1])
                           - circles[:, 2] <= range_max]

@@ -12,7 +12,13 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from dbnlab.navigation.world import PersonSpec, World, point_segment_distance
+from dbnlab.navigation.world import (
+    PersonSpec,
+    World,
+    closest_on_segments,
+    point_segment_distance,
+    segment_box_gap_sq,
+)
 
 TAU_S = 0.5
 A_PEOPLE, B_PEOPLE = 2.0, 0.3
@@ -38,22 +44,13 @@ def wall_forces_near(pos: np.ndarray, radius: np.ndarray, segments: np.ndarray) 
     ``(P,)``) from the segments ``(S, 4)``, evaluated on the (person, segment) pairs whose
     bounding-box distance is below :data:`WALL_REACH_M` (the others push with 0). The same
     forces as on every pair, summed in another order."""
-    x0 = np.minimum(segments[:, 0], segments[:, 2])
-    x1 = np.maximum(segments[:, 0], segments[:, 2])
-    y0 = np.minimum(segments[:, 1], segments[:, 3])
-    y1 = np.maximum(segments[:, 1], segments[:, 3])
-    px, py = pos[:, :1], pos[:, 1:]
-    gx = np.maximum(np.maximum(x0 - px, px - x1), 0.0)
-    gy = np.maximum(np.maximum(y0 - py, py - y1), 0.0)
-    pi, si = np.nonzero(gx * gx + gy * gy < WALL_REACH_M * WALL_REACH_M)
+    pi, si = np.nonzero(segment_box_gap_sq(pos, segments) < WALL_REACH_M * WALL_REACH_M)
     out = np.zeros((len(pos), 2))
     if pi.size == 0:
         return out
     a = segments[si, :2]
-    ab = segments[si, 2:] - a
     p = pos[pi]
-    t = np.clip(((p - a) * ab).sum(-1) / np.maximum((ab * ab).sum(-1), 1e-12), 0.0, 1.0)
-    diff = p - (a + t[:, None] * ab)
+    diff = p - closest_on_segments(p, a, segments[si, 2:] - a)
     d = _norm(diff, axis=1)
     mag = np.where(d < WALL_REACH_M, A_WALL * np.exp((radius[pi] - d) / B_WALL), 0.0)
     push = mag[:, None] * diff / np.maximum(d, 1e-6)[:, None]

@@ -474,17 +474,35 @@ def box_edges(boxes: np.ndarray) -> np.ndarray:
     return e.reshape(-1, 4)
 
 
+def closest_on_segments(p: np.ndarray, a: np.ndarray, ab: np.ndarray) -> np.ndarray:
+    """The points nearest to ``p`` on the segments from ``a`` to ``a + ab`` (arrays of shape
+    ``(..., 2)`` that broadcast together)."""
+    ap = p - a
+    denom = np.maximum((ab * ab).sum(-1), 1e-12)
+    t = np.clip((ap * ab).sum(-1) / denom, 0.0, 1.0)
+    return a + t[..., None] * ab
+
+
 def point_segment_distance(p: np.ndarray, segs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Distances from points ``p (N, 2)`` to segments ``(S, 4)``: ``(N, S)`` distances and
     ``(N, S, 2)`` closest points."""
-    a = segs[None, :, :2]
-    ab = segs[None, :, 2:] - segs[None, :, :2]
-    ap = p[:, None, :] - a
-    denom = np.maximum((ab * ab).sum(-1), 1e-12)
-    t = np.clip((ap * ab).sum(-1) / denom, 0.0, 1.0)
-    closest = a + t[..., None] * ab
+    closest = closest_on_segments(p[:, None, :], segs[None, :, :2], segs[None, :, 2:] - segs[None, :, :2])
     d = np.linalg.norm(p[:, None, :] - closest, axis=-1)
     return d, closest
+
+
+def segment_box_gap_sq(p: np.ndarray, segs: np.ndarray) -> np.ndarray:
+    """Squared distances from points ``p (..., 2)`` to the bounding boxes of the segments
+    ``(S, 4)``: ``(..., S)``, each at most the squared distance to the segment itself (0 inside
+    the box)."""
+    x0 = np.minimum(segs[:, 0], segs[:, 2])
+    x1 = np.maximum(segs[:, 0], segs[:, 2])
+    y0 = np.minimum(segs[:, 1], segs[:, 3])
+    y1 = np.maximum(segs[:, 1], segs[:, 3])
+    px, py = p[..., :1], p[..., 1:]
+    gx = np.maximum(np.maximum(x0 - px, px - x1), 0.0)
+    gy = np.maximum(np.maximum(y0 - py, py - y1), 0.0)
+    return gx * gx + gy * gy
 
 
 def static_clearance(p: np.ndarray, segs: np.ndarray, circles: np.ndarray, boxes: np.ndarray) -> float:
