@@ -177,7 +177,7 @@ class Layout:
         # depend on the model, and the first E-step keeps them (see expected_counts)
         hidden = {(f.var, f.slice) for f in self.factors if f.prev_sig or f.cur_sig}
         self.fixed_keys = frozenset((f.var, f.slice) for f in self.factors) - hidden
-        self._fixed: dict[tuple[str, str], tuple[np.ndarray, np.ndarray]] | None = None
+        self._fixed: dict[tuple[str, str], np.ndarray] | None = None
 
     def buffer(self, name: str, shape: tuple[int, ...], fill: float | None = None) -> np.ndarray:
         """A float64 working array kept with the layout between calls (filled with ``fill``
@@ -1170,8 +1170,7 @@ def expected_counts(lay: Layout, model: DBN) -> Counts:
         (n, "transition"): int(np.prod(model.transition_shape(n))) for n in model.names
     } | {(n, "initial"): int(np.prod(model.initial_shape(n))) for n in model.names}
     fixed = lay._fixed
-    acc = {k: fixed[k][0] if fixed is not None and k in fixed else np.zeros(v)
-           for k, v in sizes.items()}
+    acc = {k: np.zeros(v) for k, v in sizes.items() if fixed is None or k not in fixed}
 
     def add(f: _Factor, w: np.ndarray, lo: int, hi: int) -> None:
         """Add weights ``w (hi-lo, n_sub)`` of factor ``f``'s slice rows ``lo:hi``."""
@@ -1256,23 +1255,21 @@ def expected_counts(lay: Layout, model: DBN) -> Counts:
                 ok = keys >= 0
                 idx2 = (keys[ok][:, None] + f.off[None, :]).ravel()
                 add_counts(acc[(f.var, f.slice)], idx2, xi_u[key2][ok].ravel())
+    first = fixed is None
     if fixed is None:
-        # the same read-only arrays at every later E-step on this layout (what a pooled CPD's
-        # fit recognises without reading them again: dbnlab.learning.pooled)
         fixed = lay._fixed = {}
-        for k in lay.fixed_keys:
-            name, slice_ = k
-            flat = acc[k]
-            shaped = flat.reshape(model.transition_shape(name) if slice_ == "transition"
-                                  else model.initial_shape(name))
-            flat.flags.writeable = False
-            shaped.flags.writeable = False
-            fixed[k] = (flat, shaped)
-
-    def shaped(name: str, slice_: str, shape: tuple[int, ...]) -> np.ndarray:
-        k = (name, slice_)
-        return fixed[k][1] if k in fixed else acc[k].reshape(shape)
-
-    trans = {n: shaped(n, "transition", model.transition_shape(n)) for n in model.names}
-    init = {n: shaped(n, "initial", model.initial_shape(n)) for n in model.names}
-    return Counts(trans, init, float(fw.ll_runs.sum()))
+    out: dict[str, dict[str, np.ndarray]] = {"transition": {}, "initial": {}}
+    for k in sizes:
+        name, slice_ = k
+        if k in fixed:
+            out[slice_][name] = fixed[k]
+            continue
+        shape = model.transition_shape(name) if slice_ == "transition" else model.initial_shape(name)
+        out[slice_][name] = a = acc[k].reshape(shape)
+        if first and k in lay.fixed_keys:
+            # the same read-only array at every later E-step on this layout (what a pooled
+            # CPD's fit recognises without reading it again: dbnlab.learning.pooled)
+            acc[k].flags.writeable = False
+            a.flags.writeable = False
+            fixed[k] = a
+    return Counts(out["transition"], out["initial"], float(fw.ll_runs.sum()))
