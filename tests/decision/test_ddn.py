@@ -5,6 +5,7 @@ from __future__ import annotations
 import dataclasses
 
 import numpy as np
+import pandas as pd
 import pytest
 
 from dbnlab.decision.ddn import ConfidenceClasses, DecisionMaker, choose
@@ -114,6 +115,52 @@ def test_paired_failures_tell_a_consistent_difference_apart():
     assert choose(p, classes=ConfidenceClasses(), current=1, fail_tolerance=0.0)[0] == 1
     p = dataclasses.replace(p, particle_levels=np.zeros((1, n, 2)), particle_fail=fail)
     assert choose(p, classes=ConfidenceClasses(), current=1, fail_tolerance=0.0)[0] == 0
+
+
+def test_the_guard_excludes_candidates_riskier_than_the_guarded_one():
+    # 2 has the best utility but fails more often than the guard (0); 1 is as safe as 0
+    p = _proj([1.0, 2.0, 5.0], [1, 1, 1], [0.10, 0.11, 0.30])
+    assert choose(p, classes=ConfidenceClasses())[0] == 2
+    assert choose(p, classes=ConfidenceClasses(), guard=0, fail_tolerance=0.02)[0] == 1
+    assert choose(p, classes=ConfidenceClasses(), guard=0, fail_tolerance=0.0)[0] == 0
+    # the Monte Carlo error of independent shares: with 100 particles 0.11 against 0.10 is
+    # within it and 0.30 is not (SE of the difference 0.055); with 4, 0.30 is too (0.27)
+    p100 = dataclasses.replace(p, n_particles=100)
+    assert choose(p100, classes=ConfidenceClasses(), guard=0, fail_tolerance=0.0)[0] == 1
+    p4 = dataclasses.replace(p, n_particles=4)
+    assert choose(p4, classes=ConfidenceClasses(), guard=0, fail_tolerance=0.0)[0] == 2
+
+
+def test_the_guard_compares_failures_particle_by_particle():
+    # 32 particles: 1 fails on the 8 particles 0 fails on and on 2 more; paired, that is
+    # clearly riskier (SE 0.044), so the guard on 0 keeps 1 out although it is worth more
+    n = 32
+    fail = np.zeros((n, 2), bool)
+    fail[:8, :] = True
+    fail[8:10, 1] = True
+    p = _proj([0.0, 1.0], [1, 1], fail.mean(axis=0), n_particles=n)
+    p = dataclasses.replace(p, particle_levels=np.zeros((1, n, 2)), particle_fail=fail)
+    assert choose(p, classes=None)[0] == 1
+    assert choose(p, classes=None, guard=0, fail_tolerance=0.0)[0] == 0
+
+
+def test_guard_start_needs_a_start_set_and_guards_it(navigation_setup):
+    from dbnlab.decision.controller import DDNSchedule, DecisionSettings
+
+    model = navigation_setup[-1]
+    with pytest.raises(ParameterError, match="guard_start needs start"):
+        DDNSchedule(model, "efficient", settings=DecisionSettings(guard_start=True),
+                    rng=np.random.default_rng(0))
+    start = {"size_growing": 0.0, "security_distance": 0.15, "max_v": 0.55, "max_w": 1.4, "linearity": 2.5}
+    sch = DDNSchedule(model, "efficient", settings=DecisionSettings(n_belief=20, n_particles=8, horizon=6,
+                                                                    start=start, guard_start=True),
+                      rng=np.random.default_rng(0))
+    guard = sch.guard
+    assert guard == sch.current is not None
+    sch(pd.DataFrame(), 0.0)
+    rec = sch.decisions[-1]
+    assert rec.p_fail[rec.index] <= rec.p_fail[guard] + 1.0 * np.sqrt(2 * 0.25 / 8) + 1e-12
+    assert sch.guard == guard  # the guarded set stays the start set when the decision changes it
 
 
 def test_decision_prefers_the_obviously_better_candidate(rng):

@@ -85,6 +85,15 @@ class DecisionSettings:
     of 240 runs) Algorithm 4 succeeded in 92 % in 45.1 s, ``hold_steps=25`` (10 s) in 90 % in
     44.0 s, ``hold_steps=12`` in 81 % in 40.7 s: what the model sees of the next seconds'
     risk does not tell the safe moments to speed up from the others.
+    ``guard_start``: ``True`` keeps out, at every decision, the candidates whose projected
+    failure probability is clearly above the ``start`` set's (by more than ``fail_tolerance``
+    or ``tie_z`` standard errors of the paired difference): the model's forecasts rank the sets
+    by risk better than they measure it (:mod:`dbnlab.decision.calibration`), so the
+    comparison with the configured set is the one they support. Not the default: efficient
+    with the report's model, on the train maps (32 navigations, seed 12) and on 8 fresh maps
+    (``dbnlab maps --n 8 --seed 777``, 32 navigations, seed 31), succeeded in 32 of 32 in
+    46.3 s and 30 of 32 in 46.4 s, against 30 of 32 in 43.3 s and 32 of 32 in 44.4 s without
+    it (hand-tuned: 31 of 32 in 49.9 s and 29 of 32 in 50.1 s): as safe, and 2.5 s slower.
     """
 
     n_belief: int = 300
@@ -97,6 +106,7 @@ class DecisionSettings:
     tie_z: float = 1.0
     start: Mapping[str, float] | None = None
     hold_steps: int | None = None
+    guard_start: bool = False
 
     def decision_maker(self, model: DBN, behavior: str, *, use_confidence: bool = True) -> DecisionMaker:
         """The :class:`~dbnlab.decision.ddn.DecisionMaker` of these settings for ``behavior``'s
@@ -251,6 +261,10 @@ class DDNSchedule:
         self.n_fed = 0
         self.current: int | None = self._start_candidate(s.start)
         self.base: int | None = self.current if s.hold_steps is not None else None
+        if s.guard_start and s.start is None:
+            raise ParameterError("decision setting guard_start needs start: the parameter set "
+                                 "no candidate may be riskier than")
+        self.guard: int | None = self.current if s.guard_start else None
         self.decisions: list[DecisionRecord] = []
         self.twin_decisions: list[DecisionRecord] | None = [] if twin else None
         self.twin_diverged_at: float | None = None
@@ -381,7 +395,7 @@ class DDNSchedule:
         particles, weights = self.belief()
         current = self.current
         d = self.maker.decide(particles, weights=weights, rng=self._r_decide, current=current,
-                              base=self.base)
+                              base=self.base, guard=self.guard)
         self.current = d.index
         values = {c: float(self.values[c][int(s)]) for c, s in zip(self.maker.controls, self.maker.candidates[d.index])}
         record = DecisionRecord(
@@ -392,7 +406,8 @@ class DDNSchedule:
         self.decisions.append(record)
         if self.twin_decisions is not None and self.twin_diverged_at is None:
             # the twin's rule on the same projection, from the same candidate in force
-            dt = self.maker.choose(d.projection, current=current, use_confidence=False)
+            dt = self.maker.choose(d.projection, current=current, use_confidence=False,
+                                   guard=self.guard)
             if dt.index != d.index:
                 self.twin_diverged_at = float(t)
             else:

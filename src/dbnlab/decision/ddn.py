@@ -36,6 +36,10 @@ train maps (24 navigations, seed 12) and 8.6 instead of 27.9 on 8 fresh maps (``
 --n 8 --seed 777``, 32 navigations, seed 31), and it was faster and less safe: 21 of 24 in
 37.4 s and 25 of 32 in 36.3 s, against 23 of 24 in 43.3 s and 32 of 32 in 44.4 s (hand-tuned:
 24 of 24 in 49.6 s, 29 of 32 in 50.1 s).
+With a ``guard`` candidate (the robot's configured set, ``DecisionSettings.guard_start``),
+the candidates whose failure probability is clearly above the guard's (by more than
+``fail_tolerance`` or ``tie_z`` standard errors of the paired difference) are left out before
+the utilities are compared.
 ``use_confidence=False`` (the ablation) skips steps 1-4 and takes the highest utility over all
 candidates with the same tie rules.
 """
@@ -132,10 +136,12 @@ def choose(
     current: int | None = None,
     tie_z: float = 1.0,
     candidates: np.ndarray | None = None,
+    guard: int | None = None,
 ) -> tuple[int, str, int, np.ndarray]:
     """``(index, rule, chosen class, classes (C,))`` by the rules of the module docstring.
     ``classes=None`` chooses by utility alone; ``candidates`` (int ``(C, n_controls)``), with
-    ``current``, lets the tie-break prefer the candidates that change fewest controls."""
+    ``current``, lets the tie-break prefer the candidates that change fewest controls;
+    ``guard``: the candidate none may be clearly riskier than (module docstring)."""
     util = projection.utility
     p_fail = projection.p_fail
     c = util.shape[0]
@@ -154,6 +160,18 @@ def choose(
             rule = "avoid-failure"
             members = _least_failing(p_fail, members, projection.n_particles, fail_tolerance, tie_z,
                                      projection.particle_fail)
+    if guard is not None:
+        # no riskier than the guard candidate (the robot's configured set): the failure
+        # probability not clearly above the guard's, paired particle by particle
+        pf = p_fail[members]
+        if projection.particle_fail is not None:
+            se_g = _paired_se(projection.particle_fail, members, int(guard))
+        else:
+            n = max(int(projection.n_particles), 1)
+            se_g = np.sqrt(pf * (1 - pf) / n + p_fail[guard] * (1 - p_fail[guard]) / n)
+        ok = pf <= p_fail[int(guard)] + np.maximum(fail_tolerance, tie_z * se_g)
+        if ok.any():
+            members = members[ok]
     levels = projection.utility_levels
     se = projection.utility_levels_se
     per = projection.particle_levels
@@ -300,14 +318,16 @@ class DecisionMaker:
         weights: np.ndarray | None = None,
         current: int | None = None,
         base: int | None = None,
+        guard: int | None = None,
     ) -> Decision:
         """Choose a candidate for the belief particles ``(N0, n_vars)`` (with optional
         ``weights (N0,)``); ``current`` is the candidate in force (tie-break); ``base`` the
-        candidate projected after the first ``hold`` steps (needed when ``hold`` is set)."""
+        candidate projected after the first ``hold`` steps (needed when ``hold`` is set);
+        ``guard`` the candidate none may be clearly riskier than (:func:`choose`)."""
         if self.hold is not None and base is None:
             raise ParameterError("a decision maker with hold needs base: the candidate projected after the held steps")
         n_cand = len(self.compiled.candidates)
-        for what, k in (("current", current), ("base", base)):
+        for what, k in (("current", current), ("base", base), ("guard", guard)):
             if k is not None and (require_int(k, what) < 0 or k >= n_cand):
                 raise ParameterError(f"{what} must be a candidate index in 0..{n_cand - 1}, got {k!r}")
         belief = np.asarray(belief)
@@ -324,10 +344,10 @@ class DecisionMaker:
             pick = r_pick.choice(belief.shape[0], size=self.n_particles, p=w / w.sum())
         proj = project(self.compiled, belief[pick], horizon=self.horizon, rng=r_proj, hold=self.hold,
                        base=None if self.hold is None else self.compiled.candidates[int(base)])
-        return self.choose(proj, current=current)
+        return self.choose(proj, current=current, guard=guard)
 
     def choose(self, projection: Projection, *, current: int | None = None,
-               use_confidence: bool | None = None) -> Decision:
+               use_confidence: bool | None = None, guard: int | None = None) -> Decision:
         """The decision of this maker's rules for a projection (:func:`choose`);
         ``use_confidence=False`` takes the ablation's rule (utility alone) on the same projection,
         ``None`` this maker's own."""
@@ -335,6 +355,6 @@ class DecisionMaker:
         classes = self.confidence_classes if use else None
         idx, rule, best_class, cls = choose(
             projection, classes=classes, fail_tolerance=self.fail_tolerance, current=current,
-            tie_z=self.tie_z, candidates=self.compiled.candidates,
+            tie_z=self.tie_z, candidates=self.compiled.candidates, guard=guard,
         )
         return Decision(idx, self.compiled.candidate_states(idx), rule, best_class, cls, projection)
