@@ -115,6 +115,12 @@ def test_paired_failures_tell_a_consistent_difference_apart():
     assert choose(p, classes=ConfidenceClasses(), current=1, fail_tolerance=0.0)[0] == 1
     p = dataclasses.replace(p, particle_levels=np.zeros((1, n, 2)), particle_fail=fail)
     assert choose(p, classes=ConfidenceClasses(), current=1, fail_tolerance=0.0)[0] == 0
+    # a guard on 0 keeps the clearly riskier 1 out although it is worth more
+    worth = np.array([0.0, 1.0])
+    p = dataclasses.replace(p, utility=worth, utility_levels=worth[None],
+                            particle_levels=np.broadcast_to(worth, (1, n, 2)))
+    assert choose(p, classes=None, fail_tolerance=0.0)[0] == 1
+    assert choose(p, classes=None, fail_tolerance=0.0, guard=0)[0] == 0
 
 
 def test_the_guard_excludes_candidates_riskier_than_the_guarded_one():
@@ -129,19 +135,6 @@ def test_the_guard_excludes_candidates_riskier_than_the_guarded_one():
     assert choose(p100, classes=ConfidenceClasses(), guard=0, fail_tolerance=0.0)[0] == 1
     p4 = dataclasses.replace(p, n_particles=4)
     assert choose(p4, classes=ConfidenceClasses(), guard=0, fail_tolerance=0.0)[0] == 2
-
-
-def test_the_guard_compares_failures_particle_by_particle():
-    # 32 particles: 1 fails on the 8 particles 0 fails on and on 2 more; paired, that is
-    # clearly riskier (SE 0.044), so the guard on 0 keeps 1 out although it is worth more
-    n = 32
-    fail = np.zeros((n, 2), bool)
-    fail[:8, :] = True
-    fail[8:10, 1] = True
-    p = _proj([0.0, 1.0], [1, 1], fail.mean(axis=0), n_particles=n)
-    p = dataclasses.replace(p, particle_levels=np.zeros((1, n, 2)), particle_fail=fail)
-    assert choose(p, classes=None)[0] == 1
-    assert choose(p, classes=None, guard=0, fail_tolerance=0.0)[0] == 0
 
 
 def test_guard_start_needs_a_start_set_and_guards_it(navigation_setup):
