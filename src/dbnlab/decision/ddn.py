@@ -110,22 +110,30 @@ def _paired_se(per_particle: np.ndarray, members: np.ndarray, best: int) -> np.n
     return np.sqrt(np.maximum(d.var(axis=0), 0.0) / max(n - 1, 1))
 
 
+def _not_riskier(p_fail: np.ndarray, members: np.ndarray, ref: int, n: int, tolerance: float,
+                 z: float, fail_particles: np.ndarray | None = None) -> np.ndarray:
+    """bool ``(M,)``: which ``members``' failure probability is not clearly above candidate
+    ``ref``'s, i.e. within ``max(tolerance, z * SE of the difference)``. With ``fail_particles``
+    (bool ``(N, C)``, the particles projected with common random numbers), the SE is that of the
+    paired difference; without, the binomial standard errors of ``n`` independent particles."""
+    pf = p_fail[members]
+    if fail_particles is not None:
+        se_diff = _paired_se(fail_particles, members, int(ref))
+    else:
+        m = max(int(n), 1)
+        se = np.sqrt(pf * (1.0 - pf) / m)
+        se_ref = np.sqrt(p_fail[ref] * (1.0 - p_fail[ref]) / m)
+        se_diff = np.sqrt(se * se + se_ref * se_ref)
+    return pf <= p_fail[ref] + np.maximum(tolerance, z * se_diff)
+
+
 def _least_failing(p_fail: np.ndarray, members: np.ndarray, n: int, tolerance: float,
                    z: float, fail_particles: np.ndarray | None = None) -> np.ndarray:
-    """The ``members`` whose failure probability is not clearly above the lowest one's: within
-    ``max(tolerance, z * SE of the difference)``. With ``fail_particles`` (bool ``(N, C)``, the
-    particles projected with common random numbers), the SE is that of the paired
-    difference; without, the binomial standard errors of ``n`` independent particles. Without
-    the error term, the lowest of many noisy estimates (576 candidates of 32 particles) would
-    single out a different candidate at every decision."""
-    pf = p_fail[members]
-    b = int(np.argmin(pf))
-    if fail_particles is not None:
-        se_diff = _paired_se(fail_particles, members, int(members[b]))
-    else:
-        se = np.sqrt(pf * (1.0 - pf) / max(int(n), 1))
-        se_diff = np.sqrt(se * se + se[b] * se[b])
-    return members[pf <= pf[b] + np.maximum(tolerance, z * se_diff)]
+    """The ``members`` whose failure probability is not clearly above the lowest one's
+    (:func:`_not_riskier`). Without the error term, the lowest of many noisy estimates (576
+    candidates of 32 particles) would single out a different candidate at every decision."""
+    best = int(members[np.argmin(p_fail[members])])
+    return members[_not_riskier(p_fail, members, best, n, tolerance, z, fail_particles)]
 
 
 def choose(
@@ -161,15 +169,9 @@ def choose(
             members = _least_failing(p_fail, members, projection.n_particles, fail_tolerance, tie_z,
                                      projection.particle_fail)
     if guard is not None:
-        # no riskier than the guard candidate (the robot's configured set): the failure
-        # probability not clearly above the guard's, paired particle by particle
-        pf = p_fail[members]
-        if projection.particle_fail is not None:
-            se_g = _paired_se(projection.particle_fail, members, int(guard))
-        else:
-            n = max(int(projection.n_particles), 1)
-            se_g = np.sqrt(pf * (1 - pf) / n + p_fail[guard] * (1 - p_fail[guard]) / n)
-        ok = pf <= p_fail[int(guard)] + np.maximum(fail_tolerance, tie_z * se_g)
+        # not clearly riskier than the guard candidate (the robot's configured set)
+        ok = _not_riskier(p_fail, members, int(guard), projection.n_particles, fail_tolerance, tie_z,
+                          projection.particle_fail)
         if ok.any():
             members = members[ok]
     levels = projection.utility_levels
