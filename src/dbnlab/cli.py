@@ -13,6 +13,7 @@ from __future__ import annotations
 import argparse
 import contextlib
 import importlib
+import json
 import signal
 import sys
 import tempfile
@@ -72,6 +73,19 @@ def _n_jobs(text: str) -> int:
     if value == 0 or value < -1:
         raise argparse.ArgumentTypeError(f"expected a positive integer or -1 (all cores), got {value}")
     return value
+
+
+def _setting(text: str) -> tuple[str, object]:
+    """An argparse type: ``NAME=VALUE`` with a JSON value (``tie_z=1.5``, ``guard_start=true``,
+    ``start={"max_v": 0.55, ...}``); a value that is not JSON is taken as a string."""
+    name, sep, value = text.partition("=")
+    name = name.strip()
+    if not sep or not name:
+        raise argparse.ArgumentTypeError(f"expected NAME=VALUE, got {text!r}")
+    try:
+        return name, json.loads(value)
+    except ValueError:
+        return name, value
 
 
 def _scheduler_option(p: argparse.ArgumentParser) -> None:
@@ -158,6 +172,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--seed", type=_seed, default=0)
     p.add_argument("--out", required=True, help="output folder (table2.csv, runs.csv, recordings)")
     p.add_argument("--n-jobs", type=_n_jobs, default=-1, help="parallel processes (-1: all cores)")
+    p.add_argument("--set", dest="settings", metavar="NAME=VALUE", type=_setting, action="append",
+                   default=None, help="a decision setting of the model's behaviours (a field of "
+                   "dbnlab.decision.controller.DecisionSettings, the value in JSON), e.g. "
+                   "--set tie_z=1.5 --set guard_start=true; repeatable")
     _scheduler_option(p)
 
     p = sub.add_parser("explain", help="explain and predict raw logs with a learned model (Viterbi, one-step predictions)")

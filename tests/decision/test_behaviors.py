@@ -3,11 +3,13 @@
 from __future__ import annotations
 
 import json
+import re
 
 import pandas as pd
 import pytest
 
 from dbnlab.decision.behaviors import parse_behaviors, run_behaviors, table2, wilson_interval
+from dbnlab.decision.controller import DecisionSettings
 from dbnlab.errors import ParameterError
 
 
@@ -139,6 +141,40 @@ def test_cli_passes_its_arguments(monkeypatch, tmp_path, capsys):
               "--static-runs", "7", "--out", str(tmp_path)])
     assert seen["behaviors"] == ["best-static", "mixed"] and seen["static_runs"] == 7
     assert cli.main(["behaviors", "--model", "m", "--maps", "x", "--behaviors", "lazy", "--out", "o"]) == 2
+    assert seen["settings"] == DecisionSettings()
+    cli.main(["behaviors", "--model", "m.dbn", "--maps", "maps", "--out", str(tmp_path), "--set", "tie_z=1.5",
+              "--set", "guard_start=true", "--set", 'start={"max_v": 0.3, "security_distance": 0.6}'])
+    assert seen["settings"] == DecisionSettings(tie_z=1.5, guard_start=True,
+                                                start={"max_v": 0.3, "security_distance": 0.6})
+
+
+@pytest.mark.parametrize("argv, message", [
+    (["--set", "tie_z"], "expected NAME=VALUE"),
+    (["--set", "tie_z=fast"], "tie_z must be a number, got 'fast'"),
+    (["--set", "n_particles=2.5"], "n_particles must be a whole number"),
+    (["--set", "discount=1.5"], r"discount must be in \(0, 1\]"),
+    (["--set", "guard_start=1"], "guard_start must be true or false"),
+    (["--set", "thresholds=[0.5, 0.9]"], "decreasing"),
+    (["--set", "start=[0.55]"], "start must map each control"),
+    (["--set", "speed=1"], r"unknown decision setting\(s\) \['speed'\]"),
+    (["--set", "tie_z=1", "--set", "tie_z=2"], "tie_z given twice"),
+])
+def test_cli_decision_settings_are_checked_before_anything_runs(monkeypatch, tmp_path, capsys, argv, message):
+    from dbnlab import cli
+    from dbnlab.decision import behaviors as B
+
+    def never(*a, **kw):
+        raise AssertionError("ran with bad settings")
+
+    monkeypatch.setattr(B, "run_behaviors", never)
+    out = tmp_path / "out"
+    try:
+        code = cli.main(["behaviors", "--model", "m.dbn", "--maps", "maps", "--out", str(out), *argv])
+    except SystemExit as stop:  # argparse's own errors
+        code = stop.code
+    assert code == 2
+    assert re.search(message, capsys.readouterr().err)
+    assert not out.exists()
 
 
 

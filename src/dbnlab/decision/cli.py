@@ -3,15 +3,39 @@
 from __future__ import annotations
 
 import argparse
+from collections.abc import Sequence
 from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+from dbnlab.errors import ParameterError
+
+if TYPE_CHECKING:
+    from dbnlab.decision.controller import DecisionSettings
+
+
+def decision_settings(pairs: Sequence[tuple[str, Any]] | None) -> DecisionSettings:
+    """The :class:`~dbnlab.decision.controller.DecisionSettings` of ``--set NAME=VALUE`` pairs
+    (the defaults for the others); a setting given twice, an unknown name or a wrong value is a
+    :class:`~dbnlab.errors.ParameterError` naming it."""
+    from dbnlab.decision.controller import DecisionSettings
+
+    values: dict[str, Any] = {}
+    for name, value in pairs or ():
+        if name in values:
+            raise ParameterError(f"--set {name} given twice")
+        values[name] = value
+    return DecisionSettings.from_mapping(values)
 
 
 def behaviors_command(args: argparse.Namespace) -> int:
     """``dbnlab behaviors --model MODEL --maps DIR --runs N [--static-runs M] [--behaviors a,b]
-    --seed S --out DIR [--n-jobs J]``: runs every behaviour on every map x run and writes
-    ``table2.csv``, ``table2.md``, ``runs.csv``, ``behaviors.json`` and ``recordings/`` into
-    ``--out``. ``--static-runs``: runs per map of the behaviours that do not decide (random,
-    hand-tuned, best-static; a simulation each), default ``--runs``.
+    --seed S --out DIR [--n-jobs J] [--set NAME=VALUE ...]``: runs every behaviour on every map
+    x run and writes ``table2.csv``, ``table2.md``, ``runs.csv``, ``behaviors.json`` and
+    ``recordings/`` into ``--out``. ``--static-runs``: runs per map of the behaviours that do
+    not decide (random, hand-tuned, best-static; a simulation each), default ``--runs``.
+    ``--set``: the model's behaviours decide with these settings
+    (:class:`~dbnlab.decision.controller.DecisionSettings`, e.g. ``--set tie_z=1.5``), the
+    others at their defaults; they are checked before any navigation runs.
 
     ``best-static`` is the best row of the simulator's committed static sweep of the train maps
     (``docs/sweep*.csv``). Without that table it is left out of the default set; asked for
@@ -24,6 +48,7 @@ def behaviors_command(args: argparse.Namespace) -> int:
     from dbnlab.decision.behaviors import parse_behaviors, project_sweep_table, run_behaviors
 
     names = list(parse_behaviors(args.behaviors))
+    settings = decision_settings(getattr(args, "settings", None))
     sweep = project_sweep_table()
     if args.behaviors is None and sweep is None and "best-static" in names:
         names.remove("best-static")
@@ -37,7 +62,7 @@ def behaviors_command(args: argparse.Namespace) -> int:
                                            "tracks.parquet")) as staging:
         table, _ = run_behaviors(
             args.maps, runs=args.runs, seed=args.seed, out=staging, behaviors=names,
-            model=args.model, n_jobs=args.n_jobs, sweep=sweep,
+            model=args.model, n_jobs=args.n_jobs, sweep=sweep, settings=settings,
             static_runs=getattr(args, "static_runs", None),
         )
     cols = ["behavior", "runs", "success_pct", "success_lo", "success_hi", "mean_time_s",

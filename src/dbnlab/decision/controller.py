@@ -30,6 +30,7 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
+from dbnlab.checks import require_int, require_real
 from dbnlab.decision.ddn import ConfidenceClasses, DecisionMaker
 from dbnlab.decision.rewards import DEFAULT_DISCOUNT, preset
 from dbnlab.errors import ModelError, ParameterError
@@ -108,6 +109,34 @@ class DecisionSettings:
     hold_steps: int | None = None
     guard_start: bool = False
 
+    def __post_init__(self) -> None:
+        """Check every setting here, before any navigation runs: a wrong value names the
+        setting (:class:`ParameterError`)."""
+        def what(name: str) -> str:
+            return f"decision setting {name}"
+
+        for name in ("n_belief", "n_particles", "horizon"):
+            require_int(getattr(self, name), what(name), minimum=1)
+        discount = require_real(self.discount, what("discount"))
+        if not 0.0 < discount <= 1.0:
+            raise ParameterError(f"{what('discount')} must be in (0, 1], got {self.discount!r}")
+        for name in ("min_count", "fail_tolerance", "tie_z"):
+            require_real(getattr(self, name), what(name), minimum=0)
+        if isinstance(self.thresholds, str | bytes) or not isinstance(self.thresholds, Sequence):
+            raise ParameterError(f"{what('thresholds')} must be a list of numbers, got {self.thresholds!r}")
+        th = tuple(require_real(t, what("thresholds")) for t in self.thresholds)
+        ConfidenceClasses(th)  # decreasing, in [0, 1]
+        object.__setattr__(self, "thresholds", th)
+        if self.hold_steps is not None:
+            require_int(self.hold_steps, what("hold_steps"), minimum=1)
+        if not isinstance(self.guard_start, bool | np.bool_):
+            raise ParameterError(f"{what('guard_start')} must be true or false, got {self.guard_start!r}")
+        if self.start is not None:
+            if not isinstance(self.start, Mapping):
+                raise ParameterError(f"{what('start')} must map each control to a value, got {self.start!r}")
+            start = {str(k): require_real(v, f"{what('start')}[{k!r}]") for k, v in self.start.items()}
+            object.__setattr__(self, "start", start)
+
     def decision_maker(self, model: DBN, behavior: str, *, use_confidence: bool = True) -> DecisionMaker:
         """The :class:`~dbnlab.decision.ddn.DecisionMaker` of these settings for ``behavior``'s
         objective (:func:`dbnlab.decision.rewards.preset`)."""
@@ -125,10 +154,6 @@ class DecisionSettings:
         unknown = sorted(set(values) - known)
         if unknown:
             raise ParameterError(f"unknown decision setting(s) {unknown}; known: {sorted(known)}")
-        if "thresholds" in values:
-            values["thresholds"] = tuple(values["thresholds"])
-        if values.get("start") is not None:
-            values["start"] = {str(k): float(v) for k, v in dict(values["start"]).items()}
         return cls(**values)
 
 
