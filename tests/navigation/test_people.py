@@ -88,9 +88,34 @@ def test_wall_forces_from_the_near_pairs_are_those_of_every_pair():
                                    atol=1e-12, err_msg=f"scene {trial}")
 
 
+def test_circle_forces_are_those_of_the_small_map_arithmetic():
+    """Large maps: the circles' forces summed component by component equal the crowd's
+    small-map arithmetic (random people and circles, a person touching a circle, one next to
+    a circle's centre)."""
+    from dbnlab.navigation import people
+
+    rng = np.random.default_rng(2)
+    for trial in range(40):
+        n_people, n_circ = int(rng.integers(1, 64)), int(rng.integers(1, 600))
+        pos = rng.uniform(0, 30, (n_people, 2))
+        radius = rng.uniform(0.2, 0.3, n_people)
+        circ = np.column_stack([rng.uniform(0, 30, (n_circ, 2)), rng.uniform(0.1, 1.0, n_circ)])
+        circ[0, :2] = pos[0] + [circ[0, 2] + radius[0], 0.0]  # touching
+        if n_people > 1:
+            circ[-1, :2] = pos[1] + [1e-4, 0.0]  # next to a centre: the direction still counts
+        diff = pos[:, None, :] - circ[None, :, :2]
+        dc = np.linalg.norm(diff, axis=-1)
+        mag = people.A_WALL * np.exp((radius[:, None] - (dc - circ[None, :, 2])) / people.B_WALL)
+        ref = (mag[..., None] * diff / np.maximum(dc, 1e-6)[..., None]).sum(axis=1)
+        assert np.abs(ref).max() > 0
+        np.testing.assert_allclose(people.circle_forces(pos, radius, circ), ref, rtol=1e-12,
+                                   atol=1e-12 * np.abs(ref).max(), err_msg=f"scene {trial}")
+
+
 def test_a_crowd_walks_the_same_with_and_without_the_near_pairs(corridor_doc, monkeypatch):
-    """The crowd's update takes the near-pairs path beyond PAIRS_NEAR_MIN pairs: the people of
-    a corridor walk the same way through both paths."""
+    """The crowd's update takes the large-map paths beyond PAIRS_NEAR_MIN pairs (the walls'
+    near pairs, the circles' component sums): the people of a corridor with an obstacle walk
+    the same way through both."""
     from dbnlab.navigation import people
 
     walkers = [{"waypoints": [[3.0, 0.4 + 0.3 * i], [7.0, 2.6 - 0.3 * i]], "speed": 1.0,
@@ -104,5 +129,5 @@ def test_a_crowd_walks_the_same_with_and_without_the_near_pairs(corridor_doc, mo
         for _ in range(100):
             crowd.update(0.1, world.segments, world.circles, FAR, np.zeros(2), 0.3, rng=rng)
         paths.append(crowd.pos.copy())
-    assert len(world.people) and len(world.segments)
+    assert len(world.people) and len(world.segments) and len(world.circles)
     np.testing.assert_allclose(paths[1], paths[0], rtol=0, atol=1e-9)
