@@ -32,7 +32,7 @@ import pandas as pd
 
 from dbnlab.checks import require_int, require_real
 from dbnlab.decision.ddn import ConfidenceClasses, DecisionMaker
-from dbnlab.decision.rewards import DEFAULT_DISCOUNT, preset
+from dbnlab.decision.rewards import DEFAULT_DISCOUNT, preset, require_discount
 from dbnlab.errors import ModelError, ParameterError
 from dbnlab.model.dbn import DBN
 
@@ -117,9 +117,7 @@ class DecisionSettings:
 
         for name in ("n_belief", "n_particles", "horizon"):
             require_int(getattr(self, name), what(name), minimum=1)
-        discount = require_real(self.discount, what("discount"))
-        if not 0.0 < discount <= 1.0:
-            raise ParameterError(f"{what('discount')} must be in (0, 1], got {self.discount!r}")
+        require_discount(self.discount, what("discount"))
         for name in ("min_count", "fail_tolerance", "tie_z"):
             require_real(getattr(self, name), what(name), minimum=0)
         if isinstance(self.thresholds, str | bytes) or not isinstance(self.thresholds, Sequence):

@@ -39,7 +39,7 @@ from __future__ import annotations
 
 import dataclasses
 from collections.abc import Sequence
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -75,6 +75,15 @@ comparison (92 % of 88 navigations in 41.1 s; 0.98: 90.6 % of the 32 fresh-map n
 in 45.4 s); the test maps had been run with it (README)."""
 
 ON_KINDS = ("value", "enter")
+
+
+def require_discount(value: Any, what: str) -> float:
+    """``value`` as a float when it is a discount per step, in (0, 1]; else a
+    :class:`ParameterError` naming ``what``."""
+    discount = require_real(value, what)
+    if not 0.0 < discount <= 1.0:
+        raise ParameterError(f"{what} must be in (0, 1], got {value!r}")
+    return discount
 
 
 @dataclasses.dataclass(frozen=True)
@@ -129,10 +138,7 @@ class Objective:
         object.__setattr__(self, "terminal_states", tuple(self.terminal_states))
         object.__setattr__(self, "undiscounted_levels", tuple(
             require_int(lv, f"{where}: undiscounted level") for lv in self.undiscounted_levels))
-        discount = require_real(self.discount, f"{where}: discount")
-        if not 0.0 < discount <= 1.0:
-            raise ParameterError(f"{where}: discount must be in (0, 1], got {self.discount!r}")
-        object.__setattr__(self, "discount", discount)
+        object.__setattr__(self, "discount", require_discount(self.discount, f"{where}: discount"))
         bad = [lv for lv in self.undiscounted_levels if not 0 <= lv < self.n_levels]
         if bad:
             raise ParameterError(f"objective {self.name!r}: undiscounted levels {bad} are not among its "
