@@ -122,6 +122,14 @@ below build the alternatives:
     (34.3 s) and 21 of 32 (32.1 s): the link drives about as fast and a little safer. With
     ``security_distance[t]`` as a second parent the smallest security distance looked safest,
     since ND's low-safety modes come with a large one.
+    ``obstacle_distance[t] <- max_v[t-1]`` was measured and left out as well. It is the one
+    parameter link the data support for the obstacle distance: 10 run folds, counting models of
+    ``obstacle_distance[t]`` given its previous value, +41.2 nats held out with it, -31.6 with
+    ``security_distance[t-1]`` instead. The projection then lets the speed cap move the robot's
+    distance to obstacles, but efficient drove faster and failed more: on the train maps and three
+    sets of 8 fresh maps (``dbnlab maps --n 8 --seed`` 777, 5151, 6262; 4 navigations per map,
+    seeds 12, 31, 51, 62), 108 of 128 successes in 38.9 s, against 124 of 128 in 44.0 s without
+    it (hand-tuned: 118 of 128 in 50.1 s).
 ``flat`` (:data:`FLAT`, not in :data:`VARIANTS`)
     no hidden variable, the links (a)-(d) as they are: only for the table sizes (§5.3), too large
     to build.
