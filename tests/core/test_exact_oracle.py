@@ -333,6 +333,23 @@ def test_per_run_log_likelihoods_follow_the_runs_of_the_data():
                                atol=TOL, rtol=0)
 
 
+@pytest.mark.parametrize("seed", range(40))
+def test_a_run_with_nothing_observed_has_log_likelihood_zero(seed, log_mode):
+    """P(no observation) = 1: a run whose every observed cell is missing scores 0 to rounding,
+    and never the few 1e-15 above 0 that the product of its step normalisers can round to;
+    beside observed runs it adds nothing to their enumerated log-likelihood."""
+    rng = np.random.default_rng(seed)
+    model = oracle.random_tiny_model(rng)
+    observed = [_sample_values(model, int(rng.integers(1, 5)), rng) for _ in range(2)]
+    blank = np.full((int(rng.integers(1, 30)), len(model.names)), -1, dtype=np.int64)
+    df = _frame(model, [blank, *observed])
+    per_run = exact.log_likelihood(model, df, per_run=True)
+    assert -1e-12 <= per_run[0] <= 0.0
+    np.testing.assert_allclose(per_run[1:], [oracle.log_likelihood(model, v) for v in observed],
+                               atol=TOL, rtol=0)
+    assert np.all(per_run <= 0.0)
+
+
 def test_impossible_data_has_log_likelihood_minus_infinity_and_is_named(log_mode):
     """A row no hidden state can explain: that run's log-likelihood is -inf (not NaN), the
     other runs keep theirs, and the posterior queries name the row and run."""

@@ -750,10 +750,14 @@ def _marginals(lay: Layout, joint: np.ndarray) -> dict[str, np.ndarray]:
 # ---------------------------------------------------------------------------- public API
 def log_likelihood(model: DBN, data: Any, *, hidden_evidence: bool = False, per_run: bool = False) -> Any:
     """Natural log of P(all observed columns | model), summed over runs (or ``(R,)`` per run,
-    in the data's run order, with ``per_run=True``). ``-inf`` for impossible data."""
+    in the data's run order, with ``per_run=True``). ``-inf`` for impossible data.
+
+    A run's value is at most 0, the log of a probability: the scaled forward pass adds the logs
+    of its normalisers, each 1 to rounding where a step's observations are all missing, and the
+    rounding (a few 1e-15 over a run with nothing observed) is not let above 0."""
     lay = layout(model, data, hidden_evidence=hidden_evidence)
     fw = forward(lay, potentials(lay, model))
-    ll = np.where(np.isnan(fw.ll_runs), -np.inf, fw.ll_runs)
+    ll = np.where(np.isnan(fw.ll_runs), -np.inf, np.minimum(fw.ll_runs, 0.0))
     return ll if per_run else float(ll.sum())
 
 
