@@ -73,7 +73,7 @@ matplotlib.use("Agg")
 import numpy as np
 from IPython.display import Image, display
 
-from dbnlab.decision.behaviors import PAPER_TABLE2, run_behaviors
+from dbnlab.decision.behaviors import PAPER_TABLE2, paired_comparison, run_behaviors
 from dbnlab.decision.plots import plot_table2
 from dbnlab.features.dataset import default_maps_dir
 from dbnlab.paths import project_path
@@ -147,6 +147,43 @@ print(table[cols].to_string(index=False, float_format=lambda x: f"{x:.1f}", na_r
 # %%
 fig = plot_table2(table)
 Image(filename=str(save_figure(fig, "06_table2", reports_dir)))
+
+# %% [markdown]
+# ## The same worlds, paired with hand-tuned
+#
+# Each map and run index is one world (people, sensor noise, operator) that every behaviour
+# meets, so every behaviour can be compared with hand-tuned world by world: the worlds where
+# only one of the two succeeded (`only_behavior`, `only_reference`), McNemar's exact test of
+# equal success on them (`mcnemar_p`: the chance of a split at least this uneven if both
+# succeeded equally often), and the time gain over the worlds both succeeded in
+# (`time_gain_pct`: positive is faster) with a 95 % bootstrap interval over those worlds.
+# Paired, the time gain's interval is much narrower than the two rows' spreads suggest: the
+# worlds' own difficulty cancels. The three behaviours that do not decide ran more worlds than
+# the model's behaviours; each pair counts the worlds both met.
+
+# %%
+paired = paired_comparison(runs, "hand-tuned", rng=np.random.default_rng(seed)) if "hand-tuned" in set(
+    runs["behavior"]) else None
+if paired is not None:
+    write_table(paired, "06_paired", reports_dir)
+    print(paired.drop(columns="reference").to_string(index=False, float_format=lambda x: f"{x:.2f}"))
+    for r in paired.to_dict("records"):
+        g, lo, hi = r["time_gain_pct"], r["time_gain_lo"], r["time_gain_hi"]
+        gain = ("no world both succeeded in" if not np.isfinite(g)
+                else f"{g:.1f} % faster (95 % interval {lo:.1f} to {hi:.1f})" if g >= 0
+                else f"{-g:.1f} % slower (95 % interval {-hi:.1f} to {-lo:.1f})")
+        print(f"{r['behavior']}: {r['worlds']} worlds, {r['only_behavior']} succeeded only with it and "
+              f"{r['only_reference']} only with hand-tuned (McNemar p = {r['mcnemar_p']:.2f}); {gain}")
+else:
+    print("hand-tuned did not run: no paired comparison")
+
+# %% [markdown]
+# In this report: efficient failed in 2 worlds where hand-tuned succeeded, and never the other
+# way round. McNemar's p = 0.50: on 30 worlds, that split is well within chance, so the success
+# shortfall below is not evidence that efficient is less safe. On the 28 worlds both succeeded
+# in, efficient is 18.0 % faster, with a 95 % interval of 16.3 to 19.5 %: the shortfall against
+# the paper's 20 % is not chance. The best static set is 34.8 % faster (34.5 to 35.1) in all
+# 120 of its worlds.
 
 # %% [markdown]
 # ## Failures by cause, beside the failures the model learned from
@@ -353,6 +390,17 @@ for k, v in checks.items():
 
 # %%
 E, H, F, M = "efficient", "hand-tuned", "friendly", "mixed"
+pair = (paired.set_index("behavior").loc[E] if paired is not None and E in set(paired["behavior"])
+        else pd.Series({"mcnemar_p": np.nan, "time_gain_pct": np.nan, "time_gain_lo": np.nan,
+                        "time_gain_hi": np.nan}))
+paired_context = {}  # the same claims on the worlds both met (above), printed beside the verdicts
+if np.isfinite(pair["mcnemar_p"]):
+    paired_context["efficient succeeds at least as often as hand-tuned"] = (
+        f"McNemar p = {pair['mcnemar_p']:.2f} on the same worlds")
+if np.isfinite(pair["time_gain_pct"]):
+    paired_context["efficient is at least 20 % faster than hand-tuned"] = (
+        f"{pair['time_gain_pct']:.1f} % faster on the worlds both succeeded in, 95 % interval "
+        f"{pair['time_gain_lo']:.1f} to {pair['time_gain_hi']:.1f}")
 claims = [  # (claim, holds, the numbers it rests on)
     ("efficient succeeds at least as often as hand-tuned", checks["efficient_success_ge_hand_tuned"],
      {"efficient %": get(E, "success_pct"), "hand-tuned %": get(H, "success_pct")}),
@@ -375,7 +423,8 @@ for claim, ok, numbers in claims:
     measured = all(np.isfinite(v) for v in numbers.values())
     verdict = ("not measured (a behaviour did not run or never succeeded)" if not measured
                else "reported" if ok is None else "holds" if ok else "DOES NOT HOLD")
-    print(f"{verdict:13s}  {claim}: " + ", ".join(f"{v:.1f} {k}" for k, v in numbers.items()))
+    context = f" ({paired_context[claim]})" if claim in paired_context else ""
+    print(f"{verdict:13s}  {claim}: " + ", ".join(f"{v:.1f} {k}" for k, v in numbers.items()) + context)
 
 # %%
 write_metrics("06-table2", {
@@ -389,6 +438,7 @@ write_metrics("06-table2", {
     "checks": {k: (bool(v) if isinstance(v, (bool, np.bool_)) else float(v)) for k, v in checks.items()},
     "decision_s_mean": float(ddn["decision_s_mean"].mean()) if len(ddn) else None,
     "calibration": calibration,
+    "paired_with_hand_tuned": None if paired is None else paired.to_dict("records"),
     "objective": objective,
     "decision_calibration": None if dec_cal is None else dec_cal.to_dict("records"),
     "test_maps": sorted(runs["map"].unique().tolist()),

@@ -5,10 +5,17 @@ from __future__ import annotations
 import json
 import re
 
+import numpy as np
 import pandas as pd
 import pytest
 
-from dbnlab.decision.behaviors import parse_behaviors, run_behaviors, table2, wilson_interval
+from dbnlab.decision.behaviors import (
+    paired_comparison,
+    parse_behaviors,
+    run_behaviors,
+    table2,
+    wilson_interval,
+)
 from dbnlab.decision.controller import DecisionSettings
 from dbnlab.errors import ParameterError
 
@@ -39,6 +46,79 @@ def test_table2_from_runs():
     assert e["mean_time_s"] == 25.0 and e["std_time_s"] == pytest.approx(7.0710678)
     assert e["aggressive_s"] == 2.0 and e["fail_causes"] == "timeout:1"
     assert e["paper_mean_time_s"] == 25.4
+
+
+def _paired_runs(ref_times, ref_status, times, status, behavior="efficient", extra_ref=0):
+    """Runs of hand-tuned and ``behavior`` on worlds (map m0/m1, run index), the reference with
+    ``extra_ref`` more runs per map that the other never met."""
+    rows = []
+    n = len(times)
+    for i in range(n):
+        world = {"map": f"m{i % 2}", "run": i // 2}
+        rows.append({"behavior": "hand-tuned", **world, "status": ref_status[i], "duration_s": ref_times[i]})
+        rows.append({"behavior": behavior, **world, "status": status[i], "duration_s": times[i]})
+    for j in range(extra_ref):
+        for m in range(2):
+            rows.append({"behavior": "hand-tuned", "map": f"m{m}", "run": n // 2 + 1 + j,
+                         "status": "fail", "duration_s": 9.0})
+    return pd.DataFrame(rows).sample(frac=1.0, random_state=3)  # row order must not matter
+
+
+def test_paired_comparison_counts_the_worlds_and_tests_the_discordant_ones():
+    ref_t = [40.0, 50.0, 60.0, 45.0, 55.0, 48.0, 52.0, 47.0]
+    ref_s = ["end"] * 8
+    t = [30.0, 45.0, 70.0, 35.0, 44.0, 20.0, 30.0, 40.0]
+    s = ["end", "end", "end", "end", "end", "end", "fail", "fail"]
+    out = paired_comparison(_paired_runs(ref_t, ref_s, t, s, extra_ref=3), rng=np.random.default_rng(0))
+    assert list(out["behavior"]) == ["efficient"]
+    r = out.iloc[0]
+    # the reference's 6 runs the other never met are not worlds of the pair
+    assert (r["worlds"], r["both_succeeded"], r["only_behavior"], r["only_reference"]) == (8, 6, 0, 2)
+    assert r["mcnemar_p"] == pytest.approx(0.5)  # 2 discordant worlds, both one way: 2 / 2^2
+    both = slice(0, 6)
+    gain = 100 * (1 - np.mean(t[both]) / np.mean(ref_t[both]))
+    assert r["time_gain_pct"] == pytest.approx(gain)
+    assert r["time_gain_lo"] < gain < r["time_gain_hi"]
+    # six discordant worlds one way: 2 / 2^6; none either way: 1
+    six = paired_comparison(_paired_runs(ref_t, ["fail"] * 6 + ["end"] * 2, t, ["end"] * 8),
+                            rng=np.random.default_rng(0)).iloc[0]
+    assert six["only_behavior"] == 6 and six["mcnemar_p"] == pytest.approx(2 / 64)
+    none = paired_comparison(_paired_runs(ref_t, ref_s, t, ref_s), rng=np.random.default_rng(0)).iloc[0]
+    assert none["only_behavior"] == none["only_reference"] == 0 and none["mcnemar_p"] == 1.0
+
+
+def test_paired_comparison_resamples_worlds_in_pairs():
+    """A behaviour 20 % faster in every world is 20 % faster in every bootstrap draw, however
+    the worlds' times vary; resampling the two behaviours apart would widen the interval."""
+    ref_t = list(np.linspace(30.0, 90.0, 10))
+    out = paired_comparison(_paired_runs(ref_t, ["end"] * 10, [0.8 * x for x in ref_t], ["end"] * 10),
+                            n_boot=500, rng=np.random.default_rng(1)).iloc[0]
+    assert out["time_gain_pct"] == pytest.approx(20.0)
+    assert out["time_gain_lo"] == pytest.approx(20.0) and out["time_gain_hi"] == pytest.approx(20.0)
+    again = paired_comparison(_paired_runs(ref_t, ["end"] * 10, [0.8 * x for x in ref_t], ["end"] * 10),
+                              n_boot=500, rng=np.random.default_rng(1)).iloc[0]
+    pd.testing.assert_series_equal(out, again)
+    # two behaviours with the same navigations get the same interval, whatever their order
+    t = [25.0, 50.0, 45.0, 70.0, 30.0, 55.0]
+    twins = pd.concat([_paired_runs(ref_t[:6], ["end"] * 6, t, ["end"] * 6, behavior=b)
+                       for b in ("efficient", "efficient-no-confidence")]).drop_duplicates()
+    a, b = paired_comparison(twins, n_boot=200, rng=np.random.default_rng(5)).iloc[:, 2:].to_numpy()
+    np.testing.assert_array_equal(a, b)
+    assert a[-2] < a[-1]
+
+
+def test_paired_comparison_without_shared_successes_or_reference():
+    out = paired_comparison(_paired_runs([40.0, 50.0], ["end", "fail"], [30.0, 20.0], ["fail", "end"]),
+                            rng=np.random.default_rng(0)).iloc[0]
+    assert out["both_succeeded"] == 0 and np.isnan(out["time_gain_pct"]) and np.isnan(out["time_gain_lo"])
+    assert out["mcnemar_p"] == 1.0  # one world each way
+    runs = _paired_runs([40.0, 50.0], ["end"] * 2, [30.0, 20.0], ["end"] * 2)
+    with pytest.raises(ParameterError, match="no run of the reference 'best-static'"):
+        paired_comparison(runs, "best-static", rng=np.random.default_rng(0))
+    with pytest.raises(ParameterError, match=r"no column\(s\) \['duration_s'\]"):
+        paired_comparison(runs.drop(columns="duration_s"), rng=np.random.default_rng(0))
+    with pytest.raises(ParameterError, match="level must be in"):
+        paired_comparison(runs, level=1.0, rng=np.random.default_rng(0))
 
 
 def test_parse_behaviors():
@@ -123,9 +203,11 @@ def test_cli_passes_its_arguments(monkeypatch, tmp_path, capsys):
 
     def fake(maps, **kw):
         seen.update(kw, maps=maps)
-        runs = pd.DataFrame({"behavior": ["random"], "status": ["end"], "fail_cause": [""],
-                             "duration_s": [30.0], "aggressive_s": [1.0], "shy_s": [0.0],
-                             "min_person_distance_m": [0.5]})
+        runs = pd.DataFrame({"behavior": ["random", "hand-tuned", "random", "hand-tuned"],
+                             "map": ["m0", "m0", "m1", "m1"], "run": [0, 0, 0, 0],
+                             "status": ["end", "end", "end", "end"], "fail_cause": [""] * 4,
+                             "duration_s": [30.0, 40.0, 20.0, 25.0], "aggressive_s": [1.0] * 4,
+                             "shy_s": [0.0] * 4, "min_person_distance_m": [0.5] * 4})
         return table2(runs), runs
 
     monkeypatch.setattr(B, "run_behaviors", fake)
@@ -136,10 +218,15 @@ def test_cli_passes_its_arguments(monkeypatch, tmp_path, capsys):
     assert seen["maps"] == "maps" and seen["runs"] == 3 and seen["seed"] == 4 and seen["model"] == "m.dbn"
     assert seen["static_runs"] is None
     assert "best-static" not in seen["behaviors"] and "efficient" in seen["behaviors"]
-    assert "random" in capsys.readouterr().out
+    printed = capsys.readouterr().out
+    assert "random" in printed and "against hand-tuned on the same worlds" in printed
+    paired = pd.read_csv(tmp_path / "paired.csv")
+    assert list(paired["behavior"]) == ["random"] and paired.loc[0, "worlds"] == 2
+    assert paired.loc[0, "time_gain_pct"] == pytest.approx(100 * (1 - 50 / 65), abs=1e-4)
     cli.main(["behaviors", "--model", "m.dbn", "--maps", "maps", "--behaviors", "best-static,mixed",
               "--static-runs", "7", "--out", str(tmp_path)])
     assert seen["behaviors"] == ["best-static", "mixed"] and seen["static_runs"] == 7
+    assert not (tmp_path / "paired.csv").exists()  # no hand-tuned asked for: an earlier one goes
     assert cli.main(["behaviors", "--model", "m", "--maps", "x", "--behaviors", "lazy", "--out", "o"]) == 2
     assert seen["settings"] == DecisionSettings()
     cli.main(["behaviors", "--model", "m.dbn", "--maps", "maps", "--out", str(tmp_path), "--set", "tie_z=1.5",

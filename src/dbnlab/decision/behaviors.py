@@ -92,6 +92,13 @@ def wilson_interval(successes: int, n: int, z: float = 1.959963984540054) -> tup
     return (100 * min(p, max(0.0, center - half)), 100 * max(p, min(1.0, center + half)))
 
 
+def _behavior_order(names: Any) -> list[str]:
+    """The behaviours among ``names``: those of :data:`BEHAVIORS` in its order, then any other
+    in alphabetical order."""
+    present = {str(b) for b in names}
+    return [b for b in BEHAVIORS if b in present] + sorted(present - set(BEHAVIORS))
+
+
 def table2(runs: pd.DataFrame) -> pd.DataFrame:
     """One row per behaviour (in :data:`BEHAVIORS` order) from ``runs.csv`` rows.
 
@@ -101,8 +108,7 @@ def table2(runs: pd.DataFrame) -> pd.DataFrame:
     ``fail_causes`` (``cause:count;...``), and the paper's numbers where it has them.
     """
     rows = []
-    order = [b for b in BEHAVIORS if b in set(runs["behavior"])] + sorted(set(runs["behavior"]) - set(BEHAVIORS))
-    for b in order:
+    for b in _behavior_order(runs["behavior"]):
         g = runs[runs["behavior"] == b]
         ok = g["status"] == "end"
         n, k = len(g), int(ok.sum())
@@ -128,6 +134,70 @@ def table2(runs: pd.DataFrame) -> pd.DataFrame:
             "paper_std_time_s": paper.get("std_time_s", float("nan")),
         })
     return pd.DataFrame(rows)
+
+
+def paired_comparison(runs: pd.DataFrame, reference: str = "hand-tuned", *, n_boot: int = 10000,
+                      level: float = 0.95, rng: np.random.Generator) -> pd.DataFrame:
+    """Every other behaviour against ``reference`` on the worlds both met (the same map and run
+    index: the same people, sensor noise and operator; see the module docstring).
+
+    One row per behaviour that shares worlds with ``reference``, in :func:`table2`'s order:
+    ``worlds`` (shared), ``both_succeeded``, ``only_behavior`` and ``only_reference`` (the
+    worlds where only one of the two succeeded), ``mcnemar_p`` (the exact two-sided McNemar test
+    of equal success: a binomial test of the discordant worlds at one half; 1 without any),
+    ``time_gain_pct`` (``100 (1 - mean time / reference's mean time)`` over the worlds both
+    succeeded in: positive means faster) and ``time_gain_lo`` / ``time_gain_hi``, its
+    percentile bootstrap interval at ``level`` over those worlds, resampled in pairs. Every
+    behaviour's resampling starts from the same seed drawn once from ``rng``, so two behaviours
+    with the same navigations (efficient and its ablation, when they chose alike) get the same
+    interval.
+    The reference's runs beyond the other's (``static_runs``) are worlds it met alone and are
+    left out. Raises :class:`ParameterError` when ``reference`` did not run or a column is
+    missing.
+    """
+    from scipy.stats import binomtest
+
+    need = {"behavior", "map", "run", "status", "duration_s"}
+    missing = sorted(need - set(runs.columns))
+    if missing:
+        raise ParameterError(f"paired comparison: runs have no column(s) {missing}")
+    if not 0 < level < 1:
+        raise ParameterError(f"paired comparison: level must be in (0, 1), got {level!r}")
+    if int(n_boot) < 1:
+        raise ParameterError(f"paired comparison: n_boot must be >= 1, got {n_boot!r}")
+    behaviors = _behavior_order(runs["behavior"])
+    if reference not in behaviors:
+        raise ParameterError(f"paired comparison: no run of the reference {reference!r}; ran {behaviors}")
+    boot_seed = int(rng.integers(2**63))
+    key = ["map", "run"]
+    ref = runs.loc[runs["behavior"] == reference, [*key, "status", "duration_s"]]
+    rows = []
+    for b in behaviors:
+        if b == reference:
+            continue
+        other = runs.loc[runs["behavior"] == b, [*key, "status", "duration_s"]]
+        pair = other.merge(ref, on=key, suffixes=("", "_ref"), validate="one_to_one")
+        if not len(pair):
+            continue
+        ok, ok_ref = pair["status"].eq("end").to_numpy(), pair["status_ref"].eq("end").to_numpy()
+        only_b, only_ref = int((ok & ~ok_ref).sum()), int((~ok & ok_ref).sum())
+        p = binomtest(only_b, only_b + only_ref, 0.5).pvalue if only_b + only_ref else 1.0
+        both = ok & ok_ref
+        t = pair.loc[both, "duration_s"].to_numpy(float)
+        t_ref = pair.loc[both, "duration_s_ref"].to_numpy(float)
+        gain = lo = hi = float("nan")
+        if both.any():
+            gain = 100 * (1 - t.mean() / t_ref.mean())
+            draw = np.random.default_rng(boot_seed).integers(0, len(t), size=(int(n_boot), len(t)))
+            boot = 100 * (1 - t[draw].mean(axis=1) / t_ref[draw].mean(axis=1))
+            lo, hi = (float(x) for x in np.quantile(boot, [(1 - level) / 2, (1 + level) / 2]))
+        rows.append({"behavior": b, "reference": reference, "worlds": len(pair),
+                     "both_succeeded": int(both.sum()), "only_behavior": only_b,
+                     "only_reference": only_ref, "mcnemar_p": float(min(1.0, p)),
+                     "time_gain_pct": float(gain), "time_gain_lo": lo, "time_gain_hi": hi})
+    return pd.DataFrame(rows, columns=["behavior", "reference", "worlds", "both_succeeded", "only_behavior",
+                                       "only_reference", "mcnemar_p", "time_gain_pct", "time_gain_lo",
+                                       "time_gain_hi"])
 
 
 # ------------------------------------------------------------------------------ best static
