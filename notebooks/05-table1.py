@@ -226,7 +226,8 @@ if unseen_runs:
 # `steps` and `share_pct`: the training steps the Viterbi path spends in the state. `likely`:
 # up to four observed values with the largest lift, each as `variable=value p% xL` — the value
 # holds at p % of the state's steps, L times as often as over all steps (only values at 20 % of
-# the state's steps or more and a lift of 1.25 or more). `zones`: where the state occurs.
+# the state's steps or more and a lift of 1.25 or more); a k-means state comes with the interval
+# of the feature it stands for, as `obstacle_distance=q0 (< 0.958 m)`. `zones`: where the state occurs.
 
 # %%
 path = model.viterbi(C.observed_frame(model, data))

@@ -7,6 +7,8 @@ feature path), and its scores against counts made here from its own columns.
 
 from __future__ import annotations
 
+import re
+
 import numpy as np
 import pandas as pd
 import pytest
@@ -75,6 +77,10 @@ def test_explain_matches_the_model_on_the_dataset_rows(pipeline, capsys):
     assert len(recordings) == 4 and all(p.stat().st_size > 1000 for p in recordings)
     profiles = pd.read_csv(out / "hidden_states.csv")
     assert set(profiles["hidden"]) == set(model.hidden) and profiles["steps"].sum() == 2 * len(steps)
+    # k-means states are shown with the interval they stand for, from the model's discretisers
+    likely = " ".join(profiles["likely"].fillna(""))
+    assert re.search(r"=q\d \((< |>= |-?[\d.]+ to )", likely)
+    assert not re.search(r"=q\d \d", likely)
 
 
 def test_scores_agree_with_the_steps_and_with_same_as_before(pipeline):

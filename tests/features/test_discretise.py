@@ -167,3 +167,16 @@ def test_duplicate_centres_of_the_largest_k_merge_into_one_state(monkeypatch):
     assert d.criterion["k"][-1] == 6 and d.cardinality < 6
     assert np.all(np.diff(d.centers) > 0)
     assert d.codes([0.0, 1.0, 1.9]).tolist() == [0, d.cardinality - 2, d.cardinality - 1]
+
+
+def test_a_kmeans_state_is_labelled_with_its_interval_in_the_features_unit():
+    d = Discretiser("obstacle_distance", "kmeans", ("q0", "q1", "q2"), [0.5, 1.0, 2.0], [0.75, 1.5])
+    assert [d.label(s) for s in d.states] == ["q0 (< 0.75 m)", "q1 (0.75 to 1.5 m)", "q2 (>= 1.5 m)"]
+    # unitless features show no unit; values to three significant digits
+    c = Discretiser("cluttering", "kmeans", ("q0", "q1"), [0.1, 0.3], [0.151234])
+    assert [c.label(s) for s in c.states] == ["q0 (< 0.151)", "q1 (>= 0.151)"]
+    assert Discretiser("dv", "kmeans", ("q0",), [0.2], []).label("q0") == "q0"
+    # the other kinds already name their values; an unknown state is returned as it is
+    assert Discretiser.fit("max_v", [0.3, 0.55, 0.9], seed=0).label("0.55") == "0.55"
+    assert Discretiser.fit("adequacy", ["good", "shy"], seed=0).label("shy") == "shy"
+    assert d.label("q7") == "q7"

@@ -31,7 +31,7 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
-from dbnlab.errors import DataError
+from dbnlab.errors import DataError, InputError
 from dbnlab.experiments.crossval import mean_over_variables, observed_frame, pooled_pct
 from dbnlab.model.data import RUN_COLUMN
 from dbnlab.model.dbn import DBN
@@ -91,10 +91,18 @@ def hidden_state_profiles(
 
     Columns: ``hidden, state, steps, share_pct``, ``likely`` (up to ``top`` observed values with
     the largest lift >= ``min_lift`` among those seen at >= ``min_share`` of the state's steps,
-    as ``"var=value p% xlift"``), ``zones`` (the zone shares at
-    the steps in that state, largest first) and ``zone_<name>_pct`` per zone when ``zones`` is
-    given. ``variables``: the observed variables to profile (default: the non-root ones).
+    as ``"var=value p% xlift"``; a k-means state with the interval it stands for, as
+    ``obstacle_distance=q0 (< 0.958 m)``, when the model carries its discretisers), ``zones``
+    (the zone shares at the steps in that state, largest first) and ``zone_<name>_pct`` per zone
+    when ``zones`` is given. ``variables``: the observed variables to profile (default: the
+    non-root ones).
     """
+    from dbnlab.features.discretise import Discretisers
+
+    try:  # the labels are a reading aid: without usable discretisers the states keep their names
+        discretisers = Discretisers.of_model(model)
+    except InputError:
+        discretisers = None
     frame = observed_frame(model, data)
     if len(path) != len(frame):
         raise DataError(f"the Viterbi path has {len(path)} rows, the data {len(frame)}")
@@ -128,7 +136,8 @@ def hidden_state_profiles(
                         continue
                     best = lift.idxmax()
                     if lift[best] >= min_lift:
-                        found.append((float(lift[best]), f"{v}={best} {100 * here[best]:.0f}% x{lift[best]:.1f}"))
+                        shown = discretisers[v].label(str(best)) if discretisers and v in discretisers else best
+                        found.append((float(lift[best]), f"{v}={shown} {100 * here[best]:.0f}% x{lift[best]:.1f}"))
             found.sort(key=lambda x: -x[0])
             row["likely"] = "; ".join(s for _, s in found[:top])
             if zone_values is not None:

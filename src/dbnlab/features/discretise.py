@@ -255,6 +255,23 @@ class Discretiser:
             rows.append(row)
         return rows
 
+    def label(self, state: str) -> str:
+        """``state`` with the values it stands for, for a reader: a ``kmeans`` state gets its
+        interval in the feature's unit (``"q0 (< 0.41 m)"``, ``"q1 (0.41 to 0.70 m)"``,
+        ``"q3 (>= 1.01 m)"``); the states of the other kinds already name their values and are
+        returned as they are (an unknown state too)."""
+        if self.kind != "kmeans" or state not in self.states:
+            return state
+        from dbnlab.features.variables import BY_NAME
+
+        var = BY_NAME.get(self.name)
+        unit = f" {var.unit}" if var is not None and var.unit not in ("", "1") else ""
+        i, b = self.states.index(state), [f"{float(x):.3g}" for x in self.boundaries]
+        if not b:
+            return state
+        span = (f"< {b[0]}" if i == 0 else f">= {b[-1]}" if i == len(b) else f"{b[i - 1]} to {b[i]}")
+        return f"{state} ({span}{unit})"
+
     # ------------------------------------------------------------------ JSON
     def to_dict(self) -> dict[str, Any]:
         d: dict[str, Any] = {"name": self.name, "kind": self.kind, "states": list(self.states)}
