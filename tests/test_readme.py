@@ -61,3 +61,23 @@ def test_readme_command_line_parses(line):
 
     args = build_parser().parse_args(shlex.split(line)[1:])  # exits (SystemExit) on a bad flag
     assert args.command == line.split()[1]
+
+
+def test_every_commands_help_shows_the_defaults():
+    """``dbnlab <command> --help`` ends an option's help with the value it takes when not given
+    (0 and -1 included); options without a default (required ones, flags) show none."""
+    from dbnlab.cli import build_parser
+
+    sub = next(a for a in build_parser()._actions if a.dest == "command")
+    for name, parser in sub.choices.items():
+        text = " ".join(parser.format_help().split())
+        for action in parser._actions:
+            if not action.option_strings or action.help == "show this help message and exit":
+                continue
+            shown = f"(default: {action.default})" in text
+            if action.default is None or action.default is False or action.required:
+                assert not shown or "default" in (action.help or ""), (name, action.dest)
+            else:
+                assert shown or "default" in (action.help or ""), (name, action.dest, action.default)
+    assert "--seed SEED the runs' seed (the same seed, the same logs) (default: 0)" in " ".join(
+        sub.choices["simulate"].format_help().split())

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import functools
 import importlib
 import json
 import signal
@@ -118,19 +119,34 @@ def _backend(scheduler: str | None):
         client.close()
 
 
+class _HelpFormatter(argparse.HelpFormatter):
+    """Every option's help ends with its default, unless it has none (``None``, a flag) or its
+    help already says what it is."""
+
+    def _get_help_string(self, action: argparse.Action) -> str:
+        text = action.help or ""
+        if (action.option_strings and not any(action.default is x for x in (None, False, argparse.SUPPRESS))
+                and "default" not in text):
+            text += (" " if text else "") + "(default: %(default)s)"
+        return text
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="dbnlab",
         description="Learn a robot's behaviour model as a DBN and use it to tune its controller.",
+        formatter_class=_HelpFormatter,
     )
     parser.add_argument("--debug", action="store_true", help="show tracebacks on errors")
-    sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
+    sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND",
+                                parser_class=functools.partial(argparse.ArgumentParser,
+                                                               formatter_class=_HelpFormatter))
 
     p = sub.add_parser("simulate", help="simulate navigations and write raw 2.5 Hz logs")
     p.add_argument("--maps", required=True, help="a folder of dbnlab-map/1 JSON files (or one file)")
     p.add_argument("--runs", type=_positive_int, default=1, help="runs on each map")
     p.add_argument("--schedule", default="random", help="random | random-static | hand-tuned | oracle | static:<v1,..,v5>")
-    p.add_argument("--seed", type=_seed, default=0)
+    p.add_argument("--seed", type=_seed, default=0, help="the runs' seed (the same seed, the same logs)")
     p.add_argument("--out", required=True, help="output folder (raw logs and runs.csv)")
     p.add_argument("--n-jobs", type=_n_jobs, default=-1, help="parallel processes (-1: all cores)")
     p.add_argument("--record", action="store_true", help="also write a rerun recording per run")
@@ -145,16 +161,16 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("dataset", help="raw logs -> features -> discrete navigation dataset")
     p.add_argument("--raw", required=True, help="folder written by `dbnlab simulate`")
     p.add_argument("--out", required=True, help="output folder (parquet dataset, discretisers, data card)")
-    p.add_argument("--seed", type=_seed, default=0)
+    p.add_argument("--seed", type=_seed, default=0, help="the discretisers' seed (k-means)")
     p.add_argument("--n-jobs", type=_n_jobs, default=-1, help="parallel processes for the features (-1: all cores)")
 
     p = sub.add_parser("learn", help="learn the navigation DBN by EM and save it")
     p.add_argument("--data", required=True, help="folder written by `dbnlab dataset`")
     p.add_argument("--out", required=True, help="model file to write (e.g. data/models/navigation.dbn)")
-    p.add_argument("--method", choices=["exact", "particle"], default="exact")
+    p.add_argument("--method", choices=["exact", "particle"], default="exact", help="EM: exact or the paper's particle EM")
     p.add_argument("--variant", default=None, help="structure variant (default: the package's)")
-    p.add_argument("--max-iter", type=_positive_int, default=30)
-    p.add_argument("--seed", type=_seed, default=0)
+    p.add_argument("--max-iter", type=_positive_int, default=30, help="EM iterations at most")
+    p.add_argument("--seed", type=_seed, default=0, help="the initial CPDs' seed")
     p.add_argument("--calibrate", default=None, metavar="MAPS",
                    help="recalibrate the failure hazard on navigations of these maps that hold their "
                         "parameters (the maps the training runs came from, e.g. data/maps/train)")
@@ -169,7 +185,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--static-runs", type=_positive_int, default=None,
                    help="runs on each map for random, hand-tuned and best-static (default: --runs)")
     p.add_argument("--behaviors", default=None, help="comma-separated subset (default: all)")
-    p.add_argument("--seed", type=_seed, default=0)
+    p.add_argument("--seed", type=_seed, default=0, help="the worlds' and decisions' seed")
     p.add_argument("--out", required=True, help="output folder (table2.csv, runs.csv, recordings)")
     p.add_argument("--n-jobs", type=_n_jobs, default=-1, help="parallel processes (-1: all cores)")
     p.add_argument("--set", dest="settings", metavar="NAME=VALUE", type=_setting, action="append",
