@@ -135,7 +135,7 @@ def test_object_array_is_refused(tmp_path, fitted):
         return data
 
     _rewrite(tmp_path / "m.dbn", tmp_path / "p.dbn", edit)
-    with pytest.raises(ModelError, match="malformed"):
+    with pytest.raises(ModelError, match=r"p\.dbn: initial CPD of '.*' \(arrays/initial/0\.npy\): stored as object"):
         DBN.load(tmp_path / "p.dbn")
 
 
@@ -209,3 +209,56 @@ def test_an_array_list_shorter_than_the_variables_is_refused(tmp_path, fitted, l
     _rewrite(tmp_path / "m.dbn", tmp_path / "s.dbn", _edit_doc(lambda doc: doc["arrays"][label].pop()))
     with pytest.raises(ModelError, match="malformed"):
         DBN.load(tmp_path / "s.dbn")
+
+
+def _npy_header(shape, descr="<f8"):
+    """A .npy file of format 1.0 holding only a header that claims ``shape``."""
+    import io
+
+    buf = io.BytesIO()
+    np.lib.format.write_array_header_1_0(buf, {"descr": descr, "fortran_order": False, "shape": shape})
+    return buf.getvalue()
+
+
+@pytest.mark.parametrize("member, match", [
+    # a header that claims a huge shape: refused before anything is allocated for it
+    (_npy_header((10**7, 10**7)), r"its header claims shape \(10000000, 10000000\) \(800000000000000 bytes\) but it holds 0"),
+    (None, "stored as complex128, expected floating-point numbers"),
+    (b"\x93NUMPY\x09\x00garbage", r"\.npy format version \(9, 0\)"),
+    (b"not an array", "not a readable .npy array"),
+])
+def test_an_array_whose_header_does_not_hold_is_refused(tmp_path, fitted, member, match):
+    import io
+
+    model, _ = fitted
+    model.save(tmp_path / "m.dbn")
+    if member is None:
+        buf = io.BytesIO()
+        np.save(buf, model.transition[model.names[1]].astype(complex))
+        member = buf.getvalue()
+    _rewrite(tmp_path / "m.dbn", tmp_path / "h.dbn",
+             lambda item, data: member if item == "arrays/transition/1.npy" else data)
+    with pytest.raises(ModelError, match=r"h\.dbn: transition CPD of .* \(arrays/transition/1\.npy\): " + match):
+        DBN.load(tmp_path / "h.dbn")
+
+
+@pytest.mark.parametrize("label", ["transition", "initial"])
+def test_a_model_without_its_cpds_is_refused_not_made_uniform(tmp_path, fitted, label):
+    model, _ = fitted
+    model.save(tmp_path / "m.dbn")
+
+    def drop(doc):
+        doc["arrays"][label] = None
+
+    _rewrite(tmp_path / "m.dbn", tmp_path / "n.dbn", _edit_doc(drop))
+    with pytest.raises(ModelError, match=rf"n\.dbn: no {label} CPDs \(arrays\.{label} is missing or null\)"):
+        DBN.load(tmp_path / "n.dbn")
+
+
+def test_a_model_json_nested_too_deeply_is_refused(tmp_path, fitted):
+    model, _ = fitted
+    model.save(tmp_path / "m.dbn")
+    deep = b"[" * 200000 + b"]" * 200000
+    _rewrite(tmp_path / "m.dbn", tmp_path / "d.dbn", lambda item, data: deep if item == "model.json" else data)
+    with pytest.raises(ModelError, match=r"d\.dbn: malformed model file \(model\.json nested too deeply"):
+        DBN.load(tmp_path / "d.dbn")

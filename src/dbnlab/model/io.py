@@ -46,6 +46,30 @@ def _npy(arr: np.ndarray) -> bytes:
     return buf.getvalue()
 
 
+def _read_array(data: bytes, what: str) -> np.ndarray:
+    """A stored ``.npy`` of floating-point numbers whose header agrees with its size. The header
+    is read first: it can claim any shape, and loading would allocate that shape before reading
+    (a few bytes could ask for terabytes)."""
+    buf = io.BytesIO(data)
+    try:
+        version = np.lib.format.read_magic(buf)
+        if version == (1, 0):
+            shape, _, dtype = np.lib.format.read_array_header_1_0(buf)
+        elif version == (2, 0):
+            shape, _, dtype = np.lib.format.read_array_header_2_0(buf)
+        else:
+            raise ModelError(f"{what}: .npy format version {version}, expected 1.0 or 2.0")
+    except ValueError as e:
+        raise ModelError(f"{what}: not a readable .npy array ({e})") from None
+    if dtype.kind != "f":
+        raise ModelError(f"{what}: stored as {dtype}, expected floating-point numbers")
+    size = int(np.prod(shape, dtype=object)) * dtype.itemsize
+    if size != len(data) - buf.tell():
+        raise ModelError(f"{what}: its header claims shape {tuple(shape)} ({size} bytes) but it holds "
+                         f"{len(data) - buf.tell()} bytes")
+    return np.load(io.BytesIO(data), allow_pickle=False)
+
+
 def save(model: DBN, path: str | os.PathLike) -> None:
     """Write ``model`` to ``path`` (see the module docstring)."""
     if not isinstance(path, str | os.PathLike):
@@ -131,10 +155,12 @@ def load(path: str | os.PathLike) -> DBN:
             def read(label: str) -> dict[str, np.ndarray] | None:
                 files = doc["arrays"].get(label)
                 if files is None:
+                    if label in ("transition", "initial"):
+                        raise ModelError(f"no {label} CPDs (arrays.{label} is missing or null)")
                     return None
                 out = {}
                 for v, fname in zip(doc["variables"], files, strict=True):
-                    out[v["name"]] = np.load(io.BytesIO(zf.read(fname)), allow_pickle=False)
+                    out[v["name"]] = _read_array(zf.read(fname), f"{label} CPD of {v['name']!r} ({fname})")
                 return out
 
             variables = [Variable(v["name"], v["states"], v["hidden"]) for v in doc["variables"]]
@@ -149,6 +175,8 @@ def load(path: str | os.PathLike) -> DBN:
         raise ModelError(f"{path}: truncated or corrupted model file ({e})") from None
     except (KeyError, ValueError, TypeError, AttributeError, json.JSONDecodeError, UnicodeDecodeError) as e:
         raise ModelError(f"{path}: malformed model file ({type(e).__name__}: {e})") from None
+    except RecursionError:
+        raise ModelError(f"{path}: malformed model file (model.json nested too deeply to read)") from None
     try:
         return _build(doc, variables, parents, transition, initial, confidence, initial_confidence)
     except ModelError as e:
