@@ -1,11 +1,12 @@
 """Atomic file writes: a temporary file beside the target, then a rename.
 
 A reader never sees a half-written file, and an error or a kill while writing leaves the previous
-file (or none) in place.
+file (or none) in place. And :func:`loads_json`, the JSON reading of every file the package reads.
 """
 
 from __future__ import annotations
 
+import json
 import os
 import tempfile
 from collections.abc import Callable
@@ -17,6 +18,20 @@ bytes most file systems allow."""
 
 MAX_MAP_NAME_CHARS = 100
 """Longest map name (its runs are named ``<map>-NNN``)."""
+
+
+def loads_json(text: str | bytes) -> object:
+    """:func:`json.loads`, every failure of which is a :class:`json.JSONDecodeError`: also
+    nesting too deep for the parser (a ``RecursionError``) and an integer too long to convert
+    (a ``ValueError``), so that a caller's message for invalid JSON covers them."""
+    try:
+        return json.loads(text)
+    except json.JSONDecodeError:
+        raise
+    except RecursionError:
+        raise json.JSONDecodeError("nested too deeply to read", "", 0) from None
+    except ValueError as err:  # e.g. "Exceeds the limit (4300 digits) for integer string conversion"
+        raise json.JSONDecodeError(str(err).split(";")[0], "", 0) from None
 
 
 def name_problem(name: object, max_len: int = MAX_NAME_CHARS) -> str | None:

@@ -321,3 +321,13 @@ def test_data_card_counts_observations_differing_in_one_variable_only(seed3):
     # without the parameters, the changed linearity is the first row again
     assert card["distinct_without_parameters"] == 3
     assert card["rows_per_run"] == {"min": 2, "median": 2.0, "max": 2}
+
+
+@pytest.mark.parametrize("damage", [b"", b"PAR1 not really"])
+def test_read_dataset_names_a_dataset_file_it_cannot_read(seed3, tmp_path, damage):
+    import shutil
+
+    folder = shutil.copytree(seed3.paths["dataset"].parent, tmp_path / "d")
+    (folder / "navigation.parquet").write_bytes(damage)
+    with pytest.raises(DataError, match=r"d/navigation\.parquet: not a readable parquet file"):
+        read_dataset(folder)

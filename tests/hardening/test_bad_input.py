@@ -301,6 +301,10 @@ CASES = {
     "data: discretisers not JSON": (
         _learn(lambda b, t: _write_into(copy_tree(b["data"], t / "data"), "discretisers.json", "{oops")),
         ["discretisers.json", "not valid JSON"]),
+    "data: discretisers nested too deeply to read": (
+        _learn(lambda b, t: _write_into(copy_tree(b["data"], t / "data"), "discretisers.json",
+                                        "[" * 200_000 + "]" * 200_000)),
+        ["discretisers.json", "not valid JSON", "nested too deeply"]),
     "data: discretisers of another format": (
         _learn(lambda b, t: _write_into(copy_tree(b["data"], t / "data"), "discretisers.json", "{}")),
         ["discretisers.json", "expected format 'dbnlab-discretisers/1'"]),
@@ -332,6 +336,11 @@ CASES = {
         _explain(lambda b, t: _unlink(copy_tree(b["raw"], t / "raw"), "runs.csv")), ["without its runs.csv"]),
     # maps (dbnlab simulate)
     "map: not JSON": (_simulate("{oops"), ["m.json", "not valid JSON"]),
+    "map: JSON nested too deeply to read": (
+        _simulate("[" * 200_000 + "]" * 200_000), ["m.json", "not valid JSON", "nested too deeply"]),
+    "map: an integer too long to read": (
+        _simulate('{"format": "dbnlab-map/1", "time_limit_s": ' + "9" * 5000 + "}"),
+        ["m.json", "not valid JSON", "4300 digits"]),
     "map: unknown format": (_simulate(_map(format="dbnlab-map/9")), ["m.json", "unknown format 'dbnlab-map/9'"]),
     "map: missing key": (_simulate({k: v for k, v in TINY_MAP.items() if k != "goal"}), ["m.json", "missing key 'goal'"]),
     "map: NaN": (_simulate(_map(start=[float("nan"), 1.5, 0.0])), ["m.json", "start[0] is nan"]),

@@ -47,6 +47,7 @@ from dbnlab.experiments.crossval import (
     target_variables,
 )
 from dbnlab.experiments.reuse import code_inputs, frame_digest, jsonable, model_digest
+from dbnlab.fileio import loads_json
 from dbnlab.learning.hazard import (
     DEFAULT_PENALTY,
     HazardCorrection,
@@ -122,7 +123,7 @@ def load_dataset(data_dir: str | os.PathLike) -> tuple[pd.DataFrame, dict[str, A
     if len(data) == 0:
         raise DataError(f"{str(parquet)!r} has no rows")
     try:
-        discretisers = json.loads(disc.read_text(encoding="utf-8")) if disc is not None else None
+        discretisers = loads_json(disc.read_text(encoding="utf-8")) if disc is not None else None
     except (ValueError, UnicodeDecodeError) as err:
         raise DataError(f"{str(disc)!r}: not valid JSON ({err})") from None
     return data, discretisers

@@ -83,7 +83,10 @@ def read_dataset(folder: str | os.PathLike) -> tuple[pd.DataFrame, Discretisers]
     path = folder / DATASET_FILE
     if not path.exists():
         raise DataError(f"{path}: no navigation dataset (run `dbnlab dataset`)")
-    data = pd.read_parquet(path)
+    try:
+        data = pd.read_parquet(path)
+    except Exception as err:  # pyarrow raises several types for a corrupt file
+        raise DataError(f"{path}: not a readable parquet file ({err})") from None
     return data, Discretisers.load(folder / DISCRETISERS_FILE)
 
 

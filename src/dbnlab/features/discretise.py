@@ -44,6 +44,7 @@ import pandas as pd
 
 from dbnlab.errors import DataError
 from dbnlab.features import variables as V
+from dbnlab.fileio import loads_json
 
 FORMAT = "dbnlab-discretisers/1"
 K_RANGE: tuple[int, int] = (3, 6)
@@ -302,7 +303,7 @@ class Discretiser:
         """From :meth:`to_dict` output or its JSON text."""
         if isinstance(data, str):
             try:
-                data = json.loads(data)
+                data = loads_json(data)
             except json.JSONDecodeError as err:
                 raise DataError(f"discretiser: not JSON ({err})") from None
         return cls.from_dict(data)
@@ -398,7 +399,7 @@ class Discretisers(Mapping[str, Discretiser]):
         """From :meth:`to_dict` output or its JSON text (e.g. ``model.metadata["discretisers"]``)."""
         if isinstance(data, str):
             try:
-                data = json.loads(data)
+                data = loads_json(data)
             except json.JSONDecodeError as err:
                 raise DataError(f"discretisers: not JSON ({err})") from None
         if not isinstance(data, Mapping) or data.get("format") != FORMAT:

@@ -47,7 +47,7 @@ from scipy.sparse import csr_matrix
 from scipy.sparse.csgraph import dijkstra
 
 from dbnlab.errors import MapError
-from dbnlab.fileio import MAX_MAP_NAME_CHARS, name_problem
+from dbnlab.fileio import MAX_MAP_NAME_CHARS, loads_json, name_problem
 from dbnlab.navigation.operator import MONITOR
 from dbnlab.navigation.params import ROBOT_RADIUS_M
 
@@ -424,7 +424,7 @@ def load_map(path: str | os.PathLike) -> World:
     except UnicodeDecodeError:
         raise _err(where, "not a UTF-8 text file") from None
     try:
-        data = json.loads(text)
+        data = loads_json(text)
     except json.JSONDecodeError as err:
         raise _err(where, f"not valid JSON ({err.msg} at line {err.lineno}, column {err.colno})") from None
     return parse_map(data, where=where)
