@@ -394,6 +394,9 @@ CASES = {
         ["edited.dbn", "malformed model file", "initial_parents"]),
     "model: metadata not an object": (
         _behaviors(lambda b, t: _edit_doc(b, t, lambda d: d.update(metadata=[1]))), ["edited.dbn", "'metadata'"]),
+    "model: states that are not its discretisers'": (
+        _behaviors(lambda b, t: _edit_doc(b, t, _rename_states("max_v"))),
+        ["edited.dbn", "discretiser of 'max_v' gives the states", "the model has ['a', 'b'"]),
     "model: a folder": (_behaviors(lambda b, t: _mkdir(t / "folder.dbn")), ["folder.dbn", "is a folder"]),
     "model: discretisers without variables (explain)": (
         lambda b, t, out: ["explain", "--model", _edit_doc(b, t, lambda d: d["metadata"]["discretisers"].pop("variables")),
@@ -466,6 +469,16 @@ CASES = {
         lambda b, t, out: ["learn", "--data", b["data"], "--max-iter", "0", "--out", out / "m.dbn"],
         ["--max-iter", "0"]),
 }
+
+
+def _rename_states(name: str):
+    """A ``model.json`` edit: the states of ``name`` renamed a, b, c, ... (the CPDs still fit)."""
+
+    def edit(doc):
+        var = next(v for v in doc["variables"] if v["name"] == name)
+        var["states"] = [chr(ord("a") + i) for i in range(len(var["states"]))]
+
+    return edit
 
 
 def _write_into(root: Path, rel: str, text: str) -> Path:

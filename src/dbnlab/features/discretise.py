@@ -423,7 +423,8 @@ class Discretisers(Mapping[str, Discretiser]):
     def of_model(cls, model: Any, where: str = "the model") -> Discretisers:
         """The discretisers a learned model carries (``model.metadata["discretisers"]``), which
         turn raw logs into its observations; :class:`ModelError` naming ``where`` (the model
-        file) when they are missing or unusable."""
+        file) when they are missing or unusable, lack one of the model's observed variables, or
+        give a variable other states than the model's."""
         from dbnlab.errors import ModelError
 
         meta = model.metadata.get("discretisers")
@@ -431,9 +432,19 @@ class Discretisers(Mapping[str, Discretiser]):
             raise ModelError(f"{where}: the model has no discretisers (metadata['discretisers']), so it cannot read raw "
                              "logs (learn it with `dbnlab learn` on a `dbnlab dataset` folder)")
         try:
-            return cls.from_json(meta)
+            discretisers = cls.from_json(meta)
         except DataError as err:
             raise ModelError(f"{where}: metadata['discretisers'] unusable ({err})") from None
+        observed = [n for n in model.names if n not in set(model.hidden)]
+        missing = [n for n in observed if n not in discretisers]
+        if missing:
+            raise ModelError(f"{where}: metadata['discretisers'] has no discretiser for the model's "
+                             f"variable(s) {missing}")
+        for name in observed:
+            if tuple(discretisers[name].states) != tuple(model.states(name)):
+                raise ModelError(f"{where}: the discretiser of {name!r} gives the states "
+                                 f"{list(discretisers[name].states)}, the model has {list(model.states(name))}")
+        return discretisers
 
     def save(self, path: str | os.PathLike) -> Path:
         """Write :meth:`to_json` atomically."""
