@@ -299,15 +299,28 @@ def read_runs_table(path: str | os.PathLike) -> pd.DataFrame:
     return df
 
 
+def check_log_holds_run(log: pd.DataFrame, path: str | os.PathLike, run_id: str) -> pd.DataFrame:
+    """``log``, which ``runs.csv`` lists as the run ``run_id`` (read from ``path``): a
+    :class:`DataError` naming the file when its ``run_id`` column holds anything else."""
+    held = sorted(log["run_id"].dropna().astype(str).unique()) if "run_id" in log.columns else []
+    if held != [str(run_id)]:
+        raise DataError(f"{path}: column 'run_id' holds {held}, expected {str(run_id)!r}")
+    return log
+
+
 def read_raw_dir(folder: str | os.PathLike, *, validate: bool = True) -> tuple[pd.DataFrame, pd.DataFrame]:
     """Read everything ``dbnlab simulate --out folder`` wrote.
 
     Returns ``(logs, runs)``: all raw logs concatenated in ``runs.csv`` order (runs one after
-    another, ``run_id`` separating them) and the runs table.
+    another, ``run_id`` separating them) and the runs table. Each log must hold the run
+    ``runs.csv`` lists it as.
     """
     folder = Path(folder)
     runs = read_runs_table(folder / "runs.csv")
-    frames = [read_raw_log(folder / "raw" / f"{rid}.parquet", validate=validate) for rid in runs["run_id"]]
+    frames = []
+    for rid in runs["run_id"].astype(str):
+        path = folder / "raw" / f"{rid}.parquet"
+        frames.append(check_log_holds_run(read_raw_log(path, validate=validate), path, rid))
     if not frames:
         raise DataError(f"{folder / 'runs.csv'}: no runs")
     return pd.concat(frames, ignore_index=True), runs

@@ -331,3 +331,16 @@ def test_read_dataset_names_a_dataset_file_it_cannot_read(seed3, tmp_path, damag
     (folder / "navigation.parquet").write_bytes(damage)
     with pytest.raises(DataError, match=r"d/navigation\.parquet: not a readable parquet file"):
         read_dataset(folder)
+
+
+def test_read_raw_dir_refuses_a_log_holding_another_run(raw_folder, tmp_path):
+    import shutil
+
+    from dbnlab.rawlog import read_raw_dir, read_runs_table
+
+    folder = shutil.copytree(raw_folder, tmp_path / "raw")
+    rid = str(read_runs_table(folder / "runs.csv")["run_id"].iloc[1])
+    f = folder / "raw" / f"{rid}.parquet"
+    pd.read_parquet(f).assign(run_id="other").to_parquet(f)
+    with pytest.raises(DataError, match=rf"{rid}\.parquet: column 'run_id' holds \['other'\], expected '{rid}'"):
+        read_raw_dir(folder)

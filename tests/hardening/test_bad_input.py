@@ -252,6 +252,9 @@ CASES = {
     "raw: a log holding another run": (
         _dataset(lambda b, t: _edit_raw(b, t, lambda df: df.assign(run_id="other"))),
         ["tiny-000.parquet", "'run_id' holds ['other']", "expected 'tiny-000'"]),
+    "raw: a log holding another run (explain)": (
+        _explain(lambda b, t: _edit_raw(b, t, lambda df: df.assign(run_id="other"))),
+        ["tiny-000.parquet", "'run_id' holds ['other']", "expected 'tiny-000'"]),
     "raw: runs.csv without fail_cause": (
         _dataset(lambda b, t: _edit_runs_csv(b, t, lambda r: r.drop(columns=["fail_cause"]))),
         ["runs.csv", "missing column(s) ['fail_cause']"]),

@@ -89,7 +89,7 @@ def _read_logs(source: str) -> tuple[list[Any], dict[str, str], list[str]]:
     files, or one such file (no map names: give ``--maps`` one map file)."""
     from dbnlab.errors import DataError
     from dbnlab.fileio import name_problem
-    from dbnlab.rawlog import read_raw_log, read_runs_table
+    from dbnlab.rawlog import check_log_holds_run, read_raw_log, read_runs_table
 
     def read(p: Path) -> Any:
         # the features' own checks apply when the log is read through them (observe_logs: NaN
@@ -114,7 +114,8 @@ def _read_logs(source: str) -> tuple[list[Any], dict[str, str], list[str]]:
         runs = read_runs_table(path / "runs.csv")
         ids = runs["run_id"].astype(str)
         files = [path / "raw" / f"{r}.parquet" for r in ids]
-        return [read(f) for f in files], dict(zip(ids, runs["map"].astype(str))), [str(f) for f in files]
+        logs = [check_log_holds_run(read(f), f, r) for f, r in zip(files, ids)]
+        return logs, dict(zip(ids, runs["map"].astype(str))), [str(f) for f in files]
     if (path / "raw").is_dir() and not (path / "runs.csv").exists():
         raise DataError(f"{source}: a `dbnlab simulate` folder without its runs.csv "
                         "(give the folder of parquet files, raw/, or restore runs.csv)")

@@ -49,7 +49,13 @@ from dbnlab.features.extract import (
     tick_columns,
     window_columns,
 )
-from dbnlab.rawlog import TICK_S, observable_columns, read_raw_log, read_runs_table
+from dbnlab.rawlog import (
+    TICK_S,
+    check_log_holds_run,
+    observable_columns,
+    read_raw_log,
+    read_runs_table,
+)
 from dbnlab.stages import staged_output
 
 MIN_RUN_ROWS: int = 2
@@ -114,11 +120,8 @@ def load_features(raw_dir: str | os.PathLike, *, window: int = WINDOW, progress:
 def _run_features(task: tuple[str, str, int]) -> pd.DataFrame:
     """The features of one raw log (``(path, run_id, window)``), checked to hold that run."""
     path, rid, window = task
-    raw = read_raw_log(Path(path), validate=False)
-    f = compute_features(observable_columns(raw), window=window, where=path)
-    if set(f["run"]) != {rid}:
-        raise DataError(f"{path}: column 'run_id' holds {sorted(set(f['run']))}, expected {rid!r}")
-    return f
+    raw = check_log_holds_run(read_raw_log(Path(path), validate=False), path, rid)
+    return compute_features(observable_columns(raw), window=window, where=path)
 
 
 def _card(data: pd.DataFrame, discretisers: Discretisers, runs: pd.DataFrame, dropped: list[dict],
