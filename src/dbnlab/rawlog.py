@@ -142,6 +142,23 @@ def _first_bad(mask: np.ndarray) -> int:
     return int(np.flatnonzero(mask)[0])
 
 
+def parameter_level_problem(col: str, values: np.ndarray) -> str | None:
+    """What is wrong with the values of the parameter column ``col`` (NaN: missing, allowed), or
+    ``None``: a parameter is only ever set to one of its levels
+    (:data:`dbnlab.navigation.params.PARAMETERS`), to within 1e-6."""
+    from dbnlab.navigation.params import PARAMETERS
+
+    levels = np.asarray(PARAMETERS[col], dtype=float)
+    values = np.asarray(values, dtype=float)
+    off = np.isfinite(values) & (np.abs(values[:, None] - levels[None, :]).min(axis=1) > 1e-6)
+    if not off.any():
+        return None
+    i = _first_bad(off)
+    return (f"column {col!r}: {values[i]:g} at row {i} is not one of its levels "
+            f"{[float(x) for x in levels]} (a parameter is only set to a level of "
+            f"dbnlab.navigation.params.PARAMETERS)")
+
+
 def validate_raw_log(df: pd.DataFrame, where: str = "raw log") -> None:
     """Check that ``df`` follows the raw-log schema; raise :class:`DataError` naming ``where``
     (a file name or run), the column and the first bad row otherwise.
@@ -150,7 +167,8 @@ def validate_raw_log(df: pd.DataFrame, where: str = "raw log") -> None:
     beams contiguous ``range_000..``; no NaN/inf in any non-truth numeric column; categorical
     values from their sets; ``t`` starting at 0 and increasing by :data:`TICK_S` within each run;
     ranges in ``[0, scan_range_max]``; scan constants constant within a run; parameter columns
-    constant between schedule calls is not checked (schedules decide that).
+    holding their levels only (:func:`parameter_level_problem`; that they stay constant between
+    schedule calls is not checked: schedules decide that).
     """
     if not isinstance(df, pd.DataFrame):
         raise _fail(where, f"expected a pandas DataFrame, got {type(df).__name__}")
@@ -197,6 +215,10 @@ def validate_raw_log(df: pd.DataFrame, where: str = "raw log") -> None:
     if (df["nd_valleys"].to_numpy(dtype=float) < 0).any():
         i = _first_bad(df["nd_valleys"].to_numpy(dtype=float) < 0)
         raise _fail(where, f"column 'nd_valleys': negative value at row {i}")
+    for col in PARAMETER_COLUMNS:
+        problem = parameter_level_problem(col, df[col].to_numpy(dtype=float))
+        if problem:
+            raise _fail(where, problem)
     ranges = df[scans].to_numpy(dtype=float)
     rmax = df["scan_range_max"].to_numpy(dtype=float)
     if (rmax <= 0).any():
@@ -302,6 +324,8 @@ def read_runs_table(path: str | os.PathLike) -> pd.DataFrame:
 def check_log_holds_run(log: pd.DataFrame, path: str | os.PathLike, run_id: str) -> pd.DataFrame:
     """``log``, which ``runs.csv`` lists as the run ``run_id`` (read from ``path``): a
     :class:`DataError` naming the file when its ``run_id`` column holds anything else."""
+    if len(log) == 0:
+        raise _fail(str(path), "empty raw log (no rows)")
     held = sorted(log["run_id"].dropna().astype(str).unique()) if "run_id" in log.columns else []
     if held != [str(run_id)]:
         raise DataError(f"{path}: column 'run_id' holds {held}, expected {str(run_id)!r}")

@@ -135,7 +135,7 @@ def test_object_array_is_refused(tmp_path, fitted):
         return data
 
     _rewrite(tmp_path / "m.dbn", tmp_path / "p.dbn", edit)
-    with pytest.raises(ModelError, match=r"p\.dbn: initial CPD of '.*' \(arrays/initial/0\.npy\): stored as object"):
+    with pytest.raises(ModelError, match=r"p\.dbn: initial CPD of '.*' \(arrays/initial/0\.npy\): an object array, refused unread \(arrays are read with allow_pickle=False"):
         DBN.load(tmp_path / "p.dbn")
 
 

@@ -9,8 +9,10 @@ from rawfactory import make_raw
 
 from dbnlab.rawlog import write_raw_log, write_runs_table
 
-LEVELS = {"size_growing": (0.0, 0.06, 0.12, 0.2), "security_distance": (0.15, 0.35, 0.6),
-          "max_v": (0.25, 0.45, 0.65, 0.9), "max_w": (0.5, 0.9, 1.4), "linearity": (0.5, 1.0, 2.5)}
+LEVELS = {"size_growing": (0.0, 0.08, 0.16, 0.25), "security_distance": (0.15, 0.35, 0.6),
+          "max_v": (0.3, 0.55, 0.9, 1.2), "max_w": (0.5, 0.9, 1.4), "linearity": (0.5, 1.0, 2.5)}
+"""Parameter levels the runs draw from: levels of dbnlab.navigation.params.PARAMETERS (the raw
+logs hold no other values), not all of them for the security distance."""
 
 
 def _random_run(run_id: str, n: int, rng: np.random.Generator) -> pd.DataFrame:

@@ -51,7 +51,7 @@ def make_raw(
     v = rng.uniform(0, 0.6, n) if v is None else np.asarray(v, float)
     w = rng.uniform(-0.5, 0.5, n) if w is None else np.asarray(w, float)
     path = np.linspace(10.0, 0.5, n) if path is None else np.asarray(path, float)
-    params = params or {"size_growing": 0.06, "security_distance": 0.35, "max_v": 0.45,
+    params = params or {"size_growing": 0.08, "security_distance": 0.35, "max_v": 0.55,
                         "max_w": 0.9, "linearity": 1.0}
     status = np.array(["normal"] * n, dtype=object)
     status[t < 2.0] = "begin"

@@ -167,8 +167,8 @@ def card_folder(tmp_path_factory):
     rows = []
     for i, (n, status) in enumerate(zip([2, 5, 1, 14, 9, 6], ["end", "fail", "end", "end", "fail", "end"])):
         rid = f"train-{i % 2:02d}-{i:03d}"
-        params = {"size_growing": 0.06, "security_distance": float(rng.choice([0.15, 0.35, 0.6])),
-                  "max_v": float(rng.choice([0.25, 0.45, 0.9])), "max_w": 0.9, "linearity": float(rng.choice([0.5, 2.5]))}
+        params = {"size_growing": 0.08, "security_distance": float(rng.choice([0.15, 0.35, 0.6])),
+                  "max_v": float(rng.choice([0.3, 0.55, 0.9])), "max_w": 0.9, "linearity": float(rng.choice([0.5, 2.5]))}
         raw = make_raw(n, rng=rng, params=params, run_id=rid)
         raw.loc[n - 1, "status"] = status
         path = root / "raw" / f"{rid}.parquet"

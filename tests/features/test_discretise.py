@@ -81,7 +81,7 @@ def test_categorical_and_steps():
 def test_json_round_trip_of_all_variables():
     rng = np.random.default_rng(2)
     raw = pd.concat([make_raw(60, run_id=f"r{i}", rng=rng, params={
-        "size_growing": [0.0, 0.06, 0.12][i % 3], "security_distance": 0.35, "max_v": [0.25, 0.9][i % 2],
+        "size_growing": [0.0, 0.08, 0.16][i % 3], "security_distance": 0.35, "max_v": [0.3, 0.9][i % 2],
         "max_w": 0.9, "linearity": 1.0}) for i in range(4)], ignore_index=True)
     f = compute_features(raw)
     ds = Discretisers.fit(f, seed=11, window=5)
@@ -95,7 +95,7 @@ def test_json_round_trip_of_all_variables():
     assert list(out.columns) == ["run", *V.OBSERVED]
     for name in V.OBSERVED:
         assert list(out[name].cat.categories) == list(ds[name].states)
-    assert ds["size_growing"].states == ("0", "0.06", "0.12")
+    assert ds["size_growing"].states == ("0", "0.08", "0.16")
 
 
 def test_bad_json_is_a_data_error():

@@ -264,6 +264,9 @@ CASES = {
     "raw: negative parameter in force": (
         _dataset(lambda b, t: _edit_raw(b, t, lambda df: _set(df, "max_v", 3, -5.0).astype({"max_v": float}))),
         ["tiny-000.parquet", "'max_v'", "negative value -5", "row 3"]),
+    "raw: a parameter off its levels": (
+        _dataset(lambda b, t: _edit_raw(b, t, lambda df: _set(df, "max_v", 3, 1e9).astype({"max_v": float}))),
+        ["tiny-000.parquet", "'max_v'", "1e+09 at row 3 is not one of its levels"]),
     "raw: folder absent": (
         lambda b, t, out: ["dataset", "--raw", t / "nowhere", "--out", out],
         ["nowhere", "no such folder"]),

@@ -39,8 +39,16 @@ def _set(log, col, row, value):
         ("nd_valleys", 2, -1, r"'nd_valleys': negative value at row 2"),
         ("range_007", 4, 8.5, r"'range_007': range 8.5 outside \[0, 8.0\] at row 4"),
         ("range_007", 4, -0.5, r"'range_007': range -0.5 outside"),
+        # parameters hold their levels only (within 1e-6 of one)
+        ("max_v", 5, 0.7, r"'max_v': 0.7 at row 5 is not one of its levels \[0.3, 0.55, 0.9, 1.2\]"),
+        ("security_distance", 1, -0.15, r"'security_distance': -0.15 at row 1 is not one of its levels"),
+        ("size_growing", 2, 1e9, r"'size_growing': 1e\+09 at row 2 is not one of its levels"),
     ],
 )
 def test_bad_rows_are_refused_naming_column_and_row(log, col, row, value, match):
     with pytest.raises(DataError, match=match):
         rawlog.validate_raw_log(_set(log, col, row, value), "run.parquet")
+
+
+def test_a_parameter_within_rounding_of_its_level_is_accepted(log):
+    rawlog.validate_raw_log(_set(log, "max_v", 5, 0.55 + 5e-7), "run.parquet")

@@ -69,6 +69,7 @@ from dbnlab.rawlog import (
     PARAMETER_COLUMNS,
     STATUSES,
     TICK_S,
+    parameter_level_problem,
     scan_columns,
 )
 
@@ -232,6 +233,10 @@ def _check_raw(raw: pd.DataFrame, where: str) -> _Checked:
             i = int(np.flatnonzero(neg)[0])
             raise DataError(f"{where}: column {col!r}: negative value {numeric[col][i]:g} at row {i} "
                             f"(run {run[i]!r}); it is never below 0")
+    for col in PARAMETER_COLUMNS:
+        problem = parameter_level_problem(col, numeric[col])
+        if problem:
+            raise DataError(f"{where}: {problem}")
     return _Checked(scans, ranges, numeric, codes, run)
 
 

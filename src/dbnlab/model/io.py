@@ -61,6 +61,9 @@ def _read_array(data: bytes, what: str) -> np.ndarray:
             raise ModelError(f"{what}: .npy format version {version}, expected 1.0 or 2.0")
     except ValueError as e:
         raise ModelError(f"{what}: not a readable .npy array ({e})") from None
+    if dtype.hasobject:
+        raise ModelError(f"{what}: an object array, refused unread (arrays are read with "
+                         "allow_pickle=False, never unpickled)")
     if dtype.kind != "f":
         raise ModelError(f"{what}: stored as {dtype}, expected floating-point numbers")
     size = int(np.prod(shape, dtype=object)) * dtype.itemsize
