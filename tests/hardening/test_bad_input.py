@@ -323,6 +323,10 @@ CASES = {
     "data: discretisers with a fractional window": (
         _learn(lambda b, t: _edit_discretisers(b, t, lambda d: d.update(window=2.5))),
         ["discretisers.json", "window", "2.5"]),
+    "data: discretisers without one of the dataset's variables": (
+        _learn(lambda b, t: _edit_discretisers(
+            b, t, lambda d: d["variables"].remove(_discretiser(d, "v")))),
+        ["discretisers.json", "no discretiser for the dataset's column(s) ['v']"]),
     "data: discretisers of an unknown variable": (
         _learn(lambda b, t: _edit_discretisers(
             b, t, lambda d: d["variables"].append({**_discretiser(d, "v"), "name": "bogus"}))),

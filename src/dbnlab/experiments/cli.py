@@ -34,9 +34,12 @@ def learn_command(args: argparse.Namespace) -> int:
     data, discretisers = load_dataset(args.data)
     if discretisers is not None:  # they go into the model: refuse them here, not in `behaviors`
         try:
-            Discretisers.from_json(discretisers)
+            held = Discretisers.from_json(discretisers)
         except DataError as err:
             raise DataError(f"{dataset_paths(args.data)[1]}: unusable discretisers ({err})") from None
+        missing = [c for c in data.columns if c != "run" and c not in held]
+        if missing:
+            raise DataError(f"{dataset_paths(args.data)[1]}: no discretiser for the dataset's column(s) {missing}")
     if getattr(args, "calibrate", None):  # checked before EM, not after it
         from dbnlab.navigation import load_maps
 
