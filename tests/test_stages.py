@@ -167,6 +167,21 @@ def test_staged_output_interrupted_leaves_the_folder_as_it_was(tmp_path):
     assert sorted(p.name for p in tmp_path.iterdir()) == ["out"]
 
 
+def test_staged_output_interrupted_takes_back_the_folders_it_made(tmp_path):
+    from dbnlab.stages import staged_output
+
+    (tmp_path / "deep").mkdir()
+    (tmp_path / "deep" / "kept.txt").write_text("mine")
+    with pytest.raises(KeyboardInterrupt), staged_output(tmp_path / "deep" / "x" / "y" / "out") as tmp:
+        (tmp / "a.csv").write_text("half")
+        raise KeyboardInterrupt
+    # x/ and x/y/ were made for the output and go; deep/ was there and stays as it was
+    assert sorted(p.name for p in (tmp_path / "deep").iterdir()) == ["kept.txt"]
+    with staged_output(tmp_path / "deep" / "x" / "out") as tmp:
+        (tmp / "a.csv").write_text("done")
+    assert (tmp_path / "deep" / "x" / "out" / "a.csv").read_text() == "done"
+
+
 def test_staged_output_moves_tables_in_last(tmp_path, monkeypatch):
     import dbnlab.stages as stages
 

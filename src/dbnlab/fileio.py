@@ -56,12 +56,39 @@ def _file_mode() -> int:
     return 0o666 & ~mask
 
 
+def make_parents(folder: Path) -> list[Path]:
+    """Create ``folder`` and its missing parents; return the ones created, deepest first, for
+    :func:`remove_created` to take back."""
+    created = []
+    p = folder
+    while not p.exists() and p != p.parent:
+        created.append(p)
+        p = p.parent
+    folder.mkdir(parents=True, exist_ok=True)
+    return created
+
+
+def remove_created(created: list[Path]) -> None:
+    """Remove the folders :func:`make_parents` created, deepest first, as long as they are empty
+    (a failed command leaves no folder of its own behind, and nothing else is touched)."""
+    for p in created:
+        try:
+            p.rmdir()
+        except OSError:
+            return
+
+
 def atomic_write(path: str | os.PathLike, write: Callable[[str], object]) -> Path:
     """Call ``write(tmp_path)`` on a temporary file beside ``path``, then rename it to ``path``
-    (with the permissions a plain ``open`` would give it, not the temporary file's 0600)."""
+    (with the permissions a plain ``open`` would give it, not the temporary file's 0600). On an
+    error or an interrupt, the temporary file goes, and so do the folders made for ``path``."""
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    created = make_parents(path.parent)
+    try:
+        fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    except BaseException:
+        remove_created(created)
+        raise
     os.close(fd)
     try:
         write(tmp)
@@ -70,6 +97,7 @@ def atomic_write(path: str | os.PathLike, write: Callable[[str], object]) -> Pat
     except BaseException:
         if os.path.exists(tmp):
             os.unlink(tmp)
+        remove_created(created)
         raise
     return path
 

@@ -18,6 +18,8 @@ from collections.abc import Callable, Iterable, Iterator, Mapping
 from pathlib import Path
 from typing import Any, TypeVar
 
+from dbnlab.fileio import make_parents, remove_created
+
 STAMP = ".stage.json"
 T = TypeVar("T")
 
@@ -120,13 +122,14 @@ def staged_output(out_dir: str | os.PathLike, *, replaces: Iterable[str] = ()) -
     kept, but for those matching a glob pattern of ``replaces``: the command's own outputs, which
     an earlier run may have written and this one did not, such as recordings, are removed, so
     that ``out_dir`` holds no stale output beside the new); on an exception or an interrupt the
-    temporary folder is removed and ``out_dir`` is left exactly as it was. An error or an
+    temporary folder is removed and ``out_dir`` is left exactly as it was (the parent folders
+    made for it are removed too). An error or an
     interrupt among the final renames rolls them back (the previous entries are put back).
     Leftovers of a process killed outright (a staging folder, an entry moved aside) are cleaned
     up, or put back, by the next call on ``out_dir``.
     """
     out = Path(out_dir).resolve()
-    out.parent.mkdir(parents=True, exist_ok=True)
+    created = make_parents(out.parent)
     for stale in out.parent.glob(f".{out.name}.staged-*"):
         shutil.rmtree(stale, ignore_errors=True)
     _recover_moved_aside(out)
@@ -136,6 +139,7 @@ def staged_output(out_dir: str | os.PathLike, *, replaces: Iterable[str] = ()) -
         yield tmp
     except BaseException:
         shutil.rmtree(tmp, ignore_errors=True)
+        remove_created(created)
         raise
     _commit(tmp, out, tuple(replaces))
 

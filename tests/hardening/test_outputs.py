@@ -170,6 +170,24 @@ def test_atomic_write_keeps_the_previous_file_on_an_error_or_an_interrupt(tmp_pa
         assert [p.name for p in tmp_path.iterdir()] == ["t.txt"]
 
 
+def test_atomic_write_takes_back_the_folders_it_made_when_interrupted(tmp_path):
+    from dbnlab.fileio import atomic_write
+
+    def interrupted(tmp):
+        with open(tmp, "w") as fh:
+            fh.write("half")
+        raise KeyboardInterrupt
+
+    with pytest.raises(KeyboardInterrupt):
+        atomic_write(tmp_path / "a" / "b" / "m.dbn", interrupted)
+    assert list(tmp_path.iterdir()) == []
+    (tmp_path / "a").mkdir()
+    (tmp_path / "a" / "other.txt").write_text("x")
+    with pytest.raises(KeyboardInterrupt):
+        atomic_write(tmp_path / "a" / "b" / "m.dbn", interrupted)
+    assert sorted(p.name for p in (tmp_path / "a").iterdir()) == ["other.txt"]
+
+
 def test_atomic_write_follows_a_strict_umask(tmp_path):
     from dbnlab.fileio import atomic_write_text
 
