@@ -396,7 +396,13 @@ CASES = {
         _behaviors(lambda b, t: _edit_doc(b, t, lambda d: d.update(learned=[1]))), ["edited.dbn", "'learned'"]),
     "model: 'learned' with a non-number": (
         _behaviors(lambda b, t: _edit_doc(b, t, lambda d: d["learned"].update(n_iter_="abc"))),
-        ["edited.dbn", "malformed model file"]),
+        ["edited.dbn", "'learned.n_iter_' must be a whole number >= 0, got 'abc'"]),
+    "model: 'learned' with a fractional iteration count": (
+        _behaviors(lambda b, t: _edit_doc(b, t, lambda d: d["learned"].update(n_iter_=2.7))),
+        ["edited.dbn", "'learned.n_iter_' must be a whole number >= 0, got 2.7"]),
+    "model: a hidden variable flagged observed": (
+        _behaviors(lambda b, t: _edit_doc(b, t, _observed_flag("hidden_state"))),
+        ["edited.dbn", "no discretiser for the model's variable(s) ['hidden_state']"]),
     "model: arrays null": (
         _behaviors(lambda b, t: _edit_doc(b, t, lambda d: d.update(arrays=None))), ["edited.dbn", "malformed model file"]),
     "model: no initial_parents": (
@@ -487,6 +493,15 @@ def _rename_states(name: str):
     def edit(doc):
         var = next(v for v in doc["variables"] if v["name"] == name)
         var["states"] = [chr(ord("a") + i) for i in range(len(var["states"]))]
+
+    return edit
+
+
+def _observed_flag(name: str):
+    """A ``model.json`` edit: the hidden variable ``name`` flagged as observed."""
+
+    def edit(doc):
+        next(v for v in doc["variables"] if v["name"] == name)["hidden"] = False
 
     return edit
 

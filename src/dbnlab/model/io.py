@@ -212,7 +212,10 @@ def _build(doc: dict[str, Any], variables: list[Any], parents: dict[str, Any], t
     model.confidence_counts_ = confidence
     model.initial_confidence_counts_ = initial_confidence
     model.log_likelihood_history_ = [float(x) for x in learned.get("log_likelihood_history_", [])]
-    model.n_iter_ = int(learned.get("n_iter_", 0))
+    n_iter = learned.get("n_iter_", 0)
+    if isinstance(n_iter, bool) or not isinstance(n_iter, int) or n_iter < 0:
+        raise ModelError(f"'learned.n_iter_' must be a whole number >= 0, got {n_iter!r}")
+    model.n_iter_ = n_iter
     conv = learned.get("converged_")
     model.converged_ = None if conv is None else bool(conv)
     return model
