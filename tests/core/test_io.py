@@ -260,5 +260,5 @@ def test_a_model_json_nested_too_deeply_is_refused(tmp_path, fitted):
     model.save(tmp_path / "m.dbn")
     deep = b"[" * 200000 + b"]" * 200000
     _rewrite(tmp_path / "m.dbn", tmp_path / "d.dbn", lambda item, data: deep if item == "model.json" else data)
-    with pytest.raises(ModelError, match=r"d\.dbn: malformed model file \(model\.json nested too deeply"):
+    with pytest.raises(ModelError, match=r"d\.dbn: malformed model file \(JSONDecodeError: nested too deeply to read"):
         DBN.load(tmp_path / "d.dbn")

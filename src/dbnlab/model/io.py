@@ -29,7 +29,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from dbnlab.errors import ModelError
-from dbnlab.fileio import atomic_write
+from dbnlab.fileio import atomic_write, loads_json
 
 if TYPE_CHECKING:
     from dbnlab.model.dbn import DBN
@@ -143,7 +143,7 @@ def load(path: str | os.PathLike) -> DBN:
     try:
         with zipfile.ZipFile(path) as zf:
             try:
-                doc = json.loads(zf.read("model.json").decode("utf-8"))
+                doc = loads_json(zf.read("model.json").decode("utf-8"))
             except KeyError:
                 raise ModelError(f"{path}: not a dbnlab model (no model.json inside)") from None
             if not isinstance(doc, dict) or doc.get("format") != FORMAT:
@@ -178,8 +178,6 @@ def load(path: str | os.PathLike) -> DBN:
         raise ModelError(f"{path}: truncated or corrupted model file ({e})") from None
     except (KeyError, ValueError, TypeError, AttributeError, json.JSONDecodeError, UnicodeDecodeError) as e:
         raise ModelError(f"{path}: malformed model file ({type(e).__name__}: {e})") from None
-    except RecursionError:
-        raise ModelError(f"{path}: malformed model file (model.json nested too deeply to read)") from None
     try:
         return _build(doc, variables, parents, transition, initial, confidence, initial_confidence)
     except ModelError as e:
