@@ -14,7 +14,6 @@ import argparse
 import contextlib
 import functools
 import importlib
-import json
 import signal
 import sys
 import tempfile
@@ -83,8 +82,10 @@ def _setting(text: str) -> tuple[str, object]:
     name = name.strip()
     if not sep or not name:
         raise argparse.ArgumentTypeError(f"expected NAME=VALUE, got {text!r}")
+    from dbnlab.fileio import loads_json
+
     try:
-        return name, json.loads(value)
+        return name, loads_json(value)
     except ValueError:
         return name, value
 

@@ -263,9 +263,7 @@ class Discretiser:
         returned as they are (an unknown state too)."""
         if self.kind != "kmeans" or state not in self.states:
             return state
-        from dbnlab.features.variables import BY_NAME
-
-        var = BY_NAME.get(self.name)
+        var = V.BY_NAME.get(self.name)
         unit = f" {var.unit}" if var is not None and var.unit not in ("", "1") else ""
         i, b = self.states.index(state), [f"{float(x):.3g}" for x in self.boundaries]
         if not b:
