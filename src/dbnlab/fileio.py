@@ -49,6 +49,15 @@ def name_problem(name: object, max_len: int = MAX_NAME_CHARS) -> str | None:
     return None
 
 
+def listed_files(folder: str | os.PathLike, suffix: str) -> list[Path]:
+    """The files directly in ``folder`` whose name ends with ``suffix`` (``".json"``), in any
+    case (``Map.JSON`` too), sorted; hidden files (a name starting with ``.``, such as the
+    ``._map.json`` a macOS copy leaves beside every file) are not listed."""
+    want = suffix.lower()
+    return sorted(p for p in Path(folder).iterdir()
+                  if not p.name.startswith(".") and p.name.lower().endswith(want) and p.is_file())
+
+
 def _file_mode() -> int:
     """The mode ``open`` gives a new file under the process's umask (0o644 under 022)."""
     mask = os.umask(0)

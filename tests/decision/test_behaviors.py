@@ -291,3 +291,48 @@ def test_twin_navigations_handed_over_equal_the_twin_run_apart(navigation_setup,
                                       pd.read_parquet(tmp_path / "apart" / name))
     folder_rec = tmp_path / "shared" / "recordings" / "efficient-no-confidence"
     assert len(list(folder_rec.glob("*.rrd"))) == 2
+
+
+
+def test_a_process_builds_a_map_once_for_its_runs_and_again_when_the_file_changes(navigation_setup, tmp_path,
+                                                                                    monkeypatch):
+    """The runs of a map reuse its world (the planner grid is most of a navigation's cost on a
+    large map): 3 runs x 2 behaviours on one map build its planner twice (the runner's
+    validation of every map, then the process's one load), not 7 times; the results are those
+    of a fresh load for every run; an edited map file is loaded again."""
+    import shutil
+
+    import dbnlab.decision.behaviors as B
+    import dbnlab.navigation.world as W
+
+    folder, _, _, _ = navigation_setup
+    maps = tmp_path / "maps"
+    shutil.copytree(folder, maps)
+    kw = dict(runs=3, seed=4, behaviors="random,hand-tuned", max_time_s=6.0, progress=False, record=False)
+    builds = []
+    original = W.build_planner
+
+    def counting(world):
+        builds.append(world.name)
+        return original(world)
+
+    monkeypatch.setattr(W, "build_planner", counting)
+    monkeypatch.setattr(B, "_WORLDS", {})
+    _, cached = run_behaviors(maps, **kw)
+    assert builds == ["tiny", "tiny"]
+    # the same numbers as loading the map afresh for every run
+    with monkeypatch.context() as m:
+        m.setattr(B, "_load_world", W.load_map)
+        builds.clear()
+        _, fresh = run_behaviors(maps, **kw)
+    assert len(builds) == 1 + 6
+    pd.testing.assert_frame_equal(cached, fresh)
+    # an edited file is another world
+    path = maps / "tiny.json"
+    w1 = B._load_world(path)
+    assert B._load_world(path) is w1
+    doc = json.loads(path.read_text())
+    doc["time_limit_s"] = float(doc["time_limit_s"]) + 1.0
+    path.write_text(json.dumps(doc, indent=1))
+    w2 = B._load_world(path)
+    assert w2 is not w1 and w2.time_limit_s == w1.time_limit_s + 1.0

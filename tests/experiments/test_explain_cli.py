@@ -139,6 +139,13 @@ def test_one_log_file_and_bad_input(pipeline, tmp_path, capsys):
     assert cli.main(["explain", "--model", str(root / "model.dbn"), "--logs", str(twice),
                      "--out", str(tmp_path / "o4")]) == 2
     assert "share the run_id" in capsys.readouterr().err and not (tmp_path / "o4").exists()
+    # a folder's hidden files (a macOS copy's ._a.parquet) are not logs; any case of the suffix is
+    (twice / "b.parquet").unlink()
+    (twice / "a.parquet").rename(twice / "A.PARQUET")
+    (twice / "._A.PARQUET").write_bytes(b"\x00\x05\x16\x07 not parquet")
+    assert cli.main(["explain", "--model", str(root / "model.dbn"), "--logs", str(twice),
+                     "--out", str(tmp_path / "o5"), "--plots", "0"]) == 0, capsys.readouterr().err
+    assert len(pd.read_csv(tmp_path / "o5" / "steps.csv")) == len(pd.read_parquet(log))
     # a log with a column missing: the error names it, and nothing is written
     broken = pd.read_parquet(log).drop(columns=["v"])
     broken.to_parquet(tmp_path / "broken.parquet")

@@ -467,3 +467,22 @@ def test_generate_map_set_writes_indented_maps_from_spawned_seeds(tmp_path):
     for i, ss in enumerate(np.random.SeedSequence(5).spawn(2)):
         doc = generate_map(rng=np.random.default_rng(ss), name=f"m-{i:02d}")
         assert paths[i].read_text(encoding="utf-8") == json.dumps(doc, indent=1) + "\n"
+
+
+def test_a_map_folder_lists_json_files_in_any_case_and_leaves_hidden_files_out(tmp_path):
+    """A macOS copy leaves ``._name.json`` beside every file (binary, not a map): it is not a
+    map of the folder, nor is any other hidden file; ``Office.JSON`` is."""
+    from dbnlab.navigation.world import map_files
+
+    (tmp_path / "a.json").write_text(json.dumps(_doc(name="a")))
+    (tmp_path / "Office.JSON").write_text(json.dumps(_doc(name="office")))
+    (tmp_path / "._a.json").write_bytes(b"\x00\x05\x16\x07\x00\x02\x00\x00Mac OS X        ")
+    (tmp_path / ".draft.json").write_text("{")
+    (tmp_path / "notes.txt").write_text("not a map")
+    (tmp_path / "sub.json").mkdir()
+    assert [p.name for p in map_files(tmp_path)] == ["Office.JSON", "a.json"]
+    assert [w.name for w in load_maps(tmp_path)] == ["office", "a"]
+    (tmp_path / "a.json").unlink()
+    (tmp_path / "Office.JSON").unlink()
+    with pytest.raises(MapError, match=r"no \*\.json map files"):
+        map_files(tmp_path)

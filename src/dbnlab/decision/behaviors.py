@@ -296,6 +296,30 @@ WALL_CLOCK_COLUMNS: tuple[str, ...] = ("decision_s_mean", "decision_s_max")
 _MODELS: dict[tuple[str, float], Any] = {}
 _MAKERS: dict[tuple[str, str], tuple[Any, Any]] = {}
 """``(behaviour, settings) -> (model, decision maker)``: reused only for that very model."""
+_WORLDS: dict[tuple[str, int, int], Any] = {}
+"""The last map a process loaded, by ``(absolute path, mtime_ns, size)``: the runs of a map
+follow one another, and building a world's planner grid is most of a navigation's cost on a
+large map (2.8 s for 200 x 200 m bounds, against 0.02 s on the committed maps). One entry, so
+that a worker holds one planner at a time."""
+
+
+def _world_key(path: str | os.PathLike) -> tuple[str, int, int]:
+    st = os.stat(path)
+    return os.path.abspath(path), st.st_mtime_ns, st.st_size
+
+
+def _load_world(path: str | os.PathLike) -> Any:
+    """The validated world of the map file ``path``, built once per process while the file is
+    unchanged (:data:`_WORLDS`). A world is read-only to the simulator."""
+    from dbnlab.navigation.world import load_map
+
+    key = _world_key(path)
+    world = _WORLDS.get(key)
+    if world is None:
+        world = load_map(path)
+        _WORLDS.clear()
+        _WORLDS[key] = world
+    return world
 
 
 def _load_model(path: Any) -> Any:
@@ -361,9 +385,8 @@ def _run_one(task: _Task) -> dict[str, Any]:
     """One navigation: ``{"row", "track", "decisions"}``, and ``"twin"`` (the same for the
     behaviour's twin) when the task follows its twin and the twin's rule chose alike throughout."""
     from dbnlab.navigation.sim import simulate_run
-    from dbnlab.navigation.world import load_map
 
-    world = load_map(task.map_path)
+    world = _load_world(task.map_path)
     # a fresh copy: spawning children advances a SeedSequence, and the same (map, run) seed
     # serves every behaviour
     ss = task.seed_seq

@@ -91,7 +91,7 @@ def _read_logs(source: str) -> tuple[list[Any], dict[str, str], list[str]]:
     (``runs.csv`` + ``raw/``, the map names from ``runs.csv``), a folder of raw-log parquet
     files, or one such file (no map names: give ``--maps`` one map file)."""
     from dbnlab.errors import DataError
-    from dbnlab.fileio import name_problem
+    from dbnlab.fileio import listed_files, name_problem
     from dbnlab.rawlog import check_log_holds_run, read_raw_log, read_runs_table
 
     def read(p: Path) -> Any:
@@ -122,7 +122,7 @@ def _read_logs(source: str) -> tuple[list[Any], dict[str, str], list[str]]:
     if (path / "raw").is_dir() and not (path / "runs.csv").exists():
         raise DataError(f"{source}: a `dbnlab simulate` folder without its runs.csv "
                         "(give the folder of parquet files, raw/, or restore runs.csv)")
-    files = sorted(path.glob("*.parquet"))
+    files = listed_files(path, ".parquet")
     if not files:
         raise DataError(f"{source}: no raw logs (*.parquet, or a `dbnlab simulate` folder with runs.csv)")
     return [read(f) for f in files], {}, [str(f) for f in files]

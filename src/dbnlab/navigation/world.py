@@ -47,7 +47,7 @@ from scipy.sparse import csr_matrix
 from scipy.sparse.csgraph import dijkstra
 
 from dbnlab.errors import MapError
-from dbnlab.fileio import MAX_MAP_NAME_CHARS, loads_json, name_problem
+from dbnlab.fileio import MAX_MAP_NAME_CHARS, listed_files, loads_json, name_problem
 from dbnlab.navigation.operator import MONITOR
 from dbnlab.navigation.params import ROBOT_RADIUS_M
 
@@ -431,10 +431,11 @@ def load_map(path: str | os.PathLike) -> World:
 
 
 def map_files(path: str | os.PathLike) -> list[Path]:
-    """The map files named by ``path``: the file itself or the ``*.json`` of a folder, sorted."""
+    """The map files named by ``path``: the file itself or the ``*.json`` of a folder, sorted
+    (:func:`dbnlab.fileio.listed_files`: any case of the suffix, hidden files left out)."""
     path = Path(path)
     if path.is_dir():
-        files = sorted(path.glob("*.json"))
+        files = listed_files(path, ".json")
         if not files:
             raise _err(str(path), "no *.json map files in this folder")
         return files
