@@ -316,3 +316,22 @@ def test_recording_an_empty_log_calls_the_extra_logger(tiny_map, tmp_path):
     assert [v for _, v in _recorded(path, "/mine/x", "TextLog:text")] == [["hello"]]
     assert _recorded(path, "/world/robot", "Points2D:positions") == []
     assert not list(tmp_path.glob(".*.tmp"))
+
+
+def test_a_goal_reached_after_the_time_limit_does_not_count(tiny_map):
+    """The limit is kept to the 0.1 s physics step, not to the 0.4 s log tick after it: with a
+    limit just before the moment hand-tuned reaches the goal, the run fails at the limit."""
+    doc = json.loads(open(tiny_map).read())
+    _, ok = simulate_run(parse_map(doc), StaticSchedule(HAND_TUNED), rng=np.random.default_rng(0))
+    assert ok["status"] == "end"
+    arrive = ok["event_time_s"]
+    for limit in (arrive - 0.05, arrive - 0.1, arrive - 0.15):
+        _, late = simulate_run(parse_map({**doc, "time_limit_s": limit}), StaticSchedule(HAND_TUNED),
+                               rng=np.random.default_rng(0))
+        assert (late["status"], late["fail_cause"]) == ("fail", "time_limit"), limit
+        assert late["event_time_s"] == pytest.approx(limit)
+        assert late["duration_s"] < limit + rawlog.TICK_S + 1e-9
+    # a limit at the very step of arrival still lets it count
+    _, just = simulate_run(parse_map({**doc, "time_limit_s": arrive}), StaticSchedule(HAND_TUNED),
+                           rng=np.random.default_rng(0))
+    assert just["status"] == "end" and just["event_time_s"] == arrive

@@ -5,7 +5,10 @@ ND control (scan, local goal, ND, e-stop, fail button) every 0.2 s (5 Hz); a raw
 0.4 s (2.5 Hz); the schedule every 1 s. At a log tick the order is: schedule (when due), scan,
 ND, monitor, operator, row, then physics. The run ends at the first of: goal reached
 (``end``), collision, e-stop, fail button, timeout or time limit (``fail``); the last row, at the
-next log tick, carries the final status and the cause as its event.
+next log tick, carries the final status and the cause as its event. The time limit is kept to
+the physics step: a goal reached after it does not count, and ``event_time_s`` is the limit
+itself when it falls between two log ticks (``duration_s``, the last row's time, is then the
+tick after it).
 
 The robot is a B21R-like disc of radius 0.27 m with differential drive: speeds follow the
 references within acceleration limits :data:`A_V` and :data:`A_W`; odometry integrates the
@@ -345,7 +348,10 @@ def simulate_run(
         odom[1] += v_meas * DT_S * math.sin(tm)
         odom[2] += w_meas * DT_S
         if ended is None:
-            if _static_clearance(pose[:2], static_segs, static_circ) < ROBOT_RADIUS_M or (
+            if (k + 1) * DT_S > time_limit + 1e-9:
+                # a limit between two log ticks (not a multiple of 0.4 s): nothing after it counts
+                ended, ended_at = "time_limit", time_limit
+            elif _static_clearance(pose[:2], static_segs, static_circ) < ROBOT_RADIUS_M or (
                 P and (np.hypot(*(crowd.pos - pose[:2]).T) < crowd.radius + ROBOT_RADIUS_M).any()
             ):
                 ended, ended_at = "collision", (k + 1) * DT_S
