@@ -321,7 +321,7 @@ def test_recording_an_empty_log_calls_the_extra_logger(tiny_map, tmp_path):
 def test_a_goal_reached_after_the_time_limit_does_not_count(tiny_map):
     """The limit is kept to the 0.1 s physics step, not to the 0.4 s log tick after it: with a
     limit just before the moment hand-tuned reaches the goal, the run fails at the limit."""
-    doc = json.loads(open(tiny_map).read())
+    doc = json.loads(tiny_map.read_text())
     _, ok = simulate_run(parse_map(doc), StaticSchedule(HAND_TUNED), rng=np.random.default_rng(0))
     assert ok["status"] == "end"
     arrive = ok["event_time_s"]
@@ -335,3 +335,36 @@ def test_a_goal_reached_after_the_time_limit_does_not_count(tiny_map):
     _, just = simulate_run(parse_map({**doc, "time_limit_s": arrive}), StaticSchedule(HAND_TUNED),
                            rng=np.random.default_rng(0))
     assert just["status"] == "end" and just["event_time_s"] == arrive
+
+
+def test_a_map_far_from_the_origin_is_recorded_relative_to_its_bounds_corner(corridor_doc, tmp_path):
+    """rerun keeps positions as 32-bit floats: at a UTM northing (4,000 km) they resolve 0.25 m.
+    A map beyond 10 km of the origin is recorded relative to its bounds' lower corner, to the
+    millimetre, and the recording says so; a map near the origin keeps its own frame."""
+    from dbnlab.navigation.record import recording_origin
+
+    dx, dy = 500_000.0, 4_000_000.0
+    doc = corridor_doc(people=[{"waypoints": [[7.4, 0.5]], "speed": 0.0, "radius": 0.25}])
+    assert recording_origin(parse_map(doc)).tolist() == [0.0, 0.0]
+    far = json.loads(json.dumps(doc))
+    far["bounds"] = [doc["bounds"][0] + dx, doc["bounds"][1] + dy, doc["bounds"][2] + dx, doc["bounds"][3] + dy]
+    far["walls"] = [[w[0] + dx, w[1] + dy, w[2] + dx, w[3] + dy] for w in doc["walls"]]
+    far["obstacles"] = [{"circle": [o["circle"][0] + dx, o["circle"][1] + dy, o["circle"][2]]} for o in doc["obstacles"]]
+    far["people"][0]["waypoints"] = [[7.4 + dx, 0.5 + dy]]
+    far["start"] = [doc["start"][0] + dx, doc["start"][1] + dy, 0.0]
+    far["goal"] = [doc["goal"][0] + dx, doc["goal"][1] + dy]
+    far["zones"] = [{"type": "corridor", "box": [dx, dy, 8 + dx, 3 + dy]}]
+    world = parse_map(far)
+    origin = recording_origin(world)
+    assert origin.tolist() == [dx, dy]
+    log, _ = simulate_run(world, StaticSchedule(HAND_TUNED), rng=np.random.default_rng(0), max_time_s=4)
+    path = record_run(log, world, tmp_path / "far.rrd")
+    robot = np.array([v[0] for _, v in _recorded(path, "/world/robot", "Points2D:positions")])
+    np.testing.assert_allclose(robot + origin, log[["truth_x", "truth_y"]].to_numpy(), rtol=0, atol=1e-3)
+    person = np.array([v[0] for _, v in _recorded(path, "/world/people", "Points2D:positions")])
+    truth = log[["truth_person_00_x", "truth_person_00_y"]].to_numpy()
+    np.testing.assert_allclose(person + origin, truth, rtol=0, atol=1e-3)
+    walls = np.array(_recorded(path, "/world/map/walls", "LineStrips2D:strips")[0][1])
+    np.testing.assert_allclose(walls.reshape(-1, 4), np.asarray(doc["walls"], dtype=float), atol=1e-6)
+    [(_, note)] = _recorded(path, "/world/origin", "TextDocument:text")
+    assert "500000.000, 4000000.000" in str(note)

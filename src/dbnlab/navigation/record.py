@@ -7,6 +7,11 @@ trail of the last 20 s), ``world/scan`` (the laser returns in the map frame), ``
 ``events`` (text log). Timelines ``sim_time`` (s) and ``frame`` (log row). A default blueprint
 shows the map beside the series and the events.
 
+Positions are in the map's frame, except on a map far from the origin: rerun keeps positions as
+32-bit floats, which resolve 0.25 m at 4,000 km (a UTM northing), so when a bound lies beyond
+:data:`FAR_FROM_ORIGIN_M` every position is logged relative to the bounds' lower corner
+(:func:`recording_origin`), and the recording says so in ``world/origin`` and ``events``.
+
 ``extra`` adds a caller's own timelines: either a callable receiving the open
 ``rr.RecordingStream`` (log anything, e.g. with ``rec.set_time("sim_time", duration=t)``) or a
 mapping ``name -> pandas.Series`` indexed by simulated time (s): numeric series become
@@ -30,6 +35,9 @@ from dbnlab.navigation.world import World
 
 APPLICATION_ID = "dbnlab"
 TRAIL_S = 20.0
+FAR_FROM_ORIGIN_M = 10_000.0
+"""Beyond this (a bound's coordinate), positions are recorded relative to the bounds' lower
+corner: a 32-bit float resolves 1 mm at 10 km."""
 PEOPLE_TRAIL_S = 5.0
 
 Extra = Callable[[Any], None] | Mapping[str, pd.Series] | None
@@ -63,6 +71,15 @@ def _series(rec, path: str, t: np.ndarray, values: np.ndarray, name: str | None 
     )
 
 
+def recording_origin(world: World) -> np.ndarray:
+    """``(2,)``: the point of the map recorded as (0, 0): the origin, or the bounds' lower
+    corner when a bound lies beyond :data:`FAR_FROM_ORIGIN_M` of it."""
+    x0, y0, x1, y1 = world.bounds
+    if max(abs(x0), abs(y0), abs(x1), abs(y1)) > FAR_FROM_ORIGIN_M:
+        return np.array([x0, y0], dtype=float)
+    return np.zeros(2)
+
+
 def record_run(
     log: pd.DataFrame,
     world: World,
@@ -82,8 +99,9 @@ def record_run(
     rec = rr.RecordingStream(APPLICATION_ID, recording_id=recording_id or run_id)
     rec.save(str(tmp), default_blueprint=_blueprint())
     try:
-        _log_static(rec, world)
-        _log_frames(rec, log)
+        origin = recording_origin(world)
+        _log_static(rec, world, origin)
+        _log_frames(rec, log, origin)
         _log_series(rec, log)
         if extra is not None:
             if callable(extra):
@@ -119,44 +137,54 @@ def release_recordings() -> None:
         sweep()
 
 
-def _log_static(rec, world: World) -> None:
+def _log_static(rec, world: World, origin: np.ndarray) -> None:
     import rerun as rr
 
-    segs = world.segments
+    o2 = np.tile(origin, 2)
+    segs = world.segments - o2
     rec.log("world/map/walls", rr.LineStrips2D(segs.reshape(-1, 2, 2), colors=[60, 60, 60], radii=0.03), static=True)
     if len(world.circles):
-        rec.log("world/map/obstacles", rr.Points2D(world.circles[:, :2], radii=world.circles[:, 2], colors=[120, 120, 120]), static=True)
+        rec.log("world/map/obstacles", rr.Points2D(world.circles[:, :2] - origin, radii=world.circles[:, 2],
+                                                   colors=[120, 120, 120]), static=True)
     if len(world.boxes):
-        b = world.boxes
+        b = world.boxes - o2
         rec.log("world/map/boxes", rr.Boxes2D(mins=b[:, :2], sizes=b[:, 2:] - b[:, :2], colors=[120, 120, 120]), static=True)
     if world.zones:
-        zb = np.array([z.box for z in world.zones])
+        zb = np.array([z.box for z in world.zones]) - o2
         rec.log(
             "world/map/zones",
             rr.Boxes2D(mins=zb[:, :2], sizes=zb[:, 2:] - zb[:, :2], labels=[z.type for z in world.zones], colors=[200, 200, 255, 80]),
             static=True,
         )
-    rec.log("world/map/goal", rr.Points2D([world.goal], radii=0.2, colors=[220, 30, 30], labels=["goal"]), static=True)
+    rec.log("world/map/goal", rr.Points2D([world.goal - origin], radii=0.2, colors=[220, 30, 30], labels=["goal"]),
+            static=True)
+    if origin.any():
+        text = (f"positions are relative to ({origin[0]:.3f}, {origin[1]:.3f}) m of the map's frame, the "
+                "bounds' lower corner (rerun stores positions as 32-bit floats)")
+        rec.log("world/origin", rr.TextDocument(text), static=True)
+        rec.set_time("sim_time", duration=0.0)
+        rec.set_time("frame", sequence=0)
+        rec.log("events", rr.TextLog(text))
 
 
-def _log_frames(rec, log: pd.DataFrame) -> None:
+def _log_frames(rec, log: pd.DataFrame, origin: np.ndarray) -> None:
     """The moving entities, one row per log row on both timelines, sent as columns (one call
-    per entity instead of one per entity and row)."""
+    per entity instead of one per entity and row), at positions relative to ``origin``."""
     import rerun as rr
 
     n = len(log)
     if n == 0:
         return
     t = log["t"].to_numpy(float)
-    x = log["truth_x"].to_numpy(float)
-    y = log["truth_y"].to_numpy(float)
+    x = log["truth_x"].to_numpy(float) - origin[0]
+    y = log["truth_y"].to_numpy(float) - origin[1]
     th = log["truth_theta"].to_numpy(float)
     ranges = rawlog.scan_array(log).astype(float)
     angles = rawlog.scan_angles(log)
     rmax = float(log["scan_range_max"].iloc[0])
     pcols = sorted(c[:-2] for c in log.columns if c.startswith("truth_person_") and c.endswith("_x"))
-    px = log[[c + "_x" for c in pcols]].to_numpy(float) if pcols else np.zeros((n, 0))
-    py = log[[c + "_y" for c in pcols]].to_numpy(float) if pcols else np.zeros((n, 0))
+    px = log[[c + "_x" for c in pcols]].to_numpy(float) - origin[0] if pcols else np.zeros((n, 0))
+    py = log[[c + "_y" for c in pcols]].to_numpy(float) - origin[1] if pcols else np.zeros((n, 0))
     trail_n = int(TRAIL_S / rawlog.TICK_S)
     ptrail_n = int(PEOPLE_TRAIL_S / rawlog.TICK_S)
 
