@@ -337,8 +337,12 @@ def parse_map(data: Any, *, where: str = "map") -> World:
     zones = []
     for i, z in enumerate(_list(data.get("zones", []), where, "zones", 500)):
         key = f"zones[{i}]"
-        if not isinstance(z, dict) or set(z) != {"type", "box"}:
+        if not isinstance(z, dict):
             raise _err(where, f"{key} must be {{'type': ..., 'box': [x0, y0, x1, y1]}}")
+        if set(z) != {"type", "box"}:
+            unknown, missing = sorted(set(z) - {"type", "box"}), sorted({"type", "box"} - set(z))
+            problem = "; ".join([f"unknown key(s) {unknown}"] * bool(unknown) + [f"missing key(s) {missing}"] * bool(missing))
+            raise _err(where, f"{key}: {problem} (a zone is {{'type': ..., 'box': [x0, y0, x1, y1]}})")
         if z["type"] not in ZONE_TYPES:
             raise _err(where, f"{key}.type {z['type']!r} unknown; known: {list(ZONE_TYPES)}")
         b = _vec(z["box"], 4, where, f"{key}.box")
