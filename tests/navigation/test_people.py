@@ -88,6 +88,36 @@ def test_wall_forces_from_the_near_pairs_are_those_of_every_pair():
                                    atol=1e-12, err_msg=f"scene {trial}")
 
 
+def test_the_segment_grid_finds_the_near_pairs_of_every_pair_in_their_order():
+    """Large maps: a person's cell of the segment grid lists every segment within reach, so the
+    near pairs and their order, hence the forces to the last bit, are those found among all
+    pairs -- people inside, at the reach of a box and far outside the grid, short and long
+    walls, small and 200 m scenes. A grid past its entry limit is not built."""
+    from dbnlab.navigation.people import WALL_REACH_M, SegmentGrid, wall_forces_near
+    from dbnlab.navigation.world import segment_box_gap_sq
+
+    rng = np.random.default_rng(5)
+    for trial in range(120):
+        n_people, n_seg = int(rng.integers(1, 64)), int(rng.integers(1, 600))
+        size = float((5.0, 30.0, 200.0)[trial % 3])
+        seg = rng.uniform(-size / 2, size, (n_seg, 4))
+        if trial % 2:
+            seg[:, 2:] = seg[:, :2] + rng.uniform(-3, 3, (n_seg, 2))
+        pos = rng.uniform(-size, 1.5 * size, (n_people, 2))
+        pos[0] = [min(seg[0, 0], seg[0, 2]) - WALL_REACH_M, seg[0, 1]]  # at the reach: out
+        if n_people > 1:
+            pos[1] = [min(seg[0, 0], seg[0, 2]) - np.nextafter(WALL_REACH_M, 0), seg[0, 1]]  # just in
+        grid = SegmentGrid.build(seg)
+        pi, si = np.nonzero(segment_box_gap_sq(pos, seg) < WALL_REACH_M * WALL_REACH_M)
+        gi, gs = grid.near_pairs(pos)
+        np.testing.assert_array_equal(gi, pi, err_msg=f"scene {trial}")
+        np.testing.assert_array_equal(gs, si, err_msg=f"scene {trial}")
+        radius = rng.uniform(0.2, 0.3, n_people)
+        assert np.array_equal(wall_forces_near(pos, radius, seg, grid), wall_forces_near(pos, radius, seg))
+    assert SegmentGrid.build(seg, max_entries=10) is None
+    assert SegmentGrid.build(np.zeros((0, 4))) is None
+
+
 def test_circle_forces_are_those_of_the_small_map_arithmetic():
     """Large maps: the circles' forces summed component by component equal the crowd's
     small-map arithmetic (random people and circles, a person touching a circle, one next to
@@ -122,12 +152,16 @@ def test_a_crowd_walks_the_same_with_and_without_the_near_pairs(corridor_doc, mo
                 "radius": 0.25, "loop": True} for i in range(4)]
     world = parse_map(corridor_doc(people=walkers))
     paths = []
-    for threshold in (10**9, 0):
+    for threshold in (10**9, 0, 0):
         monkeypatch.setattr(people, "PAIRS_NEAR_MIN", threshold)
         crowd = Crowd.from_world(world, rng=np.random.default_rng(3))
+        assert (crowd.grid is not None) == (threshold == 0)
+        if len(paths) == 2:
+            crowd.grid = None  # the near pairs among all pairs
         rng = np.random.default_rng(4)
         for _ in range(100):
             crowd.update(0.1, world.segments, world.circles, FAR, np.zeros(2), 0.3, rng=rng)
         paths.append(crowd.pos.copy())
     assert len(world.people) and len(world.segments) and len(world.circles)
     np.testing.assert_allclose(paths[1], paths[0], rtol=0, atol=1e-9)
+    np.testing.assert_array_equal(paths[1], paths[2])
