@@ -122,6 +122,29 @@ def test_lookup_table_equals_its_definition_bin_by_bin(card, q):
     np.testing.assert_array_equal(_lookup_table(cdf, q), np.where(inside, -1, state).reshape(-1))
 
 
+@pytest.mark.parametrize("card,q", [(4, 64), (70, 64)])
+def test_lookup_codes_built_in_row_blocks_equal_the_codes_built_at_once(card, q, monkeypatch):
+    """The lookup codes are built a block of rows at a time (a large failure hazard peaked at
+    2.6 GB at once): blocks of 1, 7 and 64 rows, and blocks that leave a short last one, give
+    the codes of the whole table (int8 codes, and int16 beyond 64 states)."""
+    from dbnlab.decision import projection as P
+
+    rng = np.random.default_rng(card)
+    probs = rng.dirichlet(np.full(card, 0.4), size=301)
+    cdf = np.cumsum(probs, axis=1)[:, : card - 1].T.copy()
+    ok = (rng.random(301) < 0.5).astype(np.intp)
+    monkeypatch.setattr(P, "LOOKUP_BLOCK_ENTRIES", 1 << 40)
+    whole = P._lookup_codes(cdf, ok, q)
+    assert whole.dtype == (np.int8 if card <= 64 else np.int16) and whole.shape == (301 * q,)
+    table = _lookup_table(cdf, q).reshape(301, q)
+    s = P._ok_shift(card)
+    np.testing.assert_array_equal(whole.reshape(301, q) & ((1 << s) - 1), np.where(table >= 0, table, 0))
+    np.testing.assert_array_equal((whole.reshape(301, q) >> s) & 1, np.broadcast_to(ok[:, None], (301, q)))
+    for rows in (1, 7, 64):
+        monkeypatch.setattr(P, "LOOKUP_BLOCK_ENTRIES", rows * q)
+        np.testing.assert_array_equal(P._lookup_codes(cdf, ok, q), whole)
+
+
 def test_barren_variables_are_not_sampled(nav):
     cm = CompiledModel(nav, preset("efficient"))
     need = set(relevant_variables(nav, ("mission_status",)))

@@ -373,6 +373,8 @@ is exact); tables with few rows get more (see :func:`_bins_per_row`)."""
 
 LOOKUP_ENTRIES = 1 << 18
 """Size up to which a lookup table gets more bins per row (fewer draws left to resolve)."""
+LOOKUP_BLOCK_ENTRIES = 1 << 22
+"""Lookup entries built at a time (:func:`_lookup_codes`): about 60 MB of temporaries."""
 
 
 def _bins_per_row(n_rows: int) -> int:
@@ -420,10 +422,17 @@ def _lookup_codes(cdf: np.ndarray, ok: np.ndarray, q: int) -> np.ndarray:
     bit set where a CDF step falls inside the bin."""
     n_rows = cdf.shape[1]
     s = _ok_shift(cdf.shape[0] + 1)
-    table = _lookup_table(cdf, q).reshape(n_rows, q).astype(np.int32)
-    code = np.where(table >= 0, table, -(1 << (s + 1))) + (ok.astype(np.int32) << s)[:, None]
     # row-major: the draws of particles in the same row read the same cache lines
-    return code.astype(np.int8 if s == 6 else np.int16).reshape(-1)
+    out = np.empty((n_rows, q), dtype=np.int8 if s == 6 else np.int16)
+    # rows in blocks: the temporaries of a block, not of the whole table (the report model's
+    # failure hazard, 2.2 million rows x 64 bins, peaked at 2.6 GB in one piece)
+    step = max(1, LOOKUP_BLOCK_ENTRIES // q)
+    for r0 in range(0, n_rows, step):
+        r1 = min(r0 + step, n_rows)
+        table = _lookup_table(cdf[:, r0:r1], q).reshape(r1 - r0, q).astype(np.int32)
+        code = np.where(table >= 0, table, -(1 << (s + 1))) + (ok[r0:r1].astype(np.int32) << s)[:, None]
+        out[r0:r1] = code
+    return out.reshape(-1)
 
 
 def _sample(tab: _VarTables, idx: np.ndarray, u: np.ndarray, pid: np.ndarray | None, out: np.ndarray,
