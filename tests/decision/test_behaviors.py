@@ -297,9 +297,9 @@ def test_twin_navigations_handed_over_equal_the_twin_run_apart(navigation_setup,
 def test_a_process_builds_a_map_once_for_its_runs_and_again_when_the_file_changes(navigation_setup, tmp_path,
                                                                                     monkeypatch):
     """The runs of a map reuse its world (the planner grid is most of a navigation's cost on a
-    large map): 3 runs x 2 behaviours on one map build its planner twice (the runner's
-    validation of every map, then the process's one load), not 7 times; the results are those
-    of a fresh load for every run; an edited map file is loaded again."""
+    large map): 3 runs x 2 behaviours on one map build its planner once (the runner's
+    validation of every map, whose world the runs of this process then take), not 7 times; the
+    results are those of a fresh load for every run; an edited map file is loaded again."""
     import shutil
 
     import dbnlab.decision.behaviors as B
@@ -319,7 +319,7 @@ def test_a_process_builds_a_map_once_for_its_runs_and_again_when_the_file_change
     monkeypatch.setattr(W, "build_planner", counting)
     monkeypatch.setattr(B, "_WORLDS", {})
     _, cached = run_behaviors(maps, **kw)
-    assert builds == ["tiny", "tiny"]
+    assert builds == ["tiny"]
     # the same numbers as loading the map afresh for every run
     with monkeypatch.context() as m:
         m.setattr(B, "_load_world", W.load_map)

@@ -510,6 +510,10 @@ def run_behaviors(
     else:
         worlds = load_maps(maps)  # validates every map before any run
         paths = map_files(maps)
+    # the first navigations run on the first map: in this process (n_jobs=1), without building it again
+    if worlds:
+        _WORLDS.clear()
+        _WORLDS[_world_key(paths[0])] = worlds[0]
     model_path = None
     if any(b in DDN_BEHAVIORS for b in names):
         if model is None:
