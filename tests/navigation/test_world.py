@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -489,3 +490,22 @@ def test_a_map_folder_lists_json_files_in_any_case_and_leaves_hidden_files_out(t
     (tmp_path / "Office.JSON").unlink()
     with pytest.raises(MapError, match=r"no \*\.json map files"):
         map_files(tmp_path)
+
+
+OTHER_MAPS = sorted((Path(__file__).resolve().parents[2] / "data" / "maps" / "other").glob("*.json"))
+
+
+@pytest.mark.parametrize("path", OTHER_MAPS, ids=[p.stem for p in OTHER_MAPS])
+def test_maps_of_other_kinds_load_and_run(path):
+    """``data/maps/other``: maps unlike the generator's (a 60 x 40 m office, the same in UTM
+    coordinates and drawn as 1,539 wall pieces with 64 people, a 1.2 m maze, a 50-person hall,
+    walls at 30 degrees, 278 obstacles and no walls, doors of 0.8 to 0.9 m, ...) stay valid
+    maps, and a hand-tuned navigation starts on each."""
+    from dbnlab.navigation import StaticSchedule, simulate_run
+    from dbnlab.navigation.params import HAND_TUNED
+
+    world = load_map(path)
+    assert world.name == path.stem
+    assert np.isfinite(world.planner.distance_to_goal(world.start[:2]))
+    log, summary = simulate_run(world, StaticSchedule(HAND_TUNED), rng=np.random.default_rng(0), max_time_s=2.0)
+    assert len(log) >= 5 and summary["duration_s"] <= 2.4
