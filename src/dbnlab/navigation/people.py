@@ -15,6 +15,7 @@ import numpy as np
 from dbnlab.navigation.world import (
     PersonSpec,
     World,
+    box_gap_sq,
     closest_on_segments,
     point_segment_distance,
     segment_box_gap_sq,
@@ -101,21 +102,8 @@ class SegmentGrid:
         total = int(counts.sum())
         pi = np.repeat(np.arange(len(pos)), counts)
         si = self.members[np.arange(total) + np.repeat(begin - (np.cumsum(counts) - counts), counts)]
-        near = _box_gap_sq_pairs(pos[pi], self.segments[si]) < WALL_REACH_M * WALL_REACH_M
+        near = box_gap_sq(pos[pi], self.segments[si]) < WALL_REACH_M * WALL_REACH_M
         return pi[near], si[near]
-
-
-def _box_gap_sq_pairs(p: np.ndarray, segs: np.ndarray) -> np.ndarray:
-    """``(M,)``: :func:`dbnlab.navigation.world.segment_box_gap_sq` of each point ``p (M, 2)`` to
-    the box of its own segment ``segs (M, 4)``, with the same arithmetic."""
-    x0 = np.minimum(segs[:, 0], segs[:, 2])
-    x1 = np.maximum(segs[:, 0], segs[:, 2])
-    y0 = np.minimum(segs[:, 1], segs[:, 3])
-    y1 = np.maximum(segs[:, 1], segs[:, 3])
-    px, py = p[:, 0], p[:, 1]
-    gx = np.maximum(np.maximum(x0 - px, px - x1), 0.0)
-    gy = np.maximum(np.maximum(y0 - py, py - y1), 0.0)
-    return gx * gx + gy * gy
 
 
 def wall_forces_near(pos: np.ndarray, radius: np.ndarray, segments: np.ndarray,
@@ -268,8 +256,7 @@ class Crowd:
             force += (mag[..., None] * diff / np.maximum(dd, 1e-6)[..., None]).sum(axis=1)
         # walls and box edges
         if len(segments) and P * len(segments) > PAIRS_NEAR_MIN:
-            grid = self.grid if self.grid is not None and self.grid.segments.shape == segments.shape and (
-                self.grid.segments is segments or np.array_equal(self.grid.segments, segments)) else None
+            grid = self.grid if self.grid is not None and self.grid.segments is segments else None
             force += wall_forces_near(self.pos, self.radius, segments, grid)
         elif len(segments):
             d, cp = point_segment_distance(self.pos, segments)

@@ -496,18 +496,23 @@ def point_segment_distance(p: np.ndarray, segs: np.ndarray) -> tuple[np.ndarray,
     return d, closest
 
 
-def segment_box_gap_sq(p: np.ndarray, segs: np.ndarray) -> np.ndarray:
-    """Squared distances from points ``p (..., 2)`` to the bounding boxes of the segments
-    ``(S, 4)``: ``(..., S)``, each at most the squared distance to the segment itself (0 inside
-    the box)."""
-    x0 = np.minimum(segs[:, 0], segs[:, 2])
-    x1 = np.maximum(segs[:, 0], segs[:, 2])
-    y0 = np.minimum(segs[:, 1], segs[:, 3])
-    y1 = np.maximum(segs[:, 1], segs[:, 3])
-    px, py = p[..., :1], p[..., 1:]
+def box_gap_sq(p: np.ndarray, segs: np.ndarray) -> np.ndarray:
+    """Squared distances from points ``p (..., 2)`` to the bounding boxes of segments
+    ``(..., 4)``, element by element (numpy broadcasting), each at most the squared distance to
+    the segment itself (0 inside the box)."""
+    x0 = np.minimum(segs[..., 0], segs[..., 2])
+    x1 = np.maximum(segs[..., 0], segs[..., 2])
+    y0 = np.minimum(segs[..., 1], segs[..., 3])
+    y1 = np.maximum(segs[..., 1], segs[..., 3])
+    px, py = p[..., 0], p[..., 1]
     gx = np.maximum(np.maximum(x0 - px, px - x1), 0.0)
     gy = np.maximum(np.maximum(y0 - py, py - y1), 0.0)
     return gx * gx + gy * gy
+
+
+def segment_box_gap_sq(p: np.ndarray, segs: np.ndarray) -> np.ndarray:
+    """:func:`box_gap_sq` of every point ``p (..., 2)`` to every segment ``(S, 4)``: ``(..., S)``."""
+    return box_gap_sq(p[..., None, :], segs)
 
 
 def static_clearance(p: np.ndarray, segs: np.ndarray, circles: np.ndarray, boxes: np.ndarray) -> float:
