@@ -62,8 +62,7 @@ class SegmentGrid:
     @classmethod
     def build(cls, segments: np.ndarray, max_entries: int = GRID_MAX_ENTRIES) -> SegmentGrid | None:
         """The grid of ``segments``, or ``None`` when it would hold more than ``max_entries``."""
-        segs = segments if isinstance(segments, np.ndarray) and segments.dtype == np.float64 and (
-            segments.ndim == 2 and segments.shape[1] == 4) else np.asarray(segments, dtype=float).reshape(-1, 4)
+        segs = np.asarray(segments, dtype=float)  # the caller's own array when it is one (Crowd.update)
         if len(segs) == 0:
             return None
         cell = WALL_REACH_M
@@ -114,8 +113,7 @@ def wall_forces_near(pos: np.ndarray, radius: np.ndarray, segments: np.ndarray,
     forces as on every pair, summed in another order. ``grid`` (the :class:`SegmentGrid` of
     these segments) finds the pairs from each person's cell instead of among all pairs: the
     same pairs in the same order, so the same forces to the last bit (on a 60 x 40 m office of
-    1,539 wall pieces with 64 people, 150 s of simulation took 6.6 s without it, 3.8 s of which
-    in the crowd)."""
+    1,539 wall pieces with 64 people, a 151 s navigation took 3.96 s with it, 4.66 s without)."""
     if grid is not None:
         pi, si = grid.near_pairs(pos)
     else:
