@@ -64,7 +64,7 @@ PROFILES: dict[str, dict[str, dict[str, Any]]] = {
         # simulation each (no decisions), for intervals about half as wide
         "06-table2": {"navigations": 30, "static_navigations": 120, "max_maps": None,
                       "max_time_s": None, "behaviors": None,
-                      "settings": {"n_belief": 300, "n_particles": 100, "horizon": 250,
+                      "settings": {"n_belief": 300, "n_particles": 50, "horizon": 250,
                                    "discount": DEFAULT_DISCOUNT},
                       "best_static_runs": 1},
         "07-replay": {"n_summary": 6},

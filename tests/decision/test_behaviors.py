@@ -336,3 +336,65 @@ def test_a_process_builds_a_map_once_for_its_runs_and_again_when_the_file_change
     path.write_text(json.dumps(doc, indent=1))
     w2 = B._load_world(path)
     assert w2 is not w1 and w2.time_limit_s == w1.time_limit_s + 1.0
+
+
+SPREAD_SETTINGS = {"n_belief": 20, "n_particles": 8, "horizon": 6}
+
+
+def test_decision_spread_repeats_the_schedule_on_the_same_log(navigation_setup):
+    from dbnlab.decision.behaviors import decision_spread
+    from dbnlab.decision.controller import DDNSchedule, DecisionSettings
+    from dbnlab.navigation.params import HAND_TUNED
+
+    *_, log, model = navigation_setup
+    times = [1.0, 2.0, 3.5]
+    spread = decision_spread(model, log, "efficient", times=times, repeats=3,
+                             rng=np.random.default_rng(5), settings=SPREAD_SETTINGS)
+    controls = list(model.roots)
+    assert list(spread.columns) == ["repeat", "t", "candidate", *controls, "p_fail", "utility"]
+    assert len(spread) == 9 and spread["t"].tolist() == times * 3
+    again = decision_spread(model, log, "efficient", times=times, repeats=3,
+                            rng=np.random.default_rng(5), settings=SPREAD_SETTINGS)
+    pd.testing.assert_frame_equal(spread, again)
+    # repeat 1 is the schedule itself, fed the log up to each time, with the second spawned rng
+    child = np.random.default_rng(5).spawn(3)[1]
+    settings = DecisionSettings(**SPREAD_SETTINGS, start=dict(HAND_TUNED))
+    sch = DDNSchedule(model, "efficient", settings=settings, rng=child)
+    mine = spread[spread["repeat"] == 1]
+    for t, (_, row) in zip(times, mine.iterrows()):
+        values = sch(log[log["t"] <= t], t)
+        assert row["candidate"] == sch.decisions[-1].index
+        assert {c: row[c] for c in controls} == values
+        assert row["p_fail"] == sch.decisions[-1].p_fail[sch.decisions[-1].index]
+
+
+def test_decision_spread_summary_counts_distinct_sets():
+    from dbnlab.decision.behaviors import decision_spread_summary
+
+    spread = pd.DataFrame({
+        "repeat": [0, 1, 2, 0, 1, 2], "t": [1.0, 1.0, 1.0, 2.0, 2.0, 2.0], "candidate": [4, 4, 7, 4, 4, 4],
+        "max_v": [0.9, 0.9, 0.55, 0.9, 0.9, 0.9], "security_distance": [0.6, 0.6, 0.6, 0.6, 0.6, 0.6],
+        "p_fail": 0.1, "utility": 0.5})
+    s = decision_spread_summary(spread)
+    assert s["distinct"].tolist() == [2, 1]
+    assert s["modal_share"].tolist() == pytest.approx([2 / 3, 1.0])
+    assert s["modal"].iloc[0] == "max_v=0.9, security_distance=0.6"
+    assert decision_spread_summary(spread, controls=["security_distance"])["distinct"].tolist() == [1, 1]
+
+
+@pytest.mark.parametrize("change, error, message", [
+    ({"log": "empty"}, "data", "empty raw log"),
+    ({"times": [2.0, 1.0]}, "param", "increasing"),
+    ({"times": []}, "param", "increasing"),
+    ({"repeats": 0}, "param", "repeats"),
+])
+def test_decision_spread_bad_input_is_named(navigation_setup, change, error, message):
+    from dbnlab.decision.behaviors import decision_spread
+    from dbnlab.errors import DataError
+
+    *_, log, model = navigation_setup
+    kw = {"times": [1.0], "repeats": 1, **change}
+    if kw.pop("log", None) == "empty":
+        log = log.iloc[:0]
+    with pytest.raises(ParameterError if error == "param" else DataError, match=message):
+        decision_spread(model, log, "efficient", rng=np.random.default_rng(0), settings=SPREAD_SETTINGS, **kw)

@@ -16,8 +16,9 @@ from dbnlab.decision.projection import (
 from dbnlab.decision.rewards import preset
 from dbnlab.decision.synthetic import belief_particles, navigation_like_model
 from dbnlab.errors import ParameterError
+from dbnlab.model.dbn import DBN, Variable
 
-from .conftest import normal_state, race_model
+from .conftest import STATUS, normal_state, race_model
 
 FIELDS = ("utility", "utility_se", "utility_levels", "utility_levels_se", "confidence", "p_fail", "p_end",
           "mean_steps", "particle_levels", "particle_fail")
@@ -89,6 +90,49 @@ def test_projection_matches_exact_probabilities_in_distribution():
         assert res.p_fail[k] == pytest.approx(pf / (pe + pf) * stop, abs=0.02)
         # efficient without discount: utility = P(end within H)
         assert res.utility[k] == pytest.approx(res.p_end[k])
+
+
+@pytest.mark.parametrize("expect_status", [True, False])
+def test_the_status_in_expectation_gives_the_exact_failure_probability(expect_status):
+    # nothing but the status is random here: carried in expectation, every particle holds the
+    # exact probabilities (up to the Russian roulette of the last 5 %); drawn, they are binomial
+    model = race_model(p_end=(0.05, 0.3), p_fail=(0.02, 0.01))
+    cm = CompiledModel(model, preset("efficient", discount=0.95), expect_status=expect_status)
+    assert (cm.status_table is not None) == expect_status
+    h, n = 200, 400
+    res = project(cm, normal_state(model, n), horizon=h, rng=np.random.default_rng(1))
+    for k, (pe, pf) in enumerate(((0.05, 0.02), (0.3, 0.01))):
+        go = 1 - pe - pf
+        stop = 1 - go ** h
+        utility = pe * (1 - (0.95 * go) ** h) / (1 - 0.95 * go)  # sum of 0.95^k go^k pe
+        if expect_status:
+            assert res.p_fail[k] == pytest.approx(pf / (pe + pf) * stop, abs=0.004)
+            assert res.p_end[k] == pytest.approx(pe / (pe + pf) * stop, abs=0.004)
+            assert res.utility[k] == pytest.approx(utility, abs=0.004)
+            assert res.mean_steps[k] == pytest.approx((1 - go ** h) / (1 - go), rel=0.03)
+            assert res.utility_se[k] < 0.002
+        else:
+            assert res.p_fail[k] == pytest.approx(pf / (pe + pf) * stop, abs=0.08)
+            assert res.utility_se[k] > 0.005
+    # a particle's probabilities of ending and failing are in [0, 1] and sum to at most 1
+    assert np.all((res.particle_fail >= 0) & (res.particle_fail <= 1))
+
+
+def test_the_status_is_drawn_when_another_variable_reads_it():
+    # adequacy given the previous status: the status cannot be carried in expectation
+    speed = Variable("speed", ("slow", "fast"))
+    status = Variable("mission_status", STATUS)
+    adequacy = Variable("adequacy", ("good", "aggressive", "shy"))
+    model = race_model()
+    parents = {"mission_status": [("speed", 0), ("mission_status", 1)],
+               "adequacy": [("speed", 0), ("mission_status", 1)], "h": [("h", 1)]}
+    ad = np.broadcast_to(model.transition["adequacy"][:, None, :], (2, 4, 3)).copy()
+    other = DBN([speed, status, adequacy, Variable("h", ("a", "b"), hidden=True)], parents,
+                transition={"mission_status": model.transition["mission_status"], "adequacy": ad,
+                            "h": model.transition["h"]})
+    other.confidence_counts_ = {nm: other.transition[nm] * 100.0 for nm in other.names}
+    assert CompiledModel(other, preset("friendly")).status_table is None
+    assert CompiledModel(model, preset("friendly")).status_table is not None
 
 
 def test_lookup_table_is_exact_inverse_cdf():

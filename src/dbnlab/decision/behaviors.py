@@ -46,7 +46,7 @@ import numpy as np
 import pandas as pd
 
 from dbnlab.decision.controller import TWINS, DDNSchedule, DecisionSettings
-from dbnlab.errors import ParameterError
+from dbnlab.errors import DataError, ParameterError
 from dbnlab.fileio import atomic_write, atomic_write_text
 from dbnlab.paths import PROJECT_DIR
 from dbnlab.rawlog import TICK_S
@@ -659,3 +659,63 @@ def _cached(out: Path, key: Mapping[str, Any]) -> pd.DataFrame | None:
     return runs
 
 
+def decision_spread(model: Any, log: pd.DataFrame, behavior: str, *, times: Sequence[float], repeats: int,
+                    rng: np.random.Generator, settings: Any = None) -> pd.DataFrame:
+    """How much of a decision is Monte Carlo noise: ``repeats`` schedules of ``behavior``
+    (:class:`dbnlab.decision.controller.DDNSchedule`, each with its own random numbers, spawned
+    from ``rng``) read the same raw log (one navigation in the raw-log schema) and decide at each
+    of ``times`` (seconds from its start, increasing), as they would in a navigation that
+    produced that log. The DDN behaviours' start applies (the hand-tuned set unless ``settings``
+    gives one). With no noise, every repeat would choose the same set at a given time.
+
+    One row per repeat and time: ``repeat``, ``t``, ``candidate`` (index), the chosen value of
+    every control, ``p_fail`` and ``utility`` of the chosen candidate.
+    :func:`decision_spread_summary` counts the distinct choices."""
+    from dbnlab.checks import require_generator, require_int
+    from dbnlab.decision.controller import DDNSchedule
+    from dbnlab.navigation.params import HAND_TUNED
+
+    require_generator(rng)
+    require_int(repeats, "repeats", minimum=1)
+    if not isinstance(log, pd.DataFrame) or "t" not in log.columns:
+        raise DataError("decision_spread: the log must be a raw-log data frame with a 't' column")
+    if len(log) == 0:
+        raise DataError("decision_spread: empty raw log (no rows)")
+    ts = np.asarray([float(t) for t in times], dtype=float)
+    if ts.size == 0 or not np.all(np.isfinite(ts)) or np.any(np.diff(ts) <= 0) or ts[0] < 0:
+        raise ParameterError(f"times must be increasing finite seconds >= 0, got {list(times)!r}")
+    if settings is None or not isinstance(settings, DecisionSettings):
+        settings = DecisionSettings.from_mapping(settings)
+    if settings.start is None:
+        settings = dataclasses.replace(settings, start=dict(HAND_TUNED))
+    log_t = log["t"].to_numpy(float)
+    rows, maker = [], None
+    for r, child in enumerate(rng.spawn(int(repeats))):
+        schedule = DDNSchedule(model, behavior, settings=settings, rng=child, decision_maker=maker)
+        maker = schedule.maker  # compiled once, shared by the repeats
+        for t in ts:
+            values = schedule(log.iloc[: int(np.searchsorted(log_t, t, side="right"))], float(t))
+            d = schedule.decisions[-1]
+            rows.append({"repeat": r, "t": float(t), "candidate": int(d.index), **values,
+                         "p_fail": float(d.p_fail[d.index]), "utility": float(d.utility[d.index])})
+    return pd.DataFrame(rows)
+
+
+def decision_spread_summary(spread: pd.DataFrame, *, controls: Sequence[str] | None = None) -> pd.DataFrame:
+    """Per time of :func:`decision_spread`: ``repeats``, ``distinct`` (how many different
+    parameter sets the repeats chose), ``modal_share`` (the share of the repeats that chose the
+    most frequent one) and ``modal`` (that set, as ``name=value`` pairs). ``controls``: the
+    parameters that make a set (default: every column between ``candidate`` and ``p_fail``)."""
+    cols = list(spread.columns)
+    if controls is None:
+        controls = cols[cols.index("candidate") + 1 : cols.index("p_fail")]
+    controls = list(controls)
+    out = []
+    for t, g in spread.groupby("t", sort=True):
+        sets = g[controls].round(6).apply(tuple, axis=1)
+        counts = sets.value_counts()
+        modal = counts.index[0]
+        out.append({"t": float(t), "repeats": int(len(g)), "distinct": int(counts.size),
+                    "modal_share": float(counts.iloc[0] / len(g)),
+                    "modal": ", ".join(f"{c}={v:g}" for c, v in zip(controls, modal))})
+    return pd.DataFrame(out)

@@ -50,10 +50,23 @@ class DecisionSettings:
     """How the controller decides (the same for every behaviour of a comparison).
 
     ``n_belief``: particles of the belief filter; ``n_particles``: particles per candidate in a
-    projection (efficient with 200 instead of 100, at the discount 0.97, on the train maps, 24 navigations, seed 12,
-    and 8 fresh maps, ``dbnlab maps --n 8 --seed 777``, 32 navigations, seed 31: 87.5 % and
-    87.5 % success in 39.3 s and 37.8 s, against 83.3 % and 87.5 % in 41.9 s and 40.4 s: the
-    Monte Carlo error is not what makes it less safe than hand-tuned); ``horizon``: projection steps (0.4 s each) at most -- 250 steps (100 s, about
+    projection. The projection carries the mission status in expectation
+    (:class:`dbnlab.decision.projection.CompiledModel`, ``expect_status``), which made a decision's
+    Monte Carlo error about 2.8 times smaller at the same particles (the standard error of the
+    paired difference of efficient's utility between 0.9 and 0.55 m/s, 200 particles of a
+    navigation's belief: 0.0034 against 0.0094). With it, 50 particles decide more steadily
+    than 100 did with a drawn status: repeating the decisions of the first 20 s of a hand-tuned
+    navigation 9 times (:func:`dbnlab.decision.behaviors.decision_spread`, map u2718-05 of
+    ``dbnlab maps --n 8 --seed 2718 --prefix u2718``), the repeats chose 1.65 different sets a
+    second on average (the most frequent in 82 % of them), against 4.25 (48 %) with 100 drawn
+    particles, 2.65 (72 %) with 300 and 1.2 (98 %) with 1000. Efficient with the report's
+    model at 50 particles in expectation: on the train maps (24 navigations, seed 12) 23 of 24
+    in 39.8 s, on 8 fresh maps (``dbnlab maps --n 8 --seed 777``, 32 navigations, seed 31) 29 of
+    32 in 38.9 s, on the fresh maps of seed 2718 (32, seed 2718) 31 of 32 in 38.8 s; with 100
+    drawn particles 23 of 24 in 43.3 s, 32 of 32 in 44.4 s and 26 of 32 in 42.3 s; with 1000
+    drawn, on the 2718 maps, 28 of 32 in 35.0 s (hand-tuned: 24 of 24 in 49.6 s, 29 of 32 in
+    50.1 s, 32 of 32 in 48.8 s). A decision at 50 particles in expectation takes about 1.4
+    times as long as one at 100 drawn; ``horizon``: projection steps (0.4 s each) at most -- 250 steps (100 s, about
     twice a hand-tuned navigation) let about all particles die (end or fail) first, as
     Algorithm 4 projects them until they die; with 75 steps (30 s) a slow candidate's particles
     are cut off before they arrive and earn nothing, which favours fast, risky candidates (on
@@ -98,7 +111,7 @@ class DecisionSettings:
     """
 
     n_belief: int = 300
-    n_particles: int = 100
+    n_particles: int = 50
     horizon: int = 250
     discount: float = DEFAULT_DISCOUNT
     min_count: float = 1.0

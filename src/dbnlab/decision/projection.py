@@ -25,6 +25,18 @@ Three exact savings, none of which changes any candidate's utility or confidence
   every candidate (common random numbers): they are projected once on the N particles, and their
   contribution to the other variables' CPD row indices is tabulated per step and particle.
 
+*The status in expectation* (Rao-Blackwellisation; ``CompiledModel(expect_status=True)``, the
+default, whenever no other variable reads the status at any lag and a control is among its
+ancestors, as in the navigation models): instead of a drawn status, every particle carries the
+probability of each status that is not terminal. Each step adds the probability of ending and
+of failing from each of them, the status's reward in expectation, and the other variables'
+rewards and well-learned rows times the probability that the particle is still going. The
+other variables are drawn as before: none of them depends on the status, so their draws are
+those of a particle still going. The estimates are unbiased and far less noisy: ``p_fail`` and
+``p_end`` are means of per-particle probabilities, ``mean_steps`` of expected lengths. A
+particle whose probability of still going falls below :data:`ROULETTE_BELOW` plays Russian
+roulette on the status's uniforms, so particles stop about as soon as drawn ones would.
+
 :func:`project_reference` is the same algorithm written as plain loops over candidates, particles,
 steps and variables; with the same ``rng`` it returns the same numbers (tests, benchmark peer).
 """
@@ -175,6 +187,9 @@ class CompiledModel:
     prune
         Project one candidate per group that differs only in controls nothing projected reads
         (:attr:`projected`; the results are the same numbers); ``False`` projects every one.
+    expect_status
+        Carry the status in expectation where the structure allows it (module docstring;
+        :attr:`status_table` says whether it does); ``False`` draws it like the others.
     """
 
     def __init__(
@@ -186,6 +201,7 @@ class CompiledModel:
         candidates: np.ndarray | None = None,
         min_count: float = DEFAULT_MIN_COUNT,
         prune: bool = True,
+        expect_status: bool = True,
     ) -> None:
         self.model = model
         self.objective = objective
@@ -296,6 +312,22 @@ class CompiledModel:
             shared_rows & ({*self.local_compiled.indices} | {self.local_compiled.status_index})
         )
         self.has_counts = counts is not None
+        # the status in expectation (Rao-Blackwellised): when no other variable reads it, at
+        # any lag, and it has a controllable ancestor (it is not shared), a particle carries the
+        # probability of each status instead of a drawn one (module docstring)
+        st = self.local_compiled.status_index
+        readers = [t for t in self.tables if t.index != st and any(vi == st for vi, _, _ in t.free)]
+        stab = [k for k, t in enumerate(self.tables) if t.index == st]
+        self.status_table: int | None = None
+        """Position in :attr:`tables` of the status variable carried in expectation, or ``None``
+        (the status is drawn like the other variables)."""
+        if expect_status and stab and not readers and not self.tables[stab[0]].shared:
+            self.status_table = stab[0]
+            tab = self.tables[stab[0]]
+            self.status_self_stride = sum(stride for vi, lag, stride in tab.free if vi == st and lag == 1)
+            """Lookup-entry stride of the status's own previous value in its CPD rows (0 without it)."""
+            self.status_rewards = _status_rewards(self.local_compiled, tab.card)
+            """``(n_levels, card, card)``: the reward of the status transition ``[level, old, new]``."""
 
     @property
     def n_candidates(self) -> int:
@@ -306,6 +338,26 @@ class CompiledModel:
         return {
             c: self.model.states(c)[int(s)] for c, s in zip(self.controls, self.candidates[k])
         }
+
+
+def _status_rewards(comp: CompiledObjective, card: int) -> np.ndarray:
+    """``(n_levels, card, card)``: per level, the reward of the status going from ``old`` to
+    ``new`` (``[level, old, new]``), the status's terms of :meth:`CompiledObjective.step_reward`."""
+    out = np.zeros((comp.n_levels, card, card))
+    change = ~np.eye(card, dtype=bool)
+    for i, lv, vt, et in zip(comp.indices, comp.levels, comp.value_tables, comp.enter_tables):
+        if i == comp.status_index:
+            out[lv] += vt[None, :] + et[None, :] * change
+    return out
+
+
+def _without_status(comp: CompiledObjective) -> CompiledObjective:
+    """``comp`` without the reward terms of its status variable."""
+    keep = [k for k, i in enumerate(comp.indices) if i != comp.status_index]
+    return dataclasses.replace(
+        comp, indices=tuple(comp.indices[k] for k in keep), levels=tuple(comp.levels[k] for k in keep),
+        value_tables=tuple(comp.value_tables[k] for k in keep),
+        enter_tables=tuple(comp.enter_tables[k] for k in keep))
 
 
 def _strides(shape: tuple[int, ...]) -> list[int]:
@@ -531,10 +583,11 @@ def _reward_plan(comp: CompiledObjective, weights: np.ndarray) -> list[_LevelRew
 
 
 def _add_rewards(util: np.ndarray, plan: list[_LevelReward], k: int, weight: np.ndarray, new: np.ndarray,
-                 prev: np.ndarray, tmp: np.ndarray) -> None:
+                 prev: np.ndarray, tmp: np.ndarray, scale: np.ndarray | None = None) -> None:
     """``util += weight * step reward`` of the transitions ``prev -> new`` (``(n_rows, M)``) at
     step ``k``, per level (``util``: ``(n_levels, M)``, ``weight``: ``(n_levels,)``), in the arithmetic of
-    :meth:`CompiledObjective.step_reward`."""
+    :meth:`CompiledObjective.step_reward`; ``scale`` ``(M,)``: each element's reward times it
+    (the probability that its particle is still going)."""
     for lv, level in enumerate(plan):
         if level.weighted is not None:
             index = None
@@ -552,7 +605,10 @@ def _add_rewards(util: np.ndarray, plan: list[_LevelReward], k: int, weight: np.
                 if with_old:
                     tmp += prev[row]
                 index = tmp
-            util[lv] += level.weighted[k].take(index)
+            if scale is None:
+                util[lv] += level.weighted[k].take(index)
+            else:
+                util[lv] += scale * level.weighted[k].take(index)
         elif level.terms:
             r = np.zeros(new.shape[1])
             for vi, vt, et in level.terms:
@@ -560,8 +616,14 @@ def _add_rewards(util: np.ndarray, plan: list[_LevelReward], k: int, weight: np.
                     r += vt[new[vi]]
                 if et is not None:
                     r += et[new[vi]] * (new[vi] != prev[vi])
-            util[lv] += float(weight[lv]) * r
+            util[lv] += float(weight[lv]) * (r if scale is None else scale * r)
 
+
+ROULETTE_BELOW = 0.05
+"""With the status in expectation, a particle whose probability of still going falls below this
+plays *Russian roulette*: it goes on with probability (its probability / this), carrying this
+probability, else it stops. Unbiased (its expected weight is unchanged), and a particle stops in
+about as many steps as a drawn status would stop it, instead of running to the horizon."""
 
 BLOCK_SIZE = 8192
 """Candidates x particles projected together: a block's working arrays stay in the CPU cache."""
@@ -603,9 +665,11 @@ def project(
     own = [(i, t) for i, t in enumerate(cm.tables) if not t.shared]
     # (horizon, N) per own variable: bin + the shared parents' part of row * q (+ at the
     # first step, the lag-1 parents' part, read from the starting states)
+    expected = cm.status_table is not None
     pre = []
     for i, tab in own:
-        b = bins[i].copy()
+        # the status in expectation is not drawn: its rows without a bin
+        b = np.zeros_like(bins[i]) if i == cm.status_table else bins[i].copy()
         for vi, lag, stride in tab.free_shared:
             b += (hist[1:, vi] if lag == 0 else hist[:-1, vi]) * stride
         for vi, lag, stride in (*tab.free_own, *((vi, 1, s) for vi, s in tab.control_lag1)):
@@ -613,12 +677,13 @@ def project(
                 b[0] += base[vi] * stride
         pre.append(b)
     weights = comp.level_weights(horizon)  # (n_levels, horizon): discount ** k, as repeated products
-    plan = _reward_plan(comp, weights)
-    acc = _Accumulator(c, comp.n_levels, n, comp.failure, comp.terminal)
+    plan = _reward_plan(_without_status(comp) if expected else comp, weights)
+    acc = _Accumulator(c, comp.n_levels, n, comp.failure, comp.terminal, expected)
     step = max(1, BLOCK_SIZE // n)
+    block_fn = _project_block_expected if expected else _project_block
     for start in range(0, c, step):
-        _project_block(cm, np.arange(start, min(start + step, c), dtype=np.intp), base, uni, hist,
-                       ok_shared, own, pre, plan, weights, acc, hold, base_local)
+        block_fn(cm, np.arange(start, min(start + step, c), dtype=np.intp), base, uni, hist,
+                 ok_shared, own, pre, plan, weights, acc, hold, base_local)
     res = acc.result(n, horizon, len(cm.tables))
     if c == cm.n_candidates:
         return res
@@ -761,19 +826,185 @@ def _project_block(cm: CompiledModel, block: np.ndarray, base: np.ndarray, uni: 
             spare[control_rows] = prev[control_rows]
 
 
+def _project_block_expected(cm: CompiledModel, block: np.ndarray, base: np.ndarray, uni: np.ndarray,
+                            hist: np.ndarray, ok_shared: np.ndarray, own: list[tuple[int, _VarTables]],
+                            pre: list[np.ndarray], plan: list[_LevelReward], weights: np.ndarray,
+                            acc: _Accumulator, hold: int | None = None,
+                            base_controls: np.ndarray | None = None) -> None:
+    """:func:`_project_block` with the status in expectation (:attr:`CompiledModel.status_table`):
+    every (candidate, particle) element carries the probability of each status that is not
+    terminal instead of a drawn status; the other variables are drawn as there, their rewards and
+    well-learned rows weighted by the probability that the particle is still going at the step;
+    the status's reward and its absorption into ``end`` / ``fail`` are summed over the status it
+    may be in (the same numbers as :func:`project_reference`). Russian roulette
+    (:data:`ROULETTE_BELOW`, on the status's uniforms) stops the particles; a stopped element
+    keeps its sums (every later term is weighted by its probability, 0) until it is written out."""
+    horizon, _, n = uni.shape
+    comp = cm.local_compiled
+    st_pos = cm.status_table
+    assert st_pos is not None
+    st_tab = cm.tables[st_pos]
+    st_row = st_tab.index
+    self_stride = cm.status_self_stride
+    card = st_tab.card
+    going = [int(g) for g in np.flatnonzero(~comp.terminal)]  # the statuses of a particle still going
+    failure = comp.failure
+    ends = [int(e) for e in np.flatnonzero(comp.terminal) if e != failure]
+    cand = np.repeat(block, n)
+    pid = np.tile(np.arange(n, dtype=np.intp), block.size)
+    control_rows = cm.local_controls
+    prev = np.ascontiguousarray(base[:, pid])
+    new = prev.copy()
+    new[control_rows] = cm.projected.T.astype(np.intp)[:, cand]
+    size = cand.size
+    util = np.zeros((comp.n_levels, size))
+    ok_sum = np.zeros(size)
+    steps = np.zeros(size)
+    fail = np.zeros(size)
+    end = np.zeros(size)
+    rewards = cm.status_rewards  # (n_levels, old, new)
+    n_levels = comp.n_levels
+    st_cdf = st_tab.cdf  # (card - 1, n_rows): one array per state, read at the rows of the block
+    start_status = prev[st_row].copy()
+    mass = np.zeros((len(going), size))  # P(status = going[g]) after the step
+    alive = np.ones(size)  # the probability that the particle takes the step
+    n_alive = size
+    ok_step = np.zeros(size, dtype=np.intp)
+    tmp = np.empty(size, dtype=np.intp)
+    r = np.empty(size, dtype=np.intp)
+    shared_inc = np.diff(ok_shared, axis=0, prepend=0)  # (horizon, N): shared well-learned rows per step
+    # until the block is first compacted, element e is candidate e // N and particle e % N: the
+    # per-particle arrays are broadcast over the candidates instead of gathered
+    grid: tuple[int, int] | None = (block.size, n)
+    offsets = _control_offsets(cm, own, block, 0, hold, base_controls, True)
+    for k in range(horizon):
+        if k == 1 or (hold is not None and k in (hold, hold + 1)):
+            offsets = _control_offsets(cm, own, block if grid else cand, k, hold, base_controls, grid is not None)
+        if hold is not None and hold <= k <= hold + 1:
+            assert base_controls is not None
+            new[control_rows] = base_controls[:, None]
+        for vi in cm.materialized:
+            if grid:
+                np.copyto(new[vi].reshape(grid), hist[k + 1, vi][None, :])
+            else:
+                hist[k + 1, vi].take(pid, out=new[vi], mode="clip")
+        ok_step[:] = 0
+        for (i, tab), pre_i, off in zip(own, pre, offsets):
+            if grid:
+                np.add(off, pre_i[k][None, :], out=r.reshape(grid))
+            else:
+                pre_i[k].take(pid, out=r, mode="clip")
+                r += off
+            for vi, lag, stride in tab.free_own:
+                if (lag == 0 or k > 0) and not (i == st_pos and vi == st_row):
+                    src = new[vi] if lag == 0 else prev[vi]
+                    if stride == 1:
+                        r += src
+                    else:
+                        np.multiply(src, stride, out=tmp)
+                        r += tmp
+            if i != st_pos:
+                _sample(tab, r, uni[k, i], pid, new[tab.index], ok_step)
+                continue
+            # the status: from each status it may be in (the start at the first step)
+            new_mass = np.zeros((card, size))
+            for g, old in enumerate([None] if k == 0 else going):
+                rows = (r if old is None else r + old * self_stride) >> tab.q_shift
+                m = None if old is None else mass[g]
+                below = None
+                for j in range(card):
+                    cj = st_cdf[j].take(rows) if j < card - 1 else None
+                    if j == 0:
+                        pj = cj  # P(status = j | the old status)
+                    else:
+                        pj = cj - below if cj is not None else 1.0 - below
+                    below = cj
+                    if m is None:
+                        new_mass[j] += pj
+                        for lv in range(n_levels):  # the reward of start -> j
+                            if rewards[lv, :, j].any():
+                                util[lv] += weights[lv, k] * rewards[lv, start_status, j] * pj
+                    else:
+                        mp = m * pj
+                        new_mass[j] += mp
+                        for lv in range(n_levels):
+                            if rewards[lv, old, j] != 0.0:
+                                util[lv] += (weights[lv, k] * rewards[lv, old, j]) * mp
+                flag = tab.ok.take(rows)
+                ok_sum += flag if m is None else m * flag
+        if grid:
+            ok_step.reshape(grid)[:] += shared_inc[k][None, :]
+        else:
+            ok_step += shared_inc[k].take(pid)
+        ok_sum += alive * ok_step
+        _add_rewards(util, plan, k, weights[:, k], new, prev, tmp, scale=alive)
+        steps += alive
+        fail += new_mass[failure]
+        for e in ends:
+            end += new_mass[e]
+        mass = new_mass[going]
+        a = mass.sum(axis=0)
+        low = (a > 0.0) & (a < ROULETTE_BELOW)
+        if low.any():  # Russian roulette, on the status's uniforms
+            u = np.broadcast_to(uni[k, st_pos], grid).reshape(-1) if grid else uni[k, st_pos].take(pid)
+            lucky = u < a / ROULETTE_BELOW
+            grow = low & lucky
+            mass[:, grow] *= ROULETTE_BELOW / a[grow]
+            mass[:, low & ~lucky] = 0.0
+            a = np.where(low & ~lucky, 0.0, np.where(grow, ROULETTE_BELOW, a))
+        alive = a
+        if k == horizon - 1:
+            break
+        n_alive = int(np.count_nonzero(a))
+        if n_alive == 0:
+            break
+        if n_alive < 0.8 * size:
+            # write out the stopped elements (their sums are final) and keep the others
+            out = a == 0.0
+            acc.add_expected(cand[out], util[:, out], ok_sum[out], steps[out], fail[out], end[out], pid[out])
+            keep = np.flatnonzero(~out)
+            cand, pid, util, ok_sum, steps = cand[keep], pid[keep], util[:, keep], ok_sum[keep], steps[keep]
+            fail, end, mass, alive = fail[keep], end[keep], mass[:, keep], alive[keep]
+            new, prev = new[:, keep], prev[:, keep]
+            size = keep.size
+            ok_step = np.zeros(size, dtype=np.intp)
+            tmp = np.empty(size, dtype=np.intp)
+            r = np.empty(size, dtype=np.intp)
+            grid = None
+            offsets = _control_offsets(cm, own, cand, k + 1, hold, base_controls, False)
+        # two buffers: the rows a step does not write (the controls held, the status that no
+        # variable reads) are the same in both once the first step's buffer has the candidate's
+        prev, new = new, prev
+        if k == 0:
+            new[control_rows] = prev[control_rows]
+    acc.add_expected(cand, util, ok_sum, steps, fail, end, pid)
+
+
 class _Accumulator:
     """Every (particle, candidate) result, written once when the particle stops; the
     per-candidate statistics of :meth:`result` are derived from them (the same arithmetic for
     the vectorised projection and the reference loop, whatever order the particles stop in)."""
 
-    def __init__(self, c: int, n_levels: int, n: int, failure: int, terminal: np.ndarray) -> None:
+    def __init__(self, c: int, n_levels: int, n: int, failure: int, terminal: np.ndarray,
+                 expected: bool = False) -> None:
         self.util = np.zeros((n_levels, n, c))
         self.ok = np.zeros((n, c))
         self.steps = np.zeros((n, c))
-        self.fail = np.zeros((n, c), dtype=bool)
-        self.end = np.zeros((n, c), dtype=bool)
+        # with the status in expectation: each particle's probability of failing / ending
+        self.fail = np.zeros((n, c), dtype=float if expected else bool)
+        self.end = np.zeros((n, c), dtype=float if expected else bool)
         self.failure = failure
         self.terminal = terminal
+
+    def add_expected(self, cand: np.ndarray, util: np.ndarray, ok: np.ndarray, steps: np.ndarray,
+                     fail: np.ndarray, end: np.ndarray, pid: np.ndarray) -> None:
+        """As :meth:`add`, with the status in expectation: ``steps`` the expected number of
+        steps, ``fail`` / ``end`` the probabilities of having failed / ended (``(M,)`` each)."""
+        self.util[:, pid, cand] = util
+        self.ok[pid, cand] = ok
+        self.steps[pid, cand] = steps
+        self.fail[pid, cand] = fail
+        self.end[pid, cand] = end
 
     def add(self, cand: np.ndarray, util: np.ndarray, ok: np.ndarray, steps: np.ndarray | int,
             status: np.ndarray, pid: np.ndarray) -> None:
@@ -819,8 +1050,16 @@ def project_reference(
     counts = model.confidence_counts_
     sampled = [(model.index(s), s) for s in cm.sampled_names]
     parent_idx = {s: [(model.index(q), lag) for q, lag in model.parents[s]] for s in cm.sampled_names}
-    acc = _Accumulator(c, comp.n_levels, n, comp.failure, comp.terminal)
+    expected = cm.status_table is not None
+    acc = _Accumulator(c, comp.n_levels, n, comp.failure, comp.terminal, expected)
     discounts = comp.level_discounts
+    if expected:
+        status_vi = comp.status_index
+        others = _without_status(comp)
+        rewards = _status_rewards(comp, model.cardinality(model.names[status_vi]))
+        going = ~comp.terminal
+        status_j = cm.status_table
+        ends = np.flatnonzero(comp.terminal & (np.arange(comp.terminal.size) != comp.failure))
     for ci in range(c):
         for i in range(n):
             prev = [int(v) for v in p[i]]
@@ -831,11 +1070,58 @@ def project_reference(
             ok = 0
             weight = np.ones(comp.n_levels)
             k_done = 0
+            if expected:
+                # the status's distribution before the step: the start's at the first step
+                mass = np.zeros(len(comp.terminal))
+                mass[cur[status_vi]] = 1.0
+                fail = end = steps = 0.0
+                ok = 0.0
             for k in range(horizon):
                 if k == hold:
                     assert base_controls is not None
                     for pos, vi in enumerate(cm.control_indices):
                         cur[vi] = int(base_controls[pos])
+                if expected:
+                    alive = float(mass.sum())
+                    step_ok = 0
+                    new_mass = np.zeros_like(mass)
+                    r = np.zeros(comp.n_levels)
+                    for j, (vi, name) in enumerate(sampled):
+                        if vi == status_vi:
+                            for old in np.flatnonzero(mass):
+                                key = tuple(int(old) if (q, lag) == (vi, 1) else cur[q] if lag == 0 else prev[q]
+                                            for q, lag in parent_idx[name])
+                                probs = model.transition[name][key]
+                                new_mass += mass[old] * probs
+                                r += mass[old] * (rewards[:, old, :] @ probs)
+                                if counts is not None and name in counts and float(np.sum(counts[name][key])) >= cm.min_count:
+                                    ok += mass[old]
+                            continue
+                        key = tuple(cur[q] if lag == 0 else prev[q] for q, lag in parent_idx[name])
+                        probs = model.transition[name][key]
+                        cdf = np.cumsum(probs)
+                        cur[vi] = int(np.searchsorted(cdf[:-1], uni[k, j, i], side="right"))
+                        if counts is not None and name in counts and float(np.sum(counts[name][key])) >= cm.min_count:
+                            step_ok += 1
+                    ok += alive * step_ok
+                    cur[status_vi] = prev[status_vi]  # not drawn: no other variable reads it
+                    r += alive * others.step_reward(np.array(cur)[:, None], np.array(prev)[:, None])[:, 0]
+                    util += weight * r
+                    weight = weight * discounts
+                    steps += alive
+                    fail += float(new_mass[comp.failure])
+                    end += float(new_mass[ends].sum(axis=0) if ends.size != 1 else new_mass[ends[0]])
+                    mass = np.where(going, new_mass, 0.0)
+                    a = mass.sum()
+                    if 0.0 < a < ROULETTE_BELOW:  # Russian roulette, on the status's uniform
+                        if uni[k, status_j, i] < a / ROULETTE_BELOW:
+                            mass = mass * (ROULETTE_BELOW / a)
+                        else:
+                            a = 0.0
+                    if a <= 0.0:
+                        break
+                    prev = list(cur)
+                    continue
                 for j, (vi, name) in enumerate(sampled):
                     key = tuple(cur[q] if lag == 0 else prev[q] for q, lag in parent_idx[name])
                     probs = model.transition[name][key]
@@ -853,6 +1139,10 @@ def project_reference(
                 if comp.terminal[cur[comp.status_index]]:
                     break
                 prev = list(cur)
+            if expected:
+                acc.add_expected(np.array([ci]), util[:, None], np.array([ok]), np.array([steps]),
+                                 np.array([fail]), np.array([end]), np.array([i]))
+                continue
             status = cur[comp.status_index]
             acc.add(np.array([ci]), util[:, None], np.array([ok]), k_done, np.array([status]),
                     np.array([i]))
