@@ -15,7 +15,8 @@ states with the mission under way.
 projection as plain Python loops over candidates, particles, steps and variables), timed on
 ``--peer-candidates`` candidates and scaled linearly to all of them (its cost is exactly linear
 in the number of candidates); ``peer_s`` is that estimate for the full decision. ``ratio =
-dbnlab_s / peer_s``. The two are checked to give identical numbers on the timed candidates.
+dbnlab_s / peer_s``. The two are checked to give the same numbers on the timed candidates (to
+10^-12: they add the same terms in another order).
 """
 
 from __future__ import annotations
@@ -77,8 +78,11 @@ def main() -> None:
     ref = project_reference(sub, particles, horizon=args.horizon, rng=np.random.default_rng(9))
     peer_part = time.perf_counter() - t0
     vec = project(sub, particles, horizon=args.horizon, rng=np.random.default_rng(9))
+    # the same numbers up to the order of the floating-point sums (the status in expectation
+    # weights every term by a probability)
     same = bool(np.allclose(ref.utility, vec.utility, rtol=1e-12, atol=1e-12)
-                and np.array_equal(ref.confidence, vec.confidence))
+                and np.allclose(ref.confidence, vec.confidence, rtol=1e-12, atol=1e-12)
+                and np.allclose(ref.p_fail, vec.p_fail, rtol=1e-12, atol=1e-12))
     peer_s = peer_part * dm.compiled.n_candidates / n_peer
     print(json.dumps({
         "benchmark": "decision",

@@ -27,6 +27,9 @@ the chosen candidate's utility, confidence, class, failure probability and param
 every candidate's utility, confidence and failure probability at every decision as bar charts,
 :func:`dbnlab.decision.recording.decisions_logger`).
 
+:func:`decision_spread` repeats a behaviour's decisions on one log with other random numbers
+(how much of a decision is Monte Carlo noise; :func:`decision_spread_summary`).
+
 This module is the runner: it is the only part of :mod:`dbnlab.decision` that imports the
 simulator; the controller itself sees only raw-log rows.
 """
@@ -45,6 +48,7 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
+from dbnlab.checks import require_generator, require_int
 from dbnlab.decision.controller import TWINS, DDNSchedule, DecisionSettings
 from dbnlab.errors import DataError, ParameterError
 from dbnlab.fileio import atomic_write, atomic_write_text
@@ -660,7 +664,8 @@ def _cached(out: Path, key: Mapping[str, Any]) -> pd.DataFrame | None:
 
 
 def decision_spread(model: Any, log: pd.DataFrame, behavior: str, *, times: Sequence[float], repeats: int,
-                    rng: np.random.Generator, settings: Any = None) -> pd.DataFrame:
+                    rng: np.random.Generator,
+                    settings: DecisionSettings | Mapping[str, Any] | None = None) -> pd.DataFrame:
     """How much of a decision is Monte Carlo noise: ``repeats`` schedules of ``behavior``
     (:class:`dbnlab.decision.controller.DDNSchedule`, each with its own random numbers, spawned
     from ``rng``) read the same raw log (one navigation in the raw-log schema) and decide at each
@@ -671,8 +676,6 @@ def decision_spread(model: Any, log: pd.DataFrame, behavior: str, *, times: Sequ
     One row per repeat and time: ``repeat``, ``t``, ``candidate`` (index), the chosen value of
     every control, ``p_fail`` and ``utility`` of the chosen candidate.
     :func:`decision_spread_summary` counts the distinct choices."""
-    from dbnlab.checks import require_generator, require_int
-    from dbnlab.decision.controller import DDNSchedule
     from dbnlab.navigation.params import HAND_TUNED
 
     require_generator(rng)
@@ -684,7 +687,7 @@ def decision_spread(model: Any, log: pd.DataFrame, behavior: str, *, times: Sequ
     ts = np.asarray([float(t) for t in times], dtype=float)
     if ts.size == 0 or not np.all(np.isfinite(ts)) or np.any(np.diff(ts) <= 0) or ts[0] < 0:
         raise ParameterError(f"times must be increasing finite seconds >= 0, got {list(times)!r}")
-    if settings is None or not isinstance(settings, DecisionSettings):
+    if not isinstance(settings, DecisionSettings):
         settings = DecisionSettings.from_mapping(settings)
     if settings.start is None:
         settings = dataclasses.replace(settings, start=dict(HAND_TUNED))

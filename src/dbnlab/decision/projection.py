@@ -321,13 +321,15 @@ class CompiledModel:
         self.status_table: int | None = None
         """Position in :attr:`tables` of the status variable carried in expectation, or ``None``
         (the status is drawn like the other variables)."""
+        self.status_self_stride = 0
+        """Lookup-entry stride of the status's own previous value in its CPD rows (0 without it)."""
+        self.status_rewards: np.ndarray | None = None
+        """``(n_levels, card, card)``: the reward of the status transition ``[level, old, new]``."""
         if expect_status and stab and not readers and not self.tables[stab[0]].shared:
             self.status_table = stab[0]
             tab = self.tables[stab[0]]
             self.status_self_stride = sum(stride for vi, lag, stride in tab.free if vi == st and lag == 1)
-            """Lookup-entry stride of the status's own previous value in its CPD rows (0 without it)."""
             self.status_rewards = _status_rewards(self.local_compiled, tab.card)
-            """``(n_levels, card, card)``: the reward of the status transition ``[level, old, new]``."""
 
     @property
     def n_candidates(self) -> int:
@@ -863,6 +865,7 @@ def _project_block_expected(cm: CompiledModel, block: np.ndarray, base: np.ndarr
     fail = np.zeros(size)
     end = np.zeros(size)
     rewards = cm.status_rewards  # (n_levels, old, new)
+    assert rewards is not None
     n_levels = comp.n_levels
     st_cdf = st_tab.cdf  # (card - 1, n_rows): one array per state, read at the rows of the block
     start_status = prev[st_row].copy()
