@@ -739,6 +739,19 @@ def _control_offsets(cm: CompiledModel, own: list[tuple[int, _VarTables]], cands
     return out
 
 
+def _block_start(cm: CompiledModel, block: np.ndarray, base: np.ndarray,
+                 n: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """``(cand, pid, prev, new)`` of a block of candidates x ``n`` particles: each element's
+    candidate and particle, its starting states (``prev``) and the first step's buffer (``new``,
+    the starting states with the candidate's controls)."""
+    cand = np.repeat(block, n)
+    pid = np.tile(np.arange(n, dtype=np.intp), block.size)
+    prev = np.ascontiguousarray(base[:, pid])
+    new = prev.copy()
+    new[cm.local_controls] = cm.projected.T.astype(np.intp)[:, cand]
+    return cand, pid, prev, new
+
+
 def _project_block(cm: CompiledModel, block: np.ndarray, base: np.ndarray, uni: np.ndarray, hist: np.ndarray,
                    ok_shared: np.ndarray, own: list[tuple[int, _VarTables]], pre: list[np.ndarray],
                    plan: list[_LevelReward], weights: np.ndarray, acc: _Accumulator,
@@ -748,12 +761,8 @@ def _project_block(cm: CompiledModel, block: np.ndarray, base: np.ndarray, uni: 
     after ``hold`` steps)."""
     horizon, _, n = uni.shape
     comp = cm.local_compiled
-    cand = np.repeat(block, n)
-    pid = np.tile(np.arange(n, dtype=np.intp), block.size)
+    cand, pid, prev, new = _block_start(cm, block, base, n)
     control_rows = cm.local_controls
-    prev = np.ascontiguousarray(base[:, pid])
-    new = prev.copy()
-    new[control_rows] = cm.projected.T.astype(np.intp)[:, cand]
     spare = new.copy()
     size = cand.size
     util = np.zeros((comp.n_levels, size))
@@ -852,12 +861,8 @@ def _project_block_expected(cm: CompiledModel, block: np.ndarray, base: np.ndarr
     going = [int(g) for g in np.flatnonzero(~comp.terminal)]  # the statuses of a particle still going
     failure = comp.failure
     ends = [int(e) for e in np.flatnonzero(comp.terminal) if e != failure]
-    cand = np.repeat(block, n)
-    pid = np.tile(np.arange(n, dtype=np.intp), block.size)
+    cand, pid, prev, new = _block_start(cm, block, base, n)
     control_rows = cm.local_controls
-    prev = np.ascontiguousarray(base[:, pid])
-    new = prev.copy()
-    new[control_rows] = cm.projected.T.astype(np.intp)[:, cand]
     size = cand.size
     util = np.zeros((comp.n_levels, size))
     ok_sum = np.zeros(size)
