@@ -739,6 +739,21 @@ def _control_offsets(cm: CompiledModel, own: list[tuple[int, _VarTables]], cands
     return out
 
 
+def _add_own_parents(r: np.ndarray, tab: _VarTables, k: int, new: np.ndarray, prev: np.ndarray,
+                     tmp: np.ndarray, skip: int | None = None) -> None:
+    """``r += `` the candidate-dependent parents' part of ``tab``'s lookup index at step ``k``
+    (lag 0 from ``new``, lag 1 from ``prev``; at the first step the lag-1 part is already in the
+    precomputed rows); ``skip``: a parent row left out."""
+    for vi, lag, stride in tab.free_own:
+        if (lag == 0 or k > 0) and vi != skip:
+            src = new[vi] if lag == 0 else prev[vi]
+            if stride == 1:
+                r += src
+            else:
+                np.multiply(src, stride, out=tmp)
+                r += tmp
+
+
 def _block_start(cm: CompiledModel, block: np.ndarray, base: np.ndarray,
                  n: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """``(cand, pid, prev, new)`` of a block of candidates x ``n`` particles: each element's
@@ -793,14 +808,7 @@ def _project_block(cm: CompiledModel, block: np.ndarray, base: np.ndarray, uni: 
             else:
                 pre_i[k].take(pid, out=r, mode="clip")
                 r += off
-            for vi, lag, stride in tab.free_own:
-                if lag == 0 or k > 0:
-                    src = new[vi] if lag == 0 else prev[vi]
-                    if stride == 1:
-                        r += src
-                    else:
-                        np.multiply(src, stride, out=tmp)
-                        r += tmp
+            _add_own_parents(r, tab, k, new, prev, tmp)
             # r = each particle's row * q + the bin of its uniform
             _sample(tab, r, uni[k, i], pid, new[tab.index], ok_sum)
         _add_rewards(util, plan, k, weights[:, k], new, prev, tmp)
@@ -876,7 +884,6 @@ def _project_block_expected(cm: CompiledModel, block: np.ndarray, base: np.ndarr
     start_status = prev[st_row].copy()
     mass = np.zeros((len(going), size))  # P(status = going[g]) after the step
     alive = np.ones(size)  # the probability that the particle takes the step
-    n_alive = size
     ok_step = np.zeros(size, dtype=np.intp)
     tmp = np.empty(size, dtype=np.intp)
     r = np.empty(size, dtype=np.intp)
@@ -903,14 +910,8 @@ def _project_block_expected(cm: CompiledModel, block: np.ndarray, base: np.ndarr
             else:
                 pre_i[k].take(pid, out=r, mode="clip")
                 r += off
-            for vi, lag, stride in tab.free_own:
-                if (lag == 0 or k > 0) and not (i == st_pos and vi == st_row):
-                    src = new[vi] if lag == 0 else prev[vi]
-                    if stride == 1:
-                        r += src
-                    else:
-                        np.multiply(src, stride, out=tmp)
-                        r += tmp
+            # the status's own previous value is summed over below, not read
+            _add_own_parents(r, tab, k, new, prev, tmp, skip=st_row if i == st_pos else None)
             if i != st_pos:
                 _sample(tab, r, uni[k, i], pid, new[tab.index], ok_step)
                 continue
@@ -1064,7 +1065,7 @@ def project_reference(
     if expected:
         status_vi = comp.status_index
         others = _without_status(comp)
-        rewards = _status_rewards(comp, model.cardinality(model.names[status_vi]))
+        rewards = cm.status_rewards  # the same tables over local or model indices
         going = ~comp.terminal
         status_j = cm.status_table
         ends = np.flatnonzero(comp.terminal & (np.arange(comp.terminal.size) != comp.failure))
