@@ -150,7 +150,9 @@ def parameter_level_problem(col: str, values: np.ndarray) -> str | None:
 
     levels = np.asarray(PARAMETERS[col], dtype=float)
     values = np.asarray(values, dtype=float)
-    off = np.isfinite(values) & (np.abs(values[:, None] - levels[None, :]).min(axis=1) > 1e-6)
+    with np.errstate(invalid="ignore"):  # inf - inf
+        dist = np.abs(values[:, None] - levels[None, :]).min(axis=1)
+    off = ~np.isnan(values) & ~(dist <= 1e-6)  # inf is never a level; NaN is missing
     if not off.any():
         return None
     i = _first_bad(off)

@@ -164,6 +164,13 @@ def test_nan_bursts_become_missing_not_filled():
         (lambda d: d.assign(range_005=-1.0), "negative range"),
         (lambda d: pd.concat([d.iloc[:3], d.iloc[3:].assign(run_id="b"), d.iloc[:3]]), "not contiguous"),
         (lambda d: d.iloc[:0], "empty raw log"),
+        (lambda d: d.assign(v=d["v"].where(d.index != 4, 1e308)),
+         r"column 'v': value 1e\+308 at row 4 .* beyond the physical limit of 50"),
+        (lambda d: d.assign(w=d["w"].where(d.index != 2, -np.inf)), r"column 'w': value -inf at row 2"),
+        (lambda d: d.assign(path_remaining_m=d["path_remaining_m"].where(d.index != 7, np.inf)),
+         r"column 'path_remaining_m': value inf at row 7"),
+        (lambda d: d.assign(size_growing=d["size_growing"].where(d.index != 3, np.inf)),
+         r"column 'size_growing': inf at row 3 is not one of its levels"),
     ],
 )
 def test_bad_raw_logs_raise_clear_errors(mutate, match):

@@ -272,6 +272,11 @@ _WALLS = corridor_doc()["walls"]
         (corridor_doc(people=[{"waypoints": [[5, 1]] * 65}]), r"people\[0\].waypoints has 65 entries, more than the limit of 64"),
         (corridor_doc(zones=[{"type": "room", "box": [0, 0, 1, 1]}] * 501), r"zones has 501 entries, more than the limit of 500"),
         (corridor_doc(people=[[5, 1]]), r"people\[0\] must be an object"),
+        (corridor_doc(people=[{"waypoints": [[5, 1], [3.6, 2.1]]}]),
+         r"people\[0\].waypoints\[1\] \[3.6, 2.1\] inside an obstacle or on a wall"),
+        (corridor_doc(obstacles=[{"box": [4, 0.5, 5, 1]}], people=[{"waypoints": [[4.5, 0.7]]}]),
+         r"people\[0\].waypoints\[0\] \[4.5, 0.7\] inside an obstacle"),
+        (corridor_doc(people=[{"waypoints": [[5, 1], [5, 3]]}]), r"people\[0\].waypoints\[1\] \[5.0, 3.0\] inside an obstacle or on a wall"),
     ],
 )
 def test_each_malformed_key_is_refused_with_its_name_and_value(doc, match):

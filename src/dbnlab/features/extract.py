@@ -118,6 +118,10 @@ RAW_CATEGORICAL: dict[str, tuple[str, ...]] = {
 REQUIRED_COLUMNS: tuple[str, ...] = ("run_id", *RAW_NUMERIC, *RAW_CATEGORICAL)
 """Raw-log columns the features read (plus the scan ``range_NNN``)."""
 
+PHYSICAL_LIMITS: dict[str, float] = {"v": 50.0, "w": 50.0, "path_remaining_m": 1e6, "nd_valleys": 1e4}
+"""The largest magnitude a measured column can hold (m/s, rad/s, m, a count): a value beyond
+it (or infinite) is a corrupt record, not a missing one (NaN is missing)."""
+
 
 # ---------------------------------------------------------------------------------- checks
 def _runs(raw: pd.DataFrame, where: str) -> tuple[np.ndarray, np.ndarray]:
@@ -227,6 +231,12 @@ def _check_raw(raw: pd.DataFrame, where: str) -> _Checked:
                 f"{where}: column {col!r} of run {run[starts[k]]!r} has no finite value "
                 f"(rows {bounds[k]}..{bounds[k + 1] - 1})"
             )
+    for col, limit in PHYSICAL_LIMITS.items():
+        over = np.abs(numeric[col]) > limit  # inf too; NaN compares False and stays missing
+        if over.any():
+            i = int(np.flatnonzero(over)[0])
+            raise DataError(f"{where}: column {col!r}: value {numeric[col][i]:g} at row {i} (run {run[i]!r}) "
+                            f"beyond the physical limit of {limit:g} in magnitude (NaN marks a missing value)")
     for col in ("path_remaining_m", "nd_valleys", *PARAMETER_COLUMNS):  # lengths, counts, settings
         neg = numeric[col] < 0  # NaN compares False: a missing value stays missing
         if neg.any():

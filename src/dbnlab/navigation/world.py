@@ -26,8 +26,8 @@ and ``"loop"`` (default true; false walks back and forth). A person with one way
 :func:`load_map` validates everything before a run: JSON syntax, format, keys and types, finite
 numbers, sizes (at most :data:`MAX_WALLS` walls, ...), bounds within :data:`MAX_COORDINATE_M`
 of the origin and walls and obstacles within :data:`MAX_EXTENT_M` of the bounds, positive
-radii, start and goal inside the bounds and clear of obstacles, no person starting on the robot
-nor standing on the goal without making way (``attentive`` false), and a goal reachable from
+radii, start and goal inside the bounds and clear of obstacles, no person's waypoint inside an
+obstacle or on a wall, no person starting on the robot nor standing on the goal without making way (``attentive`` false), and a goal reachable from
 the start on the planner grid.
 Errors are :class:`dbnlab.errors.MapError` naming the file and the offending key.
 """
@@ -367,6 +367,11 @@ def parse_map(data: Any, *, where: str = "map") -> World:
         if d < r:
             raise _err(where, f"{key} {p[:2]} inside or within the robot radius of an obstacle or wall (clearance {d:.2f} m)")
     for i, person in enumerate(people):
+        # a waypoint inside a box or a circle (or on a wall) cannot be reached: the person would
+        # stand pressed against the obstacle's surface, or start inside it
+        for j, wp in enumerate(person.waypoints):
+            if static_clearance(wp, all_segments, circ, bx) <= 0.0:
+                raise _err(where, f"people[{i}].waypoints[{j}] {wp.tolist()} inside an obstacle or on a wall")
         # a person starts at its first waypoint: on the robot, every run would fail at t = 0
         gap = float(np.hypot(*(person.waypoints[0] - start[:2])))
         if gap < person.radius + ROBOT_RADIUS_M:
