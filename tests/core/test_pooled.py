@@ -12,7 +12,7 @@ from sklearn.linear_model import LogisticRegression
 from dbnlab import DBN, Variable
 from dbnlab.errors import ModelError
 from dbnlab.learning.em import ConvergenceWarning
-from dbnlab.learning.pooled import POOLED_KEY, confidence_counts, fit_pooled
+from dbnlab.learning.pooled import INTERACTIONS_KEY, POOLED_KEY, confidence_counts, fit_pooled
 
 
 def _family(pooled=True, hidden=False, rng=None):
@@ -283,3 +283,96 @@ def test_a_read_only_counts_array_is_fitted_like_a_writeable_copy():
     counts[0, 0, 0] += 5.0
     changed = fit_pooled(model, "S", counts, 1.0)
     assert not np.array_equal(changed, a)
+
+
+def _interacting_truth():
+    """P(S[t] | S[t-1], A, B) with an A x B term in the log-odds besides the additive ones."""
+    rng = np.random.default_rng(10)
+    wa, wb, b0 = rng.normal(0, 1.0, (3, 3, 3)), rng.normal(0, 1.0, (3, 4, 3)), rng.normal(0, 1, (3, 3))
+    wab = rng.normal(0, 1.5, (3, 3, 4, 3))
+    logit = b0[:, None, None, :] + wa[:, :, None, :] + wb[:, None, :, :] + wab
+    p = np.exp(logit - logit.max(-1, keepdims=True))
+    return p / p.sum(-1, keepdims=True)
+
+
+def _with_pair(model, pair=(("A", 0), ("B", 0))):
+    model.metadata[INTERACTIONS_KEY] = {"S": [[list(r) for r in pair]]}
+    return model
+
+
+def test_an_interaction_is_the_logistic_model_with_a_term_per_joint_value():
+    rng = np.random.default_rng(11)
+    model = _with_pair(_family())
+    data = _data(_interacting_truth(), rng, 20, 40)
+    table = fit_pooled(model, "S", _counts(model, data), 0.0, C=2.0)
+    s, a, b = (data[c].to_numpy() for c in ("S", "A", "B"))
+    prev = np.r_[-1, s[:-1]]
+    prev[data["run"].ne(data["run"].shift()).to_numpy()] = -1
+
+    def design(a, b):
+        z = np.zeros((a.size, 19))
+        z[:, :7] = _one_hot(a, b)
+        z[np.arange(a.size), 7 + 4 * a + b] = 1
+        return z
+
+    grid_a, grid_b = (g.ravel() for g in np.meshgrid(np.arange(3), np.arange(4), indexing="ij"))
+    for g in range(3):
+        rows = prev == g
+        lr = LogisticRegression(C=2.0, max_iter=5000, tol=1e-10).fit(design(a[rows], b[rows]), s[rows])
+        want = np.zeros((12, 3))
+        want[:, lr.classes_] = lr.predict_proba(design(grid_a, grid_b))
+        np.testing.assert_allclose(table[g].reshape(12, 3), want, atol=2e-4)
+    # the pair named the other way round is the same model
+    swapped = fit_pooled(_with_pair(_family(), (("B", 0), ("A", 0))), "S", _counts(model, data), 0.0, C=2.0)
+    np.testing.assert_allclose(swapped, table, atol=1e-6)
+
+
+def test_an_interaction_recovers_a_truth_that_the_additive_fit_cannot():
+    rng = np.random.default_rng(12)
+    truth = _interacting_truth()
+    data = _data(truth, rng, 150, 60)
+    additive = fit_pooled(_family(), "S", _counts(_family(), data), 1.0)
+    paired = fit_pooled(_with_pair(_family()), "S", _counts(_family(), data), 1.0)
+    err_add, err_pair = np.abs(additive - truth).mean(), np.abs(paired - truth).mean()
+    assert err_pair < 0.02 < err_add
+    np.testing.assert_allclose(paired.sum(-1), 1.0)
+
+
+@pytest.mark.parametrize("pair, match", [
+    ((("A", 0), ("C", 0)), "is not a pair of its parents"),
+    ((("A", 0), ("A", 0)), "two distinct parents"),
+    ((("S", 1), ("A", 0)), "other than its own previous value"),
+    ((("A", 0),), "is not a pair"),
+])
+def test_a_bad_interaction_is_a_model_error(pair, match):
+    model = _family()
+    model.metadata[INTERACTIONS_KEY] = {"S": [[list(r) for r in pair]]}
+    with pytest.raises(ModelError, match=match):
+        fit_pooled(model, "S", np.ones(model.transition["S"].shape), 0.5)
+
+
+def test_confidence_counts_with_an_interaction_also_rest_on_the_joint_value_count():
+    rng = np.random.default_rng(13)
+    model = _with_pair(_family())
+    data = _data(_additive_truth(), rng, 5, 20)
+    counts = _counts(model, data)
+    conf = confidence_counts(model, {"S": counts})["S"]
+    rows = counts.sum(-1)
+    single = np.minimum(rows.sum(axis=2, keepdims=True), rows.sum(axis=1, keepdims=True))
+    assert (rows < single).any()  # the joint value's count binds somewhere
+    for g in range(3):
+        for a in range(3):
+            for b in range(4):
+                want = min(rows[g, a, :].sum(), rows[g, :, b].sum(), rows[g, a, b])
+                assert conf[g, a, b].sum() == pytest.approx(want)
+
+
+def test_interactions_survive_save_and_load_and_refit_the_same(tmp_path):
+    rng = np.random.default_rng(14)
+    model = _with_pair(_family())
+    data = _data(_interacting_truth(), rng, 10, 30)
+    model.save(tmp_path / "m.dbn")
+    loaded = DBN.load(tmp_path / "m.dbn")
+    assert loaded.metadata[INTERACTIONS_KEY] == {"S": [[["A", 0], ["B", 0]]]}
+    np.testing.assert_array_equal(fit_pooled(loaded, "S", _counts(loaded, data), 0.5),
+                                  fit_pooled(model, "S", _counts(model, data), 0.5))

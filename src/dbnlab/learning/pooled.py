@@ -19,7 +19,10 @@ fit (cached), and EM still never lowers the objective; the Dirichlet log-prior
 (:func:`dbnlab.learning.em.log_prior`) leaves pooled CPDs out.
 
 A model names its pooled CPDs in ``model.metadata["pooled_cpds"]`` (the structure variant
-sets it: :mod:`dbnlab.features.structure`). Their confidence counts (§4.3) are not the counts
+sets it: :mod:`dbnlab.features.structure`), and may give a pooled CPD pairwise interactions of
+its parents in ``model.metadata["pooled_interactions"]`` (:data:`INTERACTIONS_KEY`): one more
+term per joint value of the pair. The navigation models use none (the README's Table 2 section
+has the measurement). Their confidence counts (§4.3) are not the counts
 of the configuration, mostly zero, but what the row's estimate rests on: the smallest count,
 in the same group, of the values its parents take (:func:`confidence_counts`).
 """
@@ -42,6 +45,11 @@ if TYPE_CHECKING:
 POOLED_KEY = "pooled_cpds"
 """The metadata key listing a model's pooled CPDs."""
 
+INTERACTIONS_KEY = "pooled_interactions"
+"""The metadata key of the pairwise interactions of a pooled CPD's parents: ``{child: [[[name,
+lag], [name, lag]], ...]}``. Each pair adds one term per joint value of the two parents to the
+log-odds (:func:`fit_pooled`)."""
+
 DEFAULT_C = 1.0
 """Inverse L2 penalty of the logistic fit (scikit-learn's ``C``). On the paper-profile data,
 10-fold held-out log-likelihoods of the ``mission_status`` transitions out of ``begin`` and
@@ -60,6 +68,26 @@ def pooled_names(model: DBN) -> tuple[str, ...]:
         if n not in model.transition or n in model.roots:
             raise ModelError(f"metadata {POOLED_KEY!r} names {n!r}, which is not a variable with a transition CPD")
     return names
+
+
+def interaction_axes(model: DBN, name: str) -> tuple[tuple[int, int], ...]:
+    """The parent axes of ``name``'s CPD that interact (``model.metadata[INTERACTIONS_KEY]``):
+    pairs of distinct parents, neither the child's own previous value (``ModelError`` else)."""
+    pairs = (model.metadata.get(INTERACTIONS_KEY) or {}).get(name, ())
+    refs = [tuple(r) for r in model.parents[name]]
+    own = _self_axis(model, name)
+    out = []
+    for pair in pairs:
+        try:
+            a, b = (refs.index((str(r[0]), int(r[1]))) for r in pair)
+        except (ValueError, TypeError, IndexError):
+            raise ModelError(f"metadata {INTERACTIONS_KEY!r} of {name!r}: {pair!r} is not a pair of its "
+                             f"parents {refs}") from None
+        if a == b or own in (a, b):
+            raise ModelError(f"metadata {INTERACTIONS_KEY!r} of {name!r}: {pair!r} must name two "
+                             f"distinct parents other than its own previous value")
+        out.append((a, b))
+    return tuple(out)
 
 
 def _self_axis(model: DBN, name: str) -> int | None:
@@ -87,7 +115,9 @@ def fit_pooled(model: DBN, name: str, counts: np.ndarray, prior: Any, *, C: floa
     digest = hashlib.sha256(_counts_digest(counts))
     for a in (np.packbits(mask), prior_arr):
         digest.update(np.ascontiguousarray(a).tobytes())
-    digest.update(repr((name, cur.shape, prior_arr.shape, float(C))).encode())
+    pairs = interaction_axes(model, name)
+    own = _self_axis(model, name)
+    digest.update(repr((name, cur.shape, prior_arr.shape, float(C), pairs)).encode())
     key = digest.hexdigest()
     if key in _CACHE:
         _CACHE.move_to_end(key)
@@ -95,8 +125,10 @@ def fit_pooled(model: DBN, name: str, counts: np.ndarray, prior: Any, *, C: floa
     alpha = np.broadcast_to(prior_arr, cur.shape) * mask
     out = np.empty_like(cur, dtype=float)
     _, groups = _groups(model, name, cur.shape)
+    # within a group the child's own previous value is gone: later parent axes shift down by one
+    local = tuple(tuple(j - (own is not None and j > own) for j in pair) for pair in pairs)
     for g in groups:
-        out[g] = _fit_group(counts[g], alpha[g], cur[g] > 0, C=C)
+        out[g] = _fit_group(counts[g], alpha[g], cur[g] > 0, C=C, pairs=local)
     _CACHE[key] = out
     while len(_CACHE) > _CACHE_SIZE:
         _CACHE.popitem(last=False)
@@ -141,8 +173,10 @@ def _counts_digest(counts: np.ndarray) -> bytes:
     return out
 
 
-def _fit_group(counts: np.ndarray, alpha: np.ndarray, allowed: np.ndarray, *, C: float) -> np.ndarray:
-    """One group's rows: ``counts``, ``alpha``, ``allowed`` of shape ``(*cards, K)``."""
+def _fit_group(counts: np.ndarray, alpha: np.ndarray, allowed: np.ndarray, *, C: float,
+               pairs: tuple[tuple[int, int], ...] = ()) -> np.ndarray:
+    """One group's rows: ``counts``, ``alpha``, ``allowed`` of shape ``(*cards, K)``; ``pairs``:
+    the axes of ``cards`` whose joint values get a term of their own."""
     from sklearn.linear_model import LogisticRegression
 
     cards = counts.shape[:-1]
@@ -161,10 +195,14 @@ def _fit_group(counts: np.ndarray, alpha: np.ndarray, allowed: np.ndarray, *, C:
         else:
             configs = np.stack(np.unravel_index(cells, cards), axis=1)
             offsets = np.concatenate([[0], np.cumsum(cards)[:-1]]).astype(int)
-            z = np.zeros((len(cells), int(sum(cards))))
+            pair_cards = [cards[a] * cards[b] for a, b in pairs]
+            pair_offsets = int(sum(cards)) + np.concatenate([[0], np.cumsum(pair_cards)[:-1]]).astype(int)
+            z = np.zeros((len(cells), int(sum(cards)) + int(sum(pair_cards))))
             rows = np.arange(len(cells))
             for j, off in enumerate(offsets):
                 z[rows, off + configs[:, j]] = 1.0
+            for (a, b), off in zip(pairs, pair_offsets):
+                z[rows, off + configs[:, a] * cards[b] + configs[:, b]] = 1.0
             lr = LogisticRegression(C=C, max_iter=2000, tol=1e-8)
             lr.fit(z, classes, sample_weight=flat[cells, classes])
             coef, icpt = lr.coef_, lr.intercept_
@@ -176,6 +214,11 @@ def _fit_group(counts: np.ndarray, alpha: np.ndarray, allowed: np.ndarray, *, C:
                 shape = [1] * len(cards) + [len(lr.classes_)]
                 shape[j] = card
                 logit += coef[:, off:off + card].T.reshape(shape)
+            for (a, b), off, pc in zip(pairs, pair_offsets, pair_cards):
+                shape = [1] * len(cards) + [len(lr.classes_)]
+                shape[a], shape[b] = cards[a], cards[b]
+                term = coef[:, off:off + pc].T.reshape(cards[a], cards[b], -1)
+                logit += (term if a < b else term.transpose(1, 0, 2)).reshape(shape)
             logit -= logit.max(axis=-1, keepdims=True)
             e = np.exp(logit)
             p_lr = np.zeros(counts.shape)
@@ -198,7 +241,8 @@ def maximise_pooled(model: DBN, counts: Mapping[str, np.ndarray], new: dict[str,
 def confidence_counts(model: DBN, counts: Mapping[str, np.ndarray]) -> dict[str, np.ndarray]:
     """A copy of the transition ``counts`` with each pooled CPD's entries replaced by what its
     rows rest on: per row, the smallest count (in the row's group) of a value one of its parents
-    takes, spread evenly over the child axis (so a row's sum is that count)."""
+    takes, or of the joint value of two interacting parents (:func:`interaction_axes`), spread
+    evenly over the child axis (so a row's sum is that count)."""
     out = {n: np.array(a, dtype=float, copy=True) for n, a in counts.items()}
     for n in pooled_names(model):
         if n not in out:
@@ -212,6 +256,9 @@ def confidence_counts(model: DBN, counts: Mapping[str, np.ndarray]) -> dict[str,
             support = np.full(rows.shape, np.inf)
             for j in others:
                 keep = tuple(i for i in others if i != j)
+                support = np.minimum(support, rows.sum(axis=keep, keepdims=True))
+            for pair in interaction_axes(model, n):
+                keep = tuple(i for i in others if i not in pair)
                 support = np.minimum(support, rows.sum(axis=keep, keepdims=True))
         out[n] = np.repeat((support / c.shape[-1])[..., None], c.shape[-1], axis=-1)
     return out
