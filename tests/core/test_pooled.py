@@ -351,6 +351,14 @@ def test_a_bad_interaction_is_a_model_error(pair, match):
         fit_pooled(model, "S", np.ones(model.transition["S"].shape), 0.5)
 
 
+@pytest.mark.parametrize("spec", ["nonsense", {"S": "A x B"}, [["A", 0], ["B", 0]]])
+def test_malformed_interaction_metadata_is_a_model_error(spec):
+    model = _family()
+    model.metadata[INTERACTIONS_KEY] = spec
+    with pytest.raises(ModelError, match="must map a variable to a list of parent pairs"):
+        confidence_counts(model, {"S": np.ones(model.transition["S"].shape)})
+
+
 def test_confidence_counts_with_an_interaction_also_rest_on_the_joint_value_count():
     rng = np.random.default_rng(13)
     model = _with_pair(_family())

@@ -73,7 +73,11 @@ def pooled_names(model: DBN) -> tuple[str, ...]:
 def interaction_axes(model: DBN, name: str) -> tuple[tuple[int, int], ...]:
     """The parent axes of ``name``'s CPD that interact (``model.metadata[INTERACTIONS_KEY]``):
     pairs of distinct parents, neither the child's own previous value (``ModelError`` else)."""
-    pairs = (model.metadata.get(INTERACTIONS_KEY) or {}).get(name, ())
+    spec = model.metadata.get(INTERACTIONS_KEY) or {}
+    if not isinstance(spec, Mapping) or not isinstance(spec.get(name, []), (list, tuple)):
+        raise ModelError(f"metadata {INTERACTIONS_KEY!r} must map a variable to a list of parent pairs, "
+                         f"got {spec!r}")
+    pairs = spec.get(name, ())
     refs = [tuple(r) for r in model.parents[name]]
     own = _self_axis(model, name)
     out = []

@@ -27,8 +27,8 @@ and ``"loop"`` (default true; false walks back and forth). A person with one way
 numbers, sizes (at most :data:`MAX_WALLS` walls, ...), bounds within :data:`MAX_COORDINATE_M`
 of the origin and walls and obstacles within :data:`MAX_EXTENT_M` of the bounds, positive
 radii, start and goal inside the bounds and clear of obstacles, no person's waypoint inside an
-obstacle or on a wall, no person starting on the robot nor standing on the goal without making way (``attentive`` false), and a goal reachable from
-the start on the planner grid.
+obstacle or on a wall, no person starting on the robot nor standing on the goal without making
+way (``attentive`` false), and a goal reachable from the start on the planner grid.
 Errors are :class:`dbnlab.errors.MapError` naming the file and the offending key.
 """
 
