@@ -39,6 +39,18 @@ def test_a_walker_pauses_at_a_waypoint_then_walks_on(corridor_doc):
     assert pos[-1, 0] < 3.0  # then walks back
 
 
+def test_a_person_with_speed_0_stands_at_its_first_waypoint_and_returns_when_pushed(corridor_doc):
+    # two waypoints but speed 0: stands, as one with a single waypoint does (the map's
+    # validation treats both alike), instead of drifting with the jitter
+    for person in ({"waypoints": [[3.0, 1.5], [6.0, 1.5]], "speed": 0}, {"waypoints": [[3.0, 1.5]], "speed": 0}):
+        crowd, world = _crowd(corridor_doc, person)
+        pos, _ = _walk(crowd, world, 60.0)
+        assert np.hypot(*(pos - [3.0, 1.5]).T).max() < 0.15
+        crowd.pos[0] = [3.6, 1.5]  # pushed away from its place
+        pos, _ = _walk(crowd, world, 10.0)
+        assert np.hypot(*(pos[-1] - [3.0, 1.5])) < 0.15
+
+
 def test_walkers_never_exceed_their_speed_cap_even_when_pushed(corridor_doc):
     crowd, world = _crowd(corridor_doc, {"waypoints": [[4.0, 1.5], [6.0, 1.5]], "speed": 0.5})
     cap = max(crowd.speed[0] * MAX_SPEED_FACTOR, 0.3)

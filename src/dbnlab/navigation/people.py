@@ -2,7 +2,7 @@
 
 Each person walks its waypoints at its preferred speed (relaxation time :data:`TAU_S`), pauses
 ``pause_s`` at each waypoint, and is pushed away from other people, walls, obstacles and (when
-attentive) the robot (when attentive, and only once within its ``notice_m``) by exponential repulsions. A person with one waypoint stands near it.
+attentive) the robot (when attentive, and only once within its ``notice_m``) by exponential repulsions. A person with one waypoint, or with speed 0, stands near its first.
 Small random forces give the jitter of real walkers.
 """
 
@@ -30,6 +30,16 @@ SIDESTEP = 1.5
 JITTER = 0.3
 WAYPOINT_REACHED_M = 0.35
 MAX_SPEED_FACTOR = 1.3
+
+
+STAND_RETURN_SPEED = 0.3
+"""A person with speed 0 (who stands, whatever its waypoints) steps back to its place at this
+speed (m/s) when pushed away from it; one who stands with a speed of its own uses that."""
+
+
+def _stands(spec: PersonSpec) -> bool:
+    """A person stays put near its first waypoint: it has only one, or a speed of 0."""
+    return len(spec.waypoints) == 1 or spec.speed == 0
 
 
 WALL_REACH_M = 2.0
@@ -170,7 +180,7 @@ class Crowd:
     attentive: np.ndarray
     notice: np.ndarray
     waypoints: np.ndarray = field(init=False, repr=False)  # (P, most waypoints, 2), padded
-    standing: np.ndarray = field(init=False, repr=False)  # (P,) one waypoint: stands near it
+    standing: np.ndarray = field(init=False, repr=False)  # (P,) one waypoint or speed 0: stands near the first
     grid: SegmentGrid | None = field(default=None, repr=False)  # of the world's segments (large maps)
 
     def __post_init__(self) -> None:
@@ -178,7 +188,7 @@ class Crowd:
         self.waypoints = np.zeros((len(self.specs), n_wp, 2))
         for i, s in enumerate(self.specs):
             self.waypoints[i, : len(s.waypoints)] = np.asarray(s.waypoints, dtype=float).reshape(-1, 2)
-        self.standing = np.array([len(s.waypoints) == 1 for s in self.specs], dtype=bool)
+        self.standing = np.array([_stands(s) for s in self.specs], dtype=bool)
 
     @classmethod
     def from_world(cls, world: World, *, rng: np.random.Generator) -> Crowd:
@@ -187,7 +197,7 @@ class Crowd:
         pos = np.array([s.waypoints[0] for s in specs], dtype=float).reshape(P, 2)
         pos = pos + 0.05 * rng.standard_normal((P, 2))
         speed = np.array([s.speed for s in specs], dtype=float) * rng.uniform(0.85, 1.15, P)
-        target = np.array([1 if len(s.waypoints) > 1 else 0 for s in specs], dtype=int)
+        target = np.array([0 if _stands(s) else 1 for s in specs], dtype=int)
         grid = SegmentGrid.build(world.segments) if P * len(world.segments) > PAIRS_NEAR_MIN else None
         return cls(
             specs=specs, pos=pos, vel=np.zeros((P, 2)),
@@ -226,7 +236,7 @@ class Crowd:
         reached = dist < WAYPOINT_REACHED_M
         for i in np.flatnonzero(reached & (self.pause <= 0)):
             wps = self.specs[i].waypoints
-            if len(wps) == 1:
+            if self.standing[i]:
                 continue
             self.pause[i] = self.specs[i].pause_s
             nxt = self.target[i] + self.step[i]
@@ -240,7 +250,9 @@ class Crowd:
         to_goal = goals - self.pos
         dist = _norm(to_goal, axis=1)
         standing = self.standing
-        desired_speed = np.where(standing, np.minimum(self.speed, dist), self.speed)
+        # one who stands steps back to its place at its own speed (speed 0: at STAND_RETURN_SPEED)
+        back = np.where(self.speed > 0, self.speed, STAND_RETURN_SPEED)
+        desired_speed = np.where(standing, np.minimum(back, dist), self.speed)
         desired_speed = np.where(self.pause > 0, 0.0, desired_speed)
         e = to_goal / np.maximum(dist, 1e-6)[:, None]
         force = (desired_speed[:, None] * e - self.vel) / TAU_S

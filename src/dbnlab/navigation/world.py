@@ -20,7 +20,7 @@ A map file (units metres and radians)::
 (seconds it stands at each waypoint, default 0), ``"attentive"`` (default true: it avoids the
 robot; false: it walks its path as if the robot were not there), ``"notice_m"`` (default 3:
 it reacts to the robot only within this surface distance; a distracted visitor notices late)
-and ``"loop"`` (default true; false walks back and forth). A person with one waypoint stands. Zone types: ``room``,
+and ``"loop"`` (default true; false walks back and forth). A person with one waypoint, or with speed 0, stands near its first. Zone types: ``room``,
 ``corridor``, ``clutter``, ``crowd``, ``door``; zones are for analysis and the zone oracle only.
 
 :func:`load_map` validates everything before a run: JSON syntax, format, keys and types, finite
