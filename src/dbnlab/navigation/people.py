@@ -37,11 +37,6 @@ STAND_RETURN_SPEED = 0.3
 speed (m/s) when pushed away from it; one who stands with a speed of its own uses that."""
 
 
-def _stands(spec: PersonSpec) -> bool:
-    """A person stays put near its first waypoint: it has only one, or a speed of 0."""
-    return len(spec.waypoints) == 1 or spec.speed == 0
-
-
 WALL_REACH_M = 2.0
 """Walls and box edges push a person only from nearer than this."""
 PAIRS_NEAR_MIN = 8192
@@ -188,7 +183,7 @@ class Crowd:
         self.waypoints = np.zeros((len(self.specs), n_wp, 2))
         for i, s in enumerate(self.specs):
             self.waypoints[i, : len(s.waypoints)] = np.asarray(s.waypoints, dtype=float).reshape(-1, 2)
-        self.standing = np.array([_stands(s) for s in self.specs], dtype=bool)
+        self.standing = np.array([s.stands for s in self.specs], dtype=bool)
 
     @classmethod
     def from_world(cls, world: World, *, rng: np.random.Generator) -> Crowd:
@@ -197,7 +192,7 @@ class Crowd:
         pos = np.array([s.waypoints[0] for s in specs], dtype=float).reshape(P, 2)
         pos = pos + 0.05 * rng.standard_normal((P, 2))
         speed = np.array([s.speed for s in specs], dtype=float) * rng.uniform(0.85, 1.15, P)
-        target = np.array([0 if _stands(s) else 1 for s in specs], dtype=int)
+        target = np.array([0 if s.stands else 1 for s in specs], dtype=int)
         grid = SegmentGrid.build(world.segments) if P * len(world.segments) > PAIRS_NEAR_MIN else None
         return cls(
             specs=specs, pos=pos, vel=np.zeros((P, 2)),

@@ -90,6 +90,11 @@ class PersonSpec:
     attentive: bool = True
     notice_m: float = 3.0
 
+    @property
+    def stands(self) -> bool:
+        """Whether the person stays put near its first waypoint: it has only one, or speed 0."""
+        return len(self.waypoints) == 1 or self.speed == 0
+
 
 @dataclass(frozen=True)
 class Zone:
@@ -381,7 +386,7 @@ def parse_map(data: Any, *, where: str = "map") -> World:
                 f"(centres {gap:.2f} m apart, closer than the {person.radius + ROBOT_RADIUS_M:.2f} m of their radii)",
             )
         # one who stays put (one waypoint or speed 0) and does not make way is an obstacle
-        if (len(person.waypoints) == 1 or person.speed == 0) and not person.attentive:
+        if person.stands and not person.attentive:
             d = float(np.hypot(*(person.waypoints[0] - goal))) - person.radius
             if d < ROBOT_RADIUS_M:
                 raise _err(
