@@ -28,7 +28,7 @@ n_trajectories = 3  # trajectories drawn per map
 # The robot navigates the train maps with the **random** schedule of the paper's learning phase:
 # a parameter set drawn uniformly among all level combinations of the five controller parameters
 # (576 combinations), held for U(2, 10) s. Each run is logged at 2.5 Hz (`docs/raw-log.md`) into
-# `data_dir/raw/train`. The training set has twice the paper's 120 runs (`README.md`, Results).
+# `data_dir/raw/train`. The training set has twice the paper's 120 runs (`docs/findings.md`, Table 1).
 # This notebook draws the maps with a few trajectories, summarises the runs, and shows the
 # simulator's static sweep (every combination held for whole navigations), which notebook 06
 # uses.

@@ -56,8 +56,8 @@ reuse = True  # read the results of an identical earlier run from data_dir/table
 # The DDN behaviours start from the hand-tuned set. They run on the **test maps**, never used
 # for training or for choosing the structure; each map and run index has the same world
 # (people, noise, operator) for every behaviour. One caveat on the discount: efficient had been
-# run on these maps with another discount (0.97) before 0.975 was chosen (`README.md`,
-# Results), so the test maps are not unseen for it. The three behaviours that do not decide
+# run on these maps with another discount (0.97) before 0.975 was chosen (`docs/findings.md`,
+# *The discount*), so the test maps are not unseen for it. The three behaviours that do not decide
 # cost a simulation each, so they run more navigations (`static_navigations`): their first runs
 # on each map are the worlds the model's behaviours meet, the others new ones, and their
 # intervals are tighter.

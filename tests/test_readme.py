@@ -81,3 +81,36 @@ def test_every_commands_help_shows_the_defaults():
                 assert shown or "default" in (action.help or ""), (name, action.dest, action.default)
     assert "--seed SEED the runs' seed (the same seed, the same logs) (default: 0)" in " ".join(
         sub.choices["simulate"].format_help().split())
+
+
+def _anchor(heading: str) -> str:
+    """GitHub's anchor for a Markdown heading: lower case, punctuation dropped, spaces to ``-``."""
+    return re.sub(r"[^\w\- ]", "", heading.strip().lower()).replace(" ", "-")
+
+
+def _anchors(path: Path) -> set[str]:
+    text = re.sub(r"^```.*?^```", "", path.read_text(encoding="utf-8"), flags=re.M | re.S)
+    return {_anchor(h) for h in re.findall(r"^#{1,6} (.+)$", text, flags=re.M)}
+
+
+def test_anchor_follows_github():
+    assert _anchor("Table 1: one-step prediction") == "table-1-one-step-prediction"
+    assert _anchor("Monte Carlo noise, and the mission status in expectation") == (
+        "monte-carlo-noise-and-the-mission-status-in-expectation")
+
+
+@pytest.mark.parametrize("doc", [README, *sorted((README.parent / "docs").glob("*.md"))],
+                         ids=lambda p: p.name)
+def test_relative_links_resolve(doc):
+    """Every relative link of the README and of docs/*.md names a file of the repository, and
+    its #anchor, if any, a heading of that file."""
+    text = re.sub(r"^```.*?^```", "", doc.read_text(encoding="utf-8"), flags=re.M | re.S)
+    broken = []
+    for target in re.findall(r"\]\(([^)\s]+)\)", text):
+        if re.match(r"[a-z]+:", target):
+            continue  # http:, https:, mailto:
+        file, _, anchor = target.partition("#")
+        path = (doc.parent / file).resolve() if file else doc
+        if not path.exists() or (anchor and path.suffix == ".md" and anchor not in _anchors(path)):
+            broken.append(target)
+    assert not broken, f"{doc.name}: broken link(s) {broken}"

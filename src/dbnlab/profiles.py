@@ -58,7 +58,7 @@ PROFILES: dict[str, dict[str, dict[str, Any]]] = {
                         "calibration_runs": 0, "calibration_check_runs": 0},
         "05-table1": {"n_folds": 10, "max_iter": 40, "hmm_states": 20, "n_boot": 1000, "unseen_runs": 5},
         # the discount (0.975) is chosen on the train maps' static sweep and checked on fresh
-        # generated maps; the test maps had been run at the earlier 0.97 (README, Results):
+        # generated maps; the test maps had been run at the earlier 0.97 (docs/findings.md):
         # see dbnlab.decision.rewards.DEFAULT_DISCOUNT
         # 120 navigations (20 per test map) for random, hand-tuned and best-static: a
         # simulation each (no decisions), for intervals about half as wide

@@ -72,7 +72,7 @@ generator (``dbnlab maps --n 8 --seed 777``, 32 navigations, seed 31): 0.975 suc
 maps: 100 % each, 3.9 s and 4.7 s aggressive per navigation. The report's discount was 0.97
 before, chosen on efficient's success on the same maps with models learned for the
 comparison (92 % of 88 navigations in 41.1 s; 0.98: 90.6 % of the 32 fresh-map navigations
-in 45.4 s); the test maps had been run with it (README)."""
+in 45.4 s); the test maps had been run with it (docs/findings.md, *The discount*)."""
 
 ON_KINDS = ("value", "enter")
 

@@ -21,8 +21,8 @@ fit (cached), and EM still never lowers the objective; the Dirichlet log-prior
 A model names its pooled CPDs in ``model.metadata["pooled_cpds"]`` (the structure variant
 sets it: :mod:`dbnlab.features.structure`), and may give a pooled CPD pairwise interactions of
 its parents in ``model.metadata["pooled_interactions"]`` (:data:`INTERACTIONS_KEY`): one more
-term per joint value of the pair. The navigation models use none (the README's Table 2 section
-has the measurement). Their confidence counts (§4.3) are not the counts
+term per joint value of the pair. The navigation models use none (docs/findings.md, *Where it
+falls short*, has the measurement). Their confidence counts (§4.3) are not the counts
 of the configuration, mostly zero, but what the row's estimate rests on: the smallest count,
 in the same group, of the values its parents take (:func:`confidence_counts`).
 """
