@@ -106,7 +106,7 @@ class _VarTables:
     ok_shift: int = dataclasses.field(init=False, repr=False)  # bit of the well-learned flag
     q_shift: int = dataclasses.field(init=False, repr=False)  # log2(q): lookup index >> q_shift = row
     state_mask: int = dataclasses.field(init=False, repr=False)  # the state's bits
-    cdf_rows: np.ndarray | None = dataclasses.field(default=None, repr=False)  # (n_rows, card - 1): cdf.T
+    cdf_rows: np.ndarray | None = dataclasses.field(default=None, repr=False)  # (n_rows, w): _row_table
 
     def __post_init__(self) -> None:
         self.ok_shift = _ok_shift(self.card)
@@ -115,7 +115,7 @@ class _VarTables:
         if 1 << self.q_shift != self.q:
             raise ValueError(f"lookup bins per row must be a power of two, got {self.q}")
         if self.cdf_rows is None:
-            self.cdf_rows = np.ascontiguousarray(self.cdf.T)
+            self.cdf_rows = _row_table(self.cdf, self.ok)
 
 
 _TABLE_CACHE: collections.OrderedDict[tuple, tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, int]] = (
@@ -135,6 +135,19 @@ def _fingerprint(a: np.ndarray | None) -> tuple:
         return ()
     a = np.ascontiguousarray(a)
     return (a.shape, a.dtype.str, hashlib.blake2b(memoryview(a).cast("B"), digest_size=16).hexdigest())
+
+
+def _row_table(cdf: np.ndarray, ok: np.ndarray) -> np.ndarray:
+    """``(n_rows, w)`` float64: each row's cumulative probabilities (``cdf.T``, columns
+    ``0 .. card - 2``), its well-learned flag (column ``card - 1``) and zeros up to ``w``, the
+    smallest power of two above ``card - 1``. A gather of whole rows then reads a row's
+    distribution and flag at once, and numpy's ``take`` copies 8, 16 or 32 bytes per index
+    on its fast path: about 3 times faster than one gather per column."""
+    c, n_rows = cdf.shape
+    out = np.zeros((n_rows, 1 << c.bit_length()))
+    out[:, :c] = cdf.T
+    out[:, c] = ok
+    return out
 
 
 def _sampling_tables(cpd: np.ndarray, counts: np.ndarray | None, axes: tuple[int, ...],
@@ -158,7 +171,7 @@ def _sampling_tables(cpd: np.ndarray, counts: np.ndarray | None, axes: tuple[int
         ok = np.zeros(n_rows, dtype=np.intp)
     q = _bins_per_row(n_rows)
     lookup = _lookup_codes(cdf, ok, q)
-    rows = np.ascontiguousarray(cdf.T)
+    rows = _row_table(cdf, ok)
     for a in (cdf, ok, lookup, rows):
         a.setflags(write=False)
     _TABLE_CACHE[key] = hit = (cdf, ok, lookup, rows, q)
@@ -503,7 +516,7 @@ def _sample(tab: _VarTables, idx: np.ndarray, u: np.ndarray, pid: np.ndarray | N
     bad = (code < 0).nonzero()[0]
     if bad.size:
         ok[bad] += 2
-        rows = tab.cdf_rows.take(idx.take(bad) >> tab.q_shift, axis=0)
+        rows = tab.cdf_rows.take(idx.take(bad) >> tab.q_shift, axis=0)[:, : tab.card - 1]
         ub = u.take(bad if pid is None else pid.take(bad))
         out[bad] = (rows <= ub[:, None]).sum(axis=1)
 
@@ -880,7 +893,7 @@ def _project_block_expected(cm: CompiledModel, block: np.ndarray, base: np.ndarr
     rewards = cm.status_rewards  # (n_levels, old, new)
     assert rewards is not None
     n_levels = comp.n_levels
-    st_cdf = st_tab.cdf  # (card - 1, n_rows): one array per state, read at the rows of the block
+    st_rows = st_tab.cdf_rows  # (n_rows, w): a row's cdf and well-learned flag, read at once
     start_status = prev[st_row].copy()
     mass = np.zeros((len(going), size))  # P(status = going[g]) after the step
     alive = np.ones(size)  # the probability that the particle takes the step
@@ -920,9 +933,10 @@ def _project_block_expected(cm: CompiledModel, block: np.ndarray, base: np.ndarr
             for g, old in enumerate([None] if k == 0 else going):
                 rows = (r if old is None else r + old * self_stride) >> tab.q_shift
                 m = None if old is None else mass[g]
+                got = st_rows.take(rows, axis=0)  # (size, w)
                 below = None
                 for j in range(card):
-                    cj = st_cdf[j].take(rows) if j < card - 1 else None
+                    cj = got[:, j] if j < card - 1 else None
                     if j == 0:
                         pj = cj  # P(status = j | the old status)
                     else:
@@ -939,7 +953,7 @@ def _project_block_expected(cm: CompiledModel, block: np.ndarray, base: np.ndarr
                         for lv in range(n_levels):
                             if rewards[lv, old, j] != 0.0:
                                 util[lv] += (weights[lv, k] * rewards[lv, old, j]) * mp
-                flag = tab.ok.take(rows)
+                flag = got[:, card - 1]
                 ok_sum += flag if m is None else m * flag
         if grid:
             ok_step.reshape(grid)[:] += shared_inc[k][None, :]
@@ -958,9 +972,13 @@ def _project_block_expected(cm: CompiledModel, block: np.ndarray, base: np.ndarr
             u = np.broadcast_to(uni[k, st_pos], grid).reshape(-1) if grid else uni[k, st_pos].take(pid)
             lucky = u < a / ROULETTE_BELOW
             grow = low & lucky
-            mass[:, grow] *= ROULETTE_BELOW / a[grow]
-            mass[:, low & ~lucky] = 0.0
-            a = np.where(low & ~lucky, 0.0, np.where(grow, ROULETTE_BELOW, a))
+            lost = low & ~lucky
+            # one product over the rows instead of two masked assignments: mass * 1 is mass
+            scale = np.ones(size)
+            np.divide(ROULETTE_BELOW, a, out=scale, where=grow)
+            scale[lost] = 0.0
+            mass *= scale
+            a = np.where(lost, 0.0, np.where(grow, ROULETTE_BELOW, a))
         alive = a
         if k == horizon - 1:
             break
