@@ -8,8 +8,11 @@ belief, project every candidate x particles until death or the horizon, confiden
 choice; candidates that differ only in controls nothing projected reads are projected once,
 ``projected_candidates``), median of ``--repeats`` calls, on one core (numpy's elementwise kernels are
 single-threaded). The model is the saved navigation model when ``--model`` exists, else the
-synthetic model of the same shape (:mod:`dbnlab.decision.synthetic`); the belief is random
-states with the mission under way.
+synthetic model of the same shape and layout (:mod:`dbnlab.decision.synthetic`, layout
+``direct``: the parameters act through direct links, as in the learned model); the belief is
+random states with the mission under way. Without a saved model, ``figure_layout_dbnlab_s``
+also times the decision on the synthetic model in the layout of the paper's Figures 2 and 3
+(``figure``), where every parameter acts on the hidden state and every candidate is projected.
 
 ``peer``: ``reference-loop``, :func:`dbnlab.decision.projection.project_reference` (the same
 projection as plain Python loops over candidates, particles, steps and variables), timed on
@@ -33,6 +36,7 @@ from dbnlab.decision.ddn import DecisionMaker
 from dbnlab.decision.projection import CompiledModel, project, project_reference
 from dbnlab.decision.rewards import preset
 from dbnlab.decision.synthetic import belief_particles, navigation_like_model
+from dbnlab.model.dbn import DBN
 
 
 def main() -> None:
@@ -47,23 +51,30 @@ def main() -> None:
     args = ap.parse_args()
     rng = np.random.default_rng(args.seed)
     if Path(args.model).exists():
-        from dbnlab.model.dbn import DBN
-
         model = DBN.load(args.model)
         source = os.path.abspath(args.model)
     else:
-        model = navigation_like_model(rng=rng)
+        model = navigation_like_model(rng=rng, layout="direct")
         source = "synthetic"
     objective = preset(args.behavior)
     belief = belief_particles(model, 1000, rng=rng)
-    dm = DecisionMaker(model, objective, n_particles=args.particles, horizon=args.horizon,
-                       use_confidence=model.confidence_counts_ is not None)
-    times = []
-    for k in range(args.repeats):
-        t0 = time.perf_counter()
-        dm.decide(belief, rng=np.random.default_rng(args.seed + 1 + k))
-        times.append(time.perf_counter() - t0)
-    dbnlab_s = float(np.median(times))
+
+    def decision_s(model: DBN, belief: np.ndarray) -> tuple[DecisionMaker, float]:
+        dm = DecisionMaker(model, objective, n_particles=args.particles, horizon=args.horizon,
+                           use_confidence=model.confidence_counts_ is not None)
+        times = []
+        for k in range(args.repeats):
+            t0 = time.perf_counter()
+            dm.decide(belief, rng=np.random.default_rng(args.seed + 1 + k))
+            times.append(time.perf_counter() - t0)
+        return dm, float(np.median(times))
+
+    dm, dbnlab_s = decision_s(model, belief)
+    extra = {}
+    if source == "synthetic":
+        figure = navigation_like_model(rng=np.random.default_rng(args.seed), layout="figure")
+        extra["figure_layout_dbnlab_s"] = round(
+            decision_s(figure, belief_particles(figure, 1000, rng=np.random.default_rng(args.seed)))[1], 4)
     # the same projection without pruning the candidates that differ only in controls nothing reads
     full = CompiledModel(model, objective, min_count=dm.compiled.min_count, prune=False)
     picks = belief[np.random.default_rng(args.seed).integers(0, len(belief), size=args.particles)]
@@ -101,6 +112,7 @@ def main() -> None:
         "peer_timed_candidates": n_peer,
         "peer_identical": same,
         "target_s": 0.1,
+        **extra,
     }))
 
 

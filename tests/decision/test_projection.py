@@ -491,3 +491,26 @@ def test_particle_states_must_be_below_the_cardinalities(nav):
             project(cm, bad, horizon=3, rng=np.random.default_rng(0))
         with pytest.raises(ParameterError, match="outside"):
             project_reference(cm, bad, horizon=3, rng=np.random.default_rng(0))
+
+
+def test_the_direct_layout_prunes_the_candidates_and_equals_the_reference_loop():
+    # the learned model's layout: only (size growing, security distance, max v) differ for
+    # what is projected, the status is carried in expectation, and the projection is the same
+    model = navigation_like_model(rng=np.random.default_rng(12), n_env=3, n_state=4, layout="direct")
+    assert all(p[0] not in {"size_growing", "security_distance", "max_v"} for p in model.parents["hidden_state"])
+    full = CompiledModel(model, preset("mixed"))
+    assert full.n_candidates == 432 and len(full.projected) == 4 * 3 * 4
+    assert full.status_table is not None
+    status = model.transition["mission_status"]
+    np.testing.assert_allclose(status.sum(axis=-1), 1.0, rtol=0, atol=1e-12)
+    fail = status[..., 1, 3]  # the failure hazard out of normal: riskier with a faster cap
+    assert np.all(np.diff(fail, axis=5) > 0) and np.all(np.diff(fail, axis=4) < 0)
+    rng = np.random.default_rng(13)
+    cands = all_candidates((4, 3, 4, 3, 3))[rng.choice(432, size=6, replace=False)]
+    cm = CompiledModel(model, preset("mixed"), candidates=cands)
+    _assert_same_projection(cm, belief_particles(model, 12, rng=rng), horizon=25, seed=14)
+
+
+def test_an_unknown_layout_is_refused():
+    with pytest.raises(ParameterError, match="unknown layout 'paper'"):
+        navigation_like_model(rng=np.random.default_rng(0), layout="paper")

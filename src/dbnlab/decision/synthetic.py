@@ -9,13 +9,25 @@ environment). CPD rows are random except the mission's progress and status, whic
 behave like a navigation: progress steps forward faster when the robot moves fast, the status stays
 ``normal`` until ``end`` (likely only near the goal) or ``fail`` (likelier at high speed in clutter).
 Training counts for the confidence classes are random, many rows barely seen.
+
+Two layouts (:data:`LAYOUTS`): ``"figure"``, the paper's Figures 2 and 3, where the parameters act
+on the hidden state and on every robot variable, so that every candidate is projected; and
+``"direct"``, the layout of the report's learned model (structure variant ``direct-hazard`` of
+:mod:`dbnlab.features.structure`), where they act through direct links only: max v on v, max ω
+on ω, and max v, security distance and size growing on the status's failure hazard. Linearity
+then acts on nothing, and max ω on nothing the rewards or the status read, so the candidates
+that differ only in them are projected once.
 """
 
 from __future__ import annotations
 
 import numpy as np
 
+from dbnlab.errors import ParameterError
 from dbnlab.model.dbn import DBN, Variable
+
+LAYOUTS: tuple[str, ...] = ("figure", "direct")
+"""The parameters' links of :func:`navigation_like_model` (module docstring)."""
 
 LEVELS: dict[str, int] = {
     "size_growing": 4,
@@ -26,9 +38,13 @@ LEVELS: dict[str, int] = {
 }
 
 
-def navigation_like_model(*, rng: np.random.Generator, n_env: int = 4, n_state: int = 6) -> DBN:
+def navigation_like_model(*, rng: np.random.Generator, n_env: int = 4, n_state: int = 6,
+                          layout: str = "figure") -> DBN:
     """A random :class:`~dbnlab.model.dbn.DBN` shaped like the navigation model, with
-    ``confidence_counts_`` set."""
+    ``confidence_counts_`` set; ``layout`` one of :data:`LAYOUTS` (module docstring)."""
+    if layout not in LAYOUTS:
+        raise ParameterError(f"unknown layout {layout!r}; known: {list(LAYOUTS)}")
+    direct = layout == "direct"
     params = [Variable.with_cardinality(n, k) for n, k in LEVELS.items()]
     env = [Variable.with_cardinality(n, k) for n, k in
            [("cluttering", 4), ("obstacle_angle", 5), ("obstacle_distance", 4), ("segments", 4), ("valleys", 3)]]
@@ -45,16 +61,22 @@ def navigation_like_model(*, rng: np.random.Generator, n_env: int = 4, n_state: 
     variables = params + env + robot + mission + hidden
     parents: dict[str, list[tuple[str, int]]] = {
         "hidden_env": [("hidden_env", 1), ("hidden_state", 1)],
-        "hidden_state": [("hidden_state", 1), ("hidden_env", 0), ("size_growing", 0),
-                         ("security_distance", 0), ("max_v", 0)],
+        "hidden_state": [("hidden_state", 1), ("hidden_env", 0)] if direct else [
+            ("hidden_state", 1), ("hidden_env", 0), ("size_growing", 0), ("security_distance", 0), ("max_v", 0)],
     }
     for v in env:
         parents[v.name] = [("hidden_env", 0), (v.name, 1)]
     for v in robot:
-        parents[v.name] = [("hidden_state", 0), ("max_v", 0), ("max_w", 0), ("linearity", 0), (v.name, 1)]
+        if direct:
+            cap = {"v": [("max_v", 0)], "w": [("max_w", 0)]}.get(v.name, [])
+            parents[v.name] = [("hidden_state", 0), *cap, (v.name, 1)]
+        else:
+            parents[v.name] = [("hidden_state", 0), ("max_v", 0), ("max_w", 0), ("linearity", 0), (v.name, 1)]
     parents["goal_delta"] = [("v", 0), ("hidden_env", 0), ("goal_delta", 1)]
     parents["mission_achieved"] = [("goal_delta", 0), ("mission_achieved", 1)]
-    parents["mission_status"] = [("mission_achieved", 0), ("hidden_state", 0), ("v", 0), ("mission_status", 1)]
+    hazard = [("size_growing", 0), ("security_distance", 0), ("max_v", 0)] if direct else []
+    parents["mission_status"] = [("mission_achieved", 0), ("hidden_state", 0), ("v", 0), *hazard,
+                                 ("mission_status", 1)]
     parents["strategy"] = [("hidden_env", 0), ("strategy", 1)]
     parents["adequacy"] = [("v", 0), ("hidden_env", 0), ("adequacy", 1)]
     model = DBN.random(variables, parents, rng=rng, concentration=0.7)
@@ -91,6 +113,18 @@ def navigation_like_model(*, rng: np.random.Generator, n_env: int = 4, n_state: 
                     if prev >= 2:
                         row = np.eye(4)[prev]
                     st[m, h, s, prev] = row
+    if direct:
+        # the failure hazard grows with the speed cap and falls with the security distance and
+        # the size growing (rows of ended or failed missions stay absorbing)
+        sg, sec, cap = (np.arange(LEVELS[n]) for n in ("size_growing", "security_distance", "max_v"))
+        factor = ((1.1 - 0.1 * sg)[:, None, None] * (1.3 - 0.3 * sec)[None, :, None]
+                  * (0.6 + 0.4 * cap)[None, None, :])
+        going = st[:, :, :, :2]  # (m, h, s, prev in begin/normal, 4)
+        fail = going[..., 3][:, :, :, None, None, None, :] * factor[None, None, None, :, :, :, None]
+        grown = np.broadcast_to(st[:, :, :, None, None, None], (*st.shape[:3], *factor.shape, 4, 4)).copy()
+        grown[..., :2, 3] = fail
+        grown[..., :2, 1] = 1.0 - grown[..., :2, 2] - fail
+        st = grown
     model.set_cpds(transition={"mission_achieved": prog, "goal_delta": gd, "mission_status": st})
     counts = {}
     for name in model.names:
