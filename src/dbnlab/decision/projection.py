@@ -122,7 +122,8 @@ _TABLE_CACHE: collections.OrderedDict[tuple, tuple[np.ndarray, np.ndarray, np.nd
     collections.OrderedDict())
 """The sampling tables of recently compiled CPDs, by content: every objective compiled for the same
 model (the behaviours of Table 2, in each worker) shares them instead of holding its own copy
-(90 MB for the report model's failure hazard)."""
+(378 MB for the report model's failure hazard: its cumulative probabilities, flags, lookup
+codes and rows)."""
 TABLE_CACHE_SIZE = 64
 """CPD tables kept in :data:`_TABLE_CACHE` at most (least recently used first out): the
 variables of a few models."""
