@@ -368,7 +368,7 @@ def test_objectives_of_one_model_share_its_sampling_tables_and_a_changed_cpd_get
     theirs = {model.names[b.rows[t.index]]: t for t in b.tables}
     assert set(mine) <= set(theirs)
     for name, tab in mine.items():
-        assert tab.lookup is theirs[name].lookup and tab.cdf is theirs[name].cdf
+        assert tab.lookup is theirs[name].lookup and tab.rows is theirs[name].rows
         assert not tab.lookup.flags.writeable
     before = project(a, particles, horizon=20, rng=np.random.default_rng(4))
     # the same CPD changed in place: compiled again, its tables are its own, and they sample it

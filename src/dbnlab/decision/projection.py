@@ -89,9 +89,9 @@ def all_candidates(cards: tuple[int, ...]) -> np.ndarray:
 class _VarTables:
     index: int
     card: int
-    cdf: np.ndarray  # (card - 1, n_rows) float64: cumulative probabilities, rows flattened
-    # (parents' axes: controllable first, then shared, then the other candidate-dependent ones)
-    ok: np.ndarray  # (n_rows,) intp: 1 when the row is well learned
+    rows: np.ndarray  # (n_rows, w) float64 (_row_table): per CPD row, rows flattened (parents'
+    # axes: controllable first, then shared, then the other candidate-dependent ones), its
+    # cumulative probabilities and its well-learned flag
     # strides and offsets are in lookup entries: a parent's row stride times q (see lookup)
     free: list[tuple[int, int, int]]  # non-controllable parents: (variable index, lag, stride)
     control_lag0: list[tuple[int, int]]  # controllable parents at lag 0: (control position, stride)
@@ -106,7 +106,6 @@ class _VarTables:
     ok_shift: int = dataclasses.field(init=False, repr=False)  # bit of the well-learned flag
     q_shift: int = dataclasses.field(init=False, repr=False)  # log2(q): lookup index >> q_shift = row
     state_mask: int = dataclasses.field(init=False, repr=False)  # the state's bits
-    cdf_rows: np.ndarray | None = dataclasses.field(default=None, repr=False)  # (n_rows, w): _row_table
 
     def __post_init__(self) -> None:
         self.ok_shift = _ok_shift(self.card)
@@ -114,16 +113,18 @@ class _VarTables:
         self.q_shift = int(self.q).bit_length() - 1
         if 1 << self.q_shift != self.q:
             raise ValueError(f"lookup bins per row must be a power of two, got {self.q}")
-        if self.cdf_rows is None:
-            self.cdf_rows = _row_table(self.cdf, self.ok)
+
+    @property
+    def cdf(self) -> np.ndarray:
+        """``(card - 1, n_rows)`` cumulative probabilities: a view of :attr:`rows`."""
+        return self.rows[:, : self.card - 1].T
 
 
-_TABLE_CACHE: collections.OrderedDict[tuple, tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, int]] = (
+_TABLE_CACHE: collections.OrderedDict[tuple, tuple[np.ndarray, np.ndarray, int]] = (
     collections.OrderedDict())
 """The sampling tables of recently compiled CPDs, by content: every objective compiled for the same
 model (the behaviours of Table 2, in each worker) shares them instead of holding its own copy
-(378 MB for the report model's failure hazard: its cumulative probabilities, flags, lookup
-codes and rows)."""
+(283 MB for the report model's failure hazard: its rows and its lookup codes)."""
 TABLE_CACHE_SIZE = 64
 """CPD tables kept in :data:`_TABLE_CACHE` at most (least recently used first out): the
 variables of a few models."""
@@ -152,8 +153,8 @@ def _row_table(cdf: np.ndarray, ok: np.ndarray) -> np.ndarray:
 
 
 def _sampling_tables(cpd: np.ndarray, counts: np.ndarray | None, axes: tuple[int, ...],
-                     min_count: float) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, int]:
-    """``(cdf, ok, lookup, cdf_rows, q)`` of a CPD whose parent axes are permuted by ``axes``
+                     min_count: float) -> tuple[np.ndarray, np.ndarray, int]:
+    """``(rows, lookup, q)`` (:func:`_row_table`, :func:`_lookup_codes`) of a CPD whose parent axes are permuted by ``axes``
     (see :class:`_VarTables`), from :data:`_TABLE_CACHE` when the same CPD, counts, layout and
     ``min_count`` were compiled before. The arrays are shared: read-only."""
     key = (_fingerprint(cpd), _fingerprint(counts), tuple(axes), float(min_count))
@@ -173,13 +174,14 @@ def _sampling_tables(cpd: np.ndarray, counts: np.ndarray | None, axes: tuple[int
     q = _bins_per_row(n_rows)
     lookup = _lookup_codes(cdf, ok, q)
     rows = _row_table(cdf, ok)
-    for a in (cdf, ok, lookup, rows):
+    del cdf, ok  # rows holds both
+    for a in (rows, lookup):
         a.setflags(write=False)
-    _TABLE_CACHE[key] = hit = (cdf, ok, lookup, rows, q)
-    size = sum(sum(a.nbytes for a in entry[:4]) for entry in _TABLE_CACHE.values())
+    _TABLE_CACHE[key] = hit = (rows, lookup, q)
+    size = sum(sum(a.nbytes for a in entry[:2]) for entry in _TABLE_CACHE.values())
     while len(_TABLE_CACHE) > 1 and (len(_TABLE_CACHE) > TABLE_CACHE_SIZE or size > TABLE_CACHE_BYTES):
         _, old = _TABLE_CACHE.popitem(last=False)
-        size -= sum(a.nbytes for a in old[:4])
+        size -= sum(a.nbytes for a in old[:2])
     return hit
 
 
@@ -288,7 +290,7 @@ class CompiledModel:
                     for pa, _ in parents]
             perm = sorted(range(len(parents)), key=kind.__getitem__)
             axes = (*perm, len(parents))
-            cdf, ok, lookup, cdf_rows, q = _sampling_tables(
+            rows, lookup, q = _sampling_tables(
                 model.transition[name], counts[name] if counts is not None and name in counts else None,
                 axes, self.min_count)
             card = int(model.transition[name].shape[-1])
@@ -312,8 +314,7 @@ class CompiledModel:
                 else:
                     free.append((local[pi], int(lag), int(stride)))
             self.tables.append(
-                _VarTables(local[model.index(name)], card, cdf, ok, free, c0, c1, offset, offset_first, lookup, q,
-                           cdf_rows=cdf_rows)
+                _VarTables(local[model.index(name)], card, rows, free, c0, c1, offset, offset_first, lookup, q)
             )
         depends = {local[m] for m in depends}
         for tab in self.tables:
@@ -517,7 +518,7 @@ def _sample(tab: _VarTables, idx: np.ndarray, u: np.ndarray, pid: np.ndarray | N
     bad = (code < 0).nonzero()[0]
     if bad.size:
         ok[bad] += 2
-        rows = tab.cdf_rows.take(idx.take(bad) >> tab.q_shift, axis=0)[:, : tab.card - 1]
+        rows = tab.rows.take(idx.take(bad) >> tab.q_shift, axis=0)[:, : tab.card - 1]
         ub = u.take(bad if pid is None else pid.take(bad))
         out[bad] = (rows <= ub[:, None]).sum(axis=1)
 
@@ -894,7 +895,7 @@ def _project_block_expected(cm: CompiledModel, block: np.ndarray, base: np.ndarr
     rewards = cm.status_rewards  # (n_levels, old, new)
     assert rewards is not None
     n_levels = comp.n_levels
-    st_rows = st_tab.cdf_rows  # (n_rows, w): a row's cdf and well-learned flag, read at once
+    st_rows = st_tab.rows  # (n_rows, w): a row's cdf and well-learned flag, read at once
     start_status = prev[st_row].copy()
     mass = np.zeros((len(going), size))  # P(status = going[g]) after the step
     alive = np.ones(size)  # the probability that the particle takes the step
