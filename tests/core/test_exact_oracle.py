@@ -56,6 +56,21 @@ def _barren_na(model, v, rng):
     return v
 
 
+def _assert_marginals_match(model, runs, filt, smooth, pred):
+    """The filtering and smoothing marginals of every hidden variable and the one-step forecasts
+    of every observed one, ``runs`` stacked in order, equal those by enumeration."""
+    row = 0
+    for v in runs:
+        sl = slice(row, row + len(v))
+        f_ref, s_ref = oracle.filter_marginals(model, v), oracle.smooth_marginals(model, v)
+        for h in model.hidden:
+            np.testing.assert_allclose(filt[h][sl], f_ref[h], atol=TOL, rtol=0)
+            np.testing.assert_allclose(smooth[h][sl], s_ref[h], atol=TOL, rtol=0)
+        for x, ref in oracle.predict_next(model, v).items():
+            np.testing.assert_allclose(pred[x][sl], ref, atol=TOL, rtol=0)
+        row += len(v)
+
+
 @pytest.fixture(params=["whole", "gathered"])
 def log_mode(request, monkeypatch):
     """Run a test with each CPD's logarithm taken on the whole table (the default for small
@@ -151,16 +166,7 @@ def test_interior_missing_values_match_enumeration(seed, log_mode):
         sum(oracle.log_likelihood(model, v) for v in runs), abs=TOL)
     filt, smooth, pred = model.filter(df), model.smooth(df), model.predict_next(df)
     assert set(filt) == set(model.hidden)
-    row = 0
-    for v in runs:
-        sl = slice(row, row + len(v))
-        f_ref, s_ref = oracle.filter_marginals(model, v), oracle.smooth_marginals(model, v)
-        for h in model.hidden:
-            np.testing.assert_allclose(filt[h][sl], f_ref[h], atol=TOL, rtol=0)
-            np.testing.assert_allclose(smooth[h][sl], s_ref[h], atol=TOL, rtol=0)
-        for x, ref in oracle.predict_next(model, v).items():
-            np.testing.assert_allclose(pred[x][sl], ref, atol=TOL, rtol=0)
-        row += len(v)
+    _assert_marginals_match(model, runs, filt, smooth, pred)
     assert list(model.viterbi(df).columns) == list(model.hidden)
 
 
@@ -401,16 +407,7 @@ def test_hidden_variables_without_lag_one_hidden_parents_match_enumeration():
     _, score = exact.viterbi_codes(model, df)
     assert score == pytest.approx(sum(oracle.viterbi_score(model, v)[0] for v in runs), abs=TOL)
     counts = exact.expected_counts(exact.layout(model, df), model)
-    row = 0
-    for v in runs:
-        sl = slice(row, row + len(v))
-        f_ref, s_ref = oracle.filter_marginals(model, v), oracle.smooth_marginals(model, v)
-        for h in model.hidden:
-            np.testing.assert_allclose(filt[h][sl], f_ref[h], atol=TOL, rtol=0)
-            np.testing.assert_allclose(smooth[h][sl], s_ref[h], atol=TOL, rtol=0)
-        for x, ref in oracle.predict_next(model, v).items():
-            np.testing.assert_allclose(pred[x][sl], ref, atol=TOL, rtol=0)
-        row += len(v)
+    _assert_marginals_match(model, runs, filt, smooth, pred)
     ref = [oracle.expected_counts(model, v) for v in runs]
     for n in model.names:
         np.testing.assert_allclose(counts.transition[n], sum(r[0][n] for r in ref), atol=TOL)
