@@ -71,21 +71,11 @@ def record_navigation(log: pd.DataFrame, world: Any, path: str | os.PathLike, sc
     if record_run is not None:
         return record_run(log, world, path, extra=extra)
     # without the simulator's hook: the decisions alone
-    import rerun as rr
+    from dbnlab.navigation.record import write_recording
 
-    path.parent.mkdir(parents=True, exist_ok=True)
-    rec = rr.RecordingStream(APPLICATION_ID, recording_id=path.stem)
-    tmp = path.with_name(f".{path.stem}.tmp-{os.getpid()}.rrd")
-    rec.save(str(tmp))
-    try:
+    def write(rec: Any) -> None:
         if extra is not None:
             extra(rec)
-        rec.flush()
-    finally:
-        rec.disconnect()
-        del rec
-        from dbnlab.navigation.record import release_recordings
 
-        release_recordings()
-    os.replace(tmp, path)
-    return path
+    return write_recording(path, path.with_name(f".{path.stem}.tmp-{os.getpid()}.rrd"),
+                           APPLICATION_ID, path.stem, write)

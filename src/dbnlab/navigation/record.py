@@ -90,15 +90,10 @@ def record_run(
 ) -> Path:
     """Write a rerun recording (``.rrd``) of one run's raw log (with its ``truth_*``
     columns) over its world; returns the path. Written atomically."""
-    import rerun as rr
-
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.tmp")
     run_id = str(log["run_id"].iloc[0]) if len(log) else "run"
-    rec = rr.RecordingStream(APPLICATION_ID, recording_id=recording_id or run_id)
-    rec.save(str(tmp), default_blueprint=_blueprint())
-    try:
+
+    def write(rec: Any) -> None:
         origin = recording_origin(world)
         _log_static(rec, world, origin)
         _log_frames(rec, log, origin)
@@ -109,6 +104,32 @@ def record_run(
             else:
                 for name, series in extra.items():
                     _log_extra(rec, name, series)
+
+    return write_recording(path, path.with_name(f".{path.name}.tmp"), APPLICATION_ID,
+                           recording_id or run_id, write, default_blueprint=_blueprint())
+
+
+def write_recording(
+    path: Path,
+    tmp: Path,
+    application_id: str,
+    recording_id: str,
+    write: Callable[[Any], None],
+    **save: Any,
+) -> Path:
+    """Write a rerun recording atomically; returns ``path``. A stream of ``application_id`` /
+    ``recording_id`` is saved to ``tmp`` (beside ``path``; ``save``: the options of
+    ``rr.RecordingStream.save``), ``write(rec)`` logs into it, and once it is flushed and
+    disconnected ``tmp`` replaces ``path``. Only this function holds the stream, so the sweep
+    of :func:`release_recordings` after it destroys it (:func:`record_run` and
+    :func:`dbnlab.decision.recording.record_navigation` write through it)."""
+    import rerun as rr
+
+    path.parent.mkdir(parents=True, exist_ok=True)
+    rec = rr.RecordingStream(application_id, recording_id=recording_id)
+    rec.save(str(tmp), **save)
+    try:
+        write(rec)
         rec.flush()
     finally:
         rec.disconnect()
