@@ -87,7 +87,11 @@ class DecisionSettings:
     and 88 % in 41.9 s and 40.4 s, changing parameters at 65 % of its decisions; 1.5 in 96 %
     and 97 % in 44.7 s and 45.5 s; 2 in 100 % and 97 % in 48.4 s and 48.9 s (hand-tuned on
     the fresh maps: 91 % in 50.1 s). Safety is bought with speed along one curve, and no
-    value is both as safe as hand-tuned and 20 % faster. ``start``: ``{parameter: value}`` in
+    value is both as safe as hand-tuned and 20 % faster. With the status in expectation (the
+    defaults now), at the discount 0.975, on the train maps (24 navigations, seed 12) and the
+    fresh maps of seeds 1618 and 777 (32 each, seeds 1618 and 31): ``tie_z=1`` 77 of 88 in
+    39.0 s, 2 84 of 88 in 44.3 s, 3 86 of 88 in 48.9 s (hand-tuned: 83 of 88 in 49.6 s;
+    docs/findings.md). ``start``: ``{parameter: value}`` in
     force before the first decision (the robot's configured set), from which the tie-break
     changes as few parameters as the model's predictions call for; ``None``: no set in force
     at the start.
@@ -108,6 +112,11 @@ class DecisionSettings:
     (``dbnlab maps --n 8 --seed 777``, 32 navigations, seed 31), succeeded in 32 of 32 in
     46.3 s and 30 of 32 in 46.4 s, against 30 of 32 in 43.3 s and 32 of 32 in 44.4 s without
     it (hand-tuned: 31 of 32 in 49.9 s and 29 of 32 in 50.1 s): as safe, and 2.5 s slower.
+    With the status in expectation (the defaults now) the guard holds the hand-tuned set's
+    time: on the train maps (24 navigations, seed 12) and the fresh maps of seeds 1618 and 777
+    (32 each, seeds 1618 and 31) 84 of 88 in 48.6 s, with ``fail_tolerance=0.05`` 86 of 88 in
+    47.5 s, with 0.1 80 of 88 in 41.5 s (without the guard 77 of 88 in 39.0 s; hand-tuned 83
+    of 88 in 49.6 s).
     """
 
     n_belief: int = 300
