@@ -90,8 +90,8 @@ class DecisionSettings:
     value is both as safe as hand-tuned and 20 % faster. With the status in expectation (the
     defaults now), at the discount 0.975, on the train maps (24 navigations, seed 12) and the
     fresh maps of seeds 1618 and 777 (32 each, seeds 1618 and 31): ``tie_z=1`` 77 of 88 in
-    39.0 s, 2 84 of 88 in 44.3 s, 3 86 of 88 in 48.9 s (hand-tuned: 83 of 88 in 49.6 s;
-    docs/findings.md). ``start``: ``{parameter: value}`` in
+    39.0 s, ``tie_z=2`` 84 of 88 in 44.3 s, ``tie_z=3`` 86 of 88 in 48.9 s (hand-tuned: 83 of
+    88 in 49.6 s; docs/findings.md). ``start``: ``{parameter: value}`` in
     force before the first decision (the robot's configured set), from which the tie-break
     changes as few parameters as the model's predictions call for; ``None``: no set in force
     at the start.
