@@ -431,9 +431,10 @@ class HistoryPredictor(ClassifierPredictor):
 def _default_classifier() -> Any:
     from sklearn.linear_model import LogisticRegression
 
-    # newton-cholesky: the same accuracy as lbfgs on the navigation data, ~4x faster (few
-    # one-hot features, many rows)
-    return LogisticRegression(C=1.0, solver="newton-cholesky", max_iter=100)
+    # lbfgs, with room to converge: in the report's 10 folds (2 workers, one BLAS thread each)
+    # it takes 58 s of CPU against newton-cholesky's 180 s, whose Hessian grows with the
+    # square of features x classes, and its accuracies differ by 0.03 points at most
+    return LogisticRegression(C=1.0, solver="lbfgs", max_iter=300)
 
 
 def _one_hot(codes: np.ndarray, card: int) -> np.ndarray:
